@@ -1,0 +1,302 @@
+"""Rigid-body quadrotor plant whose vertical axis is the paper's identified model.
+
+Vertical dynamics (NED, z and v_z positive down)::
+
+    T_cmd(t)  = thrust_norm(t - delay) * max_thrust_n * (V / V_full)^2      motors + battery sag
+    F(s)      = (1 + s/z0) * f / (s + f) * T_cmd(s)                          thrust response
+    m v_z'    = m g - F cos(roll) cos(pitch) - c v_z                         Newton, linear drag
+
+with ``m = mass_kg + payload_kg``. The constants come from the identified transfer function
+(paper eq. for G_vz(s))::
+
+    G_vz(s) = e^{-0.02 s} (b1 s + b0) / (s^2 + a1 s + a0) = e^{-0.02 s} (b1 s + b0) / ((s + p) (s + f))
+
+factored so that the slow pole ``p`` is drag (``c = p * m_nom``), the fast pole ``f`` the
+thrust response, the zero ``z0 = b0 / b1`` its lead, and ``m_nom = f / b0`` the airframe
+mass. Linearized at hover with no payload, dF_z -> v_z is then exactly G_vz(s). A payload
+lowers the gain and the drag pole (1/m and c/m) and adds weight the controller must carry.
+
+Horizontal motion follows from the tilted thrust vector; the attitude follows its
+setpoint with a first-order lag (a stand-in for PX4's attitude loop). The ground is the
+plane z = 0 (NED): the vehicle rests on it while the thrust cannot lift its weight.
+"""
+
+from __future__ import annotations
+
+from collections import deque
+from dataclasses import dataclass, replace
+
+import numpy as np
+
+from swarmctl.sim.battery import Battery
+
+GRAVITY_MPS2 = 9.80665
+AIR_DENSITY_KGPM3 = 1.225
+
+#: The paper's identified model: input F_z [N], output v_z [m/s], delay [s].
+PAPER_VZ_NUM = (0.319, 29.92)
+PAPER_VZ_DEN = (1.0, 14.03, 3.099)
+PAPER_VZ_DELAY_S = 0.02
+
+
+@dataclass(frozen=True)
+class PlantParams:
+    """Physical parameters of one simulated quadrotor.
+
+    Attributes
+    ----------
+    mass_kg : float
+        Airframe mass including battery [kg].
+    payload_kg : float
+        Added mass [kg] the controllers do not know about.
+    drag_n_per_mps : float
+        Linear drag coefficient c [N s/m] (same on all axes).
+    motor_tau_s : float
+        Time constant 1/f of the thrust response [s].
+    lead_zero_rps : float
+        Zero z0 of the thrust response [rad/s] (from the identified numerator).
+    delay_s : float
+        Input delay: computation + communication [s].
+    max_thrust_n : float
+        Total thrust at normalized thrust 1 and a full battery [N].
+    attitude_tau_s : float
+        Time constant of the attitude response to its setpoint [s].
+    rotor_area_m2 : float
+        Total rotor disk area [m^2] (momentum theory, for the battery current).
+    propulsion_efficiency : float
+        Electrical-to-ideal-induced power efficiency (0..1].
+    """
+
+    mass_kg: float = 0.4614
+    payload_kg: float = 0.0
+    drag_n_per_mps: float = 0.1036
+    motor_tau_s: float = 0.07243
+    lead_zero_rps: float = 93.79
+    delay_s: float = PAPER_VZ_DELAY_S
+    max_thrust_n: float = 9.050
+    attitude_tau_s: float = 0.08
+    rotor_area_m2: float = 0.05
+    propulsion_efficiency: float = 0.55
+
+    def __post_init__(self) -> None:
+        for name in ("mass_kg", "motor_tau_s", "lead_zero_rps", "max_thrust_n", "attitude_tau_s",
+                     "rotor_area_m2", "propulsion_efficiency"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value > 0):
+                raise ValueError(f"PlantParams.{name} must be a finite number > 0, got {value!r}")
+        for name in ("payload_kg", "drag_n_per_mps", "delay_s"):
+            value = getattr(self, name)
+            if not (np.isfinite(value) and value >= 0):
+                raise ValueError(f"PlantParams.{name} must be a finite number >= 0, got {value!r}")
+
+    @property
+    def total_mass_kg(self) -> float:
+        """Airframe plus payload [kg]."""
+        return self.mass_kg + self.payload_kg
+
+    @classmethod
+    def from_model(cls, num=PAPER_VZ_NUM, den=PAPER_VZ_DEN, delay_s: float = PAPER_VZ_DELAY_S,
+                   hover_thrust_norm: float = 0.5, **overrides) -> PlantParams:
+        """Physical parameters that reproduce an identified G_vz(s) at hover.
+
+        Parameters
+        ----------
+        num : sequence of 2 floats
+            Numerator (b1, b0) of G_vz(s), F_z [N] -> v_z [m/s].
+        den : sequence of 3 floats
+            Denominator (1, a1, a0), two real stable poles.
+        delay_s : float
+            Input delay [s].
+        hover_thrust_norm : float
+            Normalized thrust that holds the airframe (no payload) at full battery; fixes
+            ``max_thrust_n``.
+        **overrides
+            Any other field (e.g. ``payload_kg``).
+        """
+        b1, b0 = (float(v) for v in num)
+        one, a1, a0 = (float(v) for v in den)
+        if one != 1.0:
+            b1, b0, a1, a0 = b1 / one, b0 / one, a1 / one, a0 / one
+        poles = np.roots([1.0, a1, a0])
+        if np.any(np.abs(poles.imag) > 1e-9) or np.any(poles.real >= 0):
+            raise ValueError(f"G_vz denominator needs two real stable poles, got {poles}")
+        fast, slow = sorted(-poles.real, reverse=True)
+        mass_kg = fast / b0
+        params = dict(
+            mass_kg=float(mass_kg),
+            drag_n_per_mps=float(slow * mass_kg),
+            motor_tau_s=float(1.0 / fast),
+            lead_zero_rps=b0 / b1 if b1 > 0 else 1e6,
+            delay_s=float(delay_s),
+            max_thrust_n=float(mass_kg * GRAVITY_MPS2 / hover_thrust_norm),
+        )
+        params.update(overrides)
+        return cls(**params)
+
+    def with_spread(self, rng: np.random.Generator, spread: float) -> PlantParams:
+        """A copy with drag, thrust response and maximum thrust scaled by 1 + U(-spread, spread)."""
+        if spread <= 0:
+            return self
+        k = 1.0 + rng.uniform(-spread, spread, size=3)
+        return replace(self, drag_n_per_mps=self.drag_n_per_mps * k[0],
+                       motor_tau_s=self.motor_tau_s * k[1], max_thrust_n=self.max_thrust_n * k[2])
+
+
+def thrust_scale(battery: Battery | None) -> float:
+    """Fraction of ``max_thrust_n`` the motors deliver at the battery's present voltage."""
+    if battery is None:
+        return 1.0
+    return (battery.voltage_v / battery.params.full_voltage_v) ** 2
+
+
+def motor_current_a(params: PlantParams, thrust_n: float, voltage_v: float) -> float:
+    """Motor current [A] for a total thrust [N] by momentum theory at voltage [V]."""
+    if thrust_n <= 0 or voltage_v <= 0:
+        return 0.0
+    ideal_w = thrust_n ** 1.5 / np.sqrt(2.0 * AIR_DENSITY_KGPM3 * params.rotor_area_m2)
+    return ideal_w / params.propulsion_efficiency / voltage_v
+
+
+def _rotation_ned_from_frd(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
+    """Rotation matrix body FRD -> NED for ZYX Euler angles [rad], shape (3, 3)."""
+    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
+    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
+    cy, sy = np.cos(yaw_rad), np.sin(yaw_rad)
+    return np.array([
+        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
+        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
+        [-sp, cp * sr, cp * cr],
+    ])
+
+
+class Plant:
+    """One quadrotor integrated in simulated time.
+
+    Parameters
+    ----------
+    params : PlantParams
+        Physical parameters.
+    battery : Battery or None
+        Battery to discharge; None means an ideal supply at full voltage.
+    position_ned_m : sequence of 3 floats
+        Initial position [m], NED; z = 0 is the ground.
+    max_substep_s : float
+        Longest internal integration step [s].
+
+    Attributes
+    ----------
+    time_s : float
+        Simulated time [s].
+    position_ned_m, velocity_ned_mps, acceleration_ned_mps2 : ndarray, shape (3,)
+        Kinematic state, NED [m, m/s, m/s^2].
+    attitude_rad : ndarray, shape (3,)
+        Roll, pitch, yaw [rad] (ZYX, body FRD relative to NED).
+    thrust_n : float
+        Thrust the rotors deliver now [N].
+    on_ground : bool
+        Resting on the ground plane.
+    """
+
+    def __init__(self, params: PlantParams, battery: Battery | None = None,
+                 position_ned_m=(0.0, 0.0, 0.0), max_substep_s: float = 0.002) -> None:
+        self.params = params
+        self.battery = battery
+        self.max_substep_s = max_substep_s
+        self.time_s = 0.0
+        self.position_ned_m = np.array(position_ned_m, dtype=float)
+        self.velocity_ned_mps = np.zeros(3)
+        self.acceleration_ned_mps2 = np.zeros(3)
+        self.attitude_rad = np.zeros(3)
+        self.thrust_n = 0.0
+        self._lag_n = 0.0  # state w of f/(s+f)
+        self._pending: deque[tuple[float, float]] = deque()  # (apply_at_s, thrust_cmd_n)
+        self._delayed_cmd_n = 0.0
+        self.on_ground = self.position_ned_m[2] >= 0.0
+        if self.on_ground:
+            self.position_ned_m[2] = 0.0
+
+    @classmethod
+    def hovering(cls, params: PlantParams, altitude_m: float, battery: Battery | None = None,
+                 **kwargs) -> Plant:
+        """A plant in steady hover at ``altitude_m`` [m] above ground, thrust already settled."""
+        plant = cls(params, battery, position_ned_m=(0.0, 0.0, -abs(altitude_m)), **kwargs)
+        weight_n = params.total_mass_kg * GRAVITY_MPS2
+        if battery is not None:  # settle the sag that the hover current causes
+            for _ in range(20):
+                current = motor_current_a(params, weight_n, battery.voltage_v)
+                battery.voltage_v = (battery.open_circuit_voltage_v()
+                                     - (current + battery.params.avionics_current_a)
+                                     * battery.params.internal_resistance_ohm)
+        plant._lag_n = plant._delayed_cmd_n = plant.thrust_n = weight_n
+        plant.on_ground = False
+        return plant
+
+    def hover_thrust_norm(self) -> float:
+        """Normalized thrust that holds the present total mass at the present voltage."""
+        return self.params.total_mass_kg * GRAVITY_MPS2 / (self.params.max_thrust_n * thrust_scale(self.battery))
+
+    def step(self, dt_s: float, thrust_norm: float, roll_rad: float = 0.0, pitch_rad: float = 0.0,
+             yaw_rad: float = 0.0, armed: bool = True) -> None:
+        """Advance the plant by ``dt_s`` seconds under a constant command.
+
+        Parameters
+        ----------
+        dt_s : float
+            Step length [s] (substepped internally at ``max_substep_s``).
+        thrust_norm : float
+            Normalized collective thrust [0..1]; non-finite values count as 0.
+        roll_rad, pitch_rad, yaw_rad : float
+            Attitude setpoint [rad] (ZYX, FRD relative to NED).
+        armed : bool
+            Disarmed motors produce no thrust.
+        """
+        if dt_s <= 0:
+            return
+        if not np.isfinite(thrust_norm):
+            thrust_norm = 0.0
+        thrust_norm = min(max(thrust_norm, 0.0), 1.0) if armed else 0.0
+        setpoint = np.array([roll_rad, pitch_rad, yaw_rad], dtype=float)
+        if not np.all(np.isfinite(setpoint)):
+            setpoint = self.attitude_rad.copy()
+        n = max(1, int(np.ceil(dt_s / self.max_substep_s - 1e-9)))
+        h = dt_s / n
+        for _ in range(n):
+            self._substep(h, thrust_norm, setpoint, armed)
+
+    def _substep(self, h: float, thrust_norm: float, att_sp: np.ndarray, armed: bool) -> None:
+        p = self.params
+        cmd_n = thrust_norm * p.max_thrust_n * thrust_scale(self.battery)
+        self._pending.append((self.time_s + p.delay_s, cmd_n))
+        while self._pending and self._pending[0][0] <= self.time_s + 1e-12:
+            self._delayed_cmd_n = self._pending.popleft()[1]
+        u = self._delayed_cmd_n if armed else 0.0
+        if not armed:
+            self._lag_n = 0.0
+        f = 1.0 / p.motor_tau_s
+        lag_new = u + (self._lag_n - u) * np.exp(-f * h)
+        thrust_n = max(0.0, lag_new + (f / p.lead_zero_rps) * (u - lag_new))
+        self._lag_n = lag_new
+        self.thrust_n = thrust_n
+
+        if not self.on_ground or armed:
+            self.attitude_rad += (att_sp - self.attitude_rad) * (1.0 - np.exp(-h / p.attitude_tau_s))
+        m = p.total_mass_kg
+        body_z_ned = _rotation_ned_from_frd(*self.attitude_rad)[:, 2]  # FRD +z (down) in NED
+        weight_n = np.array([0.0, 0.0, m * GRAVITY_MPS2])
+        force = thrust_n * -body_z_ned + weight_n - p.drag_n_per_mps * self.velocity_ned_mps
+        acc = force / m
+        if self.on_ground and acc[2] >= 0.0:  # weight not lifted: the ground pushes back
+            acc = np.zeros(3)
+            self.velocity_ned_mps[:] = 0.0
+        else:
+            self.on_ground = False
+            self.velocity_ned_mps += acc * h
+            self.position_ned_m += self.velocity_ned_mps * h
+            if self.position_ned_m[2] >= 0.0:  # touchdown
+                self.position_ned_m[2] = 0.0
+                self.velocity_ned_mps[:] = 0.0
+                self.on_ground = True
+        self.acceleration_ned_mps2 = acc
+        if self.battery is not None:
+            self.battery.step(h, motor_current_a(p, thrust_n, self.battery.voltage_v))
+        self.time_s += h
