@@ -1,0 +1,91 @@
+# A star: three followers that all hear the leader (DMRAC eq. 6a each); f3 carries a payload.
+# Units are SI; NED frame (v_z > 0 is DOWN). Every key is optional unless marked required.
+swarm: star                   # swarm id, MQTT topic prefix swarm/<swarm>/ (required)
+sim: true                     # true: start one mock PX4 per drone in-process (false: real PX4 / SITL)
+broker: ""                    # MQTT broker URL mqtt://host:port; "" = embedded amqtt broker in-process
+loop_rate_hz: 50              # control loop rate of every agent [Hz], 1..250
+
+drones:                       # (required)
+  - id: leader                # drone id [A-Za-z0-9_-] (required)
+    role: leader              # leader (PID) | follower (DMRAC) (required)
+    url: udpin://0.0.0.0:14540  # MAVSDK URL; PX4 SITL instance i sends to UDP 14540+i (required)
+    system_id: 1              # MAVLink system id, unique in the swarm, 1..254 (required)
+    mocap_body: leader        # motion-capture rigid-body name (default: id)
+    sim:                      # mock vehicle properties (used when sim: true)
+      payload_kg: 0.0         # added mass the controllers are not told about [kg]
+      spread: 0.0             # relative random spread of drag, thrust lag, max thrust [1]
+      seed: 1                 # seed of spread and sensor noise [1]
+      battery_capacity_ah: 0.85  # battery capacity [A h]
+      com_of_loss_t_s: 1.0    # PX4 COM_OF_LOSS_T offboard setpoint timeout [s]
+  - id: f1
+    role: follower
+    url: udpin://0.0.0.0:14541
+    system_id: 2
+    mocap_body: f1
+    sim:
+      payload_kg: 0.0         # [kg]
+      spread: 0.05            # [1]
+      seed: 2                 # [1]
+  - id: f2
+    role: follower
+    url: udpin://0.0.0.0:14542
+    system_id: 3
+    mocap_body: f2
+    sim:
+      payload_kg: 0.0         # [kg]
+      spread: 0.05            # [1]
+      seed: 3                 # [1]
+  - id: f3
+    role: follower
+    url: udpin://0.0.0.0:14543
+    system_id: 4
+    mocap_body: f3
+    sim:
+      payload_kg: 0.06        # [kg]
+      spread: 0.05            # [1]
+      seed: 4                 # [1]
+
+edges:                        # communication graph "from -> to": to listens to from (required)
+  - leader -> f1
+  - leader -> f2
+  - leader -> f3
+
+control:
+  leader:
+    gains: models/paper_vz_gains.yaml  # v_z PID gains file from `swarmctl tune` (relative to this file)
+    altitude_kp_1ps: 1.5      # altitude P gain [1/s]: v_z reference per metre of altitude error
+    vz_limit_mps: 1.0         # largest |v_z| the altitude loop commands [m/s]
+  dmrac:
+    a_m: [[0.0, 1.0], [-25.0, -8.0]]  # reference model A_m on x = [v_z, a_z] [[-, 1/s], [1/s^2, 1/s]]
+    b_m: [0.0, 25.0]          # reference model B_m [1/s^2]
+    q: [[10.0, 0.0], [0.0, 1.0]]  # Lyapunov weight Q (eq. 8), symmetric positive definite [1]
+    gamma: 0.02               # adaptation gain gamma [1]
+    bias: true                # learn the hover-thrust offset (payload) [true|false]
+    drift_guard: none         # none | sigma | projection (none reproduces the paper)
+    sigma: 0.0                # sigma-modification leakage [1/s]
+    theta_max: 50.0           # projection bound on the parameter norm [1]
+    u_min_n: -4.0             # lower saturation of dF_z [N] (NED: negative = more thrust)
+    u_max_n: 4.0              # upper saturation of dF_z [N]
+  thrust:
+    mass_nominal_kg: 0.4614   # mass the controllers assume [kg] (identified model)
+    hover_thrust: null        # normalized hover thrust [0..1]; null = read MPC_THR_HOVER at connect
+    thrust_min: 0.05          # lowest normalized thrust sent in flight [0..1]
+    thrust_max: 0.9           # highest normalized thrust sent [0..1]
+    voltage_compensation: true  # scale thrust by (V_full/V)^2 as the battery sags [true|false]
+
+profile:
+  kind: square                # square | steps | prbs
+  amplitude_mps: 0.3          # square-wave amplitude on v_z [m/s]
+  period_s: 4.0               # square-wave period [s]
+  duration_s: 24.0            # profile length [s]
+  start_altitude_m: 1.5       # altitude above home where the profile starts [m]
+
+failsafe:
+  neighbour_stale_s: 0.5      # in-neighbour message older than this: follower holds v_z = 0 [s]
+  neighbour_lost_s: 10.0      # stale this long: the follower lands [s]
+  telemetry_timeout_s: 1.0    # own telemetry older than this: land [s]
+  min_altitude_m: 0.3         # altitude envelope during the profile [m]
+  max_altitude_m: 10.0        # [m]
+  max_abs_vz_mps: 3.0         # |v_z| above this is a tracking failure: hold [m/s]
+  battery_land_remaining: 0.10  # land below this remaining charge [0..1]
+  connect_timeout_s: 30.0     # time allowed to connect and become healthy [s]

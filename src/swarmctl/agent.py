@@ -1,0 +1,426 @@
+"""One drone's agent: lifecycle and the control tick.
+
+Lifecycle (every transition logged with a reason)::
+
+    connect -> preflight -> arm -> climb -> ready -> profile -> land -> landed
+                                     \\-> hold (failsafe or command) -> land
+    any state -> kill (ground command) / failed (link error: PX4's own failsafe takes over)
+
+* Every drone climbs to the start altitude with the altitude cascade (altitude P -> v_z PID).
+* The leader waits until every follower reports ``ready`` on the bus, then flies the
+  reference profile with its v_z PID and broadcasts its state x = [v_z, a_z], its control
+  and the reference.
+* A follower switches to its DMRAC law (eq. 6a when it hears the leader, eq. 10 when it
+  hears a follower) when its in-neighbour is in ``profile``; the adaptive bias is reset so
+  the switch is bumpless. When the in-neighbour's message is older than
+  ``failsafe.neighbour_stale_s`` it holds v_z = 0 with its local PID, resumes when fresh data
+  returns, and lands when it stays stale for ``failsafe.neighbour_lost_s``.
+* When the in-neighbour lands, so does the follower.
+
+The tick is the only hot path: it reads latest-value slots (link telemetry, bus), runs pure
+controllers, sends one setpoint, publishes one message and appends one log row.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+from swarmctl.bus.peer_bus import PeerBus
+from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg
+from swarmctl.config import SwarmConfig
+from swarmctl.control.dmrac import (
+    AdaptiveConfig,
+    FollowerFollowerLaw,
+    LeaderFollowerLaw,
+    follower_follower_matching_gains,
+    leader_follower_matching_gains,
+)
+from swarmctl.control.estimator import VerticalStateEstimator
+from swarmctl.control.pid import PID, AltitudeCascade, PIDGains
+from swarmctl.control.reference import PRBS, SquareWave
+from swarmctl.control.thrust import ThrustMap
+from swarmctl.flight_log import FlightLog
+from swarmctl.graph import SwarmGraph
+from swarmctl.link.drone_link import DroneLink, LinkError
+from swarmctl.sim.fastsim import nominal_companion_model
+
+log = logging.getLogger(__name__)
+
+#: Agent modes in which the agent sends offboard setpoints.
+FLYING_MODES = ("climb", "ready", "profile", "hold")
+#: Terminal modes.
+DONE_MODES = ("landed", "killed", "failed")
+
+LOG_COLUMNS = [
+    "t_s", "mode", "z_m", "vz_mps", "az_mps2", "r_mps", "vz_ref_mps", "nb_vz_mps", "nb_az_mps2", "nb_u_n",
+    "nb_age_s", "sync_err_mps", "u_n", "thrust_norm", "gain_norm", "gains", "battery_v", "battery_remaining",
+    "battery_current_a", "px4_mode", "armed", "tick_dt_s",
+]
+
+
+@dataclass(frozen=True)
+class AgentResult:
+    """How an agent's flight ended.
+
+    Attributes
+    ----------
+    drone_id : str
+    mode : str
+        Final mode (landed, killed or failed).
+    reason : str
+        Why it ended there.
+    landed : bool
+        The vehicle reported on ground and disarmed at the end.
+    ticks : int
+        Control ticks run.
+    log_path : str
+        The tick log.
+    """
+
+    drone_id: str
+    mode: str
+    reason: str
+    landed: bool
+    ticks: int
+    log_path: str
+
+
+def make_reference(cfg: SwarmConfig):
+    """The v_z reference of the profile (NED; it starts by climbing: negative v_z first)."""
+    p = cfg.profile
+    if p.kind == "prbs":
+        return PRBS(amplitude=p.amplitude_mps, clock_period_s=p.period_s, duration_s=p.duration_s)
+    if p.kind == "steps":  # one up-step then one down-step of the amplitude
+        return SquareWave(amplitude_mps=-p.amplitude_mps, period_s=p.duration_s, duration_s=p.duration_s)
+    return SquareWave(amplitude_mps=-p.amplitude_mps, period_s=p.period_s, duration_s=p.duration_s)
+
+
+def adaptive_config(cfg: SwarmConfig, u_min_n: float, u_max_n: float) -> AdaptiveConfig:
+    """The followers' :class:`AdaptiveConfig` from the swarm config, saturated at the thrust limits."""
+    d = cfg.control.dmrac
+    return AdaptiveConfig(a_m=np.array(d.a_m), b_m=np.array(d.b_m), q=np.array(d.q), gamma=d.gamma,
+                          bias=d.bias, guard=d.drift_guard, sigma=d.sigma, theta_max=d.theta_max,
+                          u_min_n=max(d.u_min_n, u_min_n), u_max_n=min(d.u_max_n, u_max_n))
+
+
+class Agent:
+    """The agent of one drone.
+
+    Parameters
+    ----------
+    cfg : SwarmConfig
+        The swarm.
+    drone_id : str
+        Which drone this agent flies.
+    broker_url : str
+        MQTT broker of the swarm.
+    run_dir : Path
+        Folder for ``<drone>.csv`` and ``<drone>.events.jsonl``.
+    """
+
+    def __init__(self, cfg: SwarmConfig, drone_id: str, broker_url: str, run_dir: Path) -> None:
+        self.cfg = cfg
+        self.drone = cfg.drone(drone_id)
+        self.graph = SwarmGraph.from_config(cfg)
+        self.is_leader = self.drone.role == "leader"
+        self.neighbour = None if self.is_leader else self.graph.in_neighbours(drone_id)[0]
+        self.law_kind = self.graph.law(drone_id)
+        self.followers = [d.id for d in cfg.drones if d.role == "follower"]
+        watch = self.followers if self.is_leader else [self.neighbour]
+        self.bus = PeerBus(broker_url, cfg.swarm, drone_id, watch, role=self.drone.role)
+        self.link = DroneLink(drone_id, self.drone.url, self.drone.system_id)
+        self.flog = FlightLog(Path(run_dir) / f"{drone_id}.csv", LOG_COLUMNS)
+        self.dt_s = 1.0 / cfg.loop_rate_hz
+        self.mode = "init"
+        self.reason = ""
+        self.ticks = 0
+        self.seq = 0
+        self.u_n = 0.0
+        self.thrust = 0.0
+        self.r_mps = 0.0
+        self.sync_err_mps = math.nan
+        self.reference = make_reference(cfg)
+        self.profile_t0: float | None = None
+        self.z_hold_m = 0.0
+        self.estimator = VerticalStateEstimator(cutoff_hz=5.0)
+        self._last_pv_t = 0.0
+        self._ready_since: float | None = None
+        self._stale_since: float | None = None
+        self._pending_cmd: CommandAction | None = None
+        self._stop = asyncio.Event()
+        self.law = None
+        self.cascade: AltitudeCascade | None = None
+        self.thrust_map: ThrustMap | None = None
+
+    # ------------------------------------------------------------------ transitions
+
+    def set_mode(self, mode: str, reason: str) -> None:
+        """Change mode, log why, and tell the bus."""
+        if mode == self.mode:
+            return
+        log.info("%s: %s -> %s (%s)", self.drone.id, self.mode, mode, reason)
+        self.flog.event("mode", drone=self.drone.id, old=self.mode, new=mode, reason=reason)
+        self.mode, self.reason = mode, reason
+        self.bus.update_status(mode=mode, reason=reason, armed=self.link.state.armed)
+
+    def request_stop(self, action: CommandAction = CommandAction.LAND) -> None:
+        """Ask the agent to land (or kill) at its next tick (Ctrl-C, ground command)."""
+        if self._pending_cmd is None or action in (CommandAction.KILL, CommandAction.ABORT):
+            self._pending_cmd = action
+        self._stop.set()
+
+    def _on_command(self, cmd) -> None:
+        self.flog.event("command", action=str(cmd.action), sender=cmd.sender)
+        self.request_stop(cmd.action)
+
+    # ------------------------------------------------------------------ lifecycle
+
+    async def run(self) -> AgentResult:
+        """Fly the whole lifecycle; always ends landed, killed or failed (never raises LinkError)."""
+        self.bus.on_command = self._on_command
+        await self.bus.start()
+        try:
+            await self._preflight()
+            await self._fly()
+        except LinkError as err:
+            self.set_mode("failed", str(err))
+        except asyncio.CancelledError:
+            self.reason = "cancelled"
+            raise
+        finally:
+            with contextlib.suppress(Exception):
+                await asyncio.shield(self._finish())
+        landed = self.link.state.landed_state == "ON_GROUND" and not self.link.state.armed
+        return AgentResult(self.drone.id, self.mode, self.reason, landed, self.ticks, str(self.flog.path))
+
+    async def _preflight(self) -> None:
+        fs = self.cfg.failsafe
+        self.set_mode("connect", f"connecting to {self.drone.url} (system id {self.drone.system_id})")
+        await self.link.connect(fs.connect_timeout_s)
+        if not await self.bus.wait_connected(fs.connect_timeout_s):
+            raise LinkError(f"{self.drone.id}: MQTT broker {self.bus.address} not reachable")
+        self.set_mode("preflight", "waiting for health_all_ok and position")
+        await self.link.wait_healthy(fs.connect_timeout_s)
+        await self.link.set_rates(position_hz=max(50.0, self.cfg.loop_rate_hz), battery_hz=10.0)
+        tc = self.cfg.control.thrust
+        hover = tc.hover_thrust
+        if hover is None:
+            hover = await self.link.read_param_float("MPC_THR_HOVER")
+            self.flog.event("param", name="MPC_THR_HOVER", value=hover)
+        v_ref = self.link.state.battery_v if tc.voltage_compensation else None
+        if v_ref is not None and not (math.isfinite(v_ref) and v_ref > 0):
+            v_ref = None
+        self.thrust_map = ThrustMap(tc.mass_nominal_kg, hover, tc.thrust_min, tc.thrust_max, v_full_v=v_ref)
+        u_lo, u_hi = self.thrust_map.dfz_limits(v_ref)
+        g = self.cfg.leader_gains()
+        lc = self.cfg.control.leader
+        self.cascade = AltitudeCascade(PID(PIDGains(g.kp, g.ki, g.kd, g.tau_f_s), u_min=u_lo, u_max=u_hi),
+                                       kz_per_s=lc.altitude_kp_1ps, vz_limit_mps=lc.vz_limit_mps)
+        if not self.is_leader:
+            adaptive = adaptive_config(self.cfg, u_lo, u_hi)
+            a_nom, b_nom = nominal_companion_model()
+            if self.law_kind == "eq6a":
+                self.law = LeaderFollowerLaw(adaptive, theta0=leader_follower_matching_gains(adaptive, a_nom, b_nom))
+            else:
+                self.law = FollowerFollowerLaw(
+                    adaptive, theta0=follower_follower_matching_gains(adaptive, a_nom, b_nom, a_nom, b_nom))
+        st = self.link.state
+        if math.isfinite(st.battery_remaining) and st.battery_remaining < self.cfg.failsafe.battery_land_remaining:
+            raise LinkError(f"{self.drone.id}: battery at {st.battery_remaining:.0%}, below "
+                            f"failsafe.battery_land_remaining: not arming")
+        if self._stop.is_set():
+            raise LinkError(f"{self.drone.id}: stop requested before takeoff")
+        self.set_mode("arm", f"healthy, MPC_THR_HOVER={hover:.3f}, battery {st.battery_v:.2f} V")
+        await self.link.arm()
+        self.z_hold_m = -self.cfg.profile.start_altitude_m
+        await self.link.start_offboard(self.thrust_map.thrust_min)
+        self.set_mode("climb", f"offboard: climbing to {self.cfg.profile.start_altitude_m:g} m")
+
+    async def _fly(self) -> None:
+        next_t = time.monotonic()
+        last_t = next_t
+        while self.mode in FLYING_MODES:
+            now = time.monotonic()
+            self._tick(now, now - last_t)
+            last_t = now
+            await self.link.set_attitude(0.0, 0.0, 0.0, self.thrust)
+            next_t += self.dt_s
+            delay = next_t - time.monotonic()
+            if delay < -self.dt_s:  # fell behind by more than a tick: do not try to catch up
+                next_t = time.monotonic()
+                delay = 0.0
+            await asyncio.sleep(max(0.0, delay))
+        if self.mode == "land":
+            await self._land()
+
+    # ------------------------------------------------------------------ the tick
+
+    def _tick(self, now: float, tick_dt_s: float) -> None:
+        st = self.link.state
+        fs = self.cfg.failsafe
+        self.ticks += 1
+        if st.pv_time_s != self._last_pv_t:  # new sample: update the [v_z, a_z] estimate
+            dt = st.pv_time_s - self._last_pv_t if self._last_pv_t else self.dt_s
+            self.estimator.update(st.vz_mps, min(max(dt, 0.2 * self.dt_s), 5 * self.dt_s))
+            self._last_pv_t = st.pv_time_s
+        x = self.estimator.state
+        nb = self.bus.latest(self.neighbour) if self.neighbour else None
+        nb_msg, nb_age = (nb if nb is not None else (None, math.inf))
+
+        self._check_failsafes(now, st, fs, nb_msg, nb_age)
+        dt = self.dt_s
+        vz_ref = math.nan
+        if self.mode == "climb" or self.mode == "ready":
+            self.u_n = self.cascade.step_altitude(self.z_hold_m, st.z_m, x[0], dt)
+            vz_ref = self.cascade.last_vz_ref_mps
+            self._maybe_ready(now, st)
+        elif self.mode == "hold":
+            self.u_n = self.cascade.step_velocity(0.0, x[0], dt)
+            vz_ref = 0.0
+        elif self.mode == "profile" and self.is_leader:
+            t = now - self.profile_t0
+            if t >= self.cfg.profile.duration_s:
+                self.set_mode("land", f"profile done after {t:.1f} s")
+            self.r_mps = self.reference.value(t)
+            self.u_n = self.cascade.step_velocity(self.r_mps, x[0], dt)
+            vz_ref = self.r_mps
+        elif self.mode == "profile":
+            self.r_mps = nb_msg.r_mps
+            if self.law_kind == "eq6a":
+                self.u_n = self.law.step(x, np.array(nb_msg.x), nb_msg.r_mps, dt)
+            else:
+                self.u_n = self.law.step(x, np.array(nb_msg.x), nb_msg.u_n, dt)
+        if nb_msg is not None:
+            self.sync_err_mps = x[0] - nb_msg.x[0]
+        v_now = st.battery_v if math.isfinite(st.battery_v) else None
+        thrust = self.thrust_map.to_thrust_norm(self.u_n, v_now)
+        self.thrust = thrust if math.isfinite(thrust) else self.thrust_map.to_thrust_norm(0.0, v_now)
+        gain_norm = self.law.gain_norm if self.law is not None else 0.0
+        self.seq += 1
+        self.bus.publish_state(StateMsg(
+            SCHEMA_VERSION, self.drone.id, self.seq, time.time(), (float(x[0]), float(x[1])),
+            float(st.z_m) if math.isfinite(st.z_m) else 0.0, float(self.u_n), float(self.r_mps), self.mode,
+            battery_v=float(st.battery_v) if math.isfinite(st.battery_v) else None,
+            thrust_norm=float(self.thrust),
+            sync_err=float(self.sync_err_mps) if math.isfinite(self.sync_err_mps) else None,
+            gain_norm=float(gain_norm)))
+        gains = ";".join(f"{v:.5g}" for v in self.law.gains.values()) if self.law is not None else ""
+        self.flog.row([
+            time.time(), self.mode, st.z_m, st.vz_mps, float(x[1]), self.r_mps, vz_ref,
+            nb_msg.x[0] if nb_msg else math.nan, nb_msg.x[1] if nb_msg else math.nan,
+            nb_msg.u_n if nb_msg else math.nan, nb_age if nb_msg else math.nan, self.sync_err_mps,
+            float(self.u_n), float(self.thrust), float(gain_norm), gains, st.battery_v, st.battery_remaining,
+            st.battery_current_a, st.flight_mode, int(st.armed), tick_dt_s,
+        ])
+
+    def _maybe_ready(self, now: float, st) -> None:
+        near = abs(st.z_m - self.z_hold_m) < 0.15 and abs(st.vz_mps) < 0.15
+        if self.mode == "climb":
+            self._ready_since = (self._ready_since or now) if near else None
+            if self._ready_since is not None and now - self._ready_since > 1.0:
+                self.set_mode("ready", f"at {-st.z_m:.2f} m, waiting for the profile")
+            return
+        if self.is_leader:
+            modes = {f: (s.mode if (s := self.bus.status_of(f)) else "unknown") for f in self.followers}
+            waited = now - self._ready_since
+            if all(m in ("ready", "profile", "hold") for m in modes.values()) or waited > 30.0:
+                why = "all followers ready" if waited <= 30.0 else f"followers not ready after 30 s: {modes}"
+                self.profile_t0 = now
+                self.set_mode("profile", why)
+        else:
+            nb = self.bus.latest(self.neighbour)
+            if nb is not None and nb[0].mode == "profile" and nb[1] < self.cfg.failsafe.neighbour_stale_s:
+                self._enter_law(nb[0], "in-neighbour started the profile")
+
+    def _enter_law(self, nb_msg, why: str) -> None:
+        x = self.estimator.state
+        if self.law_kind == "eq6a":
+            self.law.reset_bias(self.u_n, x, nb_msg.r_mps)
+        else:
+            self.law.reset_bias(self.u_n, x, np.array(nb_msg.x), nb_msg.u_n)
+        self.set_mode("profile", why)
+
+    def _check_failsafes(self, now: float, st, fs, nb_msg, nb_age: float) -> None:
+        if self._pending_cmd is not None:
+            cmd, self._pending_cmd = self._pending_cmd, None
+            if cmd == CommandAction.KILL:
+                self.set_mode("kill", "kill command")
+                return
+            if cmd == CommandAction.HOLD:
+                self.set_mode("hold", "hold command")
+                return
+            self.set_mode("land", f"{cmd.value} command")
+            return
+        if self.mode not in FLYING_MODES:
+            return
+        age = now - st.pv_time_s
+        if age > fs.telemetry_timeout_s:
+            self.set_mode("land", f"own telemetry {age:.1f} s old (> {fs.telemetry_timeout_s:g} s)")
+        elif st.flight_mode not in ("OFFBOARD", "UNKNOWN") and self.ticks > 2 * self.cfg.loop_rate_hz:
+            self.set_mode("land", f"PX4 left offboard on its own (now {st.flight_mode})")
+        elif -st.z_m > fs.max_altitude_m:
+            self.set_mode("land", f"altitude {-st.z_m:.2f} m above failsafe.max_altitude_m")
+        elif self.mode == "profile" and -st.z_m < fs.min_altitude_m:
+            self.set_mode("land", f"altitude {-st.z_m:.2f} m below failsafe.min_altitude_m")
+        elif abs(st.vz_mps) > fs.max_abs_vz_mps:
+            self.set_mode("land", f"|v_z| {abs(st.vz_mps):.2f} m/s above failsafe.max_abs_vz_mps")
+        elif math.isfinite(st.battery_remaining) and st.battery_remaining < fs.battery_land_remaining:
+            self.set_mode("land", f"battery {st.battery_remaining:.0%} below failsafe.battery_land_remaining")
+        elif self.neighbour is not None and self.mode in ("profile", "hold"):
+            self._check_neighbour(now, nb_msg, nb_age, fs)
+
+    def _check_neighbour(self, now: float, nb_msg, nb_age: float, fs) -> None:
+        if nb_msg is not None and nb_msg.mode in ("land", "landed", "failed", "kill", "killed"):
+            self.set_mode("land", f"in-neighbour {self.neighbour} is {nb_msg.mode}")
+        elif nb_age > fs.neighbour_stale_s:
+            self._stale_since = self._stale_since or now
+            if now - self._stale_since > fs.neighbour_lost_s:
+                self.set_mode("land", f"in-neighbour {self.neighbour} silent for {now - self._stale_since:.1f} s")
+            elif self.mode == "profile":
+                self.cascade.inner.reset(self.u_n, 0.0, self.estimator.state[0])
+                self.set_mode("hold", f"in-neighbour {self.neighbour} stale ({nb_age:.2f} s > "
+                              f"{fs.neighbour_stale_s:g} s): holding v_z = 0")
+        else:
+            self._stale_since = None
+            if self.mode == "hold" and self.reason.startswith("in-neighbour") and nb_msg.mode == "profile":
+                self._enter_law(nb_msg, f"in-neighbour {self.neighbour} fresh again")
+
+    # ------------------------------------------------------------------ ending
+
+    async def _land(self, timeout_s: float = 60.0) -> None:
+        try:
+            await self.link.land()
+        except LinkError as err:
+            self.flog.event("error", message=str(err))
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            st = self.link.state
+            self.bus.update_status(mode="land", armed=st.armed)
+            if st.landed_state == "ON_GROUND" and not st.armed:
+                self.set_mode("landed", f"on ground and disarmed ({self.reason})")
+                return
+            await asyncio.sleep(0.1)
+        self.set_mode("failed", f"not landed {timeout_s:g} s after the land command")
+
+    async def _finish(self) -> None:
+        if self.mode == "kill":
+            with contextlib.suppress(LinkError):
+                await self.link.kill()
+            self.set_mode("killed", "motors cut by kill command")
+        elif self.mode in FLYING_MODES or self.mode == "land" or (self.link.state.armed and self.mode != "killed"):
+            if self.mode != "land":
+                self.set_mode("land", self.reason or "agent stopping")
+            await self._land()
+        self.bus.update_status(mode=self.mode, reason=self.reason, armed=self.link.state.armed)
+        await asyncio.sleep(0.1)
+        await self.link.close()
+        await self.bus.close(reason=self.reason)
+        self.flog.close()

@@ -1,0 +1,64 @@
+"""``swarmctl agent --graph FILE --id ID --broker URL``: one drone's agent alone.
+
+This is how an agent runs on a companion computer: it flies its own vehicle and talks to its
+peers only through the broker. Ctrl-C (SIGINT) or SIGTERM lands the drone before exiting.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import dataclasses
+import json
+import logging
+import signal
+import sys
+import time
+from pathlib import Path
+
+from swarmctl.config import load_swarm
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``swarmctl agent``."""
+    parser.add_argument("--graph", required=True, metavar="FILE", help="swarm config YAML")
+    parser.add_argument("--id", required=True, help="which drone of the config to fly")
+    parser.add_argument("--broker", default=None, metavar="URL",
+                        help="MQTT broker mqtt://host:port (default: the config's broker)")
+    parser.add_argument("--run-dir", default=None, metavar="DIR",
+                        help="folder for this drone's logs (default runs/<timestamp>-<swarm>-<id>)")
+    parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log every transition to stderr")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Fly one drone; exit 0 when it ends landed."""
+    from swarmctl.agent import Agent
+
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    cfg = load_swarm(args.graph)
+    cfg.drone(args.id)  # KeyError names the known ids
+    url = args.broker or cfg.broker
+    if not url:
+        print("swarmctl agent: no broker: pass --broker mqtt://host:port or set broker: in the config",
+              file=sys.stderr)
+        return 2
+    run_dir = Path(args.run_dir or f"runs/{time.strftime('%Y%m%d-%H%M%S')}-{cfg.swarm}-{args.id}")
+    run_dir.mkdir(parents=True, exist_ok=True)
+
+    async def main():
+        agent = Agent(cfg, args.id, url, run_dir)
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, agent.request_stop)
+        return await agent.run()
+
+    result = asyncio.run(main())
+    if args.json:
+        print(json.dumps(dataclasses.asdict(result)))
+    else:
+        print(f"{result.drone_id}: {result.mode} ({result.reason}); log {result.log_path}")
+    return 0 if result.landed else 1

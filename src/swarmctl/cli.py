@@ -1,0 +1,66 @@
+"""The ``swarmctl`` command line: sub-commands and their arguments, no flight logic.
+
+Each sub-command lives in its own module exposing ``add_arguments(parser)`` and
+``run(args) -> int``; this file only wires them. Configuration errors exit with status 2 and
+one line per problem (file, key path, reason), never a traceback.
+"""
+
+from __future__ import annotations
+
+import argparse
+import importlib
+import sys
+
+from swarmctl import __version__
+from swarmctl.config import ConfigError
+
+#: sub-command -> (module, one-line help)
+COMMANDS: dict[str, tuple[str, str]] = {
+    "check": ("swarmctl.check_cmd", "validate a swarm config and print its communication graph"),
+    "tune": ("swarmctl.tune", "loop-shaping PID design for the leader from an identified model"),
+    "sim": ("swarmctl.sim.sim_cmd", "run one mock PX4 vehicle per drone of a swarm config"),
+    "fly": ("swarmctl.fly", "fly a swarm: agents, broker and (with sim: true) mock vehicles"),
+    "agent": ("swarmctl.agent_cmd", "run one drone's agent alone (as on a companion computer)"),
+    "monitor": ("swarmctl.monitor", "live ground-station view of a swarm on a broker"),
+    "endurance": ("swarmctl.endurance", "battery-endurance experiment (paper Experiment 4)"),
+    "mocap-emulate": ("swarmctl.mocap.emulate_cmd", "stream NatNet frames like OptiTrack Motive"),
+}
+
+
+def build_parser() -> argparse.ArgumentParser:
+    """The argument parser with every available sub-command."""
+    parser = argparse.ArgumentParser(prog="swarmctl", description=__doc__.splitlines()[0])
+    parser.add_argument("--version", action="version", version=f"swarmctl {__version__}")
+    sub = parser.add_subparsers(dest="command", metavar="COMMAND")
+    for name, (module_name, help_text) in COMMANDS.items():
+        try:
+            module = importlib.import_module(module_name)
+        except ModuleNotFoundError as err:
+            if err.name != module_name:
+                raise
+            continue  # not built yet
+        p = sub.add_parser(name, help=help_text, description=help_text)
+        module.add_arguments(p)
+        p.set_defaults(_run=module.run)
+    return parser
+
+
+def main(argv: list[str] | None = None) -> int:
+    """Entry point of the ``swarmctl`` console script."""
+    parser = build_parser()
+    args = parser.parse_args(argv)
+    if not getattr(args, "_run", None):
+        parser.print_help()
+        return 2
+    try:
+        return int(args._run(args) or 0)
+    except ConfigError as err:
+        print(f"swarmctl {args.command}: configuration error:\n{err}", file=sys.stderr)
+        return 2
+    except KeyboardInterrupt:
+        print(f"swarmctl {args.command}: interrupted", file=sys.stderr)
+        return 130
+
+
+if __name__ == "__main__":
+    sys.exit(main())

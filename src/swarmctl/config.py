@@ -1,0 +1,692 @@
+"""Swarm configuration: one YAML file describes a flight.
+
+The YAML is loaded into frozen dataclasses. The dataclasses *are* the schema: every field
+carries its unit and, where it has one, its allowed range in ``metadata``; the loader walks
+them, so an unknown key, a wrong type, a missing field or an out-of-range value is reported
+with the file, the key path and what was expected, e.g.::
+
+    configs/three_chain.yaml: drones[1].sim.mass_kg: expected a number >= 0.05, got -1
+
+Graph rules (paper Assumption 1) are checked by :mod:`swarmctl.graph` and reported the same way.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import difflib
+import re
+import typing
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any, Literal
+
+import yaml
+
+#: Folder of the configs shipped with swarmctl (``configs/`` at the top of the checkout).
+SHIPPED_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+
+_ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+_EDGE_RE = re.compile(r"^\s*([^\s>-][^\s>]*?)\s*->\s*(\S+)\s*$")
+
+
+class ConfigError(ValueError):
+    """A configuration problem; ``str()`` gives one line per problem: ``FILE: key.path: reason``."""
+
+    def __init__(self, problems: list[tuple[str, str]], path: Path | str | None = None) -> None:
+        self.path = str(path) if path is not None else "<config>"
+        self.problems = problems
+        super().__init__("\n".join(f"{self.path}: {key}: {why}" if key else f"{self.path}: {why}"
+                                   for key, why in problems))
+
+
+def _f(default=dataclasses.MISSING, unit: str = "", lo: float | None = None, hi: float | None = None,
+       lo_open: bool = False, doc: str = "", **kw):
+    """A dataclass field carrying unit, range and doc for the loader."""
+    meta = {"unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open, "doc": doc}
+    if isinstance(default, (list, dict)):
+        return field(default_factory=lambda d=default: type(d)(d), metadata=meta, **kw)
+    if dataclasses.is_dataclass(default) and not isinstance(default, type):
+        return field(default_factory=lambda d=default: d, metadata=meta, **kw)
+    return field(default=default, metadata=meta, **kw)
+
+
+# --------------------------------------------------------------------------- dataclasses (schema)
+
+@dataclass(frozen=True)
+class SimDroneConfig:
+    """Simulation-only properties of a drone (used when ``sim: true``).
+
+    Attributes
+    ----------
+    mass_kg : float or None
+        Airframe mass [kg]; None = the mass implied by the identified model (0.461 kg).
+    payload_kg : float
+        Added mass the controllers are not told about [kg].
+    spread : float
+        Relative random spread of drag, thrust response and max thrust (0.1 = +-10 %).
+    seed : int
+        Seed of the spread and of the sensor noise.
+    battery_cells : int
+        Cells in series.
+    battery_capacity_ah : float
+        Capacity [A h]; set it small for short endurance tests.
+    battery_soc : float
+        Initial state of charge [0..1].
+    com_of_loss_t_s : float
+        PX4 COM_OF_LOSS_T: offboard setpoint timeout [s].
+    offboard_loss_action : {'hold', 'land'}
+        What the mock does when offboard is lost (PX4 COM_OBL_RC_ACT).
+    noise_vz_mps : float
+        Standard deviation of the velocity estimate noise [m/s].
+    """
+
+    mass_kg: float | None = _f(None, "kg", 0.05, 20.0)
+    payload_kg: float = _f(0.0, "kg", 0.0, 10.0)
+    spread: float = _f(0.0, "1", 0.0, 0.5)
+    seed: int = _f(0, "1", 0)
+    battery_cells: int = _f(3, "1", 1, 12)
+    battery_capacity_ah: float = _f(0.85, "A h", 0.0, 100.0, lo_open=True)
+    battery_soc: float = _f(1.0, "1", 0.0, 1.0)
+    com_of_loss_t_s: float = _f(1.0, "s", 0.0, 60.0, lo_open=True)
+    offboard_loss_action: Literal["hold", "land"] = _f("hold")
+    noise_vz_mps: float = _f(0.0, "m/s", 0.0, 1.0)
+
+
+@dataclass(frozen=True)
+class DroneConfig:
+    """One drone of the swarm.
+
+    Attributes
+    ----------
+    id : str
+        Name used in topics and logs ([A-Za-z0-9_-], at most 32 characters).
+    role : {'leader', 'follower'}
+        The leader flies the PID; followers fly the DMRAC.
+    url : str
+        MAVSDK connection URL, e.g. ``udpin://0.0.0.0:14541`` (PX4 SITL instance i sends to 14540+i).
+    system_id : int
+        MAVLink system id of the vehicle (unique in the swarm).
+    mocap_body : str
+        Motion-capture rigid-body name (defaults to ``id``).
+    sim : SimDroneConfig
+        Properties of the simulated vehicle.
+    """
+
+    id: str = _f()
+    role: Literal["leader", "follower"] = _f()
+    url: str = _f()
+    system_id: int = _f(unit="1", lo=1, hi=254)
+    mocap_body: str = _f("")
+    sim: SimDroneConfig = _f(SimDroneConfig())
+
+    @property
+    def udp_port(self) -> int | None:
+        """UDP port of a ``udpin://``/``udpout://`` URL, else None."""
+        m = re.match(r"^udp(?:in|out)?://[^:/]*:(\d+)$", self.url)
+        return int(m.group(1)) if m else None
+
+    @property
+    def rigid_body(self) -> str:
+        """Motion-capture rigid-body name."""
+        return self.mocap_body or self.id
+
+
+@dataclass(frozen=True)
+class PidGains:
+    """v_z PID gains R(s) = kp + ki/s + kd s/(tau_f s + 1) (paper eq. "PID"), F_z [N] per v_z [m/s].
+
+    Attributes
+    ----------
+    kp : float
+        Proportional gain [N s/m].
+    ki : float
+        Integral gain [N/m].
+    kd : float
+        Derivative gain [N s^2/m].
+    tau_f_s : float
+        Derivative filter time constant [s].
+    """
+
+    kp: float = _f(unit="N s/m", lo=0.0)
+    ki: float = _f(unit="N/m", lo=0.0)
+    kd: float = _f(unit="N s^2/m", lo=0.0)
+    tau_f_s: float = _f(unit="s", lo=0.0, lo_open=True, hi=10.0)
+
+
+@dataclass(frozen=True)
+class LeaderControlConfig:
+    """Leader cascade: altitude P -> v_z PID -> dF_z.
+
+    Attributes
+    ----------
+    gains : str or PidGains
+        Path of a gains YAML written by ``swarmctl tune`` (relative to the config file), or inline gains.
+    altitude_kp_1ps : float
+        Altitude loop gain [1/s] (v_z reference per metre of altitude error).
+    vz_limit_mps : float
+        Largest |v_z| the altitude loop asks for [m/s].
+    """
+
+    gains: str | PidGains = _f("models/paper_vz_gains.yaml")
+    altitude_kp_1ps: float = _f(1.5, "1/s", 0.0, 20.0, lo_open=True)
+    vz_limit_mps: float = _f(1.0, "m/s", 0.0, 5.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class DmracConfig:
+    """Follower DMRAC (paper eqs. 2, 6a, 8, 10, 11) on the state x = [v_z, a_z] (NED).
+
+    Attributes
+    ----------
+    a_m : list of list of float, shape (2, 2)
+        Reference model state matrix A_m (Hurwitz) [1/s, 1/s^2].
+    b_m : list of float, shape (2,)
+        Reference model input vector B_m.
+    q : list of list of float, shape (2, 2)
+        Lyapunov weight Q (symmetric positive definite) of eq. 8.
+    gamma : float
+        Adaptation gain gamma > 0.
+    bias : bool
+        Adapt a constant term that learns the unknown hover-thrust offset (payload).
+    drift_guard : {'none', 'sigma', 'projection'}
+        Guard against parameter drift; 'none' reproduces the paper's laws.
+    sigma : float
+        sigma-modification leakage [1/s] (drift_guard: sigma).
+    theta_max : float
+        Bound on the adaptive-parameter norm (drift_guard: projection).
+    u_min_n, u_max_n : float
+        Saturation of the follower output dF_z [N] (NED: negative = more thrust).
+    """
+
+    a_m: list = _f([[0.0, 1.0], [-25.0, -8.0]], "[[-, 1/s], [1/s^2, 1/s]]")
+    b_m: list = _f([0.0, 25.0], "1/s^2")
+    q: list = _f([[10.0, 0.0], [0.0, 1.0]], "1")
+    gamma: float = _f(0.02, "1", 0.0, 1000.0, lo_open=True)
+    bias: bool = _f(True)
+    drift_guard: Literal["none", "sigma", "projection"] = _f("none")
+    sigma: float = _f(0.0, "1/s", 0.0, 100.0)
+    theta_max: float = _f(50.0, "1", 0.0, 1e6, lo_open=True)
+    u_min_n: float = _f(-4.0, "N", -100.0, 0.0)
+    u_max_n: float = _f(4.0, "N", 0.0, 100.0)
+
+
+@dataclass(frozen=True)
+class ThrustConfig:
+    """Mapping of dF_z [N] to PX4 normalized thrust.
+
+    Attributes
+    ----------
+    mass_nominal_kg : float
+        Mass the controllers assume [kg] (the identified model's, 0.461 kg).
+    hover_thrust : float or None
+        Normalized hover thrust; None = read MPC_THR_HOVER from the vehicle at connect.
+    thrust_min, thrust_max : float
+        Hard limits of the normalized thrust sent to PX4.
+    voltage_compensation : bool
+        Scale thrust by (V_full / V)^2 as the battery sags.
+    """
+
+    mass_nominal_kg: float = _f(0.4614, "kg", 0.05, 20.0)
+    hover_thrust: float | None = _f(None, "1", 0.05, 0.95)
+    thrust_min: float = _f(0.05, "1", 0.0, 1.0)
+    thrust_max: float = _f(0.9, "1", 0.0, 1.0, lo_open=True)
+    voltage_compensation: bool = _f(True)
+
+
+@dataclass(frozen=True)
+class ControlConfig:
+    """Controller parameters of the swarm.
+
+    Attributes
+    ----------
+    leader : LeaderControlConfig
+        Leader cascade (also the local hold/climb loop of every drone).
+    dmrac : DmracConfig
+        Follower adaptive law.
+    thrust : ThrustConfig
+        Force-to-thrust mapping.
+    """
+
+    leader: LeaderControlConfig = _f(LeaderControlConfig())
+    dmrac: DmracConfig = _f(DmracConfig())
+    thrust: ThrustConfig = _f(ThrustConfig())
+
+
+@dataclass(frozen=True)
+class ProfileConfig:
+    """The reference profile on v_z.
+
+    Attributes
+    ----------
+    kind : {'square', 'steps', 'prbs'}
+        Signal shape.
+    amplitude_mps : float
+        Square-wave / PRBS amplitude [m/s] (NED v_z).
+    period_s : float
+        Square-wave period / PRBS clock period [s].
+    duration_s : float
+        Length of the profile [s].
+    start_altitude_m : float
+        Altitude above home where the profile starts [m].
+    """
+
+    kind: Literal["square", "steps", "prbs"] = _f("square")
+    amplitude_mps: float = _f(0.3, "m/s", 0.0, 3.0)
+    period_s: float = _f(4.0, "s", 0.0, 600.0, lo_open=True)
+    duration_s: float = _f(30.0, "s", 0.0, 36000.0, lo_open=True)
+    start_altitude_m: float = _f(1.5, "m", 0.3, 100.0)
+
+
+@dataclass(frozen=True)
+class FailsafeConfig:
+    """Failsafe thresholds.
+
+    Attributes
+    ----------
+    neighbour_stale_s : float
+        A follower whose in-neighbour's latest message is older holds v_z = 0 [s].
+    neighbour_lost_s : float
+        ... and lands when it stays stale this long [s].
+    telemetry_timeout_s : float
+        Own-vehicle telemetry older than this lands the drone (via PX4) [s].
+    min_altitude_m, max_altitude_m : float
+        Altitude envelope during the profile [m]; outside it the drone holds, then lands.
+    max_abs_vz_mps : float
+        |v_z| above this is a tracking failure: the drone holds [m/s].
+    battery_land_remaining : float
+        Land when the remaining charge falls below this fraction.
+    connect_timeout_s : float
+        Time allowed to connect and become healthy [s].
+    """
+
+    neighbour_stale_s: float = _f(0.5, "s", 0.0, 60.0, lo_open=True)
+    neighbour_lost_s: float = _f(10.0, "s", 0.0, 600.0, lo_open=True)
+    telemetry_timeout_s: float = _f(1.0, "s", 0.0, 60.0, lo_open=True)
+    min_altitude_m: float = _f(0.3, "m", 0.0, 100.0)
+    max_altitude_m: float = _f(10.0, "m", 0.5, 500.0)
+    max_abs_vz_mps: float = _f(3.0, "m/s", 0.0, 20.0, lo_open=True)
+    battery_land_remaining: float = _f(0.10, "1", 0.0, 1.0)
+    connect_timeout_s: float = _f(30.0, "s", 0.0, 600.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class SwarmConfig:
+    """A whole flight.
+
+    Attributes
+    ----------
+    swarm : str
+        Swarm id (MQTT topic prefix ``swarm/<swarm>/``).
+    sim : bool
+        Start a mock PX4 vehicle for every drone.
+    broker : str
+        MQTT broker URL (``mqtt://host:port``); empty = embedded broker in-process.
+    loop_rate_hz : float
+        Control loop rate of every agent [Hz] (50 default, up to 250).
+    drones : list of DroneConfig
+        The drones.
+    edges : list of str
+        Communication graph edges ``"from -> to"`` (from is an in-neighbour of to).
+    control : ControlConfig
+        Controller parameters.
+    profile : ProfileConfig
+        Reference profile.
+    failsafe : FailsafeConfig
+        Failsafe thresholds.
+    path : str
+        The file it was loaded from (not a YAML key).
+    """
+
+    swarm: str = _f()
+    drones: list = _f()
+    edges: list = _f()
+    sim: bool = _f(True)
+    broker: str = _f("")
+    loop_rate_hz: float = _f(50.0, "Hz", 1.0, 250.0)
+    control: ControlConfig = _f(ControlConfig())
+    profile: ProfileConfig = _f(ProfileConfig())
+    failsafe: FailsafeConfig = _f(FailsafeConfig())
+    path: str = field(default="", metadata={"internal": True})
+
+    @property
+    def edge_pairs(self) -> list[tuple[str, str]]:
+        """Edges as (from, to) pairs."""
+        return [parse_edge(e) for e in self.edges]
+
+    def drone(self, drone_id: str) -> DroneConfig:
+        """The drone with this id (KeyError naming the known ids otherwise)."""
+        for d in self.drones:
+            if d.id == drone_id:
+                return d
+        raise KeyError(f"no drone {drone_id!r} in {self.path or 'the config'}; known: "
+                       f"{', '.join(d.id for d in self.drones)}")
+
+    @property
+    def leader(self) -> DroneConfig:
+        """The leader drone."""
+        return next(d for d in self.drones if d.role == "leader")
+
+    def leader_gains(self) -> PidGains:
+        """The leader's PID gains, reading the gains file if the config references one."""
+        g = self.control.leader.gains
+        if isinstance(g, PidGains):
+            return g
+        base = Path(self.path).parent if self.path else Path.cwd()
+        return load_gains(base / g, key="control.leader.gains", config_path=self.path)
+
+
+def parse_edge(edge: str) -> tuple[str, str]:
+    """``"a -> b"`` -> ``("a", "b")``; ValueError if malformed."""
+    m = _EDGE_RE.match(edge) if isinstance(edge, str) else None
+    if not m:
+        raise ValueError(f"expected an edge 'from -> to', got {edge!r}")
+    return m.group(1), m.group(2)
+
+
+# --------------------------------------------------------------------------- loader
+
+def _type_name(tp) -> str:
+    origin = typing.get_origin(tp)
+    if origin is Literal:
+        return "one of " + ", ".join(repr(a) for a in typing.get_args(tp))
+    if origin in (typing.Union, getattr(__import__("types"), "UnionType", None)):
+        return " or ".join(_type_name(a) for a in typing.get_args(tp))
+    if tp is type(None):
+        return "null"
+    if dataclasses.is_dataclass(tp):
+        return "a mapping"
+    return {float: "a number", int: "an integer", bool: "true or false", str: "a string",
+            list: "a list"}.get(tp, str(tp))
+
+
+class _Loader:
+    def __init__(self) -> None:
+        self.problems: list[tuple[str, str]] = []
+
+    def fail(self, key: str, why: str) -> None:
+        self.problems.append((key, why))
+
+    def build(self, cls, data: Any, path: str):
+        hints = typing.get_type_hints(cls)
+        fields = [f for f in dataclasses.fields(cls) if not f.metadata.get("internal")]
+        if not isinstance(data, dict):
+            self.fail(path or "(top level)", f"expected a mapping of keys, got {type(data).__name__}")
+            return None
+        names = [f.name for f in fields]
+        for key in data:
+            if key not in names:
+                close = difflib.get_close_matches(str(key), names, n=1)
+                hint = f" (did you mean '{close[0]}'?)" if close else f"; known keys: {', '.join(names)}"
+                self.fail(_join(path, key), f"unknown key{hint}")
+        kwargs = {}
+        for f in fields:
+            key = _join(path, f.name)
+            if f.name not in data:
+                if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                    self.fail(key, f"missing required key ({_type_name(hints[f.name])}{_unit(f)})")
+                continue
+            value = self.value(hints[f.name], data[f.name], key, f)
+            if value is not _BAD:
+                kwargs[f.name] = value
+        try:
+            return cls(**kwargs)
+        except TypeError:  # a required field already reported missing
+            return None
+
+    def value(self, tp, raw, key, f):
+        origin = typing.get_origin(tp)
+        if origin is Literal:
+            choices = typing.get_args(tp)
+            if raw not in choices:
+                self.fail(key, f"expected one of {', '.join(repr(c) for c in choices)}, got {raw!r}")
+                return _BAD
+            return raw
+        if origin is typing.Union or type(tp).__name__ == "UnionType":
+            args = typing.get_args(tp)
+            if raw is None and type(None) in args:
+                return None
+            for a in args:
+                if a is type(None):
+                    continue
+                if a is str and isinstance(raw, str):
+                    return raw
+                if dataclasses.is_dataclass(a) and isinstance(raw, dict):
+                    return self.build(a, raw, key)
+                if a in (float, int) and _is_number(raw):
+                    return self.value(a, raw, key, f)
+            self.fail(key, f"expected {_type_name(tp)}{_unit(f)}, got {raw!r}")
+            return _BAD
+        if dataclasses.is_dataclass(tp):
+            built = self.build(tp, raw if raw is not None else {}, key)
+            return built if built is not None else _BAD
+        if tp is bool:
+            if not isinstance(raw, bool):
+                self.fail(key, f"expected true or false, got {raw!r}")
+                return _BAD
+            return raw
+        if tp is str:
+            if not isinstance(raw, str):
+                self.fail(key, f"expected a string, got {raw!r}")
+                return _BAD
+            return raw
+        if tp in (int, float):
+            if not _is_number(raw) or (tp is int and not float(raw).is_integer()):
+                self.fail(key, f"expected {_type_name(tp)}{_unit(f)}, got {raw!r}")
+                return _BAD
+            v = int(raw) if tp is int else float(raw)
+            lo, hi, lo_open = f.metadata.get("lo"), f.metadata.get("hi"), f.metadata.get("lo_open")
+            if v != v or v in (float("inf"), float("-inf")):
+                self.fail(key, f"expected a finite number{_unit(f)}, got {raw!r}")
+                return _BAD
+            if lo is not None and (v < lo or (lo_open and v == lo)):
+                self.fail(key, f"expected a number {'>' if lo_open else '>='} {lo:g}{_unit(f)}, got {raw!r}")
+                return _BAD
+            if hi is not None and v > hi:
+                self.fail(key, f"expected a number <= {hi:g}{_unit(f)}, got {raw!r}")
+                return _BAD
+            return v
+        if tp is list:
+            if not isinstance(raw, list):
+                self.fail(key, f"expected a list, got {raw!r}")
+                return _BAD
+            return raw
+        raise TypeError(f"unsupported schema type {tp}")  # pragma: no cover - schema bug
+
+
+_BAD = object()
+
+
+def _is_number(raw) -> bool:
+    return isinstance(raw, (int, float)) and not isinstance(raw, bool)
+
+
+def _unit(f) -> str:
+    unit = f.metadata.get("unit") if f is not None else ""
+    return f" [{unit}]" if unit and unit != "1" else ""
+
+
+def _join(path: str, key) -> str:
+    if isinstance(key, int):
+        return f"{path}[{key}]"
+    return f"{path}.{key}" if path else str(key)
+
+
+def _matrix(loader: _Loader, raw, shape: tuple[int, ...], key: str):
+    import numpy as np
+
+    try:
+        arr = np.array(raw, dtype=float)
+    except (TypeError, ValueError):
+        loader.fail(key, f"expected a numeric array of shape {shape}, got {raw!r}")
+        return None
+    if arr.shape != shape or not np.all(np.isfinite(arr)):
+        loader.fail(key, f"expected a finite numeric array of shape {shape}, got {raw!r}")
+        return None
+    return arr
+
+
+def _check_swarm(loader: _Loader, raw: dict, cfg_kwargs: dict) -> None:
+    """Cross-field checks: drones, ids, ports, edges, the DMRAC matrices."""
+    import numpy as np
+
+    drones_raw = raw.get("drones")
+    drones: list[DroneConfig] = []
+    if isinstance(drones_raw, list):
+        if not drones_raw:
+            loader.fail("drones", "expected at least one drone")
+        for i, d in enumerate(drones_raw):
+            built = loader.build(DroneConfig, d, f"drones[{i}]")
+            if built is not None:
+                drones.append(built)
+    elif "drones" in raw:
+        loader.fail("drones", f"expected a list of drones, got {drones_raw!r}")
+    seen: dict[str, dict] = {"id": {}, "system_id": {}, "url": {}, "udp_port": {}}
+    for i, d in enumerate(drones):
+        if not _ID_RE.match(d.id):
+            loader.fail(f"drones[{i}].id", f"expected 1-32 characters of [A-Za-z0-9_-], got {d.id!r}")
+        if not re.match(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$", d.url):
+            loader.fail(f"drones[{i}].url", f"expected a MAVSDK URL such as udpin://0.0.0.0:14541, got {d.url!r}")
+        elif d.url.startswith("udpin://:"):
+            loader.fail(f"drones[{i}].url", f"MAVSDK 4 rejects {d.url!r}: write udpin://0.0.0.0:PORT")
+        for attr in seen:
+            v = getattr(d, attr)
+            if v is None:
+                continue
+            if v in seen[attr]:
+                loader.fail(f"drones[{i}].{'url' if attr == 'udp_port' else attr}",
+                            f"duplicate {attr.replace('_', ' ')} {v!r} (also drones[{seen[attr][v]}])")
+            else:
+                seen[attr][v] = i
+    cfg_kwargs["drones"] = drones
+
+    edges_raw = raw.get("edges")
+    if isinstance(edges_raw, list):
+        for i, e in enumerate(edges_raw):
+            try:
+                parse_edge(e)
+            except ValueError as err:
+                loader.fail(f"edges[{i}]", str(err))
+    elif "edges" in raw:
+        loader.fail("edges", f"expected a list of 'from -> to' strings, got {edges_raw!r}")
+
+    control = cfg_kwargs.get("control")
+    if isinstance(control, ControlConfig):
+        dm = control.dmrac
+        a_m = _matrix(loader, dm.a_m, (2, 2), "control.dmrac.a_m")
+        _matrix(loader, dm.b_m, (2,), "control.dmrac.b_m")
+        q = _matrix(loader, dm.q, (2, 2), "control.dmrac.q")
+        if a_m is not None and np.any(np.linalg.eigvals(a_m).real >= 0):
+            loader.fail("control.dmrac.a_m", f"expected a Hurwitz matrix (eigenvalues {np.linalg.eigvals(a_m)})")
+        if q is not None and (not np.allclose(q, q.T) or np.any(np.linalg.eigvalsh(q) <= 0)):
+            loader.fail("control.dmrac.q", "expected a symmetric positive definite matrix")
+        if control.thrust.thrust_min >= control.thrust.thrust_max:
+            loader.fail("control.thrust.thrust_min", "expected thrust_min < thrust_max")
+    failsafe = cfg_kwargs.get("failsafe")
+    profile = cfg_kwargs.get("profile")
+    if isinstance(failsafe, FailsafeConfig) and isinstance(profile, ProfileConfig) and not (
+            failsafe.min_altitude_m < profile.start_altitude_m < failsafe.max_altitude_m):
+        loader.fail("profile.start_altitude_m",
+                    f"expected between failsafe.min_altitude_m ({failsafe.min_altitude_m:g}) and "
+                    f"failsafe.max_altitude_m ({failsafe.max_altitude_m:g}), got {profile.start_altitude_m:g}")
+
+
+def resolve_config_path(name: str | Path) -> Path:
+    """A config path as given, or a bare name looked up among the shipped configs.
+
+    ``three_chain.yaml`` that is not a file in the current folder is found in ``configs/``.
+    """
+    p = Path(name)
+    if p.exists():
+        return p
+    if p.parent == Path("."):
+        for candidate in (SHIPPED_CONFIGS / p.name, SHIPPED_CONFIGS / f"{p.name}.yaml"):
+            if candidate.exists():
+                return candidate
+    shipped = ", ".join(sorted(x.name for x in SHIPPED_CONFIGS.glob("*.yaml"))) if SHIPPED_CONFIGS.exists() else ""
+    raise ConfigError([("", f"no such file (shipped configs: {shipped})")], path=name)
+
+
+def load_swarm(path: str | Path, check_graph: bool = True) -> SwarmConfig:
+    """Load and validate a swarm config.
+
+    Parameters
+    ----------
+    path : str or Path
+        YAML file, or the bare name of a shipped config.
+    check_graph : bool
+        Also check the communication graph (paper Assumption 1).
+
+    Raises
+    ------
+    ConfigError
+        Every problem found, each naming the file, the key path and what was expected.
+    """
+    p = resolve_config_path(path)
+    try:
+        raw = yaml.safe_load(p.read_text())
+    except yaml.YAMLError as err:
+        mark = getattr(err, "problem_mark", None)
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
+        raise ConfigError([(where, f"invalid YAML: {getattr(err, 'problem', err)}")], path=p) from None
+    except OSError as err:
+        raise ConfigError([("", f"cannot read: {err.strerror}")], path=p) from None
+    loader = _Loader()
+    if not isinstance(raw, dict):
+        raise ConfigError([("(top level)", "expected a mapping with swarm, drones, edges, ...")], path=p)
+    fields = {f.name: f for f in dataclasses.fields(SwarmConfig)}
+    hints = typing.get_type_hints(SwarmConfig)
+    kwargs: dict[str, Any] = {}
+    for key in raw:
+        if key not in fields or fields[key].metadata.get("internal"):
+            names = [n for n, f in fields.items() if not f.metadata.get("internal")]
+            close = difflib.get_close_matches(str(key), names, n=1)
+            hint = f" (did you mean '{close[0]}'?)" if close else f"; known keys: {', '.join(names)}"
+            loader.fail(str(key), f"unknown key{hint}")
+    for name, f in fields.items():
+        if f.metadata.get("internal") or name in ("drones", "edges"):
+            continue
+        if name not in raw:
+            if f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING:
+                loader.fail(name, f"missing required key ({_type_name(hints[name])})")
+            continue
+        v = loader.value(hints[name], raw[name], name, f)
+        if v is not _BAD:
+            kwargs[name] = v
+    for name in ("drones", "edges"):
+        if name not in raw:
+            loader.fail(name, "missing required key (a list)")
+    _check_swarm(loader, raw, kwargs)
+    if isinstance(kwargs.get("swarm"), str) and not _ID_RE.match(kwargs["swarm"]):
+        loader.fail("swarm", f"expected 1-32 characters of [A-Za-z0-9_-], got {kwargs['swarm']!r}")
+    if loader.problems:
+        raise ConfigError(loader.problems, path=p)
+    cfg = SwarmConfig(**kwargs, edges=list(raw["edges"]), path=str(p))
+    if isinstance(cfg.control.leader.gains, str):
+        cfg.leader_gains()  # fail now, naming the key, if the gains file is missing or bad
+    if check_graph:
+        from swarmctl.graph import SwarmGraph
+
+        problems = SwarmGraph.from_config(cfg).problems()
+        if problems:
+            raise ConfigError(problems, path=p)
+    return cfg
+
+
+def load_gains(path: Path, key: str = "gains", config_path: str | None = None) -> PidGains:
+    """Read a gains YAML written by ``swarmctl tune`` (keys kp, ki, kd, tau_f_s; others ignored)."""
+    where = config_path or str(path)
+    try:
+        raw = yaml.safe_load(Path(path).read_text())
+    except OSError:
+        raise ConfigError([(key, f"gains file {str(path)!r} not found (write it with `swarmctl tune`)")],
+                          path=where) from None
+    except yaml.YAMLError as err:
+        raise ConfigError([(key, f"gains file {str(path)!r} is not valid YAML: {err}")], path=where) from None
+    if not isinstance(raw, dict):
+        raise ConfigError([(key, f"gains file {str(path)!r}: expected a mapping")], path=where)
+    loader = _Loader()
+    subset = {k: raw[k] for k in ("kp", "ki", "kd", "tau_f_s") if k in raw}
+    gains = loader.build(PidGains, subset, f"{key} ({path})")
+    if loader.problems:
+        raise ConfigError(loader.problems, path=where)
+    return gains

@@ -1,0 +1,261 @@
+"""``swarmctl fly --graph FILE``: fly a whole swarm and leave a run folder.
+
+It starts what the config asks for — an embedded MQTT broker when no broker URL is given (a
+real mosquitto with ``--distributed``), the mock PX4 fleet in a child process when
+``sim: true`` — then the agents (in this process, or one process per drone with
+``--distributed``), prints a progress line while flying, lands everything (Ctrl-C lands every
+drone before exiting) and writes ``runs/<timestamp>-<swarm>/``: one tick log and one event log
+per drone, ``summary.json``, ``summary.md`` and PNG plots.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import json
+import logging
+import math
+import shutil
+import signal
+import subprocess
+import sys
+import time
+from pathlib import Path
+
+from swarmctl.config import SwarmConfig, load_swarm
+
+log = logging.getLogger("swarmctl.fly")
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``swarmctl fly``."""
+    parser.add_argument("--graph", required=True, metavar="FILE",
+                        help="swarm config YAML (a bare name is looked up among the shipped configs)")
+    parser.add_argument("--broker", default=None, metavar="URL",
+                        help="external MQTT broker mqtt://host:port (default: the config's, else embedded)")
+    parser.add_argument("--runs", default="runs", metavar="DIR", help="parent folder of run folders (default runs/)")
+    parser.add_argument("--distributed", action="store_true",
+                        help="one process per drone plus a real mosquitto broker")
+    parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
+    parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.add_argument("-v", "--verbose", action="store_true", help="log every transition to stderr")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Entry point of ``swarmctl fly``: exit 0 when every drone landed, 1 otherwise."""
+    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
+                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    cfg = load_swarm(args.graph)
+    run_dir = new_run_dir(Path(args.runs), cfg)
+    summary = asyncio.run(fly_swarm(cfg, run_dir, broker=args.broker, distributed=args.distributed,
+                                    progress=not args.quiet))
+    if args.json:
+        print(json.dumps(summary))
+    else:
+        print((run_dir / "summary.md").read_text())
+        print(f"run folder: {run_dir}")
+    return 0 if summary.get("all_landed") else 1
+
+
+def new_run_dir(parent: Path, cfg: SwarmConfig) -> Path:
+    """A fresh ``<parent>/<YYYYmmdd-HHMMSS>-<swarm>/`` (suffixed if it exists) with a copy of the config."""
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    run_dir = parent / f"{stamp}-{cfg.swarm}"
+    n = 1
+    while run_dir.exists():
+        n += 1
+        run_dir = parent / f"{stamp}-{cfg.swarm}-{n}"
+    run_dir.mkdir(parents=True)
+    shutil.copy(cfg.path, run_dir / "config.yaml")
+    return run_dir
+
+
+class MockFleetProcess:
+    """The mock PX4 fleet of a config, in a child process (``swarmctl sim``), so its physics
+    does not share the agents' event loop."""
+
+    def __init__(self, cfg: SwarmConfig, log_path: Path) -> None:
+        self.cfg = cfg
+        self.log_path = log_path
+        self.proc: subprocess.Popen | None = None
+
+    def start(self, timeout_s: float = 30.0) -> None:
+        """Start and wait until every vehicle is listed as up."""
+        self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in stop()
+        self.proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "sim", "--graph", self.cfg.path],
+                                     stdout=subprocess.PIPE, stderr=self._log, text=True)
+        deadline = time.monotonic() + timeout_s
+        up = 0
+        while up < len(self.cfg.drones):
+            line = self.proc.stdout.readline()
+            if not line or time.monotonic() > deadline:
+                self.stop()
+                raise RuntimeError(f"mock fleet did not start; see {self.log_path}")
+            self._log.write(line)
+            if line.startswith("vehicle "):
+                up += 1
+        self._log.flush()
+
+    def stop(self) -> None:
+        """Ctrl-C the fleet, then make sure it is gone."""
+        if self.proc is not None and self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGINT)
+            try:
+                self.proc.wait(10)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait()
+        if getattr(self, "_log", None):
+            self._log.close()
+
+
+async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, distributed: bool = False,
+                    progress: bool = True) -> dict:
+    """Fly ``cfg`` and return the summary (also written to ``run_dir``)."""
+    from swarmctl.bus.broker import EmbeddedBroker, MosquittoBroker
+    from swarmctl.report import summarize
+
+    url = broker or cfg.broker
+    stack = contextlib.AsyncExitStack()
+    async with stack:
+        if not url:
+            if distributed:
+                b = MosquittoBroker()
+                await b.astart()
+                stack.push_async_callback(b.astop)
+            else:
+                b = EmbeddedBroker()
+                await b.start()
+                stack.push_async_callback(b.stop)
+            url = b.url
+        fleet = None
+        if cfg.sim:
+            fleet = MockFleetProcess(cfg, run_dir / "mock_fleet.log")
+            await asyncio.to_thread(fleet.start)
+            stack.callback(fleet.stop)
+        (run_dir / "broker.txt").write_text(url + "\n")
+        if distributed:
+            results = await _fly_distributed(cfg, url, run_dir, progress)
+        else:
+            results = await _fly_in_process(cfg, url, run_dir, progress)
+    summary = summarize(run_dir, cfg, results)
+    summary["all_landed"] = all(r.get("landed") for r in results.values()) and len(results) == len(cfg.drones)
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
+
+
+async def _fly_in_process(cfg: SwarmConfig, url: str, run_dir: Path, progress: bool) -> dict:
+    from swarmctl.agent import Agent
+
+    agents = [Agent(cfg, d.id, url, run_dir) for d in cfg.drones]
+    loop = asyncio.get_running_loop()
+
+    def on_sigint() -> None:
+        print("\nswarmctl fly: Ctrl-C: landing every drone", file=sys.stderr)
+        for a in agents:
+            a.request_stop()
+
+    with contextlib.suppress(NotImplementedError, RuntimeError):
+        loop.add_signal_handler(signal.SIGINT, on_sigint)
+    printer = asyncio.create_task(_progress(cfg, lambda: {a.drone.id: _agent_view(a) for a in agents})) \
+        if progress else None
+    try:
+        done = await asyncio.gather(*(a.run() for a in agents), return_exceptions=True)
+    finally:
+        if printer:
+            printer.cancel()
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.remove_signal_handler(signal.SIGINT)
+    results = {}
+    for a, res in zip(agents, done, strict=True):
+        if isinstance(res, BaseException):
+            log.error("%s: agent crashed: %r", a.drone.id, res)
+            results[a.drone.id] = {"mode": "failed", "reason": f"agent crashed: {res!r}", "landed": False}
+        else:
+            results[a.drone.id] = {"mode": res.mode, "reason": res.reason, "landed": res.landed, "ticks": res.ticks}
+    return results
+
+
+def _agent_view(a) -> dict:
+    st = a.link.state
+    return {"mode": a.mode, "alt_m": -st.z_m, "vz_mps": st.vz_mps, "r_mps": a.r_mps,
+            "sync_err_mps": a.sync_err_mps, "battery_v": st.battery_v}
+
+
+async def _progress(cfg: SwarmConfig, view, period_s: float = 1.0) -> None:
+    t0 = time.monotonic()
+    while True:
+        await asyncio.sleep(period_s)
+        parts = []
+        for name, v in view().items():
+            def f(x, fmt):
+                return format(x, fmt) if isinstance(x, float) and math.isfinite(x) else "-"
+            parts.append(f"{name}:{v['mode']} alt {f(v['alt_m'], '.2f')} vz {f(v['vz_mps'], '+.2f')}"
+                         + (f" e {f(v['sync_err_mps'], '+.2f')}" if v.get("sync_err_mps") is not None else ""))
+        print(f"\r[{time.monotonic() - t0:6.1f} s] " + " | ".join(parts), end="   ", file=sys.stderr, flush=True)
+
+
+async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: bool) -> dict:
+    procs = {}
+    for d in cfg.drones:
+        procs[d.id] = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "swarmctl.cli", "agent", "--graph", cfg.path, "--id", d.id, "--broker", url,
+            "--run-dir", str(run_dir), "--json", stdout=asyncio.subprocess.PIPE,
+            stderr=open(run_dir / f"{d.id}.agent.log", "w"))  # noqa: SIM115 - owned by the child
+    loop = asyncio.get_running_loop()
+
+    def on_sigint() -> None:
+        print("\nswarmctl fly: Ctrl-C: landing every drone", file=sys.stderr)
+        for p in procs.values():
+            with contextlib.suppress(ProcessLookupError):
+                p.send_signal(signal.SIGINT)
+
+    with contextlib.suppress(NotImplementedError, RuntimeError):
+        loop.add_signal_handler(signal.SIGINT, on_sigint)
+    printer = None
+    if progress:
+        watcher = _GroundWatch(cfg, url)
+        await watcher.start()
+        printer = asyncio.create_task(_progress(cfg, watcher.view))
+    try:
+        outs = await asyncio.gather(*(p.communicate() for p in procs.values()))
+    finally:
+        if printer:
+            printer.cancel()
+            await watcher.close()
+        with contextlib.suppress(NotImplementedError, RuntimeError):
+            loop.remove_signal_handler(signal.SIGINT)
+    results = {}
+    for (name, p), (out, _err) in zip(procs.items(), outs, strict=True):
+        try:
+            results[name] = json.loads(out.decode().strip().splitlines()[-1])
+        except (ValueError, IndexError):
+            results[name] = {"mode": "failed", "reason": f"agent process exited {p.returncode}; see "
+                             f"{run_dir / (name + '.agent.log')}", "landed": False}
+    return results
+
+
+class _GroundWatch:
+    """Progress view from the bus (what a ground station sees), for the distributed mode."""
+
+    def __init__(self, cfg: SwarmConfig, url: str) -> None:
+        from swarmctl.bus.peer_bus import PeerBus
+
+        self.cfg = cfg
+        self.bus = PeerBus(url, cfg.swarm, "fly-progress", [d.id for d in cfg.drones], role="ground")
+
+    async def start(self) -> None:
+        await self.bus.start()
+
+    async def close(self) -> None:
+        await self.bus.close()
+
+    def view(self) -> dict:
+        out = {}
+        for d in self.cfg.drones:
+            m = self.bus.latest(d.id)
+            msg = m[0] if m else None
+            out[d.id] = {"mode": msg.mode if msg else "-", "alt_m": -msg.z_m if msg else math.nan,
+                         "vz_mps": msg.x[0] if msg else math.nan, "sync_err_mps": msg.sync_err if msg else None}
+        return out

@@ -1,0 +1,299 @@
+"""Drone link: a thin adapter over MAVSDK 4's asyncio API for one vehicle.
+
+Everything swarmctl asks of a PX4 vehicle goes through :class:`DroneLink`: connect (with a
+timeout and an error naming the URL and the system id), wait for health, read parameters,
+arm, offboard attitude + thrust setpoints, land, disarm, kill, and mocap forwarding.
+
+Telemetry subscriptions in MAVSDK 4 are unbounded async generators that only yield on new
+messages; a consumer slower than the stream lags further every second. The link therefore
+runs one background task per stream that drains it into a latest-value slot (a frozen
+:class:`VehicleState` replaced as a whole), so the control tick reads the freshest value
+without waiting and never sees stale queued data.
+
+The same class flies the mock PX4, PX4 SITL and real hardware; only the URL differs.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import logging
+import math
+import time
+from dataclasses import dataclass, replace
+
+from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mocap import MocapAsync
+from mavsdk.asyncio.plugins.offboard import OffboardAsync
+from mavsdk.asyncio.plugins.param import ParamAsync
+from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
+from mavsdk.plugins.offboard import Attitude
+
+log = logging.getLogger(__name__)
+
+
+class LinkError(RuntimeError):
+    """A vehicle could not be reached or refused a command; the message names drone, URL and sysid."""
+
+
+@dataclass(frozen=True)
+class VehicleState:
+    """Latest telemetry of one vehicle (PX4 local frame, NED).
+
+    Attributes
+    ----------
+    pv_time_s : float
+        Receive time (``time.monotonic``) of the latest position/velocity [s]; 0 = none yet.
+    z_m : float
+        Down position relative to home [m] (negative above home).
+    vz_mps : float
+        Down velocity [m/s].
+    north_m, east_m : float
+        Horizontal position [m].
+    roll_deg, pitch_deg, yaw_deg : float
+        Attitude [deg].
+    battery_v : float
+        Battery voltage [V] (nan until known).
+    battery_remaining : float
+        Remaining charge [0..1] (nan until known).
+    battery_current_a : float
+        Battery current [A] (nan until known).
+    flight_mode : str
+        PX4 flight mode as MAVSDK names it (OFFBOARD, HOLD, LAND, ...).
+    armed : bool
+        Motors armed.
+    landed_state : str
+        ON_GROUND, IN_AIR, TAKING_OFF, LANDING or UNKNOWN.
+    healthy : bool
+        MAVSDK's ``health_all_ok``.
+    last_status_text : str
+        Latest STATUSTEXT from the vehicle.
+    """
+
+    pv_time_s: float = 0.0
+    z_m: float = math.nan
+    vz_mps: float = math.nan
+    north_m: float = math.nan
+    east_m: float = math.nan
+    roll_deg: float = math.nan
+    pitch_deg: float = math.nan
+    yaw_deg: float = math.nan
+    battery_v: float = math.nan
+    battery_remaining: float = math.nan
+    battery_current_a: float = math.nan
+    flight_mode: str = "UNKNOWN"
+    armed: bool = False
+    landed_state: str = "UNKNOWN"
+    healthy: bool = False
+    last_status_text: str = ""
+
+    @property
+    def altitude_m(self) -> float:
+        """Height above home [m] (= -z)."""
+        return -self.z_m
+
+
+class DroneLink:
+    """One vehicle through MAVSDK.
+
+    Parameters
+    ----------
+    drone_id : str
+        Name used in messages and logs.
+    url : str
+        MAVSDK connection URL, e.g. ``udpin://0.0.0.0:14541``.
+    system_id : int
+        MAVLink system id of the vehicle; any other system on the link is ignored.
+    """
+
+    def __init__(self, drone_id: str, url: str, system_id: int) -> None:
+        self.drone_id = drone_id
+        self.url = url
+        self.system_id = system_id
+        self.state = VehicleState()
+        self._mavsdk: Mavsdk | None = None
+        self._system = None
+        self._tasks: list[asyncio.Task] = []
+        self.telemetry: TelemetryAsync | None = None
+        self.action: ActionAsync | None = None
+        self.offboard: OffboardAsync | None = None  # kept for the whole flight (see notes)
+        self.param: ParamAsync | None = None
+        self.mocap: MocapAsync | None = None
+        self.setpoints_sent = 0
+
+    def _where(self) -> str:
+        return f"{self.drone_id} (system id {self.system_id} on {self.url})"
+
+    # ------------------------------------------------------------------ connection
+
+    async def connect(self, timeout_s: float = 30.0) -> None:
+        """Open the link and wait until the vehicle with ``system_id`` is seen.
+
+        Raises
+        ------
+        LinkError
+            The URL is rejected or no such vehicle answered within ``timeout_s``.
+        """
+        self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
+        try:
+            await self._mavsdk.add_any_connection(self.url)
+        except Exception as err:
+            raise LinkError(f"{self._where()}: MAVSDK rejected the connection: {err}") from None
+        deadline = time.monotonic() + timeout_s
+        others: set[int] = set()
+        while time.monotonic() < deadline:
+            for system in await self._mavsdk.get_systems():
+                sysid = await system.get_system_id()
+                if sysid == self.system_id and await system.is_connected():
+                    self._system = system
+                    break
+                others.add(sysid)
+            if self._system is not None:
+                break
+            await asyncio.sleep(0.1)
+        if self._system is None:
+            seen = f"; saw system ids {sorted(others)}" if others else "; nothing answered"
+            await self.close()
+            raise LinkError(f"{self._where()}: no vehicle within {timeout_s:g} s{seen}")
+        self.telemetry = TelemetryAsync(self._system)
+        self.action = ActionAsync(self._system)
+        self.offboard = OffboardAsync(self._system)
+        self.param = ParamAsync(self._system)
+        self.mocap = MocapAsync(self._system)
+        self._start_drains()
+        log.info("%s: connected", self._where())
+
+    def _start_drains(self) -> None:
+        tel = self.telemetry
+
+        def pv(m):
+            self.state = replace(self.state, pv_time_s=time.monotonic(), z_m=m.position.down_m,
+                                 north_m=m.position.north_m, east_m=m.position.east_m,
+                                 vz_mps=m.velocity.down_m_s)
+
+        def att(m):
+            self.state = replace(self.state, roll_deg=m.roll_deg, pitch_deg=m.pitch_deg, yaw_deg=m.yaw_deg)
+
+        def bat(m):
+            remaining = m.remaining_percent / 100.0 if m.remaining_percent is not None else math.nan
+            self.state = replace(self.state, battery_v=m.voltage_v, battery_remaining=remaining,
+                                 battery_current_a=m.current_battery_a)
+
+        streams = [
+            (tel.subscribe_position_velocity_ned, pv),
+            (tel.subscribe_attitude_euler, att),
+            (tel.subscribe_battery, bat),
+            (tel.subscribe_flight_mode, lambda m: self._set(flight_mode=getattr(m, "name", str(m)))),
+            (tel.subscribe_armed, lambda m: self._set(armed=bool(m))),
+            (tel.subscribe_landed_state, lambda m: self._set(landed_state=getattr(m, "name", str(m)))),
+            (tel.subscribe_health_all_ok, lambda m: self._set(healthy=bool(m))),
+            (tel.subscribe_status_text, self._status_text),
+        ]
+        for subscribe, update in streams:
+            self._tasks.append(asyncio.create_task(self._drain(subscribe, update),
+                                                   name=f"{self.drone_id}:{subscribe.__name__}"))
+
+    def _set(self, **kw) -> None:
+        self.state = replace(self.state, **kw)
+
+    def _status_text(self, m) -> None:
+        text = getattr(m, "text", str(m))
+        self._set(last_status_text=text)
+        log.info("%s: PX4 says: %s", self.drone_id, text)
+
+    async def _drain(self, subscribe, update) -> None:
+        try:
+            async for msg in subscribe():
+                update(msg)
+        except asyncio.CancelledError:
+            raise
+        except Exception:  # a broken stream must not take the agent down; the tick sees staleness
+            log.exception("%s: telemetry stream %s ended", self.drone_id, subscribe.__name__)
+
+    async def close(self) -> None:
+        """Cancel the drain tasks, then destroy the MAVSDK instance (order matters, see notes)."""
+        for task in self._tasks:
+            task.cancel()
+        for task in self._tasks:
+            with contextlib.suppress(asyncio.CancelledError, Exception):
+                await task
+        self._tasks.clear()
+        if self._mavsdk is not None:
+            self._mavsdk.destroy()
+            self._mavsdk = None
+
+    # ------------------------------------------------------------------ preflight
+
+    async def wait_healthy(self, timeout_s: float) -> None:
+        """Wait for ``health_all_ok`` and a first position; LinkError after ``timeout_s``."""
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            if self.state.healthy and self.state.pv_time_s > 0:
+                return
+            await asyncio.sleep(0.05)
+        raise LinkError(f"{self._where()}: not healthy after {timeout_s:g} s "
+                        f"(health_all_ok={self.state.healthy}, position={'yes' if self.state.pv_time_s else 'no'}"
+                        f"{', PX4: ' + self.state.last_status_text if self.state.last_status_text else ''})")
+
+    async def read_param_float(self, name: str) -> float:
+        """A float PX4 parameter; LinkError naming the parameter on failure."""
+        try:
+            return float(await self.param.get_param_float(name))
+        except Exception as err:
+            raise LinkError(f"{self._where()}: cannot read {name}: {err}") from None
+
+    async def set_rates(self, position_hz: float, battery_hz: float) -> None:
+        """Ask for telemetry rates (a vehicle that refuses keeps its defaults; logged)."""
+        for setter, hz in ((self.telemetry.set_rate_position_velocity_ned, position_hz),
+                           (self.telemetry.set_rate_battery, battery_hz)):
+            try:
+                await setter(hz)
+            except Exception as err:
+                log.warning("%s: %s(%g) refused: %s", self.drone_id, setter.__name__, hz, err)
+
+    # ------------------------------------------------------------------ commands
+
+    async def _command(self, name: str, coro) -> None:
+        try:
+            await coro
+        except Exception as err:
+            raise LinkError(f"{self._where()}: {name} failed: {err}") from None
+
+    async def arm(self) -> None:
+        """Arm the motors."""
+        await self._command("arm", self.action.arm())
+
+    async def disarm(self) -> None:
+        """Disarm the motors."""
+        await self._command("disarm", self.action.disarm())
+
+    async def kill(self) -> None:
+        """Cut the motors at once, in flight too."""
+        await self._command("kill", self.action.kill())
+
+    async def land(self) -> None:
+        """Switch PX4 to AUTO.LAND (it descends, touches down and disarms)."""
+        await self._command("land", self.action.land())
+
+    async def hold(self) -> None:
+        """Switch PX4 to AUTO.LOITER (hold position)."""
+        await self._command("hold", self.action.hold())
+
+    async def start_offboard(self, thrust: float) -> None:
+        """Send a first attitude setpoint, then enter offboard (PX4 needs the stream first)."""
+        await self.set_attitude(0.0, 0.0, self._yaw_deg(), thrust)
+        await self._command("offboard start", self.offboard.start())
+
+    async def stop_offboard(self) -> None:
+        """Leave offboard (MAVSDK switches PX4 to hold)."""
+        await self._command("offboard stop", self.offboard.stop())
+
+    def _yaw_deg(self) -> float:
+        yaw = self.state.yaw_deg
+        return 0.0 if not math.isfinite(yaw) else yaw
+
+    async def set_attitude(self, roll_deg: float, pitch_deg: float, yaw_deg: float, thrust: float) -> None:
+        """Attitude [deg] + normalized thrust [0..1] setpoint (MAVSDK resends it at 20 Hz)."""
+        await self.offboard.set_attitude(Attitude(float(roll_deg), float(pitch_deg), float(yaw_deg), float(thrust)))
+        self.setpoints_sent += 1

@@ -1,0 +1,215 @@
+"""Flight metrics as the paper reports them, the run summary, and the plots.
+
+Metrics (computed over the ``profile`` part of each drone's tick log):
+
+* overshoot [%]: for every step of the reference, the largest excursion of v_z beyond the new
+  reference value, in the direction of the step, relative to the step size; averaged over steps;
+* settling time [s]: time after a step until v_z enters and stays in a band of +-10 % of the
+  step size around the new value (the paper's "stabilization time"; the band is ours: the paper
+  does not state it); averaged over steps that settle;
+* RMS synchronization error [m/s] to the in-neighbour (as received at each tick, so it includes
+  the bus delay) and to the leader (leader's logged v_z interpolated at the follower's tick
+  times), over the whole profile, its first half and its second half;
+* variance of the control action: of the normalized thrust (the paper's "normalized forces")
+  and of dF_z [N^2];
+* minimum battery voltage [V].
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from swarmctl.flight_log import read_log
+
+SETTLING_BAND = 0.10
+
+
+def _arr(cols: dict, name: str) -> np.ndarray:
+    return np.asarray(cols.get(name, []), dtype=float)
+
+
+def step_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray) -> tuple[float, float, int]:
+    """Mean overshoot [%], mean settling time [s] and number of steps of ``y`` tracking ``r``.
+
+    Parameters
+    ----------
+    t, y, r : ndarray, shape (N,)
+        Time [s], response and reference (same units).
+    """
+    if len(t) < 3:
+        return math.nan, math.nan, 0
+    edges = np.flatnonzero(np.abs(np.diff(r)) > 1e-9) + 1
+    bounds = [*edges.tolist(), len(t)]
+    overs, settles = [], []
+    for k, start in enumerate(bounds[:-1]):
+        end = bounds[k + 1]
+        r_old, r_new = r[start - 1], r[start]
+        size = r_new - r_old
+        seg_y, seg_t = y[start:end], t[start:end]
+        if len(seg_y) < 3 or abs(size) < 1e-6:
+            continue
+        excess = (seg_y - r_new) * np.sign(size)
+        overs.append(max(0.0, float(np.max(excess))) / abs(size) * 100.0)
+        outside = np.flatnonzero(np.abs(seg_y - r_new) > SETTLING_BAND * abs(size))
+        if len(outside) == 0:
+            settles.append(0.0)
+        elif outside[-1] < len(seg_y) - 1:
+            settles.append(float(seg_t[outside[-1] + 1] - seg_t[0]))
+    def mean(v):
+        return (float(np.mean(v)) if v else math.nan)
+    return mean(overs), mean(settles), len(overs)
+
+
+def _rms(v: np.ndarray) -> float:
+    v = v[np.isfinite(v)]
+    return float(np.sqrt(np.mean(v ** 2))) if len(v) else math.nan
+
+
+def _halves(t: np.ndarray, e: np.ndarray) -> tuple[float, float]:
+    if len(t) < 2:
+        return math.nan, math.nan
+    mid = t[0] + (t[-1] - t[0]) / 2
+    return _rms(e[t < mid]), _rms(e[t >= mid])
+
+
+def summarize(run_dir: Path, cfg, results: dict | None = None) -> dict:
+    """Compute the per-drone metrics from the logs in ``run_dir``; write summary.json/.md and plots.
+
+    Parameters
+    ----------
+    run_dir : Path
+        Folder with ``<drone>.csv`` logs.
+    cfg : SwarmConfig
+        The flown swarm.
+    results : dict, optional
+        drone id -> :class:`swarmctl.agent.AgentResult`-like dict (mode, reason, landed).
+    """
+    from swarmctl.graph import SwarmGraph
+
+    run_dir = Path(run_dir)
+    graph = SwarmGraph.from_config(cfg)
+    leader = cfg.leader.id
+    logs = {d.id: read_log(run_dir / f"{d.id}.csv") for d in cfg.drones if (run_dir / f"{d.id}.csv").exists()}
+    lead = logs.get(leader, {})
+    lead_mode = np.asarray(lead.get("mode", []))
+    lead_t = _arr(lead, "t_s")[lead_mode == "profile"] if len(lead_mode) else np.array([])
+    lead_vz = _arr(lead, "vz_mps")[lead_mode == "profile"] if len(lead_mode) else np.array([])
+    drones = {}
+    for d in cfg.drones:
+        cols = logs.get(d.id)
+        entry: dict = {"role": d.role, "hears": graph.in_neighbours(d.id), "law": graph.law(d.id)}
+        if results and d.id in results:
+            entry.update(results[d.id])
+        if not cols or not cols.get("t_s"):
+            entry["error"] = "no log rows"
+            drones[d.id] = entry
+            continue
+        mode = np.asarray(cols["mode"])
+        prof = mode == "profile"
+        t, vz, r = _arr(cols, "t_s")[prof], _arr(cols, "vz_mps")[prof], _arr(cols, "r_mps")[prof]
+        over, settle, steps = step_metrics(t, vz, r)
+        thrust, u = _arr(cols, "thrust_norm")[prof], _arr(cols, "u_n")[prof]
+        bat = _arr(cols, "battery_v")
+        entry.update({
+            "profile_s": float(t[-1] - t[0]) if len(t) > 1 else 0.0,
+            "ticks": len(cols["t_s"]),
+            "overshoot_pct": over, "settling_time_s": settle, "steps": steps,
+            "thrust_variance": float(np.var(thrust)) if len(thrust) else math.nan,
+            "u_variance_n2": float(np.var(u)) if len(u) else math.nan,
+            "min_battery_v": float(np.nanmin(bat)) if np.any(np.isfinite(bat)) else math.nan,
+            "hold_ticks": int(np.sum(mode == "hold")),
+        })
+        if d.role == "follower":
+            e_nb = _arr(cols, "sync_err_mps")[prof]
+            entry["rms_sync_neighbour_mps"] = _rms(e_nb)
+            entry["rms_sync_neighbour_first_half_mps"], entry["rms_sync_neighbour_second_half_mps"] = _halves(t, e_nb)
+            if len(lead_t) > 1 and len(t):
+                inside = (t >= lead_t[0]) & (t <= lead_t[-1])
+                e_l = np.full(len(t), np.nan)
+                e_l[inside] = vz[inside] - np.interp(t[inside], lead_t, lead_vz)
+                entry["rms_sync_leader_mps"] = _rms(e_l)
+                entry["rms_sync_leader_first_half_mps"], entry["rms_sync_leader_second_half_mps"] = _halves(t, e_l)
+        drones[d.id] = entry
+    summary = {"swarm": cfg.swarm, "config": cfg.path, "run_dir": str(run_dir),
+               "loop_rate_hz": cfg.loop_rate_hz, "profile": {
+                   "kind": cfg.profile.kind, "amplitude_mps": cfg.profile.amplitude_mps,
+                   "period_s": cfg.profile.period_s, "duration_s": cfg.profile.duration_s},
+               "settling_band": SETTLING_BAND, "drones": drones}
+    (run_dir / "summary.json").write_text(json.dumps(_clean(summary), indent=2))
+    (run_dir / "summary.md").write_text(markdown(summary))
+    plot_run(run_dir, cfg, logs)
+    return _clean(summary)
+
+
+def _clean(obj):
+    if isinstance(obj, float):
+        return obj if math.isfinite(obj) else None
+    if isinstance(obj, dict):
+        return {k: _clean(v) for k, v in obj.items()}
+    if isinstance(obj, (list, tuple)):
+        return [_clean(v) for v in obj]
+    return obj
+
+
+def markdown(summary: dict) -> str:
+    """The summary as a Markdown table."""
+    def f(v, fmt):
+        return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
+
+    lines = [f"# Flight summary: {summary['swarm']}", "",
+             f"Config `{summary['config']}`, loop {summary['loop_rate_hz']:g} Hz, profile "
+             f"{summary['profile']['kind']} ±{summary['profile']['amplitude_mps']:g} m/s, period "
+             f"{summary['profile']['period_s']:g} s, {summary['profile']['duration_s']:g} s. Settling band "
+             f"±{summary['settling_band']:.0%} of the step.", "",
+             "| drone | role | law | end | overshoot % | settling s | RMS sync nb m/s (1st/2nd half) | "
+             "RMS sync leader m/s | var thrust | min V |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for name, d in summary["drones"].items():
+        nb = (f"{f(d.get('rms_sync_neighbour_mps'), '.3f')} ({f(d.get('rms_sync_neighbour_first_half_mps'), '.3f')}"
+              f"/{f(d.get('rms_sync_neighbour_second_half_mps'), '.3f')})") if d["role"] == "follower" else "-"
+        lines.append(f"| {name} | {d['role']} | {d['law']} | {d.get('mode', '-')} | "
+                     f"{f(d.get('overshoot_pct'), '.1f')} | {f(d.get('settling_time_s'), '.2f')} | {nb} | "
+                     f"{f(d.get('rms_sync_leader_mps'), '.3f')} | {f(d.get('thrust_variance'), '.5f')} | "
+                     f"{f(d.get('min_battery_v'), '.2f')} |")
+    reasons = [f"- {n}: {d.get('mode', '?')} — {d.get('reason', '')}" for n, d in summary["drones"].items()]
+    return "\n".join([*lines, "", "## How each drone ended", *reasons, ""])
+
+
+def plot_run(run_dir: Path, cfg, logs: dict) -> None:
+    """v_z with reference, synchronization errors, thrust and adaptive gains, as PNGs."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    t0 = min((c["t_s"][0] for c in logs.values() if c.get("t_s")), default=0.0)
+
+    def series(cols, name):
+        return np.asarray(cols["t_s"]) - t0, _arr(cols, name)
+
+    panels = [("vz.png", "v_z [m/s] (NED, + down)", "vz_mps", True),
+              ("sync_error.png", "v_z - in-neighbour v_z [m/s]", "sync_err_mps", False),
+              ("thrust.png", "normalized thrust [0..1]", "thrust_norm", False),
+              ("gains.png", "adaptive-parameter norm", "gain_norm", False)]
+    for fname, ylabel, col, with_ref in panels:
+        fig, ax = plt.subplots(figsize=(9, 4))
+        for d in cfg.drones:
+            cols = logs.get(d.id)
+            if not cols or not cols.get("t_s") or (col in ("sync_err_mps", "gain_norm") and d.role == "leader"):
+                continue
+            t, y = series(cols, col)
+            ax.plot(t, y, lw=1, label=d.id)
+            if with_ref and d.role == "leader":
+                _, r = series(cols, "r_mps")
+                ax.plot(t, r, "k--", lw=0.8, label="reference")
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel(ylabel)
+        ax.grid(True, alpha=0.3)
+        ax.legend(loc="upper right", fontsize=8)
+        fig.tight_layout()
+        fig.savefig(Path(run_dir) / fname, dpi=100)
+        plt.close(fig)
