@@ -154,6 +154,7 @@ class Agent:
         self._last_pv_t = 0.0
         self._ready_since: float | None = None
         self._stale_since: float | None = None
+        self._law_started = False
         self._pending_cmd: CommandAction | None = None
         self._stop = asyncio.Event()
         self.law = None
@@ -341,11 +342,17 @@ class Agent:
                 self._enter_law(nb[0], "in-neighbour started the profile")
 
     def _enter_law(self, nb_msg, why: str) -> None:
-        x = self.estimator.state
-        if self.law_kind == "eq6a":
-            self.law.reset_bias(self.u_n, x, nb_msg.r_mps)
-        else:
-            self.law.reset_bias(self.u_n, x, np.array(nb_msg.x), nb_msg.u_n)
+        """Switch to the DMRAC law. The first time, its bias is set so that the law's output at the
+        hover it is leaving (reference 0, the neighbour's hover control) equals the hover control of
+        the local PID: a bumpless switch that keeps the law's reference feed-forward. On a resume
+        after a stale-neighbour hold the learned parameters are kept as they are."""
+        if not self._law_started:
+            x = self.estimator.state
+            if self.law_kind == "eq6a":
+                self.law.reset_bias(self.u_n, x, 0.0)
+            else:
+                self.law.reset_bias(self.u_n, x, np.array(nb_msg.x), nb_msg.u_n)
+            self._law_started = True
         self.set_mode("profile", why)
 
     def _check_failsafes(self, now: float, st, fs, nb_msg, nb_age: float) -> None:

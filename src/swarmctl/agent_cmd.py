@@ -38,6 +38,8 @@ def run(args: argparse.Namespace) -> int:
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
+    for noisy in ("amqtt", "transitions", "mavsdk"):
+        logging.getLogger(noisy).setLevel(logging.WARNING)
     cfg = load_swarm(args.graph)
     cfg.drone(args.id)  # KeyError names the known ids
     url = args.broker or cfg.broker

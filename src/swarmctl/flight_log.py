@@ -45,8 +45,8 @@ class FlightLog:
         self.rows = 0
 
     def row(self, values: list) -> None:
-        """Append one tick (values in column order); floats written with 6 significant digits."""
-        self._w.writerow([f"{v:.6g}" if isinstance(v, float) else v for v in values])
+        """Append one tick (values in column order); floats keep 6 significant digits, times 0.1 ms."""
+        self._w.writerow([_fmt(v) if isinstance(v, float) else v for v in values])
         self.rows += 1
         now = time.monotonic()
         if now - self._last_flush >= self.flush_s:
@@ -65,6 +65,10 @@ class FlightLog:
                 f.flush()
                 os.fsync(f.fileno())
                 f.close()
+
+
+def _fmt(v: float) -> str:
+    return f"{v:.4f}" if abs(v) >= 1e5 else f"{v:.6g}"
 
 
 def read_log(path: Path) -> dict[str, list]:

@@ -31,6 +31,24 @@ from mavsdk.asyncio.plugins.telemetry import TelemetryAsync
 from mavsdk.plugins.offboard import Attitude
 
 log = logging.getLogger(__name__)
+_mavsdk_log = logging.getLogger("mavsdk")
+_routed = False
+
+
+def route_mavsdk_logs() -> None:
+    """Send MAVSDK's own log lines (printed to stdout by default) to the ``mavsdk`` Python logger."""
+    global _routed
+    if _routed:
+        return
+    from mavsdk.logging import log_subscribe
+
+    def handler(level, message, file, line) -> bool:
+        lvl = {0: logging.DEBUG, 1: logging.INFO, 2: logging.WARNING, 3: logging.ERROR}.get(int(level), logging.INFO)
+        _mavsdk_log.log(lvl, "%s", message)
+        return True  # suppress MAVSDK's default printing
+
+    log_subscribe(handler)
+    _routed = True
 
 
 class LinkError(RuntimeError):
@@ -135,6 +153,7 @@ class DroneLink:
         LinkError
             The URL is rejected or no such vehicle answered within ``timeout_s``.
         """
+        route_mavsdk_logs()
         self._mavsdk = Mavsdk(Configuration.create_with_component_type(ComponentType.GROUND_STATION))
         try:
             await self._mavsdk.add_any_connection(self.url)

@@ -1,0 +1,91 @@
+"""``swarmctl sim --graph FILE``: one mock PX4 vehicle per drone of a swarm config.
+
+Each vehicle behaves like PX4 SITL instance i: its own system id, and it sends MAVLink to the
+UDP port of the drone's ``url`` (``udpin://0.0.0.0:14541`` -> 127.0.0.1:14541), where the
+agent's MAVSDK listens. Per-drone overrides (mass, payload, parameter spread, battery,
+COM_OF_LOSS_T, offboard-loss action, noise) come from each drone's ``sim:`` section.
+Prints one line per vehicle and runs until Ctrl-C.
+"""
+
+from __future__ import annotations
+
+import argparse
+import asyncio
+import contextlib
+import signal
+import sys
+from dataclasses import replace
+
+import numpy as np
+
+from swarmctl.config import DroneConfig, SwarmConfig, load_swarm
+from swarmctl.sim.battery import BatteryParams
+from swarmctl.sim.plant import PlantParams
+from swarmctl.sim.px4_estimator import EstimatorOptions
+from swarmctl.sim.vehicle import MockVehicle, VehicleOptions
+
+#: COM_OBL_RC_ACT values for the config's offboard_loss_action.
+OFFBOARD_LOSS_ACTION = {"hold": 5, "land": 4}
+
+
+def plant_params(drone: DroneConfig) -> PlantParams:
+    """The simulated airframe of a drone: the identified model, its mass/payload, seeded spread."""
+    base = PlantParams.from_model()
+    s = drone.sim
+    params = replace(base, mass_kg=s.mass_kg or base.mass_kg, payload_kg=s.payload_kg)
+    return params.with_spread(np.random.default_rng(s.seed), s.spread)
+
+
+def vehicle_options(cfg: SwarmConfig) -> list[VehicleOptions]:
+    """One :class:`VehicleOptions` per drone of the config."""
+    out = []
+    for d in cfg.drones:
+        if d.udp_port is None:
+            raise ValueError(f"{cfg.path}: drone {d.id}: the mock needs a udpin:// or udpout:// URL, got {d.url!r}")
+        s = d.sim
+        out.append(VehicleOptions(
+            system_id=d.system_id, client_host="127.0.0.1", client_port=d.udp_port,
+            plant=plant_params(d),
+            battery=BatteryParams(cells=s.battery_cells, capacity_ah=s.battery_capacity_ah),
+            battery_soc=s.battery_soc,
+            params={"COM_OF_LOSS_T": s.com_of_loss_t_s, "COM_OBL_RC_ACT": OFFBOARD_LOSS_ACTION[s.offboard_loss_action]},
+            estimator=EstimatorOptions(velocity_noise_mps=s.noise_vz_mps, seed=s.seed),
+            name=d.id,
+        ))
+    return out
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``swarmctl sim``."""
+    parser.add_argument("--graph", required=True, metavar="FILE",
+                        help="swarm config YAML (a bare name is looked up among the shipped configs)")
+
+
+def run(args: argparse.Namespace) -> int:
+    """Run the fleet until Ctrl-C / SIGTERM."""
+    cfg = load_swarm(args.graph)
+    options = vehicle_options(cfg)
+
+    async def main() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, stop.set)
+        vehicles = [MockVehicle(o) for o in options]
+        try:
+            for v, o, d in zip(vehicles, options, cfg.drones, strict=True):
+                await v.start()
+                host, port = v.local_address
+                print(f"vehicle {d.id}: sysid {o.system_id}, sends to udp {o.client_host}:{o.client_port}, "
+                      f"listens on {host}:{port}, mass {o.plant.mass_kg:.3f} kg + payload {o.plant.payload_kg:.3f} kg",
+                      flush=True)
+            print(f"mock fleet of {cfg.swarm}: {len(vehicles)} vehicles up; Ctrl-C to stop", flush=True)
+            await stop.wait()
+        finally:
+            for v in vehicles:
+                await v.stop()
+        print("mock fleet stopped", file=sys.stderr)
+
+    asyncio.run(main())
+    return 0
