@@ -240,7 +240,7 @@ class Agent:
         if self._stop.is_set():
             raise LinkError(f"{self.drone.id}: stop requested before takeoff")
         self.set_mode("arm", f"healthy, MPC_THR_HOVER={hover:.3f}, battery {st.battery_v:.2f} V")
-        await self.link.arm()
+        await self.link.arm(timeout_s=fs.connect_timeout_s)
         self.z_hold_m = -self.cfg.profile.start_altitude_m
         await self.link.start_offboard(self.thrust_map.thrust_min)
         self.set_mode("climb", f"offboard: climbing to {self.cfg.profile.start_altitude_m:g} m")

@@ -279,9 +279,22 @@ class DroneLink:
         except Exception as err:
             raise LinkError(f"{self._where()}: {name} failed: {err}") from None
 
-    async def arm(self) -> None:
-        """Arm the motors."""
-        await self._command("arm", self.action.arm())
+    async def arm(self, timeout_s: float = 0.0) -> None:
+        """Arm the motors, retrying a denial for up to ``timeout_s`` seconds.
+
+        PX4 refuses to arm until its estimator and preflight checks are ready (SITL: ~10 s after
+        boot); the refusal reason arrives as STATUSTEXT and ends up in the error message.
+        """
+        deadline = time.monotonic() + timeout_s
+        while True:
+            try:
+                await self.action.arm()
+                return
+            except Exception as err:
+                if time.monotonic() >= deadline or "DENIED" not in str(err).upper():
+                    why = f" (PX4: {self.state.last_status_text})" if self.state.last_status_text else ""
+                    raise LinkError(f"{self._where()}: arm failed: {err}{why}") from None
+            await asyncio.sleep(0.5)
 
     async def disarm(self) -> None:
         """Disarm the motors."""

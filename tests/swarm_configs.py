@@ -1,0 +1,64 @@
+"""Helpers for tests that fly: shipped configs rewritten onto free ports, the CLI as a subprocess."""
+
+from __future__ import annotations
+
+import json
+import os
+import socket
+import subprocess
+import sys
+from pathlib import Path
+
+import yaml
+
+from swarmctl.config import SHIPPED_CONFIGS
+
+
+def free_udp_ports(n: int) -> list[int]:
+    """``n`` distinct UDP ports that are free right now."""
+    socks, ports = [], []
+    for _ in range(n):
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+        ports.append(s.getsockname()[1])
+    for s in socks:
+        s.close()
+    return ports
+
+
+def swarm_config(tmp_path: Path, name: str = "three_chain.yaml", edit=None, free_ports: bool = True,
+                 **top) -> Path:
+    """A copy of a shipped config in ``tmp_path`` on free UDP ports, with ``edit(data)`` applied.
+
+    The gains file reference is made absolute so the copy loads from anywhere.
+    """
+    data = yaml.safe_load((SHIPPED_CONFIGS / name).read_text())
+    gains = data.get("control", {}).get("leader", {}).get("gains")
+    if isinstance(gains, str):
+        data["control"]["leader"]["gains"] = str((SHIPPED_CONFIGS / gains).resolve())
+    if free_ports:
+        for d, port in zip(data["drones"], free_udp_ports(len(data["drones"])), strict=True):
+            d["url"] = f"udpin://0.0.0.0:{port}"
+    data.update(top)
+    if edit is not None:
+        edit(data)
+    path = tmp_path / name
+    path.write_text(yaml.safe_dump(data, sort_keys=False))
+    return path
+
+
+def swarmctl(*args: str, cwd: Path | None = None, timeout: float = 240.0, env: dict | None = None):
+    """Run the CLI as a user would (``python -m swarmctl.cli``), capturing output."""
+    full_env = {**os.environ, **(env or {})}
+    return subprocess.run([sys.executable, "-m", "swarmctl.cli", *args], capture_output=True, text=True,
+                          cwd=cwd, timeout=timeout, env=full_env)
+
+
+def fly_json(config: Path, runs: Path, *extra: str, timeout: float = 240.0) -> tuple[dict, subprocess.CompletedProcess]:
+    """``swarmctl fly --graph CONFIG --runs RUNS --json --quiet``; the parsed summary and the process."""
+    proc = swarmctl("fly", "--graph", str(config), "--runs", str(runs), "--json", "--quiet", *extra,
+                    timeout=timeout)
+    assert proc.returncode == 0, (
+        f"exit {proc.returncode}\nstdout:\n{proc.stdout[-3000:]}\nstderr:\n{proc.stderr[-3000:]}")
+    return json.loads(proc.stdout.strip().splitlines()[-1]), proc

@@ -1,0 +1,88 @@
+"""swarmctl.agent in-process against real mock PX4s (real MAVSDK over UDP) and a real mosquitto.
+
+The failure injected here is the in-neighbour going silent on the bus while it keeps flying:
+the follower must hold v_z = 0, say so (event log and retained bus status), resume its law when
+fresh data returns, and land normally at the end.
+"""
+
+from __future__ import annotations
+
+import asyncio
+
+import pytest
+
+from swarm_configs import swarm_config
+from swarmctl.agent import Agent
+from swarmctl.bus.peer_bus import PeerBus
+from swarmctl.config import load_swarm
+from swarmctl.flight_log import read_events, read_log
+from swarmctl.sim.sim_cmd import vehicle_options
+from swarmctl.sim.vehicle import MockVehicle
+
+pytestmark = pytest.mark.slow
+
+
+async def wait_for(pred, timeout_s: float, what: str, agents=()) -> None:
+    async with asyncio.timeout(timeout_s):
+        while not pred():
+            for a in agents:
+                assert a.mode not in ("failed", "landed"), f"waiting for {what}: {a.drone.id} {a.mode}: {a.reason}"
+            await asyncio.sleep(0.05)
+
+
+async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, mosquitto_broker):
+    def edit(data):
+        data["profile"]["duration_s"] = 14.0
+        data["failsafe"]["neighbour_stale_s"] = 0.5
+
+    cfg = load_swarm(swarm_config(tmp_path, "leader_follower.yaml", edit=edit))
+    vehicles = [MockVehicle(o) for o in vehicle_options(cfg)]
+    for v in vehicles:
+        await v.start()
+    run_dir = tmp_path / "run"
+    leader = Agent(cfg, "leader", mosquitto_broker.url, run_dir)
+    f1 = Agent(cfg, "f1", mosquitto_broker.url, run_dir)
+    ground = PeerBus(mosquitto_broker.url, cfg.swarm, "ground", ["f1"], role="ground")
+    await ground.start()
+    seen_status: list[str] = []
+
+    async def watch():
+        while True:
+            s = ground.status_of("f1")
+            if s is not None and (not seen_status or seen_status[-1] != s.mode):
+                seen_status.append(s.mode)
+            await asyncio.sleep(0.02)
+
+    watcher = asyncio.create_task(watch())
+    try:
+        tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
+        await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
+        await asyncio.sleep(2.0)
+        publish = leader.bus.publish_state
+        leader.bus.publish_state = lambda msg: None  # the leader keeps flying, its messages stop
+        await wait_for(lambda: f1.mode == "hold", 10, "f1 holding")
+        await asyncio.sleep(1.0)
+        assert f1.mode == "hold"
+        leader.bus.publish_state = publish
+        await wait_for(lambda: f1.mode == "profile", 10, "f1 resumed")
+        results = await asyncio.wait_for(asyncio.gather(*tasks), 90)
+    finally:
+        watcher.cancel()
+        await ground.close()
+        for v in vehicles:
+            await v.stop()
+
+    assert all(r.landed and r.mode == "landed" for r in results), results
+    modes = [(e["new"], e["reason"]) for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "mode"]
+    names = [m for m, _ in modes]
+    i_hold = names.index("hold")
+    assert "in-neighbour leader stale" in modes[i_hold][1]
+    assert names[i_hold + 1] == "profile" and "fresh again" in modes[i_hold + 1][1]
+    assert names[-1] == "landed"
+    assert "hold" in seen_status and seen_status.index("hold") < len(seen_status) - 1
+    cols = read_log(run_dir / "f1.csv")
+    hold_rows = [k for k, m in enumerate(cols["mode"]) if m == "hold"]
+    assert len(hold_rows) >= 25  # >= 0.5 s at 50 Hz
+    # while holding, the v_z reference is 0 and the drone does not run away
+    assert all(cols["vz_ref_mps"][k] == 0.0 for k in hold_rows)
+    assert max(abs(cols["vz_mps"][k]) for k in hold_rows[len(hold_rows) // 2:]) < 0.3

@@ -1,0 +1,103 @@
+"""End-to-end: ``swarmctl fly`` as a subprocess, real MAVSDK <-> mock PX4 over UDP, real brokers.
+
+Synchronization threshold. The profile is a +-0.3 m/s square wave (steps of 0.6 m/s every 2 s).
+Each follower hears its in-neighbour through the bus one or two control ticks late (20-40 ms at
+50 Hz) and responds through the same 2nd-order dynamics, so during every step the error to the
+in-neighbour is a transient of the order of step size x delay / rise time. An RMS of 0.15 m/s
+(half the amplitude, a quarter of the step) over the second half of the profile is met only by a
+follower that tracks every step; one that does not move (error ~ the reference itself) has RMS
+~0.33 m/s, one that lags a whole half-period far more. The second half must also be no worse than
+the first (the adaptive law must not drift), up to 5 % or, for errors at the noise floor
+(0.02 m/s, a follower that copies an identical in-neighbour), that floor.
+"""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+
+import pytest
+
+from swarm_configs import fly_json, swarm_config, swarmctl
+from swarmctl.flight_log import read_events, read_log
+
+SYNC_RMS_LIMIT_MPS = 0.15
+#: Below this RMS [m/s] the error is at the level of estimate noise and bus jitter: no trend to judge.
+SYNC_NOISE_FLOOR_MPS = 0.02
+RUN_FILES = ["summary.json", "summary.md", "vz.png", "sync_error.png", "thrust.png", "gains.png", "config.yaml"]
+
+pytestmark = pytest.mark.slow
+
+
+def only_run_dir(runs: Path) -> Path:
+    dirs = [p for p in runs.iterdir() if p.is_dir()]
+    assert len(dirs) == 1, dirs
+    return dirs[0]
+
+
+def check_flight(summary: dict, run_dir: Path, drones=("leader", "f1", "f2")) -> None:
+    assert summary["all_landed"] is True
+    for name in RUN_FILES:
+        assert (run_dir / name).stat().st_size > 0, name
+    for d in drones:
+        entry = summary["drones"][d]
+        assert entry["mode"] == "landed" and entry["landed"] is True, entry
+        cols = read_log(run_dir / f"{d}.csv")
+        assert len(cols["t_s"]) > 500
+        assert "profile" in cols["mode"]
+        modes = [e["new"] for e in read_events(run_dir / f"{d}.events.jsonl") if e["event"] == "mode"]
+        assert modes[-1] == "landed" and "profile" in modes
+        if entry["role"] == "follower":
+            first = entry["rms_sync_neighbour_first_half_mps"]
+            second = entry["rms_sync_neighbour_second_half_mps"]
+            assert second < SYNC_RMS_LIMIT_MPS, (d, entry)
+            assert second <= max(first * 1.05, SYNC_NOISE_FLOOR_MPS), (d, entry)  # 5 %: one flight's noise
+            assert entry["rms_sync_leader_mps"] < 2 * SYNC_RMS_LIMIT_MPS, (d, entry)
+
+
+def test_fly_shipped_three_chain_on_embedded_broker(tmp_path):
+    """The mission's command as typed (bare name, shipped ports, embedded amqtt broker)."""
+    runs = tmp_path / "runs"
+    summary, _proc = fly_json(Path("three_chain.yaml"), runs)
+    run_dir = only_run_dir(runs)
+    check_flight(summary, run_dir)
+    assert json.loads((run_dir / "summary.json").read_text())["all_landed"] is True
+    assert (run_dir / "broker.txt").read_text().startswith("mqtt://127.0.0.1:")
+
+
+def test_fly_through_real_mosquitto(tmp_path, mosquitto_broker):
+    cfg = swarm_config(tmp_path)
+    summary, _ = fly_json(cfg, tmp_path / "runs", "--broker", mosquitto_broker.url)
+    run_dir = only_run_dir(tmp_path / "runs")
+    check_flight(summary, run_dir)
+    assert (run_dir / "broker.txt").read_text().strip() == mosquitto_broker.url
+
+
+def test_fly_distributed_one_process_per_drone(tmp_path):
+    cfg = swarm_config(tmp_path)
+    summary, _ = fly_json(cfg, tmp_path / "runs", "--distributed")
+    run_dir = only_run_dir(tmp_path / "runs")
+    check_flight(summary, run_dir)
+    for d in ("leader", "f1", "f2"):
+        assert (run_dir / f"{d}.agent.log").exists()
+
+
+def test_heterogeneous_chain_synchronizes(tmp_path):
+    def edit(data):
+        masses = {"leader": None, "f1": 0.52, "f2": 0.40}
+        for d in data["drones"]:
+            d["sim"]["mass_kg"] = masses[d["id"]]
+            d["sim"]["spread"] = 0.1
+        data["drones"][2]["sim"]["payload_kg"] = 0.08
+
+    cfg = swarm_config(tmp_path, edit=edit)
+    summary, _ = fly_json(cfg, tmp_path / "runs")
+    check_flight(summary, only_run_dir(tmp_path / "runs"))
+
+
+def test_fly_bad_config_exits_2(tmp_path):
+    cfg = swarm_config(tmp_path, loop_rate_hz=5000)
+    proc = swarmctl("fly", "--graph", str(cfg), "--runs", str(tmp_path / "runs"))
+    assert proc.returncode == 2
+    assert "loop_rate_hz: expected a number <= 250 [Hz], got 5000" in proc.stderr
+    assert "Traceback" not in proc.stderr
