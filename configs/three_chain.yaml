@@ -17,21 +17,21 @@ drones:                       # (required)
       seed: 1                 # seed of spread and sensor noise [1]
       battery_capacity_ah: 0.85  # battery capacity [A h]
       com_of_loss_t_s: 1.0    # PX4 COM_OF_LOSS_T offboard setpoint timeout [s]
-  - id: f1
-    role: follower
-    url: udpin://0.0.0.0:14541
-    system_id: 2
-    mocap_body: f1
-    sim:
+  - id: f1                    # drone id [A-Za-z0-9_-] (required)
+    role: follower            # leader (PID) | follower (DMRAC) (required)
+    url: udpin://0.0.0.0:14541  # MAVSDK URL the agent listens on; the vehicle sends here
+    system_id: 2              # MAVLink system id, unique, 1..254
+    mocap_body: f1            # motion-capture rigid-body name
+    sim:                      # mock vehicle properties (sim: true)
       payload_kg: 0.0         # [kg]
       spread: 0.05            # [1]
       seed: 2                 # [1]
-  - id: f2
-    role: follower
-    url: udpin://0.0.0.0:14542
-    system_id: 3
-    mocap_body: f2
-    sim:
+  - id: f2                    # drone id [A-Za-z0-9_-] (required)
+    role: follower            # leader (PID) | follower (DMRAC) (required)
+    url: udpin://0.0.0.0:14542  # MAVSDK URL the agent listens on; the vehicle sends here
+    system_id: 3              # MAVLink system id, unique, 1..254
+    mocap_body: f2            # motion-capture rigid-body name
+    sim:                      # mock vehicle properties (sim: true)
       payload_kg: 0.0         # [kg]
       spread: 0.05            # [1]
       seed: 3                 # [1]
@@ -40,37 +40,38 @@ edges:                        # communication graph "from -> to": to listens to 
   - leader -> f1
   - f1 -> f2
 
-control:
-  leader:
+control:                      # controller parameters
+  leader:                     # leader cascade: altitude P -> v_z PID -> dF_z (also every drone's climb/hold loop)
     gains: models/paper_vz_gains.yaml  # v_z PID gains file from `swarmctl tune` (relative to this file)
     altitude_kp_1ps: 1.5      # altitude P gain [1/s]: v_z reference per metre of altitude error
     vz_limit_mps: 1.0         # largest |v_z| the altitude loop commands [m/s]
-  dmrac:
-    a_m: [[0.0, 1.0], [-25.0, -8.0]]  # reference model A_m on x = [v_z, a_z] [[-, 1/s], [1/s^2, 1/s]]
-    b_m: [0.0, 25.0]          # reference model B_m [1/s^2]
-    q: [[10.0, 0.0], [0.0, 1.0]]  # Lyapunov weight Q (eq. 8), symmetric positive definite [1]
-    gamma: 0.02               # adaptation gain gamma [1]
+  dmrac:                      # follower DMRAC, paper eqs. 2, 6a, 8, 10, 11
+    a_m: [[0.0, 1.0], [-100.0, -16.0]]  # reference model A_m on x = [v_z, a_z] (wn 10 rad/s, zeta 0.8) [[-, 1/s], [1/s^2, 1/s]]
+    b_m: [0.0, 100.0]         # reference model B_m, unit DC gain [1/s^2]
+    q: [[100.0, 0.0], [0.0, 1.0]]  # Lyapunov weight Q (eq. 8), symmetric positive definite [1]
+    gamma: 0.05               # adaptation gain gamma of every parameter but those on a_z [1]
+    gamma_az: 0.001           # adaptation gain of the parameters on a_z (a noisy derivative) [1]
     bias: true                # learn the hover-thrust offset (payload) [true|false]
     drift_guard: none         # none | sigma | projection (none reproduces the paper)
     sigma: 0.0                # sigma-modification leakage [1/s]
     theta_max: 50.0           # projection bound on the parameter norm [1]
     u_min_n: -4.0             # lower saturation of dF_z [N] (NED: negative = more thrust)
     u_max_n: 4.0              # upper saturation of dF_z [N]
-  thrust:
+  thrust:                     # dF_z [N] -> normalized PX4 thrust
     mass_nominal_kg: 0.4614   # mass the controllers assume [kg] (identified model)
     hover_thrust: null        # normalized hover thrust [0..1]; null = read MPC_THR_HOVER at connect
     thrust_min: 0.05          # lowest normalized thrust sent in flight [0..1]
     thrust_max: 0.9           # highest normalized thrust sent [0..1]
     voltage_compensation: true  # scale thrust by (V_full/V)^2 as the battery sags [true|false]
 
-profile:
+profile:                      # reference profile on v_z
   kind: square                # square | steps | prbs
   amplitude_mps: 0.3          # square-wave amplitude on v_z [m/s]
   period_s: 4.0               # square-wave period [s]
   duration_s: 24.0            # profile length [s]
   start_altitude_m: 1.5       # altitude above home where the profile starts [m]
 
-failsafe:
+failsafe:                     # failsafe thresholds
   neighbour_stale_s: 0.5      # in-neighbour message older than this: follower holds v_z = 0 [s]
   neighbour_lost_s: 10.0      # stale this long: the follower lands [s]
   telemetry_timeout_s: 1.0    # own telemetry older than this: land [s]

@@ -8,7 +8,7 @@ in-neighbour is a transient of the order of step size x delay / rise time. An RM
 follower that tracks every step; one that does not move (error ~ the reference itself) has RMS
 ~0.33 m/s, one that lags a whole half-period far more. The second half must also be no worse than
 the first (the adaptive law must not drift), up to 5 % or, for errors at the noise floor
-(0.02 m/s, a follower that copies an identical in-neighbour), that floor.
+(0.03 m/s, a tenth of the amplitude: the bus-delay transient of a follower that already tracks), that floor.
 """
 
 from __future__ import annotations
@@ -22,8 +22,8 @@ from swarm_configs import fly_json, swarm_config, swarmctl
 from swarmctl.flight_log import read_events, read_log
 
 SYNC_RMS_LIMIT_MPS = 0.15
-#: Below this RMS [m/s] the error is at the level of estimate noise and bus jitter: no trend to judge.
-SYNC_NOISE_FLOOR_MPS = 0.02
+#: Below this RMS [m/s] the error is the bus-delay transient and estimate noise: no trend to judge.
+SYNC_NOISE_FLOOR_MPS = 0.03
 RUN_FILES = ["summary.json", "summary.md", "vz.png", "sync_error.png", "thrust.png", "gains.png", "config.yaml"]
 
 pytestmark = pytest.mark.slow

@@ -40,6 +40,7 @@ from swarmctl.control.dmrac import (
     AdaptiveConfig,
     FollowerFollowerLaw,
     LeaderFollowerLaw,
+    ReferenceModel,
     follower_follower_matching_gains,
     leader_follower_matching_gains,
 )
@@ -62,7 +63,7 @@ DONE_MODES = ("landed", "killed", "failed")
 LOG_COLUMNS = [
     "t_s", "mode", "z_m", "vz_mps", "az_mps2", "r_mps", "vz_ref_mps", "nb_vz_mps", "nb_az_mps2", "nb_u_n",
     "nb_age_s", "sync_err_mps", "u_n", "thrust_norm", "gain_norm", "gains", "battery_v", "battery_remaining",
-    "battery_current_a", "px4_mode", "armed", "tick_dt_s",
+    "battery_current_a", "px4_mode", "armed", "tick_dt_s", "xm_vz_mps",
 ]
 
 
@@ -93,20 +94,44 @@ class AgentResult:
     log_path: str
 
 
-def make_reference(cfg: SwarmConfig):
+@dataclass(frozen=True)
+class EnduranceLimits:
+    """When an endurance flight (paper Experiment 4) ends.
+
+    Attributes
+    ----------
+    critical_remaining : float
+        Land when the remaining charge is at or below this fraction (PX4's BAT_CRIT_THR).
+    tracking_error_mps : float
+        Tracking fails when |v_z - v_z of the reference model| stays above this [m/s] ...
+    tracking_time_s : float
+        ... for this long [s].
+    max_duration_s : float
+        Safety cap on the profile time [s].
+    """
+
+    critical_remaining: float = 0.07
+    tracking_error_mps: float = 0.3
+    tracking_time_s: float = 3.0
+    max_duration_s: float = 3600.0
+
+
+def make_reference(cfg: SwarmConfig, endless: bool = False):
     """The v_z reference of the profile (NED; it starts by climbing: negative v_z first)."""
     p = cfg.profile
+    duration = math.inf if endless else p.duration_s
     if p.kind == "prbs":
-        return PRBS(amplitude=p.amplitude_mps, clock_period_s=p.period_s, duration_s=p.duration_s)
+        return PRBS(amplitude=p.amplitude_mps, clock_period_s=p.period_s, duration_s=duration)
     if p.kind == "steps":  # one up-step then one down-step of the amplitude
-        return SquareWave(amplitude_mps=-p.amplitude_mps, period_s=p.duration_s, duration_s=p.duration_s)
-    return SquareWave(amplitude_mps=-p.amplitude_mps, period_s=p.period_s, duration_s=p.duration_s)
+        return SquareWave(amplitude_mps=-p.amplitude_mps, period_s=p.duration_s, duration_s=duration)
+    return SquareWave(amplitude_mps=-p.amplitude_mps, period_s=p.period_s, duration_s=duration)
 
 
 def adaptive_config(cfg: SwarmConfig, u_min_n: float, u_max_n: float) -> AdaptiveConfig:
     """The followers' :class:`AdaptiveConfig` from the swarm config, saturated at the thrust limits."""
     d = cfg.control.dmrac
-    return AdaptiveConfig(a_m=np.array(d.a_m), b_m=np.array(d.b_m), q=np.array(d.q), gamma=d.gamma,
+    gamma = {"default": d.gamma, "k_x_az": d.gamma_az, "k_21_az": d.gamma_az, "k_m2_az": d.gamma_az}
+    return AdaptiveConfig(a_m=np.array(d.a_m), b_m=np.array(d.b_m), q=np.array(d.q), gamma=gamma,
                           bias=d.bias, guard=d.drift_guard, sigma=d.sigma, theta_max=d.theta_max,
                           u_min_n=max(d.u_min_n, u_min_n), u_max_n=min(d.u_max_n, u_max_n))
 
@@ -124,17 +149,28 @@ class Agent:
         MQTT broker of the swarm.
     run_dir : Path
         Folder for ``<drone>.csv`` and ``<drone>.events.jsonl``.
+    solo : {None, 'pid', 'mrac'}
+        Fly alone, ignoring the graph: 'pid' is the leader's cascade, 'mrac' the eq. 6a law
+        against a reference model integrated on board (the paper's Experiments 1 and 4).
+    endurance : EnduranceLimits or None
+        Repeat the profile until the battery is critical or tracking fails.
     """
 
-    def __init__(self, cfg: SwarmConfig, drone_id: str, broker_url: str, run_dir: Path) -> None:
+    def __init__(self, cfg: SwarmConfig, drone_id: str, broker_url: str, run_dir: Path,
+                 solo: str | None = None, endurance: EnduranceLimits | None = None) -> None:
         self.cfg = cfg
         self.drone = cfg.drone(drone_id)
         self.graph = SwarmGraph.from_config(cfg)
-        self.is_leader = self.drone.role == "leader"
-        self.neighbour = None if self.is_leader else self.graph.in_neighbours(drone_id)[0]
-        self.law_kind = self.graph.law(drone_id)
-        self.followers = [d.id for d in cfg.drones if d.role == "follower"]
-        watch = self.followers if self.is_leader else [self.neighbour]
+        self.solo = solo
+        self.endurance = endurance
+        self.is_leader = self.drone.role == "leader" and solo is None
+        if solo is not None:
+            self.neighbour, self.law_kind, self.followers = None, solo, []
+        else:
+            self.neighbour = None if self.is_leader else self.graph.in_neighbours(drone_id)[0]
+            self.law_kind = self.graph.law(drone_id)
+            self.followers = [d.id for d in cfg.drones if d.role == "follower"] if self.is_leader else []
+        watch = self.followers if self.is_leader else ([self.neighbour] if self.neighbour else [])
         self.bus = PeerBus(broker_url, cfg.swarm, drone_id, watch, role=self.drone.role)
         self.link = DroneLink(drone_id, self.drone.url, self.drone.system_id)
         self.flog = FlightLog(Path(run_dir) / f"{drone_id}.csv", LOG_COLUMNS)
@@ -147,7 +183,11 @@ class Agent:
         self.thrust = 0.0
         self.r_mps = 0.0
         self.sync_err_mps = math.nan
-        self.reference = make_reference(cfg)
+        self.reference = make_reference(cfg, endless=endurance is not None)
+        d = cfg.control.dmrac
+        self.ref_model = ReferenceModel(np.array(d.a_m), np.array(d.b_m))
+        self.x_m = np.zeros(2)
+        self._track_bad_since: float | None = None
         self.profile_t0: float | None = None
         self.z_hold_m = 0.0
         self.estimator = VerticalStateEstimator(cutoff_hz=5.0)
@@ -225,10 +265,10 @@ class Agent:
         lc = self.cfg.control.leader
         self.cascade = AltitudeCascade(PID(PIDGains(g.kp, g.ki, g.kd, g.tau_f_s), u_min=u_lo, u_max=u_hi),
                                        kz_per_s=lc.altitude_kp_1ps, vz_limit_mps=lc.vz_limit_mps)
-        if not self.is_leader:
+        if self.law_kind in ("eq6a", "eq10", "mrac"):
             adaptive = adaptive_config(self.cfg, u_lo, u_hi)
             a_nom, b_nom = nominal_companion_model()
-            if self.law_kind == "eq6a":
+            if self.law_kind in ("eq6a", "mrac"):
                 self.law = LeaderFollowerLaw(adaptive, theta0=leader_follower_matching_gains(adaptive, a_nom, b_nom))
             else:
                 self.law = FollowerFollowerLaw(
@@ -286,13 +326,19 @@ class Agent:
         elif self.mode == "hold":
             self.u_n = self.cascade.step_velocity(0.0, x[0], dt)
             vz_ref = 0.0
-        elif self.mode == "profile" and self.is_leader:
+        elif self.mode == "profile" and self.neighbour is None:  # the leader, or a solo drone
             t = now - self.profile_t0
-            if t >= self.cfg.profile.duration_s:
+            if self.endurance is None and t >= self.cfg.profile.duration_s:
                 self.set_mode("land", f"profile done after {t:.1f} s")
             self.r_mps = self.reference.value(t)
-            self.u_n = self.cascade.step_velocity(self.r_mps, x[0], dt)
+            self.x_m = self.ref_model.step(self.x_m, self.r_mps, dt)
+            if self.law_kind == "mrac":
+                self.u_n = self.law.step(x, self.x_m, self.r_mps, dt)
+            else:
+                self.u_n = self.cascade.step_velocity(self.r_mps, x[0], dt)
             vz_ref = self.r_mps
+            if self.endurance is not None:
+                self._check_endurance(now, t, x, st)
         elif self.mode == "profile":
             self.r_mps = nb_msg.r_mps
             if self.law_kind == "eq6a":
@@ -320,7 +366,23 @@ class Agent:
             nb_msg.u_n if nb_msg else math.nan, nb_age if nb_msg else math.nan, self.sync_err_mps,
             float(self.u_n), float(self.thrust), float(gain_norm), gains, st.battery_v, st.battery_remaining,
             st.battery_current_a, st.flight_mode, int(st.armed), tick_dt_s,
+            float(self.x_m[0]) if self.profile_t0 is not None and self.neighbour is None else math.nan,
         ])
+
+    def _check_endurance(self, now: float, t: float, x, st) -> None:
+        lim = self.endurance
+        if math.isfinite(st.battery_remaining) and st.battery_remaining <= lim.critical_remaining:
+            self.set_mode("land", f"critical battery: {st.battery_remaining:.1%} <= {lim.critical_remaining:.0%} "
+                          f"after {t:.1f} s at {st.battery_v:.2f} V")
+        elif t > lim.max_duration_s:
+            self.set_mode("land", f"endurance cap of {lim.max_duration_s:g} s reached")
+        elif abs(x[0] - self.x_m[0]) > lim.tracking_error_mps:
+            self._track_bad_since = self._track_bad_since or now
+            if now - self._track_bad_since > lim.tracking_time_s:
+                self.set_mode("land", f"tracking failed: |v_z error| > {lim.tracking_error_mps:g} m/s for "
+                              f"{lim.tracking_time_s:g} s after {t:.1f} s")
+        else:
+            self._track_bad_since = None
 
     def _maybe_ready(self, now: float, st) -> None:
         near = abs(st.z_m - self.z_hold_m) < 0.15 and abs(st.vz_mps) < 0.15
@@ -329,7 +391,13 @@ class Agent:
             if self._ready_since is not None and now - self._ready_since > 1.0:
                 self.set_mode("ready", f"at {-st.z_m:.2f} m, waiting for the profile")
             return
-        if self.is_leader:
+        if self.solo is not None:
+            self.profile_t0 = now
+            self.x_m = self.estimator.state.copy()
+            if self.law_kind == "mrac":  # bumpless: the law starts from the hover force of the PID
+                self.law.reset_bias(self.u_n, self.estimator.state, 0.0)
+            self.set_mode("profile", f"flying alone ({self.solo})")
+        elif self.is_leader:
             modes = {f: (s.mode if (s := self.bus.status_of(f)) else "unknown") for f in self.followers}
             waited = now - self._ready_since
             if all(m in ("ready", "profile", "hold") for m in modes.values()) or waited > 30.0:
@@ -379,7 +447,8 @@ class Agent:
             self.set_mode("land", f"altitude {-st.z_m:.2f} m below failsafe.min_altitude_m")
         elif abs(st.vz_mps) > fs.max_abs_vz_mps:
             self.set_mode("land", f"|v_z| {abs(st.vz_mps):.2f} m/s above failsafe.max_abs_vz_mps")
-        elif math.isfinite(st.battery_remaining) and st.battery_remaining < fs.battery_land_remaining:
+        elif (self.endurance is None and math.isfinite(st.battery_remaining)
+              and st.battery_remaining < fs.battery_land_remaining):
             self.set_mode("land", f"battery {st.battery_remaining:.0%} below failsafe.battery_land_remaining")
         elif self.neighbour is not None and self.mode in ("profile", "hold"):
             self._check_neighbour(now, nb_msg, nb_age, fs)

@@ -185,7 +185,11 @@ class DmracConfig:
     q : list of list of float, shape (2, 2)
         Lyapunov weight Q (symmetric positive definite) of eq. 8.
     gamma : float
-        Adaptation gain gamma > 0.
+        Adaptation gain gamma > 0 of every adaptive parameter but those on a_z.
+    gamma_az : float
+        Adaptation gain of the parameters that multiply a_z (k_x_az, k_21_az, k_m2_az): the a_z
+        estimate is a filtered derivative, noisy, and fast adaptation on it destabilizes the
+        sampled loop (see docs/control.md).
     bias : bool
         Adapt a constant term that learns the unknown hover-thrust offset (payload).
     drift_guard : {'none', 'sigma', 'projection'}
@@ -198,10 +202,11 @@ class DmracConfig:
         Saturation of the follower output dF_z [N] (NED: negative = more thrust).
     """
 
-    a_m: list = _f([[0.0, 1.0], [-25.0, -8.0]], "[[-, 1/s], [1/s^2, 1/s]]")
-    b_m: list = _f([0.0, 25.0], "1/s^2")
-    q: list = _f([[10.0, 0.0], [0.0, 1.0]], "1")
-    gamma: float = _f(0.02, "1", 0.0, 1000.0, lo_open=True)
+    a_m: list = _f([[0.0, 1.0], [-100.0, -16.0]], "[[-, 1/s], [1/s^2, 1/s]]")
+    b_m: list = _f([0.0, 100.0], "1/s^2")
+    q: list = _f([[100.0, 0.0], [0.0, 1.0]], "1")
+    gamma: float = _f(0.05, "1", 0.0, 1000.0, lo_open=True)
+    gamma_az: float = _f(0.001, "1", 0.0, 1000.0)
     bias: bool = _f(True)
     drift_guard: Literal["none", "sigma", "projection"] = _f("none")
     sigma: float = _f(0.0, "1/s", 0.0, 100.0)

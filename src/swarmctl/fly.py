@@ -73,6 +73,14 @@ def new_run_dir(parent: Path, cfg: SwarmConfig) -> Path:
     return run_dir
 
 
+def _die_with_parent() -> None:
+    """In a child: ask Linux to SIGTERM us when the parent dies (even by SIGKILL)."""
+    with contextlib.suppress(Exception):
+        import ctypes
+
+        ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
+
+
 class MockFleetProcess:
     """The mock PX4 fleet of a config, in a child process (``swarmctl sim``), so its physics
     does not share the agents' event loop."""
@@ -86,7 +94,8 @@ class MockFleetProcess:
         """Start and wait until every vehicle is listed as up."""
         self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in stop()
         self.proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "sim", "--graph", self.cfg.path],
-                                     stdout=subprocess.PIPE, stderr=self._log, text=True)
+                                     stdout=subprocess.PIPE, stderr=self._log, text=True,
+                                     preexec_fn=_die_with_parent)
         deadline = time.monotonic() + timeout_s
         up = 0
         while up < len(self.cfg.drones):

@@ -1,0 +1,497 @@
+"""Distributed model reference adaptive control (DMRAC) of the followers' vertical velocity.
+
+Implements the paper's Sec. "Followers Adaptive Control Design" in its Lyapunov-consistent
+form (control law and adaptive law share one regressor ``phi``):
+
+* reference model (eq. 2): ``x_m' = A_m x_m + B_m r``  -- :class:`ReferenceModel`;
+* Lyapunov equation (eq. 8): ``P A_m + A_m^T P = -Q``  -- :func:`lyapunov_p`;
+* follower hearing the leader (eq. 6a with adaptive laws ``k1s``) -- :class:`LeaderFollowerLaw`::
+
+      u1 = k_x^T x1 + k_r r + k_b,           e = x1 - x_m   (x_m = leader's broadcast state)
+      theta' = -Gamma phi (B_m^T P e),       phi = [x1, r, 1],  theta = [k_x, k_r, k_b]
+
+  (the printed eq. 6a has ``k_m x_m``; the adaptive law k1s regresses on ``x1``, and only
+  ``u1 = k_x^T x1 + ...`` yields the error dynamics below -- the printed form is a typo);
+* follower hearing another follower (eqs. 10, 11) -- :class:`FollowerFollowerLaw`::
+
+      u2 = k_21^T x2 + k_m2^T (x2 - x1) + k_r21 u1 + k_b,     e = x2 - x1
+      theta' = -Gamma phi (B_m^T P e),       phi = [x2, x2 - x1, u1, 1]
+
+  (the printed eq. 10 has ``k_21^T x1``; eq. 11a regresses on ``x2``: typo).
+
+Error dynamics.  Plant ``x_i' = A_i x_i + B_i (u_i + d_i)`` with ``B_i = lambda_i B_m``,
+``lambda_i > 0`` unknown and ``d_i`` an unknown constant input offset (payload weight).  With the
+matching conditions (Assumptions 2-3)::
+
+    leader-follower:    A_1 + B_1 k_x*^T = A_m,   B_1 k_r* = B_m,   k_b* = -d_1
+    follower-follower:  B_2 k_21*^T = A_1 - A_2,  A_1 + B_2 k_m2*^T = A_m,
+                        B_2 k_r21* = B_1,         B_2 k_b* = B_1 d_1 - B_2 d_2
+
+one gets, with ``theta~ = theta - theta*``::
+
+    e' = A_m e + lambda B_m theta~^T phi
+
+(leader-follower: ``x_m`` obeys eq. 2; follower-follower: ``x1`` obeys its own closed loop, the
+term ``A_2 x2 - A_1 x1 = (A_2 - A_1) x2 + A_1 (x2 - x1)`` is what puts ``x2`` in the regressor).
+``V = e^T P e + lambda theta~^T Gamma^{-1} theta~`` then gives ``V' = -e^T Q e <= 0`` with the
+adaptive law above.
+
+State choice: ``x = [v_z, a_z]`` [m/s, m/s^2], NED (positive down), both measurable (``a_z`` from
+:class:`swarmctl.control.estimator.VerticalStateEstimator`).  For the identified G_vz (neglecting
+its zero at 94 rad/s and the 20 ms delay) the plant is in controllable canonical form with
+``B = [0, b]``, ``b = 29.92 N^-1 m s^-3`` (per unit mass-normalized input), so the matching
+conditions hold for any mass, drag or motor lag.  ``u`` is ``dF_z`` [N], the deviation from the
+nominal hover force.
+
+Additions that the paper does not print (all optional):
+
+* bias ``k_b`` (constant regressor): learns the hover-force offset of an unknown payload;
+  with it disabled ``k_b`` stays at its initial value (a fixed offset, 0 by default);
+* drift guard: ``'none'`` (paper), ``'sigma'`` (``theta' += -sigma Gamma theta``) or
+  ``'projection'`` (``theta`` radially projected onto ``||theta|| <= theta_max`` after each step);
+* output saturation ``[u_min_n, u_max_n]``; adaptation is frozen when the update would push the
+  output further into saturation;
+* forward-Euler integration of the adaptive ODE with the sample time ``dt_s``.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from dataclasses import dataclass, field
+
+import numpy as np
+from scipy import linalg
+
+__all__ = [
+    "DEFAULT_GAMMA",
+    "AdaptiveConfig",
+    "FollowerFollowerLaw",
+    "LeaderFollowerLaw",
+    "ReferenceModel",
+    "follower_follower_matching_gains",
+    "leader_follower_matching_gains",
+    "lyapunov_p",
+]
+
+_GUARDS = ("none", "sigma", "projection")
+_LF_NAMES = ("k_x_vz", "k_x_az", "k_r", "k_b")
+_FF_NAMES = ("k_21_vz", "k_21_az", "k_m2_vz", "k_m2_az", "k_r21", "k_b")
+_PARAM_NAMES = (*_LF_NAMES, *_FF_NAMES[:-1])
+
+#: Default diagonal adaptive gain for ``AdaptiveConfig.second_order`` (tuned in the fast
+#: simulator at 50 Hz with the paper's plant): slow adaptation of the gains on ``a_z``, whose
+#: drift destabilizes the sampled loop first (``b dt |k_az|`` must stay well below 1).
+DEFAULT_GAMMA = {"default": 0.05, "k_x_az": 0.001, "k_21_az": 0.001, "k_m2_az": 0.001}
+
+
+def lyapunov_p(a_m, q=None) -> np.ndarray:
+    """Solve ``P A_m + A_m^T P = -Q`` (eq. 8).
+
+    Parameters
+    ----------
+    a_m : array_like, shape (n, n)
+        Hurwitz reference-model matrix.
+    q : array_like, shape (n, n), optional
+        Symmetric positive definite weight; identity by default.
+
+    Returns
+    -------
+    ndarray, shape (n, n)
+        Symmetric positive definite ``P``.
+
+    Raises
+    ------
+    ValueError
+        If ``A_m`` is not Hurwitz or ``Q`` is not symmetric positive definite.
+    """
+    a_m = np.atleast_2d(np.asarray(a_m, dtype=float))
+    n = a_m.shape[0]
+    q = np.eye(n) if q is None else np.atleast_2d(np.asarray(q, dtype=float))
+    if np.any(np.linalg.eigvals(a_m).real >= 0.0):
+        raise ValueError(f"A_m must be Hurwitz, eigenvalues {np.linalg.eigvals(a_m)}")
+    if not np.allclose(q, q.T) or np.any(np.linalg.eigvalsh(q) <= 0.0):
+        raise ValueError("Q must be symmetric positive definite")
+    # solve_continuous_lyapunov(a, b) solves a X + X a^H = b
+    p = linalg.solve_continuous_lyapunov(a_m.T, -q)
+    return 0.5 * (p + p.T)
+
+
+@dataclass(frozen=True)
+class ReferenceModel:
+    """Reference model ``x_m' = A_m x_m + B_m r`` (eq. 2), exact ZOH discretization.
+
+    Attributes
+    ----------
+    a_m : ndarray, shape (n, n)
+    b_m : ndarray, shape (n,)
+    """
+
+    a_m: np.ndarray
+    b_m: np.ndarray
+    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "a_m", np.atleast_2d(np.asarray(self.a_m, dtype=float)))
+        object.__setattr__(self, "b_m", np.asarray(self.b_m, dtype=float).ravel())
+
+    @classmethod
+    def second_order(cls, wn_rps: float, zeta: float) -> ReferenceModel:
+        """Companion form for ``x = [v_z, a_z]`` with unit DC gain ``v_z / r``."""
+        return cls(np.array([[0.0, 1.0], [-wn_rps**2, -2.0 * zeta * wn_rps]]),
+                   np.array([0.0, wn_rps**2]))
+
+    def discretize(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+        """``(A_d, B_d)`` with ``x_{k+1} = A_d x_k + B_d r_k`` (zero-order hold on ``r``)."""
+        key = round(float(dt_s), 12)
+        if key not in self._cache:
+            n = self.a_m.shape[0]
+            big = np.zeros((n + 1, n + 1))
+            big[:n, :n] = self.a_m * dt_s
+            big[:n, n] = self.b_m * dt_s
+            e = linalg.expm(big)
+            self._cache[key] = (e[:n, :n], e[:n, n])
+        return self._cache[key]
+
+    def step(self, x_m, r: float, dt_s: float) -> np.ndarray:
+        """Advance the model state ``x_m`` (shape (n,)) by ``dt_s`` [s] under ``r``."""
+        a_d, b_d = self.discretize(dt_s)
+        return a_d @ np.asarray(x_m, dtype=float) + b_d * r
+
+
+@dataclass(frozen=True)
+class AdaptiveConfig:
+    """Design parameters shared by the DMRAC laws.
+
+    Attributes
+    ----------
+    a_m : ndarray, shape (2, 2)
+        Reference-model matrix (Hurwitz) for ``x = [v_z, a_z]``.
+    b_m : ndarray, shape (2,)
+        Reference-model input vector ``[0, b_m]``.
+    q : ndarray, shape (2, 2)
+        Lyapunov weight ``Q`` (eq. 8); identity if None.
+    gamma : float, sequence of float or mapping of str to float
+        Adaptive gain(s) (diagonal ``Gamma``): a scalar; one value per regressor element in the
+        order of the law's ``names``; or a mapping ``name -> gamma`` where names missing from the
+        mapping get ``mapping['default']`` (1.0 if absent).  A mapping lets one config serve
+        both laws (e.g. ``{'default': 0.05, 'k_x_az': 0.001, 'k_21_az': 0.001, 'k_m2_az': 0.001}``).
+    bias : bool
+        Adapt the constant (bias) term ``k_b``.
+    guard : {'none', 'sigma', 'projection'}
+        Drift guard.
+    sigma : float
+        sigma-modification leakage [1/s] (``guard='sigma'``).
+    theta_max : float
+        Norm bound for ``guard='projection'``.
+    u_min_n, u_max_n : float
+        Output saturation [N] of ``dF_z``.
+    """
+
+    a_m: np.ndarray
+    b_m: np.ndarray
+    q: np.ndarray | None = None
+    gamma: float | tuple[float, ...] | Mapping[str, float] = 1.0
+    bias: bool = True
+    guard: str = "none"
+    sigma: float = 0.1
+    theta_max: float = 100.0
+    u_min_n: float = -math.inf
+    u_max_n: float = math.inf
+
+    def __post_init__(self) -> None:
+        object.__setattr__(self, "a_m", np.atleast_2d(np.asarray(self.a_m, dtype=float)))
+        object.__setattr__(self, "b_m", np.asarray(self.b_m, dtype=float).ravel())
+        if self.a_m.shape != (2, 2) or self.b_m.shape != (2,):
+            raise ValueError("a_m must be (2, 2) and b_m (2,) for x = [v_z, a_z]")
+        if self.guard not in _GUARDS:
+            raise ValueError(f"guard must be one of {_GUARDS}, got {self.guard!r}")
+        if isinstance(self.gamma, Mapping):
+            object.__setattr__(self, "gamma", dict(self.gamma))
+            unknown = set(self.gamma) - set(_PARAM_NAMES) - {"default"}
+            if unknown:
+                raise ValueError(f"unknown gamma keys {sorted(unknown)}; known: {_PARAM_NAMES}")
+            gam = np.array([float(v) for v in self.gamma.values()] or [1.0])
+        else:
+            gam = np.atleast_1d(np.asarray(self.gamma, dtype=float))
+        if np.any(~np.isfinite(gam)) or np.any(gam < 0.0):
+            raise ValueError(f"gamma must be finite and >= 0, got {self.gamma!r}")
+        if not self.u_min_n < self.u_max_n:
+            raise ValueError("need u_min_n < u_max_n")
+        if not (self.sigma >= 0.0 and self.theta_max > 0.0):
+            raise ValueError("need sigma >= 0 and theta_max > 0")
+
+    @classmethod
+    def second_order(cls, wn_rps: float = 10.0, zeta: float = 0.8, **kwargs) -> AdaptiveConfig:
+        """Config with the companion-form reference model of natural frequency ``wn_rps``.
+
+        Unless given, ``q = diag(wn^2, 1)`` (so ``B_m^T P e`` is essentially the velocity error
+        with a small acceleration lead instead of being dominated by the noisy ``a_z`` error)
+        and ``gamma = DEFAULT_GAMMA``.
+        """
+        ref = ReferenceModel.second_order(wn_rps, zeta)
+        kwargs.setdefault("q", np.diag([wn_rps**2, 1.0]))
+        kwargs.setdefault("gamma", DEFAULT_GAMMA)
+        return cls(a_m=ref.a_m, b_m=ref.b_m, **kwargs)
+
+    @property
+    def p(self) -> np.ndarray:
+        """Lyapunov matrix ``P`` (eq. 8), shape (2, 2)."""
+        return lyapunov_p(self.a_m, self.q)
+
+    @property
+    def reference_model(self) -> ReferenceModel:
+        """The reference model of eq. 2."""
+        return ReferenceModel(self.a_m, self.b_m)
+
+
+def _plant_row(a_plant, b_plant) -> tuple[np.ndarray, float]:
+    a = np.atleast_2d(np.asarray(a_plant, dtype=float))
+    b = np.asarray(b_plant, dtype=float).ravel()
+    if not (np.allclose(a[0], [0.0, 1.0]) and abs(b[0]) < 1e-12 and b[1] > 0.0):
+        raise ValueError("plant must be in companion form A=[[0,1],[-a0,-a1]], B=[0,b>0]")
+    return a[1], float(b[1])
+
+
+def leader_follower_matching_gains(config: AdaptiveConfig, a_plant, b_plant,
+                                   d_n: float = 0.0) -> np.ndarray:
+    """Ideal ``theta* = [k_x*, k_r*, k_b*]`` for a companion-form follower (Assumption 2).
+
+    Parameters
+    ----------
+    config : AdaptiveConfig
+    a_plant : array_like, shape (2, 2)
+        ``[[0, 1], [-a0, -a1]]``.
+    b_plant : array_like, shape (2,)
+        ``[0, b]``, ``b > 0``.
+    d_n : float
+        Constant input offset [N] of the plant (``-payload_kg * g`` in ``dF_z`` units).
+
+    Returns
+    -------
+    ndarray, shape (4,)
+    """
+    row, b = _plant_row(a_plant, b_plant)
+    k_x = (config.a_m[1] - row) / b
+    k_r = config.b_m[1] / b
+    return np.array([k_x[0], k_x[1], k_r, -d_n])
+
+
+def follower_follower_matching_gains(config: AdaptiveConfig, a_1, b_1, a_2, b_2,
+                                     d1_n: float = 0.0, d2_n: float = 0.0) -> np.ndarray:
+    """Ideal ``theta* = [k_21*, k_m2*, k_r21*, k_b*]`` (Assumptions 2-3), shape (6,)."""
+    row1, b1 = _plant_row(a_1, b_1)
+    row2, b2 = _plant_row(a_2, b_2)
+    k_21 = (row1 - row2) / b2
+    k_m2 = (config.a_m[1] - row1) / b2
+    return np.array([k_21[0], k_21[1], k_m2[0], k_m2[1], b1 / b2, (b1 * d1_n - b2 * d2_n) / b2])
+
+
+class _AdaptiveLaw:
+    """Shared core: ``u = sat(theta^T phi)``, ``theta' = -Gamma phi (B_m^T P e)`` + guards."""
+
+    names: tuple[str, ...] = ()
+
+    def __init__(self, config: AdaptiveConfig, theta0=None) -> None:
+        self.config = config
+        n = len(self.names)
+        self._pb = config.p @ config.b_m  # P B_m, shape (2,)
+        if isinstance(config.gamma, Mapping):
+            fallback = float(config.gamma.get("default", 1.0))
+            gam = np.array([float(config.gamma.get(k, fallback)) for k in self.names])
+        else:
+            gam = np.atleast_1d(np.asarray(config.gamma, dtype=float))
+        if gam.size == 1:
+            gam = np.full(n, float(gam[0]))
+        if gam.shape != (n,):
+            raise ValueError(f"gamma needs 1 or {n} elements ({', '.join(self.names)})")
+        gam = gam.copy()
+        if not config.bias:
+            gam[-1] = 0.0
+        self._gamma = gam
+        theta = np.zeros(n) if theta0 is None else np.asarray(theta0, dtype=float).copy()
+        if theta.shape != (n,) or not np.all(np.isfinite(theta)):
+            raise ValueError(f"theta0 must be {n} finite values ({', '.join(self.names)})")
+        self.theta = theta
+        self.rejected_count = 0
+        self.saturated = False
+        self.last_output_n = 0.0
+        self.last_error = np.zeros(2)
+        self._last_phi = np.zeros(n)
+        self._last_phi[-1] = 1.0
+
+    @property
+    def gains(self) -> dict[str, float]:
+        """Current adaptive parameters by name."""
+        return {k: float(v) for k, v in zip(self.names, self.theta, strict=True)}
+
+    @property
+    def gain_norm(self) -> float:
+        """Euclidean norm of the parameter vector."""
+        return float(np.linalg.norm(self.theta))
+
+    def _advance(self, phi: np.ndarray, e: np.ndarray, dt_s: float) -> float:
+        # overflow is handled by the finiteness checks below, not by warnings
+        with np.errstate(over="ignore", invalid="ignore"):
+            return self._advance_checked(phi, e, dt_s)
+
+    def _advance_checked(self, phi: np.ndarray, e: np.ndarray, dt_s: float) -> float:
+        cfg = self.config
+        u_unsat = float(self.theta @ phi)
+        if not math.isfinite(u_unsat):
+            return self._reject()
+        u = min(max(u_unsat, cfg.u_min_n), cfg.u_max_n)
+        s = float(self._pb @ e)  # B_m^T P e
+        self.saturated = u != u_unsat
+        # du from the update is -dt s sum(gamma phi^2): sign -s
+        frozen = (u_unsat >= cfg.u_max_n and s < 0.0) or (u_unsat <= cfg.u_min_n and s > 0.0)
+        if not frozen:
+            dtheta = -self._gamma * phi * s
+            if cfg.guard == "sigma":
+                dtheta -= cfg.sigma * self._gamma * self.theta
+            theta = self.theta + dt_s * dtheta
+            if cfg.guard == "projection":
+                norm = float(np.linalg.norm(theta))
+                if norm > cfg.theta_max:
+                    theta *= cfg.theta_max / norm
+            if math.isfinite(float(theta @ theta)):  # all finite (conservative on overflow)
+                self.theta = theta
+        self.last_output_n = u
+        self.last_error = e
+        self._last_phi = phi
+        return u
+
+    def _reject(self) -> float:
+        self.rejected_count += 1
+        return self.last_output_n
+
+    def reset_bias(self, u0_n: float, phi=None) -> None:
+        """Bumpless transfer: set ``k_b`` so that the output at the last regressor equals ``u0``."""
+        if not math.isfinite(u0_n):
+            raise ValueError(f"u0_n must be finite, got {u0_n!r}")
+        phi = self._last_phi if phi is None else phi
+        self.theta[-1] = u0_n - float(self.theta[:-1] @ phi[:-1])
+        self.last_output_n = min(max(u0_n, self.config.u_min_n), self.config.u_max_n)
+
+
+def _finite_vec(x) -> np.ndarray | None:
+    try:
+        v = np.asarray(x, dtype=float).ravel()
+    except (TypeError, ValueError):
+        return None
+    if v.shape != (2,) or not (math.isfinite(v[0]) and math.isfinite(v[1])):
+        return None
+    return v
+
+
+def _finite_scalar(*values) -> bool:
+    try:
+        return all(math.isfinite(float(v)) for v in values)
+    except (TypeError, ValueError):
+        return False
+
+
+class LeaderFollowerLaw(_AdaptiveLaw):
+    """Follower that hears the leader: eq. 6a (Lyapunov-consistent form) + adaptive laws k1s.
+
+    Parameters
+    ----------
+    config : AdaptiveConfig
+        Reference model, gains, guard, saturation.
+    theta0 : array_like, shape (4,), optional
+        Initial ``[k_x_vz, k_x_az, k_r, k_b]``; zeros by default (see
+        :func:`leader_follower_matching_gains` for a nominal-model start).
+
+    Attributes
+    ----------
+    theta : ndarray, shape (4,)
+        Current parameters.
+    rejected_count : int
+        ``step`` calls rejected because of non-finite input.
+    saturated : bool
+        Whether the last output was clipped.
+    """
+
+    names = _LF_NAMES
+
+    def regressor(self, x1, r: float) -> np.ndarray:
+        """``phi = [v_z, a_z, r, 1]``."""
+        return np.array([x1[0], x1[1], r, 1.0])
+
+    def step(self, x1, x_m, r: float, dt_s: float) -> float:
+        """One control sample.
+
+        Parameters
+        ----------
+        x1 : array_like, shape (2,)
+            Own state ``[v_z, a_z]`` [m/s, m/s^2], NED.
+        x_m : array_like, shape (2,)
+            Leader's broadcast state (same estimator), the reference-model state of eq. 6a.
+        r : float
+            Reference [m/s].
+        dt_s : float
+            Sample time [s] (integration step of the adaptive ODE).
+
+        Returns
+        -------
+        float
+            ``dF_z`` [N]; always finite (last good output if input is rejected).
+        """
+        x1v, xmv = _finite_vec(x1), _finite_vec(x_m)
+        if x1v is None or xmv is None or not _finite_scalar(r, dt_s) or dt_s <= 0.0:
+            return self._reject()
+        return self._advance(self.regressor(x1v, float(r)), x1v - xmv, float(dt_s))
+
+    def reset_bias(self, u0_n: float, x1=None, r: float | None = None) -> None:
+        """Set ``k_b`` so the output at state ``x1`` and reference ``r`` equals ``u0_n`` [N]."""
+        phi = None if x1 is None or r is None else self.regressor(np.asarray(x1, float), float(r))
+        super().reset_bias(u0_n, phi)
+
+
+class FollowerFollowerLaw(_AdaptiveLaw):
+    """Follower that hears another follower: eq. 10 (Lyapunov-consistent form) + eq. 11.
+
+    Parameters
+    ----------
+    config : AdaptiveConfig
+    theta0 : array_like, shape (6,), optional
+        Initial ``[k_21_vz, k_21_az, k_m2_vz, k_m2_az, k_r21, k_b]``; zeros by default.
+    """
+
+    names = _FF_NAMES
+
+    def regressor(self, x2, x1, u1: float) -> np.ndarray:
+        """``phi = [x2, x2 - x1, u1, 1]``."""
+        e = x2 - x1
+        return np.array([x2[0], x2[1], e[0], e[1], u1, 1.0])
+
+    def step(self, x2, x1, u1_n: float, dt_s: float) -> float:
+        """One control sample.
+
+        Parameters
+        ----------
+        x2 : array_like, shape (2,)
+            Own state ``[v_z, a_z]``, NED.
+        x1 : array_like, shape (2,)
+            In-neighbour's broadcast state.
+        u1_n : float
+            In-neighbour's broadcast control ``dF_z`` [N].
+        dt_s : float
+            Sample time [s].
+
+        Returns
+        -------
+        float
+            ``dF_z`` [N]; always finite.
+        """
+        x2v, x1v = _finite_vec(x2), _finite_vec(x1)
+        if x2v is None or x1v is None or not _finite_scalar(u1_n, dt_s) or dt_s <= 0.0:
+            return self._reject()
+        return self._advance(self.regressor(x2v, x1v, float(u1_n)), x2v - x1v, float(dt_s))
+
+    def reset_bias(self, u0_n: float, x2=None, x1=None, u1_n: float | None = None) -> None:
+        """Set ``k_b`` so the output at ``(x2, x1, u1)`` equals ``u0_n`` [N]."""
+        phi = None
+        if x2 is not None and x1 is not None and u1_n is not None:
+            phi = self.regressor(np.asarray(x2, float), np.asarray(x1, float), float(u1_n))
+        super().reset_bias(u0_n, phi)

@@ -1,0 +1,291 @@
+"""``swarmctl tune``: leader PID from an identified model (paper eqs. 19, 20, 28).
+
+Reads a model YAML (continuous transfer function ``num``/``den`` with ``delay_s`` and the design
+hyper-parameters), prints the reduced model, the gains and the achieved margins, writes a gains
+YAML (keys ``kp``, ``ki``, ``kd``, ``tau_f_s`` + provenance) that a swarm config references, and
+optionally a Bode plot.  All design math lives in :mod:`swarmctl.control.tuning`.
+"""
+
+from __future__ import annotations
+
+import argparse
+import hashlib
+import json
+import math
+import sys
+from pathlib import Path
+
+import numpy as np
+import yaml
+
+from swarmctl import __version__
+from swarmctl.control.tuning import (
+    TuningResult,
+    design_pid,
+    fit_reference_model,
+    freqresp,
+    pid_freqresp,
+)
+
+#: design key -> (default, unit) ; keys of the ``design:`` mapping of a model file
+DESIGN_KEYS: dict[str, tuple[float, str]] = {
+    "w1_rps": (10.0, "rad/s"),
+    "w2_rps": (10.0, "rad/s"),
+    "w_c_rps": (5.0, "rad/s"),
+    "a": (0.1, "-"),
+    "b": (4.0, "-"),
+    "tau_f_s": (0.022, "s"),
+}
+
+
+class ModelFileError(Exception):
+    """A model file problem; the message names the file and the key."""
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``swarmctl tune``."""
+    parser.add_argument("--model", required=True, metavar="FILE",
+                        help="model YAML: num, den, delay_s and design hyper-parameters")
+    parser.add_argument("--out", metavar="GAINS.yaml", default=None,
+                        help="gains file to write (default: ./<model name>_gains.yaml)")
+    parser.add_argument("--no-write", action="store_true", help="do not write a gains file")
+    parser.add_argument("--plot", metavar="PNG", default=None,
+                        help="save a Bode plot (full vs reduced model, open loop)")
+    parser.add_argument("--json", action="store_true", help="print one JSON object")
+
+
+def _number(raw: dict, key: str, path: str, where: str, default=None) -> float:
+    if key not in raw:
+        if default is not None:
+            return float(default)
+        raise ModelFileError(f"{path}: missing key '{where}{key}'")
+    value = raw[key]
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise ModelFileError(f"{path}: key '{where}{key}' must be a finite number, got {value!r}")
+    return float(value)
+
+
+def _poly(raw: dict, key: str, path: str) -> list[float]:
+    if key not in raw:
+        raise ModelFileError(f"{path}: missing key '{key}'")
+    value = raw[key]
+    if not isinstance(value, list) or not value or not all(
+            isinstance(v, int | float) and not isinstance(v, bool) and math.isfinite(v)
+            for v in value):
+        raise ModelFileError(f"{path}: key '{key}' must be a non-empty list of numbers "
+                             f"(highest power first), got {value!r}")
+    return [float(v) for v in value]
+
+
+def load_model(path: str | Path) -> dict:
+    """Read and validate a model YAML.
+
+    Returns
+    -------
+    dict
+        ``name``, ``num``, ``den``, ``delay_s`` and ``design`` (all of :data:`DESIGN_KEYS`).
+
+    Raises
+    ------
+    ModelFileError
+        Missing file, invalid YAML, missing or malformed key (message names file and key).
+    """
+    p = Path(path)
+    try:
+        text = p.read_text()
+    except OSError as err:
+        raise ModelFileError(f"{path}: cannot read model file ({err.strerror or err})") from None
+    try:
+        raw = yaml.safe_load(text)
+    except yaml.YAMLError as err:
+        raise ModelFileError(f"{path}: not valid YAML: {err}") from None
+    if not isinstance(raw, dict):
+        raise ModelFileError(f"{path}: expected a mapping at the top level")
+    known = {"name", "description", "input", "output", "num", "den", "delay_s", "design"}
+    for key in raw:
+        if key not in known:
+            raise ModelFileError(f"{path}: unknown key '{key}' (known: {', '.join(sorted(known))})")
+    num, den = _poly(raw, "num", str(path)), _poly(raw, "den", str(path))
+    if den[0] == 0.0:
+        raise ModelFileError(f"{path}: key 'den' must have a non-zero leading coefficient")
+    if len(num) > len(den):
+        raise ModelFileError(f"{path}: key 'num' has a higher degree than 'den' (improper model)")
+    delay = _number(raw, "delay_s", str(path), "", default=0.0)
+    if delay < 0:
+        raise ModelFileError(f"{path}: key 'delay_s' must be >= 0, got {delay}")
+    design_raw = raw.get("design", {}) or {}
+    if not isinstance(design_raw, dict):
+        raise ModelFileError(f"{path}: key 'design' must be a mapping")
+    for key in design_raw:
+        if key not in DESIGN_KEYS:
+            raise ModelFileError(f"{path}: unknown key 'design.{key}' "
+                                 f"(known: {', '.join(DESIGN_KEYS)})")
+    design = {}
+    for key, (default, _unit) in DESIGN_KEYS.items():
+        value = _number(design_raw, key, str(path), "design.", default=default)
+        if key != "tau_f_s" and value <= 0:
+            raise ModelFileError(f"{path}: key 'design.{key}' must be > 0, got {value}")
+        if key == "tau_f_s" and value < 0:
+            raise ModelFileError(f"{path}: key 'design.tau_f_s' must be >= 0, got {value}")
+        design[key] = value
+    name = str(raw.get("name") or p.stem)
+    return {"name": name, "num": num, "den": den, "delay_s": delay, "design": design}
+
+
+def tune_model(model: dict) -> tuple[TuningResult, object]:
+    """Run the design and the reference-model fit for a loaded model."""
+    d = model["design"]
+    res = design_pid(model["num"], model["den"], model["delay_s"], w1=d["w1_rps"],
+                     w2=d["w2_rps"], w_c=d["w_c_rps"], a=d["a"], b=d["b"], tau_f=d["tau_f_s"])
+    fit = fit_reference_model(model["num"], model["den"], model["delay_s"], res.kp, res.ki,
+                              res.kd, res.tau_f)
+    return res, fit
+
+
+def _summary(model: dict, path: str, res: TuningResult, fit) -> dict:
+    m = res.margins
+    return {
+        "model": str(path), "name": model["name"],
+        "num": model["num"], "den": model["den"], "delay_s": model["delay_s"],
+        "design": model["design"],
+        "mu_red": res.mu_red, "tau_red_s": res.tau_red,
+        "tau1_s": res.tau1_s, "tau2_s": res.tau2_s, "mu": res.mu,
+        "kp": res.kp, "ki": res.ki, "kd": res.kd, "tau_f_s": res.tau_f,
+        "gain_margin": m.gain_margin, "gain_margin_db": m.gain_margin_db,
+        "phase_margin_deg": m.phase_margin_deg, "crossover_rps": m.w_gain_crossover_rps,
+        "phase_crossover_rps": m.w_phase_crossover_rps, "delay_margin_s": m.delay_margin_s,
+        "reduced_crossover_rps": res.margins_reduced.w_gain_crossover_rps,
+        "reduced_phase_margin_deg": res.margins_reduced.phase_margin_deg,
+        "margins_method": m.method,
+        "reference_model": {"wn_rps": fit.wn_rps, "zeta": fit.zeta,
+                            "a_m": fit.a_m.tolist(), "b_m": fit.b_m.tolist(),
+                            "rms_fit_error": fit.rms_fit_error},
+    }
+
+
+def gains_yaml(summary: dict, model_path: str, model_sha256: str) -> str:
+    """Text of the gains file (comment header + keys the flight config reads)."""
+    s = summary
+    header = (
+        f"# Leader v_z PID gains, generated by `swarmctl tune --model {model_path}`\n"
+        f"# (swarmctl {__version__}; paper eqs. 19, 20, 28). Do not edit: re-run the command.\n"
+        "# R(s) = kp + ki/s + kd s/(tau_f s + 1); input v_z error [m/s] (NED), output dF_z [N].\n"
+    )
+    body = {
+        "kp": float(s["kp"]), "ki": float(s["ki"]), "kd": float(s["kd"]),
+        "tau_f_s": float(s["tau_f_s"]),
+        "provenance": {
+            "model": str(model_path), "model_sha256": model_sha256, "generator": "swarmctl tune",
+            "swarmctl_version": __version__,
+            "mu_red": float(s["mu_red"]), "tau_red_s": float(s["tau_red_s"]),
+            "design": {k: float(v) for k, v in s["design"].items()},
+            "achieved": {
+                "crossover_rps": float(s["crossover_rps"]),
+                "phase_margin_deg": float(s["phase_margin_deg"]),
+                "gain_margin_db": float(s["gain_margin_db"]),
+                "delay_margin_s": float(s["delay_margin_s"]),
+                "method": s["margins_method"],
+            },
+        },
+    }
+    units = ("# units: kp [N s/m], ki [N/m], kd [N s^2/m], tau_f_s [s]; mu_red [m/(N s^2)],"
+             " tau_red_s [s]\n")
+    return header + units + yaml.safe_dump(body, sort_keys=False)
+
+
+def bode_plot(model: dict, res: TuningResult, png: str | Path) -> None:
+    """Save a Bode plot: full vs reduced model, and the open loop PID x full model."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    w = np.geomspace(0.05, 500.0, 1500)
+    g = freqresp(model["num"], model["den"], model["delay_s"], w)
+    g_red = res.mu_red / (1j * w) * np.exp(-1j * w * res.tau_red)
+    loop = pid_freqresp(res.kp, res.ki, res.kd, res.tau_f, w) * g
+
+    def phase_deg(h, delay):
+        rational = h * np.exp(1j * w * delay)
+        return np.degrees(np.unwrap(np.angle(rational)) - w * delay)
+
+    fig, ax = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
+    ax[0].semilogx(w, 20 * np.log10(np.abs(g)), label="G_vz full")
+    ax[0].semilogx(w, 20 * np.log10(np.abs(g_red)), "--", label="G_vz reduced")
+    ax[0].semilogx(w, 20 * np.log10(np.abs(loop)), label="L = R G_vz")
+    ax[0].axhline(0.0, color="k", lw=0.5)
+    ax[0].axvline(res.margins.w_gain_crossover_rps, color="gray", ls=":")
+    ax[0].set_ylabel("magnitude [dB]")
+    ax[0].legend()
+    ax[0].set_title(f"{model['name']}: kp={res.kp:.3f} ki={res.ki:.3f} kd={res.kd:.4f}  "
+                    f"PM={res.margins.phase_margin_deg:.1f} deg at "
+                    f"{res.margins.w_gain_crossover_rps:.2f} rad/s")
+    ax[1].semilogx(w, phase_deg(g, model["delay_s"]))
+    ax[1].semilogx(w, phase_deg(g_red, res.tau_red), "--")
+    ax[1].semilogx(w, phase_deg(loop, model["delay_s"]))
+    ax[1].axhline(-180.0, color="k", lw=0.5)
+    ax[1].set_ylim(-360, 30)
+    ax[1].set_ylabel("phase [deg]")
+    ax[1].set_xlabel("frequency [rad/s]")
+    for a in ax:
+        a.grid(True, which="both", alpha=0.3)
+    fig.tight_layout()
+    fig.savefig(png, dpi=100)
+    plt.close(fig)
+
+
+def run(args: argparse.Namespace) -> int:
+    """Execute ``swarmctl tune``; 0 on success, 2 on a model/file error."""
+    try:
+        model = load_model(args.model)
+    except ModelFileError as err:
+        print(f"swarmctl tune: {err}", file=sys.stderr)
+        return 2
+    try:
+        res, fit = tune_model(model)
+    except ValueError as err:
+        print(f"swarmctl tune: {args.model}: design failed: {err}", file=sys.stderr)
+        return 2
+    summary = _summary(model, args.model, res, fit)
+    out = None
+    if not args.no_write:
+        out = Path(args.out) if args.out else Path.cwd() / f"{model['name']}_gains.yaml"
+        sha = hashlib.sha256(Path(args.model).read_bytes()).hexdigest()
+        try:
+            out.parent.mkdir(parents=True, exist_ok=True)
+            out.write_text(gains_yaml(summary, args.model, sha))
+        except OSError as err:
+            print(f"swarmctl tune: {out}: cannot write gains file ({err.strerror or err})",
+                  file=sys.stderr)
+            return 2
+    if args.plot:
+        try:
+            bode_plot(model, res, args.plot)
+        except OSError as err:
+            print(f"swarmctl tune: {args.plot}: cannot write plot ({err.strerror or err})",
+                  file=sys.stderr)
+            return 2
+    summary["gains_file"] = str(out) if out else None
+    summary["plot_file"] = str(args.plot) if args.plot else None
+    if args.json:
+        print(json.dumps(summary))
+        return 0
+    s = summary
+    print(f"model       {s['name']} ({args.model}): delay {s['delay_s']} s")
+    print(f"reduced     mu_red = {s['mu_red']:.6g} m/(N s^2)   tau_red = {s['tau_red_s']:.6g} s"
+          f"   (|G| matched at {s['design']['w1_rps']:g}, phase at {s['design']['w2_rps']:g} rad/s)")
+    print(f"zeros       tau1 = {s['tau1_s']:.6g} s   tau2 = {s['tau2_s']:.6g} s   mu = {s['mu']:.6g}")
+    print(f"gains       kp = {s['kp']:.6g}   ki = {s['ki']:.6g}   kd = {s['kd']:.6g}"
+          f"   tau_f = {s['tau_f_s']:.6g} s")
+    print(f"achieved    crossover {s['crossover_rps']:.4g} rad/s (designed {s['design']['w_c_rps']:g};"
+          f" reduced model {s['reduced_crossover_rps']:.4g})   PM {s['phase_margin_deg']:.2f} deg"
+          f"   GM {s['gain_margin_db']:.2f} dB at {s['phase_crossover_rps']:.4g} rad/s"
+          f"   delay margin {s['delay_margin_s']:.4g} s")
+    rm = s["reference_model"]
+    print(f"ref. model  wn = {rm['wn_rps']:.4g} rad/s  zeta = {rm['zeta']:.3g} "
+          f"(2nd-order fit of the leader's closed loop, rms {rm['rms_fit_error']:.3g})")
+    if out:
+        print(f"wrote       {out}")
+    if args.plot:
+        print(f"plot        {args.plot}")
+    return 0

@@ -1,0 +1,258 @@
+"""DMRAC laws on exact companion-form plants that satisfy the matching conditions."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from hypothesis import given, settings
+from hypothesis import strategies as st
+from scipy import linalg
+
+from swarmctl.control.dmrac import (
+    AdaptiveConfig,
+    FollowerFollowerLaw,
+    LeaderFollowerLaw,
+    ReferenceModel,
+    follower_follower_matching_gains,
+    leader_follower_matching_gains,
+    lyapunov_p,
+)
+from swarmctl.control.reference import SquareWave
+
+DT = 0.02
+A_NOM = np.array([[0.0, 1.0], [-3.099, -14.03]])
+B_NOM = np.array([0.0, 29.92])
+#: faster adaptation than the flight default: ideal plants (no delay) started from zero gains
+GAMMA_IDEAL = {"default": 0.5, "k_x_az": 0.01, "k_21_az": 0.01, "k_m2_az": 0.01}
+
+
+class LinearPlant:
+    """``x' = A x + B (u + d)`` integrated exactly (ZOH) -- the test's own plant."""
+
+    def __init__(self, a0: float, a1: float, b: float, d_n: float = 0.0) -> None:
+        self.a = np.array([[0.0, 1.0], [-a0, -a1]])
+        self.b = np.array([0.0, b])
+        big = np.zeros((3, 3))
+        big[:2, :2] = self.a * DT
+        big[:2, 2] = self.b * DT
+        e = linalg.expm(big)
+        self.ad, self.bd = e[:2, :2], e[:2, 2]
+        self.d = d_n
+        self.x = np.zeros(2)
+
+    def step(self, u: float) -> np.ndarray:
+        self.x = self.ad @ self.x + self.bd * (u + self.d)
+        return self.x
+
+
+def rms(x) -> float:
+    return float(np.sqrt(np.mean(np.square(x))))
+
+
+def run_chain(cfg: AdaptiveConfig, plants: list[LinearPlant], duration_s: float,
+              theta0: str = "zeros"):
+    """Reference model as leader -> plants[0] (LF law) -> plants[1:] (FF law). Returns errors."""
+    ref = cfg.reference_model
+    sq = SquareWave(0.5, 4.0)
+    laws = []
+    for i, _p in enumerate(plants):
+        if i == 0:
+            th = leader_follower_matching_gains(cfg, A_NOM, B_NOM) if theta0 == "nominal" else None
+            laws.append(LeaderFollowerLaw(cfg, th))
+        else:
+            laws.append(FollowerFollowerLaw(cfg))
+    x_m = np.zeros(2)
+    n = round(duration_s / DT)
+    errs = np.zeros((len(plants), n))
+    for k in range(n):
+        r = sq.value(k * DT)
+        prev_x, prev_u = x_m, None
+        for i, (p, law) in enumerate(zip(plants, laws, strict=True)):
+            u = law.step(p.x, x_m, r, DT) if i == 0 else law.step(p.x, prev_x, prev_u, DT)
+            errs[i, k] = p.x[0] - prev_x[0]
+            prev_x, prev_u = p.x.copy(), u
+            p.step(u)
+        x_m = ref.step(x_m, r, DT)
+    return errs, laws
+
+
+def test_lyapunov_p_solves_eq8():
+    cfg = AdaptiveConfig.second_order(10.0, 0.8)
+    q = np.diag([3.0, 0.5])
+    p = lyapunov_p(cfg.a_m, q)
+    np.testing.assert_allclose(p @ cfg.a_m + cfg.a_m.T @ p, -q, atol=1e-10)
+    np.testing.assert_allclose(p, p.T)
+    assert np.all(np.linalg.eigvalsh(p) > 0)
+    # closed form for the companion matrix with Q = I: P22 = (1 + 1/wn^2) / (4 zeta wn)
+    wn, z = 10.0, 0.8
+    p_i = lyapunov_p(cfg.a_m)
+    assert p_i[1, 1] == pytest.approx((1 + 1 / wn**2) / (4 * z * wn))
+    assert p_i[0, 1] == pytest.approx(1 / (2 * wn**2))
+
+
+def test_lyapunov_rejects_unstable():
+    with pytest.raises(ValueError):
+        lyapunov_p(np.array([[0.0, 1.0], [1.0, -1.0]]))
+
+
+def test_reference_model_unit_dc_gain():
+    ref = ReferenceModel.second_order(8.0, 0.7)
+    x = np.zeros(2)
+    for _ in range(500):
+        x = ref.step(x, 0.3, DT)
+    np.testing.assert_allclose(x, [0.3, 0.0], atol=1e-6)
+
+
+def test_error_dynamics_with_ideal_gains_is_reference_model():
+    """With theta = theta* the closed loop error obeys e' = A_m e exactly (derivation check)."""
+    cfg = AdaptiveConfig.second_order(10.0, 0.8, gamma=0.0)
+    p1 = LinearPlant(4.0, 10.0, 25.0, d_n=-0.5)
+    p2 = LinearPlant(2.0, 18.0, 35.0, d_n=-1.0)
+    th1 = leader_follower_matching_gains(cfg, p1.a, p1.b, d_n=p1.d)
+    th2 = follower_follower_matching_gains(cfg, p1.a, p1.b, p2.a, p2.b, p1.d, p2.d)
+    # continuous-time check of the algebra: A_2 x2 + B_2(u2*+d2) - A_1 x1 - B_1(u1+d1) = A_m e
+    rng = np.random.default_rng(0)
+    for _ in range(5):
+        x1, x2, u1 = rng.normal(size=2), rng.normal(size=2), rng.normal()
+        phi = np.array([*x2, *(x2 - x1), u1, 1.0])
+        u2 = th2 @ phi
+        lhs = p2.a @ x2 + p2.b * (u2 + p2.d) - p1.a @ x1 - p1.b * (u1 + p1.d)
+        np.testing.assert_allclose(lhs, cfg.a_m @ (x2 - x1), atol=1e-12)
+        x_m, r = rng.normal(size=2), rng.normal()
+        u1s = th1 @ np.array([*x1, r, 1.0])
+        lhs1 = p1.a @ x1 + p1.b * (u1s + p1.d) - cfg.a_m @ x_m - cfg.b_m * r
+        np.testing.assert_allclose(lhs1, cfg.a_m @ (x1 - x_m), atol=1e-12)
+
+
+@settings(max_examples=25, deadline=None)
+@given(
+    a0=st.floats(1.5, 6.0), a1=st.floats(9.0, 20.0), b=st.floats(20.0, 40.0),
+    d=st.floats(-1.2, 0.0),
+)
+def test_leader_follower_synchronizes_heterogeneous(a0, a1, b, d):
+    """Drag pole, motor pole, gain (1/mass) +-35 %, payload up to ~120 g; zero initial gains."""
+    cfg = AdaptiveConfig.second_order(10.0, 0.8, gamma=GAMMA_IDEAL)
+    errs, laws = run_chain(cfg, [LinearPlant(a0, a1, b, d)], 60.0)
+    n10 = round(10.0 / DT)
+    assert rms(errs[0, -n10:]) < 0.1 * rms(errs[0, :n10])
+    assert math.isfinite(laws[0].gain_norm)
+
+
+def test_three_drone_chain_synchronizes():
+    cfg = AdaptiveConfig.second_order(10.0, 0.8, gamma=GAMMA_IDEAL)
+    plants = [LinearPlant(3.0, 12.0, 30.0, -0.3), LinearPlant(6.0, 20.0, 22.0, -0.8)]
+    errs, _laws = run_chain(cfg, plants, 60.0)
+    n10 = round(10.0 / DT)
+    for i in range(2):
+        assert rms(errs[i, -n10:]) < 0.1 * rms(errs[i, :n10]), i
+    assert rms(errs[1, -n10:]) < 0.01  # m/s, against 1 m/s reference steps
+
+
+@pytest.mark.parametrize("bias", [True, False])
+def test_payload_needs_bias_for_zero_steady_error(bias):
+    """Constant input offset (payload weight); reference hover (r = 0) after a square wave."""
+    cfg = AdaptiveConfig.second_order(10.0, 0.8, bias=bias)
+    plant = LinearPlant(3.099, 14.03, 29.92 * 0.8, d_n=-1.0)  # ~100 g on a 0.46 kg airframe
+    law = LeaderFollowerLaw(cfg, leader_follower_matching_gains(cfg, A_NOM, B_NOM))
+    ref = cfg.reference_model
+    x_m = np.zeros(2)
+    n = round(60.0 / DT)
+    e = np.zeros(n)
+    for k in range(n):
+        r = 0.5 if (k * DT) % 4.0 < 2.0 and k * DT < 30.0 else (-0.5 if k * DT < 30.0 else 0.0)
+        u = law.step(plant.x, x_m, r, DT)
+        e[k] = plant.x[0] - x_m[0]
+        plant.step(u)
+        x_m = ref.step(x_m, r, DT)
+    steady = abs(float(np.mean(e[-round(5.0 / DT):])))
+    if bias:
+        assert steady < 1e-3
+        assert law.gains["k_b"] == pytest.approx(1.0, rel=0.05)
+    else:
+        assert steady > 5e-3
+        assert law.gains["k_b"] == 0.0
+
+
+def test_non_finite_input_rejected_and_counted():
+    cfg = AdaptiveConfig.second_order()
+    law = LeaderFollowerLaw(cfg, leader_follower_matching_gains(cfg, A_NOM, B_NOM))
+    u_good = law.step([0.1, 0.0], [0.0, 0.0], 0.2, DT)
+    theta = law.theta.copy()
+    bad_inputs = [
+        ([math.nan, 0.0], [0.0, 0.0], 0.2, DT),
+        ([0.1, 0.0], [math.inf, 0.0], 0.2, DT),
+        ([0.1, 0.0], [0.0, 0.0], math.nan, DT),
+        ([0.1, 0.0], [0.0, 0.0], 0.2, math.nan),
+        ([0.1, 0.0], [0.0, 0.0], 0.2, 0.0),
+        ([0.1], [0.0, 0.0], 0.2, DT),
+        (None, [0.0, 0.0], 0.2, DT),
+    ]
+    for args in bad_inputs:
+        assert law.step(*args) == u_good
+    assert law.rejected_count == len(bad_inputs)
+    np.testing.assert_array_equal(law.theta, theta)
+    ff = FollowerFollowerLaw(cfg)
+    assert math.isfinite(ff.step([0.0, 0.0], [0.0, 0.0], math.nan, DT))
+    assert ff.rejected_count == 1
+
+
+def test_output_never_non_finite_even_when_parameters_explode():
+    cfg = AdaptiveConfig.second_order(gamma=1e300)
+    law = LeaderFollowerLaw(cfg)
+    for _ in range(50):
+        u = law.step([1e5, 1e5], [-1e5, -1e5], 1e5, DT)
+        assert math.isfinite(u)
+
+
+def test_saturation_and_projection_guard():
+    cfg = AdaptiveConfig.second_order(gamma=5.0, guard="projection", theta_max=3.0,
+                                      u_min_n=-2.0, u_max_n=2.0)
+    law = LeaderFollowerLaw(cfg)
+    for _ in range(200):
+        u = law.step([1.0, 0.0], [-1.0, 0.0], 0.5, DT)
+        assert -2.0 <= u <= 2.0
+        assert law.gain_norm <= 3.0 + 1e-9
+
+
+def test_saturation_freezes_adaptation_in_saturated_direction():
+    cfg = AdaptiveConfig.second_order(gamma=1.0, u_min_n=-1.0, u_max_n=1.0)
+    law = LeaderFollowerLaw(cfg, theta0=[0.0, 0.0, 10.0, 0.0])  # u = 10 r
+    # follower too slow (e < 0): adaptation would raise u further -> frozen
+    law.step([0.0, 0.0], [0.5, 0.0], 1.0, DT)
+    assert law.saturated
+    np.testing.assert_array_equal(law.theta, [0.0, 0.0, 10.0, 0.0])
+    # follower too fast (e > 0): adaptation lowers u -> allowed
+    law.step([1.0, 0.0], [0.0, 0.0], 1.0, DT)
+    assert law.theta[2] < 10.0
+
+
+def test_sigma_modification_leaks_to_zero_without_error():
+    cfg = AdaptiveConfig.second_order(gamma=1.0, guard="sigma", sigma=0.5)
+    law = LeaderFollowerLaw(cfg, theta0=[1.0, 1.0, 1.0, 1.0])
+    for _ in range(500):
+        law.step([0.0, 0.0], [0.0, 0.0], 0.0, DT)
+    assert law.gain_norm < 0.1
+
+
+def test_reset_bias_bumpless():
+    cfg = AdaptiveConfig.second_order()
+    law = LeaderFollowerLaw(cfg, leader_follower_matching_gains(cfg, A_NOM, B_NOM))
+    x1, r = np.array([0.2, -0.1]), 0.3
+    law.reset_bias(-1.25, x1, r)
+    assert law.theta @ law.regressor(x1, r) == pytest.approx(-1.25)
+    ff = FollowerFollowerLaw(cfg)
+    ff.reset_bias(0.7, x1, np.array([0.1, 0.0]), -0.4)
+    assert ff.theta @ ff.regressor(x1, np.array([0.1, 0.0]), -0.4) == pytest.approx(0.7)
+    assert set(ff.gains) == set(FollowerFollowerLaw.names)
+
+
+def test_gamma_mapping_and_validation():
+    cfg = AdaptiveConfig.second_order(gamma={"default": 0.5, "k_r": 2.0})
+    law = LeaderFollowerLaw(cfg)
+    np.testing.assert_allclose(law._gamma, [0.5, 0.5, 2.0, 0.5])
+    with pytest.raises(ValueError):
+        AdaptiveConfig.second_order(gamma={"k_nope": 1.0})
+    with pytest.raises(ValueError):
+        LeaderFollowerLaw(AdaptiveConfig.second_order(gamma=(1.0, 2.0)))

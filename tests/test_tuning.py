@@ -1,0 +1,116 @@
+"""Tuning recipe vs an independent computation of the paper's formulas (eqs. 19, 20, 28)."""
+
+from __future__ import annotations
+
+import cmath
+import math
+
+import control as ct
+import numpy as np
+import pytest
+
+from swarmctl.control.tuning import (
+    design_pid,
+    fit_reference_model,
+    loop_margins,
+    loop_shaping_gains,
+    reduce_model,
+)
+
+NUM, DEN, DELAY = (0.319, 29.92), (1.0, 14.03, 3.099), 0.02
+
+
+def independent_paper_gains():
+    """Eqs. 19, 20, 28 by hand with complex arithmetic (no swarmctl code)."""
+    w1 = w2 = 10.0
+    w_c, a, b, tau_f = 5.0, 0.1, 4.0, 0.022
+    s1 = 1j * w1
+    g1 = (0.319 * s1 + 29.92) / (s1**2 + 14.03 * s1 + 3.099) * cmath.exp(-0.02 * s1)
+    mu_red = w1 * abs(g1)  # |mu/(j w1)| = |G(j w1)|
+    s2 = 1j * w2
+    # phase of G at w2: numerator angle - denominator angle (denominator is in quadrant II at
+    # 10 rad/s, so its angle is in (pi/2, pi) and atan2 is already the continuous one)
+    num = 0.319 * s2 + 29.92
+    den = s2**2 + 14.03 * s2 + 3.099
+    phase = math.atan2(num.imag, num.real) - math.atan2(den.imag, den.real) - 0.02 * w2
+    tau_red = (-math.pi / 2 - phase) / w2  # -pi/2 - w2 tau_red = phase
+    tau1 = 1 / (w_c * a)
+    tau2 = 1 / (b * w_c)
+    mu = w_c / tau1
+    ki = mu / mu_red
+    kp = (tau1 + tau2) * ki - ki * tau_f
+    kd = tau1 * tau2 * ki - kp * tau_f
+    return mu_red, tau_red, kp, ki, kd
+
+
+def test_shipped_model_gains_match_independent_computation():
+    mu_red, tau_red, kp, ki, kd = independent_paper_gains()
+    res = design_pid(NUM, DEN, DELAY, w1=10, w2=10, w_c=5, a=0.1, b=4, tau_f=0.022)
+    assert res.mu_red == pytest.approx(mu_red, rel=1e-9)
+    assert res.tau_red == pytest.approx(tau_red, rel=1e-9)
+    assert res.kp == pytest.approx(kp, rel=1e-9)
+    assert res.ki == pytest.approx(ki, rel=1e-9)
+    assert res.kd == pytest.approx(kd, rel=1e-9)
+    # sanity of the numbers themselves (documented in docs/control.md)
+    assert mu_red == pytest.approx(1.7647, abs=1e-4)
+    assert tau_red == pytest.approx(0.06982, abs=1e-5)
+    assert (kp, ki, kd) == pytest.approx((2.8731, 1.4167, 0.07846), abs=1e-4)
+
+
+def test_reduced_model_matches_at_w1_w2():
+    mu_red, tau_red = reduce_model(NUM, DEN, DELAY, 10.0, 10.0)
+    s = 10j
+    g = np.polyval(NUM, s) / np.polyval(DEN, s) * np.exp(-DELAY * s)
+    g_red = mu_red / s * np.exp(-tau_red * s)
+    assert abs(g_red) == pytest.approx(abs(g), rel=1e-12)
+    assert cmath.phase(g_red / g) == pytest.approx(0.0, abs=1e-12)
+
+
+def test_pid_factorization_is_exact():
+    """eq. PID b: kp + ki/s + kd s/(tau_f s+1) == ki (1+tau1 s)(1+tau2 s)/(s (tau_f s+1))."""
+    g = loop_shaping_gains(1.7, 5.0, 0.1, 4.0, 0.022)
+    for w in (0.1, 1.0, 5.0, 50.0):
+        s = 1j * w
+        lhs = g["kp"] + g["ki"] / s + g["kd"] * s / (0.022 * s + 1)
+        rhs = g["ki"] * (1 + g["tau1_s"] * s) * (1 + g["tau2_s"] * s) / (s * (0.022 * s + 1))
+        assert lhs == pytest.approx(rhs, rel=1e-12)
+
+
+def test_margins_agree_with_python_control_pade():
+    res = design_pid(NUM, DEN, DELAY)
+    s = ct.tf("s")
+    pn, pd = ct.pade(DELAY, 6)
+    loop = (res.kp + res.ki / s + res.kd * s / (res.tau_f * s + 1)) * ct.tf(NUM, DEN) * ct.tf(pn, pd)
+    gm, pm, _sm, wpc, wgc, _wms = ct.stability_margins(loop)
+    m = res.margins
+    assert m.gain_margin == pytest.approx(gm, rel=1e-3)
+    assert m.phase_margin_deg == pytest.approx(pm, abs=0.05)
+    assert m.w_gain_crossover_rps == pytest.approx(wgc, rel=1e-4)
+    assert m.w_phase_crossover_rps == pytest.approx(wpc, rel=1e-3)
+    # honest numbers: the full-model crossover is NOT at w_c = 5 (reduction matched at 10 rad/s)
+    assert 5.5 < m.w_gain_crossover_rps < 6.2
+    assert res.margins_reduced.w_gain_crossover_rps == pytest.approx(5.15, abs=0.05)
+
+
+def test_margins_of_known_loop():
+    """Integrator with delay, L = k e^{-tau s}/s: w_gc = k, PM = 90 - k tau [deg], GM = pi/(2 k tau)."""
+    k, tau = 2.0, 0.1
+    m = loop_margins([1.0], [1.0, 0.0], tau, kp=k, ki=0.0, kd=0.0, tau_f_s=0.0)
+    assert m.w_gain_crossover_rps == pytest.approx(k, rel=1e-6)
+    assert m.phase_margin_deg == pytest.approx(90.0 - math.degrees(k * tau), abs=1e-4)
+    assert m.w_phase_crossover_rps == pytest.approx(math.pi / (2 * tau), rel=1e-6)
+    assert m.gain_margin == pytest.approx(math.pi / (2 * tau) / k, rel=1e-6)
+
+
+def test_reduce_model_rejects_phase_above_minus_90():
+    with pytest.raises(ValueError):
+        reduce_model([1.0], [1.0, 100.0], 0.0, 10.0, 10.0)
+
+
+def test_reference_model_fit_is_unit_dc_companion():
+    res = design_pid(NUM, DEN, DELAY)
+    fit = fit_reference_model(NUM, DEN, DELAY, res.kp, res.ki, res.kd, res.tau_f)
+    assert fit.a_m[0].tolist() == [0.0, 1.0]
+    assert fit.b_m[1] == pytest.approx(-fit.a_m[1, 0])  # unit DC gain
+    assert np.all(np.linalg.eigvals(fit.a_m).real < 0)
+    assert fit.rms_fit_error < 0.05
