@@ -1,0 +1,702 @@
+"""PeerBus: one drone's MQTT edge — the only module that imports aiomqtt.
+
+The control tick never waits on the network: :meth:`PeerBus.publish_state` appends to a bounded
+outbound deque (drop-oldest) drained by a background task, and :meth:`PeerBus.latest` reads a
+latest-value slot filled by the receive task. A supervisor task owns the connection: it connects,
+registers the last will (offline :class:`~swarmctl.bus.schema.StatusMsg`, retained), publishes the
+retained online status, subscribes only to the in-neighbours' state and status topics plus the
+swarm command topic, and on any connection loss leaves the aiomqtt context and re-enters it after
+an exponential backoff (aiomqtt 2.x has no automatic reconnect).
+
+Everything that arrives is validated (:mod:`swarmctl.bus.schema`); malformed, forged (sender
+differs from the topic's drone id), duplicate or reordered (seq not increasing) messages are
+counted and dropped. Nothing a peer sends can raise out of this module.
+
+All methods must be called from the event-loop thread that called :meth:`PeerBus.start`.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import collections
+import contextlib
+import dataclasses
+import inspect
+import logging
+import random
+import socket
+import ssl
+import time
+from collections.abc import Awaitable, Callable, Iterable
+from urllib.parse import unquote, urlsplit
+
+import aiomqtt
+import msgspec
+
+from swarmctl.bus.schema import (
+    SCHEMA_VERSION,
+    CommandMsg,
+    DecodeError,
+    StateMsg,
+    StatusMsg,
+    cmd_topic,
+    decode_command,
+    decode_state,
+    decode_status,
+    encode,
+    state_topic,
+    status_topic,
+    validate_id,
+)
+
+__all__ = ["BrokerAddress", "BusCounters", "PeerBus", "parse_broker_url"]
+
+_log = logging.getLogger(__name__)
+
+CommandCallback = Callable[[CommandMsg], Awaitable[None] | None]
+
+
+@dataclasses.dataclass(frozen=True)
+class BrokerAddress:
+    """A parsed broker URL.
+
+    Attributes
+    ----------
+    host : str
+        Broker host name or IP.
+    port : int
+        TCP port (default 1883 for ``mqtt``, 8883 for ``mqtts``).
+    tls : bool
+        True for ``mqtts://``.
+    username, password : str or None
+        Credentials from ``user:pass@`` (percent-decoded).
+    """
+
+    host: str
+    port: int
+    tls: bool = False
+    username: str | None = None
+    password: str | None = None
+
+
+def parse_broker_url(url: str) -> BrokerAddress:
+    """Parse ``mqtt://[user[:pass]@]host[:port]`` or ``mqtts://...``.
+
+    Raises
+    ------
+    ValueError
+        Unknown scheme, missing host, bad port, or a path/query part.
+    """
+    parts = urlsplit(url)
+    if parts.scheme not in ("mqtt", "mqtts"):
+        raise ValueError(f"broker URL {url!r}: scheme must be mqtt:// or mqtts://")
+    if not parts.hostname:
+        raise ValueError(f"broker URL {url!r}: missing host")
+    if parts.path not in ("", "/") or parts.query or parts.fragment:
+        raise ValueError(f"broker URL {url!r}: unexpected path, query or fragment")
+    tls = parts.scheme == "mqtts"
+    try:
+        port = parts.port
+    except ValueError as exc:
+        raise ValueError(f"broker URL {url!r}: {exc}") from None
+    return BrokerAddress(
+        host=parts.hostname,
+        port=port if port is not None else (8883 if tls else 1883),
+        tls=tls,
+        username=unquote(parts.username) if parts.username is not None else None,
+        password=unquote(parts.password) if parts.password is not None else None,
+    )
+
+
+@dataclasses.dataclass(frozen=True)
+class BusCounters:
+    """Snapshot of a PeerBus's counters (all monotonically increasing).
+
+    Attributes
+    ----------
+    sent : int
+        State messages handed to the MQTT client.
+    sent_status, sent_commands : int
+        Status (retained) and command publishes completed.
+    received : int
+        Accepted state messages from in-neighbours.
+    received_status, received_commands : int
+        Accepted status messages and accepted (new, addressed to us) commands.
+    dropped_malformed : int
+        Undecodable, wrong-version, out-of-range or oversize payloads.
+    dropped_forged : int
+        Payloads whose ``sender`` differs from the drone id of their topic.
+    dropped_old : int
+        State messages whose seq is not newer than the last accepted one; repeated command nonces.
+    dropped_outbound : int
+        Outgoing messages discarded: oldest evicted from a full queue, lost in a disconnect, or
+        published after :meth:`PeerBus.close`.
+    dropped_unexpected : int
+        Messages on topics we did not subscribe to (should stay 0).
+    connects : int
+        Successful connections (first one included).
+    reconnects : int
+        Successful connections after the first.
+    connect_failures : int
+        Connection attempts that failed.
+    """
+
+    sent: int = 0
+    sent_status: int = 0
+    sent_commands: int = 0
+    received: int = 0
+    received_status: int = 0
+    received_commands: int = 0
+    dropped_malformed: int = 0
+    dropped_forged: int = 0
+    dropped_old: int = 0
+    dropped_outbound: int = 0
+    dropped_unexpected: int = 0
+    connects: int = 0
+    reconnects: int = 0
+    connect_failures: int = 0
+
+
+_COUNTER_NAMES = tuple(f.name for f in dataclasses.fields(BusCounters))
+
+
+_REASON_MAX = 160
+_STATUS_RANGES = {"battery_v": (0.0, 100.0), "battery_pct": (0.0, 100.0)}
+
+
+def _short_reason(reason: object) -> str:
+    text = str(reason)
+    return text if len(text) <= _REASON_MAX else text[: _REASON_MAX - 1] + "…"
+
+
+def _sanitized_status_changes(changes: dict[str, object]) -> dict[str, object]:
+    """Status updates happen on failsafe paths, which must not raise on *runtime* values: a long
+    reason is truncated, a non-finite or out-of-range battery reading becomes ``None``. Labels
+    (mode, role) are not repaired: a bad one is a programming error and raises."""
+    out = dict(changes)
+    if "reason" in out:
+        out["reason"] = _short_reason(out["reason"])
+    for name, (lo, hi) in _STATUS_RANGES.items():
+        value = out.get(name)
+        if value is not None:
+            try:
+                ok = lo <= float(value) <= hi  # NaN fails
+            except (TypeError, ValueError):
+                ok = False
+            out[name] = float(value) if ok else None
+    if "armed" in out:
+        out["armed"] = bool(out["armed"])
+    return out
+
+
+def _checked(msg):
+    """Round-trip a (rare) outgoing status/command through the strict decoder: a bad field is the
+    caller's bug and raises ``ValueError`` here instead of being silently dropped by every peer."""
+    payload = encode(msg)
+    try:
+        if isinstance(msg, StatusMsg):
+            decode_status(payload, msg.sender)
+        else:
+            decode_command(payload)
+    except DecodeError as exc:
+        raise ValueError(f"invalid outgoing {type(msg).__name__}: {exc}") from None
+    return msg
+
+
+class _Slot:
+    """Latest-value slot of one in-neighbour (mutable, internal)."""
+
+    __slots__ = ("latency_s", "msg", "recv_s", "reset_seq", "status")
+
+    def __init__(self) -> None:
+        self.msg: StateMsg | None = None
+        self.recv_s = 0.0  # receiver clock at acceptance [s]
+        self.latency_s: float | None = None  # receiver wall time - msg.t_s [s]
+        self.status: StatusMsg | None = None
+        self.reset_seq = False  # next state is accepted whatever its seq (peer reconnected)
+
+
+class PeerBus:
+    """MQTT peer bus of one drone.
+
+    Parameters
+    ----------
+    url : str
+        Broker URL, ``mqtt://[user:pass@]host[:port]`` (``mqtts://`` uses ``tls_context`` or the
+        system default CA store).
+    swarm : str
+        Swarm id (topic prefix ``swarm/<swarm>/``).
+    drone : str
+        This drone's id; also the MQTT client id ``swarmctl-<swarm>-<drone>`` — two processes
+        with the same id will keep kicking each other off the broker.
+    neighbours : iterable of str
+        In-neighbour drone ids; only their state/status topics are subscribed.
+    role : str
+        ``"leader"``, ``"follower"`` or ``"ground"``, published in the status.
+    on_state : callable or None
+        ``on_state(neighbour, msg)`` called synchronously for every *accepted* state message
+        (logging, monitors, latency benches). Must be fast; exceptions are logged and ignored.
+    on_command : callable or None
+        Called with every accepted :class:`CommandMsg` addressed to this drone (or to all). May be
+        a plain function or a coroutine function (run as a task). Exceptions are logged, never
+        propagated. Commands also go to :attr:`commands`.
+    outbound_maxlen : int
+        Capacity of the outbound state queue [messages]; when full the oldest is dropped.
+    keepalive_s : int
+        MQTT keep-alive [s]; the broker fires the last will after ~1.5 x this with no traffic from
+        a silently dead client (an abrupt socket close fires it at once).
+    timeout_s : float
+        Connect / subscribe / QoS-1 publish timeout [s].
+    backoff_initial_s, backoff_max_s : float
+        Reconnect delay: doubles from initial up to max, with 50–100 % jitter [s].
+    seq_reset_s : float
+        A state message with a seq not newer than the last accepted one is still accepted when the
+        last one was received more than this long ago (the sender restarted) [s].
+    clock : callable
+        Receiver clock for ages and staleness [s], default ``time.monotonic``.
+    wall_clock : callable
+        Wall clock for ``t_s`` stamps and relay latency [s], default ``time.time``.
+    tls_context : ssl.SSLContext or None
+        TLS settings for ``mqtts://``.
+    tcp_nodelay : bool
+        Disable Nagle on the client socket (default). Off only to measure its effect.
+
+    Attributes
+    ----------
+    drone, swarm, role : str
+        As given.
+    neighbours : tuple of str
+        As given, deduplicated, in order.
+    commands : asyncio.Queue of CommandMsg
+        Accepted commands (capacity 64, oldest dropped when full).
+    """
+
+    def __init__(
+        self,
+        url: str,
+        swarm: str,
+        drone: str,
+        neighbours: Iterable[str] = (),
+        *,
+        role: str = "follower",
+        on_state: Callable[[str, StateMsg], None] | None = None,
+        on_command: CommandCallback | None = None,
+        outbound_maxlen: int = 16,
+        keepalive_s: int = 5,
+        timeout_s: float = 3.0,
+        backoff_initial_s: float = 0.1,
+        backoff_max_s: float = 2.0,
+        seq_reset_s: float = 1.0,
+        clock: Callable[[], float] = time.monotonic,
+        wall_clock: Callable[[], float] = time.time,
+        tls_context: ssl.SSLContext | None = None,
+        tcp_nodelay: bool = True,
+    ) -> None:
+        self.address = parse_broker_url(url)
+        self.swarm = validate_id(swarm, "swarm id")
+        self.drone = validate_id(drone, "drone id")
+        self.neighbours = tuple(dict.fromkeys(validate_id(n, "neighbour id") for n in neighbours))
+        if self.drone in self.neighbours:
+            raise ValueError(f"drone {drone!r} cannot be its own neighbour")
+        if outbound_maxlen < 1:
+            raise ValueError("outbound_maxlen must be >= 1")
+        self.role = role
+        self.on_state = on_state
+        self.on_command = on_command
+        self.keepalive_s = int(keepalive_s)
+        self.timeout_s = float(timeout_s)
+        self.backoff_initial_s = float(backoff_initial_s)
+        self.backoff_max_s = float(backoff_max_s)
+        self.seq_reset_s = float(seq_reset_s)
+        self.clock = clock
+        self.wall_clock = wall_clock
+        self._tls_context = tls_context
+        self.tcp_nodelay = bool(tcp_nodelay)
+
+        self.state_topic = state_topic(self.swarm, self.drone)
+        self.status_topic = status_topic(self.swarm, self.drone)
+        self.cmd_topic = cmd_topic(self.swarm)
+        self._slots: dict[str, _Slot] = {n: _Slot() for n in self.neighbours}
+        # topic -> (kind, drone id); the only topics we accept
+        self._routes: dict[str, tuple[str, str | None]] = {self.cmd_topic: ("cmd", None)}
+        for n in self.neighbours:
+            self._routes[state_topic(self.swarm, n)] = ("state", n)
+            self._routes[status_topic(self.swarm, n)] = ("status", n)
+
+        self.commands: asyncio.Queue[CommandMsg] = asyncio.Queue(maxsize=64)
+        self._outbound: collections.deque[bytes] = collections.deque(maxlen=outbound_maxlen)
+        self._outbound_cmds: collections.deque[bytes] = collections.deque(maxlen=64)
+        self._status = _checked(
+            StatusMsg(SCHEMA_VERSION, self.drone, True, role, "init", False, "", 0.0)
+        )
+        self._status_dirty = False
+        self._seen_nonces: collections.deque[int] = collections.deque(maxlen=256)
+        self._counts = dict.fromkeys(_COUNTER_NAMES, 0)
+        self._wake = asyncio.Event()
+        self._connected_evt = asyncio.Event()
+        self._closing = asyncio.Event()
+        self._supervisor: asyncio.Task[None] | None = None
+        self._callback_tasks: set[asyncio.Task[None]] = set()
+
+    # ------------------------------------------------------------------ lifecycle
+
+    async def start(self) -> PeerBus:
+        """Start the connection supervisor (returns at once; see :meth:`wait_connected`)."""
+        if self._supervisor is None:
+            self._closing.clear()
+            if not self._status.online:  # started again after close()
+                self._status = msgspec.structs.replace(self._status, online=True, reason="")
+            self._supervisor = asyncio.create_task(self._supervise(), name=f"peerbus-{self.drone}")
+        return self
+
+    async def wait_connected(self, timeout_s: float | None = None) -> bool:
+        """Wait until connected and subscribed; return the connected flag (False on timeout)."""
+        with contextlib.suppress(TimeoutError):
+            await asyncio.wait_for(self._connected_evt.wait(), timeout_s)
+        return self._connected_evt.is_set()
+
+    async def close(self, reason: str = "shutdown") -> None:
+        """Publish a retained offline status (a clean disconnect does not fire the last will),
+        disconnect and stop all tasks. Idempotent."""
+        if self._supervisor is None:
+            return
+        self._status = msgspec.structs.replace(
+            self._status, online=False, reason=_short_reason(reason)
+        )
+        self._closing.set()
+        self._wake.set()
+        with contextlib.suppress(asyncio.CancelledError):
+            try:
+                await asyncio.wait_for(asyncio.shield(self._supervisor), 2 * self.timeout_s + 1)
+            except TimeoutError:
+                self._supervisor.cancel()
+                await self._supervisor
+        self._supervisor = None
+        for task in list(self._callback_tasks):
+            task.cancel()
+
+    async def __aenter__(self) -> PeerBus:
+        return await self.start()
+
+    async def __aexit__(self, *exc_info: object) -> None:
+        await self.close()
+
+    # ------------------------------------------------------------------ hot path (sync)
+
+    def publish_state(self, msg: StateMsg) -> None:
+        """Queue one state message for publishing (QoS 0); never blocks, never raises on I/O.
+
+        ``msg.sender`` must be this drone. When the outbound queue is full the oldest queued
+        message is evicted and counted in ``dropped_outbound``.
+        """
+        if msg.sender != self.drone:
+            raise ValueError(f"state sender {msg.sender!r} is not this drone {self.drone!r}")
+        if self._closing.is_set():
+            self._counts["dropped_outbound"] += 1
+            return
+        out = self._outbound
+        if len(out) == out.maxlen:
+            self._counts["dropped_outbound"] += 1
+        out.append(encode(msg))
+        self._wake.set()
+
+    def latest(self, neighbour: str) -> tuple[StateMsg, float] | None:
+        """Latest accepted state of an in-neighbour and its age [s] on the receiver clock.
+
+        The age is ``clock() - reception time``; it excludes the relay latency (so it is immune to
+        clock offsets between drones). ``None`` if nothing was received yet.
+
+        Raises
+        ------
+        KeyError
+            If ``neighbour`` is not an in-neighbour of this bus.
+        """
+        slot = self._slots[neighbour]
+        if slot.msg is None:
+            return None
+        return slot.msg, self.clock() - slot.recv_s
+
+    def is_stale(self, neighbour: str, limit_s: float, now: float | None = None) -> bool:
+        """True if no state from ``neighbour`` was accepted within the last ``limit_s`` [s].
+
+        ``now`` is a reading of the bus clock (default ``clock()``). Never-heard neighbours are
+        stale. Reception-based: a neighbour whose retained status says offline but whose state
+        still arrives is not stale.
+        """
+        slot = self._slots[neighbour]
+        if slot.msg is None:
+            return True
+        if now is None:
+            now = self.clock()
+        return now - slot.recv_s > limit_s
+
+    def latency_s(self, neighbour: str) -> float | None:
+        """Relay latency of the latest accepted state: receiver wall time minus ``msg.t_s`` [s].
+
+        Meaningful only when both clocks are synchronized (same host, or NTP/PTP).
+        """
+        return self._slots[neighbour].latency_s
+
+    def status_of(self, neighbour: str) -> StatusMsg | None:
+        """Latest retained status of an in-neighbour (``online=False`` after its last will)."""
+        return self._slots[neighbour].status
+
+    @property
+    def status(self) -> StatusMsg:
+        """This drone's current status as published (or to be published)."""
+        return self._status
+
+    def update_status(self, **changes: object) -> None:
+        """Change fields of this drone's retained status and publish it (QoS 1) in the background.
+
+        Accepts the :class:`StatusMsg` fields ``mode``, ``armed``, ``reason``, ``battery_v``,
+        ``battery_pct``, ``role``. ``t_s`` is stamped with the wall clock; ``online`` is managed by
+        the bus.
+
+        A reason longer than 160 characters is truncated; a non-finite or out-of-range battery
+        value is published as ``None`` (failsafe paths must not raise on sensor values).
+
+        Raises
+        ------
+        ValueError
+            Unknown field, or a label the schema rejects (mode/role: 1–24 ``[A-Za-z0-9_.-]``).
+        """
+        bad = set(changes) - {"mode", "armed", "reason", "battery_v", "battery_pct", "role"}
+        if bad:
+            raise ValueError(f"cannot set status field(s) {sorted(bad)}")
+        changes = _sanitized_status_changes(changes)
+        self._status = _checked(msgspec.structs.replace(self._status, **changes))  # type: ignore[arg-type]
+        self._status_dirty = True
+        self._wake.set()
+
+    def publish_command(self, cmd: CommandMsg) -> None:
+        """Queue a command for the swarm command topic (QoS 1, not retained); non-blocking.
+
+        Raises ``ValueError`` if the command would fail validation at the receivers.
+        """
+        if self._closing.is_set():
+            self._counts["dropped_outbound"] += 1
+            return
+        if len(self._outbound_cmds) == self._outbound_cmds.maxlen:
+            self._counts["dropped_outbound"] += 1
+        self._outbound_cmds.append(encode(_checked(cmd)))
+        self._wake.set()
+
+    @property
+    def connected(self) -> bool:
+        """True while connected to the broker with subscriptions in place."""
+        return self._connected_evt.is_set()
+
+    @property
+    def counters(self) -> BusCounters:
+        """A frozen snapshot of the counters."""
+        return BusCounters(**self._counts)
+
+    @property
+    def outbound_pending(self) -> int:
+        """State messages waiting in the outbound queue."""
+        return len(self._outbound)
+
+    # ------------------------------------------------------------------ receive path
+
+    def _on_message(self, topic: str, payload: object) -> None:
+        route = self._routes.get(topic)
+        counts = self._counts
+        if route is None:
+            counts["dropped_unexpected"] += 1
+            return
+        if not isinstance(payload, bytes | bytearray):
+            counts["dropped_malformed"] += 1
+            return
+        kind, drone = route
+        try:
+            if kind == "state":
+                self._on_state(drone, decode_state(payload, drone))  # type: ignore[arg-type]
+            elif kind == "status":
+                self._on_status(drone, decode_status(payload, drone))  # type: ignore[arg-type]
+            else:
+                self._on_command(decode_command(payload))
+        except DecodeError as exc:
+            if exc.kind == "forged":
+                counts["dropped_forged"] += 1
+            else:
+                counts["dropped_malformed"] += 1
+            _log.debug("%s: dropped %s on %s: %s", self.drone, exc.kind, topic, exc)
+
+    def _on_state(self, drone: str, msg: StateMsg) -> None:
+        slot = self._slots[drone]
+        now = self.clock()
+        last = slot.msg
+        if (
+            last is not None
+            and msg.seq <= last.seq
+            and not slot.reset_seq
+            and now - slot.recv_s <= self.seq_reset_s
+        ):
+            self._counts["dropped_old"] += 1
+            return
+        slot.reset_seq = False
+        slot.msg = msg
+        slot.recv_s = now
+        slot.latency_s = self.wall_clock() - msg.t_s
+        self._counts["received"] += 1
+        if self.on_state is not None:
+            try:
+                self.on_state(drone, msg)
+            except Exception:
+                _log.exception("%s: on_state callback failed", self.drone)
+
+    def _on_status(self, drone: str, msg: StatusMsg) -> None:
+        slot = self._slots[drone]
+        if msg.online:
+            slot.reset_seq = True  # a (re)connected peer may have restarted its seq
+        slot.status = msg
+        self._counts["received_status"] += 1
+
+    def _on_command(self, cmd: CommandMsg) -> None:
+        if cmd.target is not None and cmd.target != self.drone:
+            return
+        if cmd.nonce in self._seen_nonces:
+            self._counts["dropped_old"] += 1
+            return
+        self._seen_nonces.append(cmd.nonce)
+        self._counts["received_commands"] += 1
+        if self.commands.full():
+            self.commands.get_nowait()
+        self.commands.put_nowait(cmd)
+        if self.on_command is not None:
+            try:
+                result = self.on_command(cmd)
+                if inspect.isawaitable(result):
+                    task = asyncio.ensure_future(result)
+                    self._callback_tasks.add(task)
+                    task.add_done_callback(self._callback_done)
+            except Exception:
+                _log.exception("%s: on_command callback failed", self.drone)
+
+    def _callback_done(self, task: asyncio.Future[None]) -> None:
+        self._callback_tasks.discard(task)  # type: ignore[arg-type]
+        if not task.cancelled() and task.exception() is not None:
+            _log.error("%s: on_command task failed: %r", self.drone, task.exception())
+
+    # ------------------------------------------------------------------ connection (aiomqtt)
+
+    def _make_client(self) -> aiomqtt.Client:
+        will_status = msgspec.structs.replace(
+            self._status, online=False, reason="connection lost", t_s=self.wall_clock()
+        )
+        tls_context = None
+        if self.address.tls:
+            tls_context = self._tls_context or ssl.create_default_context()
+        return aiomqtt.Client(
+            self.address.host,
+            self.address.port,
+            username=self.address.username,
+            password=self.address.password,
+            identifier=f"swarmctl-{self.swarm}-{self.drone}",
+            protocol=aiomqtt.ProtocolVersion.V311,
+            will=aiomqtt.Will(self.status_topic, encode(will_status), qos=1, retain=True),
+            clean_session=True,
+            keepalive=self.keepalive_s,
+            timeout=self.timeout_s,
+            tls_context=tls_context,
+            # Nagle + the broker's delayed ACK holds a small publish up to ~40 ms when the
+            # previous one is unacknowledged (measured: p99 20 ms, max 44 ms at 50 Hz).
+            socket_options=((socket.IPPROTO_TCP, socket.TCP_NODELAY, int(self.tcp_nodelay)),),
+        )
+
+    async def _supervise(self) -> None:
+        attempt = 0
+        while not self._closing.is_set():
+            try:
+                async with self._make_client() as client:
+                    attempt = 0
+                    await self._serve(client)
+            except aiomqtt.MqttError as exc:
+                if self._connected_evt.is_set():
+                    _log.warning("%s: connection lost: %s", self.drone, exc)
+                else:
+                    self._counts["connect_failures"] += 1
+                    _log.debug("%s: connect failed: %s", self.drone, exc)
+            except Exception:  # never let the supervisor die on an unexpected error
+                _log.exception("%s: bus error", self.drone)
+            finally:
+                self._connected_evt.clear()
+            if self._closing.is_set():
+                break
+            delay = min(self.backoff_max_s, self.backoff_initial_s * 2.0**attempt)
+            attempt += 1
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._closing.wait(), delay * random.uniform(0.5, 1.0))
+
+    async def _serve(self, client: aiomqtt.Client) -> None:
+        """One connected session: subscribe, announce, run rx/tx until loss or close."""
+        topics = [(t, 1 if kind != "state" else 0) for t, (kind, _) in self._routes.items()]
+        await client.subscribe(topics)
+        self._status_dirty = True  # (re)announce online, retained
+        self._counts["connects"] += 1
+        if self._counts["connects"] > 1:
+            self._counts["reconnects"] += 1
+        self._connected_evt.set()
+        self._wake.set()
+        rx = asyncio.create_task(self._rx_loop(client))
+        tx = asyncio.create_task(self._tx_loop(client))
+        try:
+            done, _ = await asyncio.wait({rx, tx}, return_when=asyncio.FIRST_COMPLETED)
+        finally:
+            for task in (rx, tx):
+                task.cancel()
+            await asyncio.gather(rx, tx, return_exceptions=True)
+        for task in done:  # re-raise MqttError so the supervisor reconnects
+            if not task.cancelled() and task.exception() is not None:
+                raise task.exception()  # type: ignore[misc]
+        if self._closing.is_set():
+            # graceful: DISCONNECT discards the will, so say offline ourselves first
+            with contextlib.suppress(aiomqtt.MqttError, TimeoutError):
+                await client.publish(
+                    self.status_topic,
+                    encode(msgspec.structs.replace(self._status, t_s=self.wall_clock())),
+                    qos=1,
+                    retain=True,
+                )
+                self._counts["sent_status"] += 1
+            self._connected_evt.clear()
+
+    async def _rx_loop(self, client: aiomqtt.Client) -> None:
+        async for message in client.messages:
+            try:
+                self._on_message(message.topic.value, message.payload)
+            except Exception:  # defensive: a bug here must not kill the connection
+                _log.exception("%s: error handling message on %s", self.drone, message.topic)
+
+    async def _tx_loop(self, client: aiomqtt.Client) -> None:
+        counts = self._counts
+        out = self._outbound
+        cmds = self._outbound_cmds
+        wake = self._wake
+        while not self._closing.is_set():
+            # Clear first, then look: a publish_state() during one of the awaits below sets the
+            # event again, so the wait at the bottom cannot sleep on queued work.
+            wake.clear()
+            if self._status_dirty:
+                self._status_dirty = False
+                status = msgspec.structs.replace(self._status, t_s=self.wall_clock())
+                await client.publish(self.status_topic, encode(status), qos=1, retain=True)
+                counts["sent_status"] += 1
+            while cmds and not self._closing.is_set():
+                payload = cmds.popleft()
+                try:
+                    await client.publish(self.cmd_topic, payload, qos=1)
+                except aiomqtt.MqttError:
+                    counts["dropped_outbound"] += 1
+                    raise
+                counts["sent_commands"] += 1
+            while out and not self._closing.is_set():
+                payload = out.popleft()
+                try:
+                    await client.publish(self.state_topic, payload, qos=0)
+                except aiomqtt.MqttError:
+                    counts["dropped_outbound"] += 1
+                    raise
+                counts["sent"] += 1
+            await wake.wait()

@@ -1,0 +1,44 @@
+"""Shared fixtures: real MQTT brokers on free ports.
+
+``mosquitto_broker`` FAILS (never skips) when mosquitto is missing: the integration suite is
+meaningless without a real broker, and a skip would hide that. Install: apt-get install -y mosquitto.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from swarmctl.bus.broker import BrokerError, EmbeddedBroker, MosquittoBroker
+
+
+@pytest.fixture
+def mosquitto_broker():
+    """A running mosquitto on a free 127.0.0.1 port; yields the MosquittoBroker (``.url``)."""
+    broker = MosquittoBroker()
+    try:
+        broker.start()
+    except BrokerError as exc:
+        pytest.fail(f"mosquitto_broker fixture: {exc}\n(apt-get install -y mosquitto)", pytrace=False)
+    try:
+        yield broker
+    finally:
+        broker.stop()
+
+
+@pytest.fixture
+async def amqtt_broker():
+    """An in-process amqtt broker on a free 127.0.0.1 port; yields the EmbeddedBroker (``.url``)."""
+    broker = EmbeddedBroker()
+    await broker.start()
+    try:
+        yield broker
+    finally:
+        await broker.stop()
+
+
+@pytest.fixture(params=["mosquitto", "amqtt"])
+def any_broker(request):
+    """Parametrized over both brokers: the same test runs through mosquitto and through amqtt."""
+    if request.param == "mosquitto":
+        return request.getfixturevalue("mosquitto_broker")
+    return request.getfixturevalue("amqtt_broker")

@@ -1,0 +1,115 @@
+"""Brokers: mosquitto subprocess and embedded amqtt start, serve, stop, fail clearly."""
+
+from __future__ import annotations
+
+import os
+import pwd
+import socket
+
+import aiomqtt
+import pytest
+
+from swarmctl.bus.broker import BrokerError, EmbeddedBroker, MosquittoBroker, free_tcp_port
+
+
+def accepts(port: int) -> bool:
+    try:
+        with socket.create_connection(("127.0.0.1", port), timeout=0.5):
+            return True
+    except OSError:
+        return False
+
+
+async def pub_sub_once(port: int) -> bytes:
+    async with aiomqtt.Client("127.0.0.1", port, identifier="t-sub", timeout=5) as sub:
+        await sub.subscribe("t/x")
+        async with aiomqtt.Client("127.0.0.1", port, identifier="t-pub", timeout=5) as pub:
+            await pub.publish("t/x", b"hello", qos=1)
+        async for message in sub.messages:
+            return message.payload
+
+
+def test_mosquitto_starts_serves_stops_and_keeps_log():
+    broker = MosquittoBroker()
+    with broker:
+        assert broker.running and broker.url == f"mqtt://127.0.0.1:{broker.port}"
+        assert accepts(broker.port)
+        conf = (broker.workdir / "mosquitto.conf").read_text()
+        assert f"listener {broker.port} 127.0.0.1" in conf
+        if os.geteuid() == 0:
+            try:
+                uid = pwd.getpwnam("mosquitto").pw_uid
+            except KeyError:
+                uid = None
+            if uid is not None:  # the dropped-privilege broker must own its files
+                assert broker.workdir.stat().st_uid == uid
+                assert (broker.workdir / "mosquitto.conf").stat().st_uid == uid
+        workdir = broker.workdir
+    assert not broker.running
+    assert not accepts(broker.port)
+    assert not workdir.exists()
+    assert "running" in broker.log_text()
+
+
+async def test_mosquitto_async_context_and_pub_sub():
+    async with MosquittoBroker() as broker:
+        assert await pub_sub_once(broker.port) == b"hello"
+    assert not broker.running
+
+
+def test_mosquitto_missing_binary_says_how_to_install(tmp_path):
+    broker = MosquittoBroker(binary=str(tmp_path / "no-such-mosquitto"))
+    with pytest.raises(BrokerError, match="apt-get install -y mosquitto"):
+        broker.start()
+
+
+def test_mosquitto_port_in_use_fails_with_log():
+    with socket.socket() as holder:
+        holder.bind(("127.0.0.1", 0))
+        holder.listen()
+        port = holder.getsockname()[1]
+        broker = MosquittoBroker(port=port)
+        try:
+            with pytest.raises(BrokerError):
+                broker.start()
+        finally:
+            broker.stop()
+
+
+def test_mosquitto_restart_keeps_port_and_kill_is_a_crash():
+    with MosquittoBroker() as broker:
+        port, pid = broker.port, broker.pid
+        broker.kill()
+        assert not broker.running and not accepts(port)
+        broker.restart()
+        assert broker.running and broker.port == port and broker.pid != pid
+        assert accepts(port)
+
+
+async def test_embedded_broker_start_stop_and_pub_sub():
+    broker = EmbeddedBroker()
+    assert not broker.running
+    await broker.start()
+    try:
+        assert broker.url == f"mqtt://127.0.0.1:{broker.port}"
+        assert await pub_sub_once(broker.port) == b"hello"
+    finally:
+        await broker.stop()
+    assert not accepts(broker.port)
+    await broker.stop()  # idempotent
+
+
+async def test_embedded_broker_given_port_and_port_in_use():
+    port = free_tcp_port()
+    async with EmbeddedBroker(port=port) as broker:
+        assert broker.port == port and accepts(port)
+        with pytest.raises(BrokerError):
+            await EmbeddedBroker(port=port).start()
+
+
+async def test_embedded_broker_refuses_mqtt5():
+    async with EmbeddedBroker() as broker:
+        with pytest.raises(aiomqtt.MqttError):
+            async with aiomqtt.Client("127.0.0.1", broker.port, timeout=5,
+                                      protocol=aiomqtt.ProtocolVersion.V5):
+                pass
