@@ -14,6 +14,10 @@ the first (the adaptive law must not drift), up to 5 % or, for errors at the noi
 from __future__ import annotations
 
 import json
+import signal
+import subprocess
+import sys
+import time
 from pathlib import Path
 
 import pytest
@@ -101,3 +105,36 @@ def test_fly_bad_config_exits_2(tmp_path):
     assert proc.returncode == 2
     assert "loop_rate_hz: expected a number <= 250 [Hz], got 5000" in proc.stderr
     assert "Traceback" not in proc.stderr
+
+
+def test_ctrl_c_lands_every_drone(tmp_path):
+    def edit(data):
+        data["profile"]["duration_s"] = 120.0
+
+    cfg = swarm_config(tmp_path, edit=edit)
+    runs = tmp_path / "runs"
+    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--graph", str(cfg), "--runs", str(runs),
+                             "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        deadline = time.monotonic() + 90
+        while time.monotonic() < deadline:
+            ev = list(runs.glob("*/f2.events.jsonl"))
+            if ev and any(e.get("new") == "profile" for e in read_events(ev[0])):
+                break
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.2)
+        else:
+            pytest.fail("the flight never reached the profile")
+        proc.send_signal(signal.SIGINT)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 0, err[-3000:]
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["all_landed"]
+    run_dir = only_run_dir(runs)
+    for d in ("leader", "f1", "f2"):
+        modes = [(e["new"], e["reason"]) for e in read_events(run_dir / f"{d}.events.jsonl") if e["event"] == "mode"]
+        assert ("land", "land command (Ctrl-C)") in modes, modes
+        assert modes[-1][0] == "landed"

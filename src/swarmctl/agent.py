@@ -48,6 +48,7 @@ from swarmctl.control.estimator import VerticalStateEstimator
 from swarmctl.control.pid import PID, AltitudeCascade, PIDGains
 from swarmctl.control.reference import PRBS, SquareWave
 from swarmctl.control.thrust import ThrustMap
+from swarmctl.failsafe import land_reason
 from swarmctl.flight_log import FlightLog
 from swarmctl.graph import SwarmGraph
 from swarmctl.link.drone_link import DroneLink, LinkError
@@ -196,6 +197,7 @@ class Agent:
         self._stale_since: float | None = None
         self._law_started = False
         self._pending_cmd: CommandAction | None = None
+        self._pending_why = ""
         self._stop = asyncio.Event()
         self.law = None
         self.cascade: AltitudeCascade | None = None
@@ -212,15 +214,16 @@ class Agent:
         self.mode, self.reason = mode, reason
         self.bus.update_status(mode=mode, reason=reason, armed=self.link.state.armed)
 
-    def request_stop(self, action: CommandAction = CommandAction.LAND) -> None:
-        """Ask the agent to land (or kill) at its next tick (Ctrl-C, ground command)."""
+    def request_stop(self, action: CommandAction = CommandAction.LAND, why: str = "Ctrl-C") -> None:
+        """Ask the agent to land (or hold, or kill) at its next tick (Ctrl-C, ground command)."""
         if self._pending_cmd is None or action in (CommandAction.KILL, CommandAction.ABORT):
             self._pending_cmd = action
+            self._pending_why = why
         self._stop.set()
 
     def _on_command(self, cmd) -> None:
         self.flog.event("command", action=str(cmd.action), sender=cmd.sender)
-        self.request_stop(cmd.action)
+        self.request_stop(cmd.action, f"from {cmd.sender}")
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -426,30 +429,16 @@ class Agent:
     def _check_failsafes(self, now: float, st, fs, nb_msg, nb_age: float) -> None:
         if self._pending_cmd is not None:
             cmd, self._pending_cmd = self._pending_cmd, None
-            if cmd == CommandAction.KILL:
-                self.set_mode("kill", "kill command")
-                return
-            if cmd == CommandAction.HOLD:
-                self.set_mode("hold", "hold command")
-                return
-            self.set_mode("land", f"{cmd.value} command")
+            mode = {CommandAction.KILL: "kill", CommandAction.HOLD: "hold"}.get(cmd, "land")
+            self.set_mode(mode, f"{cmd.value} command ({self._pending_why})")
             return
         if self.mode not in FLYING_MODES:
             return
-        age = now - st.pv_time_s
-        if age > fs.telemetry_timeout_s:
-            self.set_mode("land", f"own telemetry {age:.1f} s old (> {fs.telemetry_timeout_s:g} s)")
-        elif st.flight_mode not in ("OFFBOARD", "UNKNOWN") and self.ticks > 2 * self.cfg.loop_rate_hz:
-            self.set_mode("land", f"PX4 left offboard on its own (now {st.flight_mode})")
-        elif -st.z_m > fs.max_altitude_m:
-            self.set_mode("land", f"altitude {-st.z_m:.2f} m above failsafe.max_altitude_m")
-        elif self.mode == "profile" and -st.z_m < fs.min_altitude_m:
-            self.set_mode("land", f"altitude {-st.z_m:.2f} m below failsafe.min_altitude_m")
-        elif abs(st.vz_mps) > fs.max_abs_vz_mps:
-            self.set_mode("land", f"|v_z| {abs(st.vz_mps):.2f} m/s above failsafe.max_abs_vz_mps")
-        elif (self.endurance is None and math.isfinite(st.battery_remaining)
-              and st.battery_remaining < fs.battery_land_remaining):
-            self.set_mode("land", f"battery {st.battery_remaining:.0%} below failsafe.battery_land_remaining")
+        reason = land_reason(st, now, fs, in_profile=self.mode == "profile",
+                             check_offboard=self.ticks > 2 * self.cfg.loop_rate_hz,
+                             check_battery=self.endurance is None)
+        if reason is not None:
+            self.set_mode("land", reason)
         elif self.neighbour is not None and self.mode in ("profile", "hold"):
             self._check_neighbour(now, nb_msg, nb_age, fs)
 

@@ -35,6 +35,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Fly one drone; exit 0 when it ends landed."""
     from swarmctl.agent import Agent
+    from swarmctl.bus.schema import CommandAction
 
     logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
                         format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
@@ -55,7 +56,7 @@ def run(args: argparse.Namespace) -> int:
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
-                loop.add_signal_handler(sig, agent.request_stop)
+                loop.add_signal_handler(sig, agent.request_stop, CommandAction.LAND, signal.Signals(sig).name)
         return await agent.run()
 
     result = asyncio.run(main())

@@ -1,0 +1,58 @@
+"""swarmctl.failsafe: every vehicle failure has a landing with a reason; a healthy state has none."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import replace
+
+import pytest
+
+from swarmctl.config import FailsafeConfig
+from swarmctl.failsafe import land_reason
+from swarmctl.link.drone_link import VehicleState
+
+LIMITS = FailsafeConfig()
+NOW = 100.0
+HEALTHY = VehicleState(pv_time_s=NOW - 0.02, z_m=-1.5, vz_mps=0.3, battery_v=11.8, battery_remaining=0.6,
+                       flight_mode="OFFBOARD", armed=True, landed_state="IN_AIR", healthy=True)
+
+
+def reason(state, **kw):
+    opts = {"in_profile": True, "check_offboard": True, **kw}
+    return land_reason(state, NOW, LIMITS, **opts)
+
+
+def test_healthy_state_flies_on():
+    assert reason(HEALTHY) is None
+
+
+@pytest.mark.parametrize(("change", "words"), [
+    ({"pv_time_s": NOW - 1.5}, "own telemetry 1.5 s old"),
+    ({"pv_time_s": 0.0}, "own telemetry"),
+    ({"flight_mode": "HOLD"}, "PX4 left offboard on its own (now HOLD)"),
+    ({"z_m": math.nan}, "non-finite position"),
+    ({"vz_mps": math.inf}, "non-finite position"),
+    ({"z_m": -10.5}, "above failsafe.max_altitude_m"),
+    ({"z_m": -0.1}, "below failsafe.min_altitude_m"),
+    ({"vz_mps": -3.5}, "|v_z| 3.50 m/s above failsafe.max_abs_vz_mps"),
+    ({"battery_remaining": 0.05}, "battery 5% below failsafe.battery_land_remaining"),
+])
+def test_each_failure_lands_with_its_reason(change, words):
+    assert words in reason(replace(HEALTHY, **change))
+
+
+def test_low_altitude_only_matters_during_the_profile():
+    low = replace(HEALTHY, z_m=-0.1)
+    assert reason(low, in_profile=False) is None
+
+
+def test_offboard_check_waits_for_its_grace_period():
+    assert reason(replace(HEALTHY, flight_mode="HOLD"), check_offboard=False) is None
+
+
+def test_endurance_mode_skips_the_general_battery_limit():
+    assert reason(replace(HEALTHY, battery_remaining=0.05), check_battery=False) is None
+
+
+def test_unknown_battery_is_not_a_failure():
+    assert reason(replace(HEALTHY, battery_remaining=math.nan)) is None
