@@ -327,5 +327,8 @@ class DroneLink:
 
     async def set_attitude(self, roll_deg: float, pitch_deg: float, yaw_deg: float, thrust: float) -> None:
         """Attitude [deg] + normalized thrust [0..1] setpoint (MAVSDK resends it at 20 Hz)."""
-        await self.offboard.set_attitude(Attitude(float(roll_deg), float(pitch_deg), float(yaw_deg), float(thrust)))
+        try:
+            await self.offboard.set_attitude(Attitude(float(roll_deg), float(pitch_deg), float(yaw_deg), float(thrust)))
+        except Exception as err:
+            raise LinkError(f"{self._where()}: setpoint refused: {err}") from None
         self.setpoints_sent += 1
