@@ -130,7 +130,7 @@ class Battery:
 
     @property
     def depleted(self) -> bool:
-        """True when no charge is left."""
+        """True when no charge is left (the pack then delivers 0 V: the motors stop)."""
         return self.soc <= 0.0
 
     def step(self, dt_s: float, load_current_a: float) -> None:
@@ -143,9 +143,11 @@ class Battery:
         load_current_a : float
             Motor current [A], >= 0.
         """
+        if self.depleted:  # the ESCs' low-voltage cutoff: no more power at all
+            self.current_a = 0.0
+            self.voltage_v = 0.0
+            return
         current_a = max(0.0, float(load_current_a)) + self.params.avionics_current_a
-        if self.depleted:
-            current_a = 0.0
         self.current_a = current_a
         self.voltage_v = max(0.0, self.open_circuit_voltage_v() - current_a * self.params.internal_resistance_ohm)
         d_ah = current_a * dt_s / 3600.0

@@ -23,6 +23,7 @@ plane z = 0 (NED): the vehicle rests on it while the thrust cannot lift its weig
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, replace
 
@@ -153,20 +154,8 @@ def motor_current_a(params: PlantParams, thrust_n: float, voltage_v: float) -> f
     """Motor current [A] for a total thrust [N] by momentum theory at voltage [V]."""
     if thrust_n <= 0 or voltage_v <= 0:
         return 0.0
-    ideal_w = thrust_n ** 1.5 / np.sqrt(2.0 * AIR_DENSITY_KGPM3 * params.rotor_area_m2)
+    ideal_w = thrust_n ** 1.5 / math.sqrt(2.0 * AIR_DENSITY_KGPM3 * params.rotor_area_m2)
     return ideal_w / params.propulsion_efficiency / voltage_v
-
-
-def _rotation_ned_from_frd(roll_rad: float, pitch_rad: float, yaw_rad: float) -> np.ndarray:
-    """Rotation matrix body FRD -> NED for ZYX Euler angles [rad], shape (3, 3)."""
-    cr, sr = np.cos(roll_rad), np.sin(roll_rad)
-    cp, sp = np.cos(pitch_rad), np.sin(pitch_rad)
-    cy, sy = np.cos(yaw_rad), np.sin(yaw_rad)
-    return np.array([
-        [cy * cp, cy * sp * sr - sy * cr, cy * sp * cr + sy * sr],
-        [sy * cp, sy * sp * sr + cy * cr, sy * sp * cr - cy * sr],
-        [-sp, cp * sr, cp * cr],
-    ])
 
 
 class Plant:
@@ -232,8 +221,9 @@ class Plant:
         return plant
 
     def hover_thrust_norm(self) -> float:
-        """Normalized thrust that holds the present total mass at the present voltage."""
-        return self.params.total_mass_kg * GRAVITY_MPS2 / (self.params.max_thrust_n * thrust_scale(self.battery))
+        """Normalized thrust that holds the present total mass at the present voltage (inf: none can)."""
+        available_n = self.params.max_thrust_n * thrust_scale(self.battery)
+        return self.params.total_mass_kg * GRAVITY_MPS2 / available_n if available_n > 0 else math.inf
 
     def step(self, dt_s: float, thrust_norm: float, roll_rad: float = 0.0, pitch_rad: float = 0.0,
              yaw_rad: float = 0.0, armed: bool = True) -> None:
@@ -264,6 +254,7 @@ class Plant:
             self._substep(h, thrust_norm, setpoint, armed)
 
     def _substep(self, h: float, thrust_norm: float, att_sp: np.ndarray, armed: bool) -> None:
+        # scalar math on purpose: this runs 500 times per simulated second per vehicle
         p = self.params
         cmd_n = thrust_norm * p.max_thrust_n * thrust_scale(self.battery)
         self._pending.append((self.time_s + p.delay_s, cmd_n))
@@ -273,30 +264,45 @@ class Plant:
         if not armed:
             self._lag_n = 0.0
         f = 1.0 / p.motor_tau_s
-        lag_new = u + (self._lag_n - u) * np.exp(-f * h)
+        lag_new = u + (self._lag_n - u) * math.exp(-f * h)
         thrust_n = max(0.0, lag_new + (f / p.lead_zero_rps) * (u - lag_new))
         self._lag_n = lag_new
         self.thrust_n = thrust_n
 
+        att = self.attitude_rad
         if not self.on_ground or armed:
-            self.attitude_rad += (att_sp - self.attitude_rad) * (1.0 - np.exp(-h / p.attitude_tau_s))
+            k = 1.0 - math.exp(-h / p.attitude_tau_s)
+            att[0] += (att_sp[0] - att[0]) * k
+            att[1] += (att_sp[1] - att[1]) * k
+            att[2] += (att_sp[2] - att[2]) * k
         m = p.total_mass_kg
-        body_z_ned = _rotation_ned_from_frd(*self.attitude_rad)[:, 2]  # FRD +z (down) in NED
-        weight_n = np.array([0.0, 0.0, m * GRAVITY_MPS2])
-        force = thrust_n * -body_z_ned + weight_n - p.drag_n_per_mps * self.velocity_ned_mps
-        acc = force / m
-        if self.on_ground and acc[2] >= 0.0:  # weight not lifted: the ground pushes back
-            acc = np.zeros(3)
-            self.velocity_ned_mps[:] = 0.0
+        cr, sr = math.cos(att[0]), math.sin(att[0])
+        cp, sp = math.cos(att[1]), math.sin(att[1])
+        cy, sy = math.cos(att[2]), math.sin(att[2])
+        # thrust acts along body -z (FRD): minus the third column of R(NED <- FRD)
+        bx, by, bz = cy * sp * cr + sy * sr, sy * sp * cr - cy * sr, cp * cr
+        vel, pos = self.velocity_ned_mps, self.position_ned_m
+        c = p.drag_n_per_mps
+        ax = (-thrust_n * bx - c * vel[0]) / m
+        ay = (-thrust_n * by - c * vel[1]) / m
+        az = (-thrust_n * bz + m * GRAVITY_MPS2 - c * vel[2]) / m
+        acc = self.acceleration_ned_mps2
+        if self.on_ground and az >= 0.0:  # weight not lifted: the ground pushes back
+            acc[:] = 0.0
+            vel[:] = 0.0
         else:
             self.on_ground = False
-            self.velocity_ned_mps += acc * h
-            self.position_ned_m += self.velocity_ned_mps * h
-            if self.position_ned_m[2] >= 0.0:  # touchdown
-                self.position_ned_m[2] = 0.0
-                self.velocity_ned_mps[:] = 0.0
+            acc[0], acc[1], acc[2] = ax, ay, az
+            vel[0] += ax * h
+            vel[1] += ay * h
+            vel[2] += az * h
+            pos[0] += vel[0] * h
+            pos[1] += vel[1] * h
+            pos[2] += vel[2] * h
+            if pos[2] >= 0.0:  # touchdown
+                pos[2] = 0.0
+                vel[:] = 0.0
                 self.on_ground = True
-        self.acceleration_ned_mps2 = acc
         if self.battery is not None:
             self.battery.step(h, motor_current_a(p, thrust_n, self.battery.voltage_v))
         self.time_s += h

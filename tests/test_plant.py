@@ -1,0 +1,121 @@
+"""swarmctl.sim.plant and swarmctl.sim.battery: the physics every simulation shares."""
+
+from __future__ import annotations
+
+import control as ct
+import numpy as np
+import pytest
+
+from swarmctl.sim.battery import Battery, BatteryParams
+from swarmctl.sim.plant import GRAVITY_MPS2, PAPER_VZ_DEN, PAPER_VZ_NUM, Plant, PlantParams
+
+
+def step_response(params: PlantParams, dfz_n: float, t_end_s: float = 3.0, dt_s: float = 0.001):
+    plant = Plant.hovering(params, 5.0)
+    hover = plant.hover_thrust_norm()
+    vz = []
+    for _ in range(round(t_end_s / dt_s)):
+        plant.step(dt_s, hover - dfz_n / params.max_thrust_n)  # dF_z > 0 (NED) = less thrust
+        vz.append(plant.velocity_ned_mps[2])
+    return np.arange(1, len(vz) + 1) * dt_s, np.array(vz)
+
+
+def test_hover_linearization_is_the_papers_gvz():
+    """dF_z -> v_z at hover, no payload, reproduces G_vz(s) = e^-0.02s (0.319 s + 29.92)/(s^2 + 14.03 s + 3.099)."""
+    params = PlantParams.from_model()
+    assert params.mass_kg == pytest.approx(0.4614, abs=1e-3)
+    t, vz = step_response(params, 0.2)
+    g = ct.tf(PAPER_VZ_NUM, PAPER_VZ_DEN)
+    _, y = ct.forced_response(g, t, np.where(t > 0.02, 0.2, 0.0))
+    assert np.max(np.abs(vz - y)) < 0.005 * np.max(np.abs(y))  # 0.5 % of the response
+
+
+def test_payload_scales_gain_and_pole_by_mass():
+    base = PlantParams.from_model()
+    heavy = PlantParams.from_model(payload_kg=base.mass_kg)  # twice the mass
+    _, v1 = step_response(base, 0.2, t_end_s=30.0, dt_s=0.01)
+    _, v2 = step_response(heavy, 0.2, t_end_s=30.0, dt_s=0.01)
+    # steady state of (1/m)/(s + c/m) is 1/c: the same; the early slope 1/m halves
+    assert v2[-1] == pytest.approx(v1[-1], rel=0.02)
+    assert v2[20] == pytest.approx(v1[20] / 2, rel=0.1)
+
+
+def test_needs_more_thrust_with_payload():
+    p = PlantParams.from_model(payload_kg=0.1)
+    plant = Plant.hovering(p, 2.0)
+    assert plant.hover_thrust_norm() == pytest.approx(0.5 * (p.mass_kg + 0.1) / p.mass_kg, rel=1e-6)
+
+
+def test_stays_on_ground_until_weight_is_lifted_and_touches_down():
+    plant = Plant(PlantParams.from_model())
+    for _ in range(100):
+        plant.step(0.01, 0.3)  # below hover (0.5): no lift-off
+    assert plant.on_ground and plant.position_ned_m[2] == 0.0
+    for _ in range(200):
+        plant.step(0.01, 0.7)
+    assert not plant.on_ground and plant.position_ned_m[2] < -0.3
+    for _ in range(500):
+        plant.step(0.01, 0.0)
+    assert plant.on_ground and plant.position_ned_m[2] == 0.0 and plant.velocity_ned_mps[2] == 0.0
+
+
+def test_disarmed_vehicle_produces_no_thrust():
+    plant = Plant.hovering(PlantParams.from_model(), 3.0)
+    plant.step(0.5, 0.9, armed=False)
+    assert plant.thrust_n == 0.0 and plant.velocity_ned_mps[2] > 2.0
+
+
+def test_thrust_saturates():
+    plant = Plant.hovering(PlantParams.from_model(), 3.0)
+    for _ in range(200):
+        plant.step(0.01, 5.0)
+    assert plant.thrust_n == pytest.approx(plant.params.max_thrust_n, rel=1e-3)
+
+
+def test_tilt_moves_horizontally_in_ned():
+    plant = Plant.hovering(PlantParams.from_model(), 3.0)
+    for _ in range(100):
+        plant.step(0.01, plant.hover_thrust_norm() / np.cos(0.1), pitch_rad=-0.1)  # nose down
+    assert plant.velocity_ned_mps[0] > 0.3  # pitching nose-down (FRD) accelerates north at yaw 0
+    assert abs(plant.velocity_ned_mps[1]) < 1e-6
+
+
+def test_battery_sags_under_load_and_empties():
+    battery = Battery(BatteryParams(capacity_ah=0.01))
+    rest = battery.voltage_v
+    plant = Plant.hovering(PlantParams.from_model(), 3.0, battery)
+    assert battery.voltage_v < rest - 0.2  # sag: 4-5 A through 60 mOhm
+    hover_full = plant.hover_thrust_norm()
+    for _ in range(600):
+        plant.step(0.05, plant.hover_thrust_norm())
+        if battery.depleted:
+            break
+    assert battery.depleted
+    assert plant.hover_thrust_norm() == np.inf or plant.hover_thrust_norm() > hover_full
+    plant.step(1.0, 0.9)
+    assert plant.thrust_n < 0.01  # an empty pack stops the motors (after the thrust lag)
+
+
+def test_voltage_sag_reduces_available_thrust():
+    battery = Battery(BatteryParams(), soc=0.2)
+    plant = Plant.hovering(PlantParams.from_model(), 3.0, battery)
+    assert plant.hover_thrust_norm() > 0.5 * (1 / 0.95)
+
+
+def test_spread_is_seeded_and_bounded():
+    base = PlantParams.from_model()
+    a = base.with_spread(np.random.default_rng(3), 0.1)
+    b = base.with_spread(np.random.default_rng(3), 0.1)
+    assert a == b and a != base
+    assert 0.9 * base.max_thrust_n <= a.max_thrust_n <= 1.1 * base.max_thrust_n
+
+
+def test_bad_params_are_rejected():
+    with pytest.raises(ValueError, match="mass_kg"):
+        PlantParams(mass_kg=-1.0)
+    with pytest.raises(ValueError, match="two real stable poles"):
+        PlantParams.from_model(den=(1.0, 0.1, 5.0))
+
+
+def test_weight_constant():
+    assert pytest.approx(9.80665) == GRAVITY_MPS2
