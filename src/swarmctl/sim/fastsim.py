@@ -30,6 +30,7 @@ from swarmctl.control.dmrac import (
 from swarmctl.control.estimator import VerticalStateEstimator
 from swarmctl.control.pid import PID, PIDGains
 from swarmctl.control.thrust import GRAVITY_MPS2, ThrustMap
+from swarmctl.graph import SwarmGraph
 from swarmctl.sim.battery import Battery, BatteryParams
 from swarmctl.sim.plant import PAPER_VZ_DEN, PAPER_VZ_NUM, Plant, PlantParams
 
@@ -155,31 +156,19 @@ class SimResult:
 
 
 def _topological(drones: list[SimDrone]) -> list[SimDrone]:
+    """Drones ordered so every in-neighbour comes first; the graph checked by :mod:`swarmctl.graph`."""
     by_id = {d.id: d for d in drones}
     if len(by_id) != len(drones):
         raise ValueError("drone ids must be unique")
-    leaders = [d for d in drones if d.role == "leader"]
-    if len(leaders) != 1:
-        raise ValueError(f"need exactly one leader, got {len(leaders)}")
     for d in drones:
         if d.role not in ("leader", "follower"):
             raise ValueError(f"drone {d.id!r}: role must be 'leader' or 'follower'")
-        if d.role == "follower" and d.neighbour_id not in by_id:
-            raise ValueError(f"drone {d.id!r}: unknown neighbour_id {d.neighbour_id!r}")
-    order: list[SimDrone] = []
-    placed: set[str] = set()
-    while len(order) < len(drones):
-        progress = False
-        for d in drones:
-            if d.id in placed:
-                continue
-            if d.role == "leader" or d.neighbour_id in placed:
-                order.append(d)
-                placed.add(d.id)
-                progress = True
-        if not progress:
-            raise ValueError("communication graph has a cycle or is not rooted at the leader")
-    return order
+    graph = SwarmGraph({d.id: d.role for d in drones},
+                       tuple((d.neighbour_id, d.id) for d in drones if d.role == "follower"))
+    problems = graph.problems()
+    if problems:
+        raise ValueError("; ".join(f"{key}: {why}" for key, why in problems))
+    return [by_id[n] for n in graph.topological_order()]
 
 
 class _Agent:
