@@ -106,7 +106,7 @@ def test_invalid_graphs_rejected():
     with pytest.raises(ValueError, match="leader"):
         simulate([SimDrone("A", "follower", "B"), SimDrone("B", "follower", "A")], ctrl(),
                  Constant(0.0), duration_s=1.0)
-    with pytest.raises(ValueError, match="unknown drone .X."):
+    with pytest.raises(ValueError, match=r"unknown drone .X."):
         simulate([SimDrone("L", "leader"), SimDrone("F", "follower", "X")], ctrl(),
                  Constant(0.0), duration_s=1.0)
     with pytest.raises(ValueError, match="cycle"):
