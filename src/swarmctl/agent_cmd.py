@@ -11,7 +11,6 @@ import asyncio
 import contextlib
 import dataclasses
 import json
-import logging
 import signal
 import sys
 import time
@@ -37,10 +36,6 @@ def run(args: argparse.Namespace) -> int:
     from swarmctl.agent import Agent
     from swarmctl.bus.schema import CommandAction
 
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
-    for noisy in ("amqtt", "transitions", "mavsdk"):
-        logging.getLogger(noisy).setLevel(logging.WARNING)
     cfg = load_swarm(args.graph)
     cfg.drone(args.id)  # KeyError names the known ids
     url = args.broker or cfg.broker

@@ -19,7 +19,6 @@ import argparse
 import asyncio
 import contextlib
 import json
-import logging
 import math
 import signal
 import sys
@@ -70,9 +69,6 @@ def run(args: argparse.Namespace) -> int:
     from swarmctl.agent import EnduranceLimits
     from swarmctl.fly import new_run_dir
 
-    logging.basicConfig(level=logging.WARNING, stream=sys.stderr)
-    for noisy in ("amqtt", "transitions", "mavsdk"):
-        logging.getLogger(noisy).setLevel(logging.WARNING)
     cfg = load_swarm(args.graph)
     drones = chosen_drones(cfg, args.controller)
     limits = EnduranceLimits(args.critical, args.tracking_error, args.tracking_time, args.max_duration)

@@ -44,10 +44,6 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``swarmctl fly``: exit 0 when every drone landed, 1 otherwise."""
-    logging.basicConfig(level=logging.INFO if args.verbose else logging.WARNING,
-                        format="%(asctime)s %(name)s %(levelname)s %(message)s", stream=sys.stderr)
-    for noisy in ("amqtt", "transitions", "mavsdk"):
-        logging.getLogger(noisy).setLevel(logging.WARNING)
     cfg = load_swarm(args.graph)
     run_dir = new_run_dir(Path(args.runs), cfg)
     summary = asyncio.run(fly_swarm(cfg, run_dir, broker=args.broker, distributed=args.distributed,
