@@ -15,12 +15,14 @@ from __future__ import annotations
 
 import json
 import signal
+import socket
 import subprocess
 import sys
 import time
 from pathlib import Path
 
 import pytest
+import yaml
 
 from swarm_configs import fly_json, swarm_config, swarmctl
 from swarmctl.flight_log import read_events, read_log
@@ -138,3 +140,14 @@ def test_ctrl_c_lands_every_drone(tmp_path):
         modes = [(e["new"], e["reason"]) for e in read_events(run_dir / f"{d}.events.jsonl") if e["event"] == "mode"]
         assert ("land", "land command (Ctrl-C)") in modes, modes
         assert modes[-1][0] == "landed"
+
+
+def test_fly_refuses_a_port_in_use(tmp_path):
+    cfg = swarm_config(tmp_path)
+    port = int(yaml.safe_load(cfg.read_text())["drones"][1]["url"].rsplit(":", 1)[1])
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+        sock.bind(("0.0.0.0", port))
+        proc = swarmctl("fly", "--graph", str(cfg), "--runs", str(tmp_path / "runs"))
+    assert proc.returncode == 2
+    assert f"drone f1: UDP port {port}" in proc.stderr and "already in use" in proc.stderr
+    assert not (tmp_path / "runs").exists()  # nothing started, no run folder

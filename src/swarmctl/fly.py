@@ -45,6 +45,11 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``swarmctl fly``: exit 0 when every drone landed, 1 otherwise."""
     cfg = load_swarm(args.graph)
+    try:
+        check_ports_free(cfg)
+    except PortInUseError as err:
+        print(f"swarmctl fly: {err}", file=sys.stderr)
+        return 2
     run_dir = new_run_dir(Path(args.runs), cfg)
     summary = asyncio.run(fly_swarm(cfg, run_dir, broker=args.broker, distributed=args.distributed,
                                     progress=not args.quiet))
@@ -67,6 +72,30 @@ def new_run_dir(parent: Path, cfg: SwarmConfig) -> Path:
     run_dir.mkdir(parents=True)
     shutil.copy(cfg.path, run_dir / "config.yaml")
     return run_dir
+
+
+class PortInUseError(RuntimeError):
+    """A drone's MAVLink UDP port is taken (two listeners on one port split the traffic silently)."""
+
+
+def check_ports_free(cfg: SwarmConfig) -> None:
+    """Fail before anything flies if a drone's ``udpin://`` port is already bound on this machine.
+
+    MAVSDK lets two instances bind the same UDP port without an error, and the last one then
+    receives everything: another ``swarmctl fly`` or ground station on that port would steal the
+    vehicle's telemetry mid-flight.
+    """
+    import socket
+
+    for d in cfg.drones:
+        if not d.url.startswith("udpin://") or d.udp_port is None:
+            continue
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+            try:
+                sock.bind(("0.0.0.0", d.udp_port))
+            except OSError:
+                raise PortInUseError(f"{cfg.path}: drone {d.id}: UDP port {d.udp_port} ({d.url}) is already in use "
+                                     "on this machine (another swarmctl fly, agent or ground station?)") from None
 
 
 def _die_with_parent() -> None:
@@ -123,6 +152,7 @@ async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, 
     from swarmctl.bus.broker import EmbeddedBroker, MosquittoBroker
     from swarmctl.report import summarize
 
+    check_ports_free(cfg)
     url = broker or cfg.broker
     stack = contextlib.AsyncExitStack()
     async with stack:
