@@ -28,7 +28,7 @@ import contextlib
 import logging
 import math
 import time
-from dataclasses import dataclass
+from dataclasses import dataclass, replace
 from pathlib import Path
 
 import numpy as np
@@ -64,7 +64,7 @@ DONE_MODES = ("landed", "killed", "failed")
 LOG_COLUMNS = [
     "t_s", "mode", "z_m", "vz_mps", "az_mps2", "r_mps", "vz_ref_mps", "nb_vz_mps", "nb_az_mps2", "nb_u_n",
     "nb_age_s", "sync_err_mps", "u_n", "thrust_norm", "gain_norm", "gains", "battery_v", "battery_remaining",
-    "battery_current_a", "px4_mode", "armed", "tick_dt_s", "xm_vz_mps",
+    "battery_current_a", "px4_mode", "armed", "tick_dt_s", "xm_vz_mps", "mocap_age_s",
 ]
 
 
@@ -175,6 +175,11 @@ class Agent:
         self.bus = PeerBus(broker_url, cfg.swarm, drone_id, watch, role=self.drone.role)
         self.link = DroneLink(drone_id, self.drone.url, self.drone.system_id)
         self.flog = FlightLog(Path(run_dir) / f"{drone_id}.csv", LOG_COLUMNS)
+        self.mocap = None  # DroneMocap when mocap.source is natnet (poses to PX4; z, v_z to the tick)
+        if cfg.mocap.source == "natnet":
+            from swarmctl.mocap.bridge import DroneMocap
+
+            self.mocap = DroneMocap(cfg.mocap, drone_id, self.drone.rigid_body)
         self.dt_s = 1.0 / cfg.loop_rate_hz
         self.mode = "init"
         self.reason = ""
@@ -251,6 +256,11 @@ class Agent:
         await self.link.connect(fs.connect_timeout_s)
         if not await self.bus.wait_connected(fs.connect_timeout_s):
             raise LinkError(f"{self.drone.id}: MQTT broker {self.bus.address} not reachable")
+        if self.mocap is not None:  # before health: a mocap-only PX4 needs vision to get a position
+            m = self.cfg.mocap
+            first = await self.mocap.start(self.link.mocap, fs.connect_timeout_s)
+            self.flog.event("mocap", what="started", body=self.drone.rigid_body, server=f"{m.server}:{m.command_port}",
+                            z_m=first.z_m, forward_rate_hz=m.forward_rate_hz, use_for_control=m.use_for_control)
         self.set_mode("preflight", "waiting for health_all_ok and position")
         await self.link.wait_healthy(fs.connect_timeout_s)
         await self.link.set_rates(position_hz=max(50.0, self.cfg.loop_rate_hz), battery_hz=10.0)
@@ -311,10 +321,14 @@ class Agent:
         st = self.link.state
         fs = self.cfg.failsafe
         self.ticks += 1
-        if st.pv_time_s != self._last_pv_t:  # new sample: update the [v_z, a_z] estimate
-            dt = st.pv_time_s - self._last_pv_t if self._last_pv_t else self.dt_s
+        mocap = self.mocap.control_sample(now) if self.mocap is not None else None
+        if mocap is not None:  # mocap.use_for_control: z and v_z (NED) from mocap, not PX4's estimate
+            st = replace(st, z_m=mocap.z_m, vz_mps=mocap.vz_mps)
+        sample_t = mocap.received_s if mocap is not None else st.pv_time_s
+        if sample_t != self._last_pv_t:  # new sample: update the [v_z, a_z] estimate
+            dt = sample_t - self._last_pv_t if self._last_pv_t else self.dt_s
             self.estimator.update(st.vz_mps, min(max(dt, 0.2 * self.dt_s), 5 * self.dt_s))
-            self._last_pv_t = st.pv_time_s
+            self._last_pv_t = sample_t
         x = self.estimator.state
         nb = self.bus.latest(self.neighbour) if self.neighbour else None
         nb_msg, nb_age = (nb if nb is not None else (None, math.inf))
@@ -370,6 +384,7 @@ class Agent:
             float(self.u_n), float(self.thrust), float(gain_norm), gains, st.battery_v, st.battery_remaining,
             st.battery_current_a, st.flight_mode, int(st.armed), tick_dt_s,
             float(self.x_m[0]) if self.profile_t0 is not None and self.neighbour is None else math.nan,
+            self.mocap.age_s(now) if self.mocap is not None else math.nan,
         ])
 
     def _check_endurance(self, now: float, t: float, x, st) -> None:
@@ -434,6 +449,8 @@ class Agent:
             return
         if self.mode not in FLYING_MODES:
             return
+        if self.mocap is not None and self._check_mocap(now):
+            return
         reason = land_reason(st, now, fs, in_profile=self.mode == "profile",
                              check_offboard=self.ticks > 2 * self.cfg.loop_rate_hz,
                              check_battery=self.endurance is None)
@@ -441,6 +458,18 @@ class Agent:
             self.set_mode("land", reason)
         elif self.neighbour is not None and self.mode in ("profile", "hold"):
             self._check_neighbour(now, nb_msg, nb_age, fs)
+
+    def _check_mocap(self, now: float) -> bool:
+        """Mocap dropout watchdog: a warning once per dropout, land when lost; True when it landed."""
+        for ev in self.mocap.check(now):
+            why = self.mocap.describe(ev)
+            self.flog.event("mocap", what=ev.kind, body=self.drone.rigid_body, age_s=round(ev.age_s, 3),
+                            dropouts=ev.dropouts, message=why)
+            if ev.kind == "lost":
+                self.set_mode("land", why)
+                return True
+            log.warning("%s: %s", self.drone.id, why)
+        return False
 
     def _check_neighbour(self, now: float, nb_msg, nb_age: float, fs) -> None:
         if nb_msg is not None and nb_msg.mode in ("land", "landed", "failed", "kill", "killed"):
@@ -486,6 +515,8 @@ class Agent:
             await self._land()
         self.bus.update_status(mode=self.mode, reason=self.reason, armed=self.link.state.armed)
         await asyncio.sleep(0.1)
+        if self.mocap is not None:
+            await self.mocap.close()
         await self.link.close()
         await self.bus.close(reason=self.reason)
         self.flog.close()

@@ -315,6 +315,94 @@ class FailsafeConfig:
 
 
 @dataclass(frozen=True)
+class MocapEmulatorConfig:
+    """The NatNet emulator that stands in for Motive when ``sim: true`` (``swarmctl sim``).
+
+    Attributes
+    ----------
+    rate_hz : float
+        Frame rate of the emulated stream [Hz] (Motive: 120 by default).
+    noise_std_m : float
+        Standard deviation of white noise on every streamed position axis [m].
+    seed : int
+        Seed of the noise.
+    dropouts : list of str
+        Scheduled tracking losses ``"BODY:START_S:END_S"`` on the stream clock (seconds since
+        the emulator started; ``*`` as BODY stops the whole stream; an optional ``:missing``
+        suffix leaves the body out of the frames instead of streaming it untracked).
+    """
+
+    rate_hz: float = _f(120.0, "Hz", 1.0, 1000.0)
+    noise_std_m: float = _f(0.0, "m", 0.0, 0.1)
+    seed: int = _f(0, "1", 0)
+    dropouts: list = _f([])
+
+
+@dataclass(frozen=True)
+class MocapConfig:
+    """Motion capture (OptiTrack Motive over NatNet): poses forwarded to PX4 and to the agents.
+
+    Each drone's rigid body is ``DroneConfig.rigid_body`` (``mocap_body``, else its id).
+
+    Attributes
+    ----------
+    source : {'none', 'natnet'}
+        'natnet': every agent receives its rigid body from the NatNet server and forwards it to
+        PX4 as VISION_POSITION_ESTIMATE; 'none': no motion capture.
+    server : str
+        Motive host address (with ``sim: true`` the emulator binds it).
+    command_port : int
+        NatNet command port (Motive 1510).
+    multicast : bool
+        Receive frames from the multicast group instead of unicast.
+    multicast_group : str
+        Multicast group (Motive 239.255.42.99).
+    data_port : int
+        NatNet data port (Motive 1511), used with multicast.
+    local_address : str
+        Local interface address for the multicast membership and the command socket (0.0.0.0: default).
+    up_axis : {'y', 'z'}
+        Motive's streaming up axis (Motive default y).
+    yaw_offset_deg : float
+        Heading of Motive +X measured from North towards East [deg].
+    forward_rate_hz : float
+        Rate of VISION_POSITION_ESTIMATE sent to PX4 [Hz] (at most the mocap frame rate).
+    use_for_control : bool
+        The agents take z and v_z (NED) from mocap instead of PX4's estimate.
+    vz_cutoff_hz : float
+        Cut-off of the first-order low-pass on the finite-difference v_z [Hz].
+    dropout_warn_s : float
+        A rigid body whose last valid pose is older than this raises a warning (once per dropout) [s].
+    dropout_land_s : float
+        ... and older than this lands that drone [s].
+    position_std_m : float
+        Position standard deviation put in the covariance sent to PX4 [m].
+    attitude_std_rad : float
+        Attitude standard deviation put in the covariance sent to PX4 [rad].
+    emulator : MocapEmulatorConfig
+        The emulated Motive of the mock fleet (``sim: true`` only).
+    """
+
+    source: Literal["none", "natnet"] = _f("none")
+    server: str = _f("127.0.0.1")
+    command_port: int = _f(1510, "1", 1, 65535)
+    multicast: bool = _f(False)
+    multicast_group: str = _f("239.255.42.99")
+    data_port: int = _f(1511, "1", 1, 65535)
+    local_address: str = _f("0.0.0.0")
+    up_axis: Literal["y", "z"] = _f("y")
+    yaw_offset_deg: float = _f(0.0, "deg", -180.0, 180.0)
+    forward_rate_hz: float = _f(50.0, "Hz", 1.0, 500.0)
+    use_for_control: bool = _f(True)
+    vz_cutoff_hz: float = _f(10.0, "Hz", 0.5, 200.0)
+    dropout_warn_s: float = _f(0.2, "s", 0.0, 10.0, lo_open=True)
+    dropout_land_s: float = _f(1.0, "s", 0.0, 60.0, lo_open=True)
+    position_std_m: float = _f(0.005, "m", 0.0, 1.0, lo_open=True)
+    attitude_std_rad: float = _f(0.02, "rad", 0.0, 1.0, lo_open=True)
+    emulator: MocapEmulatorConfig = _f(MocapEmulatorConfig())
+
+
+@dataclass(frozen=True)
 class SwarmConfig:
     """A whole flight.
 
@@ -338,6 +426,8 @@ class SwarmConfig:
         Reference profile.
     failsafe : FailsafeConfig
         Failsafe thresholds.
+    mocap : MocapConfig
+        Motion capture (off by default).
     path : str
         The file it was loaded from (not a YAML key).
     """
@@ -351,6 +441,7 @@ class SwarmConfig:
     control: ControlConfig = _f(ControlConfig())
     profile: ProfileConfig = _f(ProfileConfig())
     failsafe: FailsafeConfig = _f(FailsafeConfig())
+    mocap: MocapConfig = _f(MocapConfig())
     path: str = field(default="", metadata={"internal": True})
 
     @property
@@ -593,6 +684,46 @@ def _check_swarm(loader: _Loader, raw: dict, cfg_kwargs: dict) -> None:
         loader.fail("profile.start_altitude_m",
                     f"expected between failsafe.min_altitude_m ({failsafe.min_altitude_m:g}) and "
                     f"failsafe.max_altitude_m ({failsafe.max_altitude_m:g}), got {profile.start_altitude_m:g}")
+
+    mocap = cfg_kwargs.get("mocap")
+    if isinstance(mocap, MocapConfig):
+        _check_mocap(loader, mocap, drones)
+
+
+def _check_mocap(loader: _Loader, mocap: MocapConfig, drones: list[DroneConfig]) -> None:
+    """Cross-field checks of the ``mocap`` section against the drones."""
+    import ipaddress
+
+    from swarmctl.mocap.emulator import Dropout
+
+    if mocap.dropout_warn_s >= mocap.dropout_land_s:
+        loader.fail("mocap.dropout_warn_s", f"expected less than mocap.dropout_land_s ({mocap.dropout_land_s:g} s), "
+                    f"got {mocap.dropout_warn_s:g} s")
+    try:
+        group_ok = ipaddress.IPv4Address(mocap.multicast_group).is_multicast
+    except ValueError:
+        group_ok = False
+    if not group_ok:
+        loader.fail("mocap.multicast_group",
+                    f"expected an IPv4 multicast address (224.0.0.0-239.255.255.255), got {mocap.multicast_group!r}")
+    if mocap.source == "natnet" and not mocap.server.strip():
+        loader.fail("mocap.server", "expected the address of the Motive host (mocap.source is natnet)")
+    bodies: dict[str, int] = {}
+    for i, d in enumerate(drones):
+        if d.rigid_body in bodies and mocap.source != "none":
+            loader.fail(f"drones[{i}].mocap_body",
+                        f"duplicate rigid body {d.rigid_body!r} (also drones[{bodies[d.rigid_body]}])")
+        else:
+            bodies.setdefault(d.rigid_body, i)
+    for i, spec in enumerate(mocap.emulator.dropouts):
+        key = f"mocap.emulator.dropouts[{i}]"
+        try:
+            dropout = Dropout.parse(spec)
+        except ValueError as err:
+            loader.fail(key, str(err))
+            continue
+        if dropout.body is not None and dropout.body not in bodies:
+            loader.fail(key, f"no drone has rigid body {dropout.body!r} (rigid bodies: {', '.join(bodies)})")
 
 
 def resolve_config_path(name: str | Path) -> Path:

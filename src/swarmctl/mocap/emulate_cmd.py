@@ -1,8 +1,17 @@
 """``swarmctl mocap-emulate``: run the NatNet emulator (argument parsing and wiring only).
 
-The CLI dispatches here with ``add_arguments(subparser)`` and ``run(args)``. For now the pose
-source is a static demo (the named bodies hovering at fixed points); a caller (e.g. the fleet
-runner with ``--graph``) passes its own ``pose_source`` to :func:`run`.
+The CLI dispatches here with ``add_arguments(subparser)`` and ``run(args)``.
+
+* ``swarmctl mocap-emulate BODY ...``: the named bodies hover at fixed points (static demo).
+* ``swarmctl mocap-emulate --graph FILE``: the config's mock vehicles (as ``swarmctl sim``) plus
+  an emulator streaming their *true* poses as the drones' rigid bodies, on the config's
+  ``mocap.server:mocap.command_port``.
+* ``swarmctl mocap-emulate --graph FILE --static``: only the emulator, the config's rigid bodies
+  hovering at fixed points.
+
+``--dropout BODY:START_S:END_S`` (repeatable, stream-clock seconds, ``*`` = whole stream) adds
+to the config's ``mocap.emulator.dropouts``; ``--noise-position-m``, ``--seed`` and
+``--command-port`` override the config.
 """
 
 from __future__ import annotations
@@ -18,6 +27,7 @@ from collections.abc import Sequence
 
 from swarmctl.mocap import natnet
 from swarmctl.mocap.emulator import (
+    Dropout,
     EmulatedBody,
     EmulatorConfig,
     NatNetEmulator,
@@ -38,17 +48,31 @@ def _version(text: str) -> tuple[int, int]:
     return major, minor
 
 
+def _dropout(text: str) -> Dropout:
+    try:
+        return Dropout.parse(text)
+    except ValueError as exc:
+        raise argparse.ArgumentTypeError(str(exc)) from None
+
+
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Add the emulator's options to ``parser`` (a sub-command parser)."""
     parser.add_argument(
-        "bodies", nargs="*", default=["drone1"], help="rigid body names to stream (ids 1, 2, ... in this order)"
+        "bodies", nargs="*", default=None, help="rigid body names to stream (ids 1, 2, ... in this order; "
+        "default drone1, or the drones' rigid bodies with --graph)"
     )
+    parser.add_argument("--graph", metavar="FILE", default=None,
+                        help="swarm config: run its mock vehicles and stream their true poses (mocap section)")
+    parser.add_argument("--static", action="store_true",
+                        help="with --graph: no vehicles, the config's rigid bodies hover at fixed points")
+    parser.add_argument("--dropout", action="append", default=[], type=_dropout, metavar="BODY:START_S:END_S",
+                        help="tracking loss of BODY (* = whole stream) on the stream clock [s]; repeatable")
     parser.add_argument("--host", default="127.0.0.1", help="address to bind the command port")
     parser.add_argument(
         "--command-port",
         type=int,
-        default=natnet.DEFAULT_COMMAND_PORT,
-        help="NatNet command port (default %(default)s)",
+        default=None,
+        help=f"NatNet command port (default {natnet.DEFAULT_COMMAND_PORT}, or the config's with --graph)",
     )
     parser.add_argument("--rate-hz", type=float, default=120.0, help="frame rate [Hz]")
     parser.add_argument(
@@ -64,9 +88,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument(
         "--yaw-offset-deg", type=float, default=0.0, help="heading of Motive +X from North, towards East [deg]"
     )
-    parser.add_argument("--noise-position-m", type=float, default=0.0, help="position noise std [m]")
+    parser.add_argument("--noise-position-m", type=float, default=None, help="position noise std [m] (default 0)")
     parser.add_argument("--noise-angle-rad", type=float, default=0.0, help="attitude noise std [rad]")
-    parser.add_argument("--seed", type=int, default=0, help="noise seed")
+    parser.add_argument("--seed", type=int, default=None, help="noise seed (default 0)")
     parser.add_argument("--altitude-m", type=float, default=1.0, help="demo hover altitude above the origin [m]")
     parser.add_argument("--spacing-m", type=float, default=1.0, help="demo spacing of the bodies along East [m]")
     parser.add_argument("--duration-s", type=float, default=0.0, help="stop after this long [s] (0: until interrupted)")
@@ -85,11 +109,12 @@ def config_from_args(args: argparse.Namespace) -> EmulatorConfig:
         rate_hz=args.rate_hz,
         natnet_version=tuple(args.natnet_version),  # type: ignore[arg-type]
         frame=MocapFrameConfig(args.up_axis, math.radians(args.yaw_offset_deg)),
-        position_noise_std_m=args.noise_position_m,
+        position_noise_std_m=args.noise_position_m or 0.0,
         angle_noise_std_rad=args.noise_angle_rad,
-        seed=args.seed,
+        seed=args.seed or 0,
+        dropouts=tuple(getattr(args, "dropout", ()) or ()),
         host=args.host,
-        command_port=args.command_port,
+        command_port=natnet.DEFAULT_COMMAND_PORT if args.command_port is None else args.command_port,
         unicast=not args.no_unicast,
         multicast=args.multicast,
         multicast_group=args.multicast_group,
@@ -139,7 +164,9 @@ def run(args: argparse.Namespace, pose_source: PoseSource | None = None) -> int:
     pose_source : PoseSource, optional
         Truth in NED for ``args.bodies``; default: :func:`static_pose_source`.
     """
-    names = list(args.bodies)
+    if getattr(args, "graph", None):
+        return _run_graph(args)
+    names = list(args.bodies or ["drone1"])
     if len(set(names)) != len(names):
         print("mocap-emulate: body names must be unique", file=sys.stderr)
         return 2
@@ -155,3 +182,30 @@ def run(args: argparse.Namespace, pose_source: PoseSource | None = None) -> int:
     except OSError as exc:
         print(f"mocap-emulate: cannot bind {args.host}:{args.command_port}: {exc}", file=sys.stderr)
         return 1
+
+
+def _run_graph(args: argparse.Namespace) -> int:
+    """``--graph FILE``: the config's vehicles + emulator (``swarmctl sim`` with mocap forced on),
+    or with ``--static`` only the emulator over the config's rigid bodies."""
+    from swarmctl.config import load_swarm
+    from swarmctl.mocap.sim_truth import emulator_config, swarm_bodies
+
+    cfg = load_swarm(args.graph)
+    try:
+        config = emulator_config(cfg, args.dropout, noise_std_m=args.noise_position_m, seed=args.seed,
+                                 command_port=args.command_port)
+    except ValueError as exc:
+        print(f"mocap-emulate: {exc}", file=sys.stderr)
+        return 2
+    if args.static:
+        bodies = swarm_bodies(cfg)
+        source = static_pose_source([b.name for b in bodies], args.altitude_m, args.spacing_m)
+        try:
+            return asyncio.run(serve(bodies, source, config, args.duration_s))
+        except OSError as exc:
+            print(f"mocap-emulate: cannot bind {config.host}:{config.command_port}: {exc}", file=sys.stderr)
+            return 1
+    from swarmctl.sim import sim_cmd
+
+    args.mocap_emulator = config
+    return sim_cmd.run(args)

@@ -242,6 +242,37 @@ class Dropout:
         """True inside the window."""
         return self.start_s <= t_s < self.end_s
 
+    @classmethod
+    def parse(cls, spec: str) -> Dropout:
+        """A dropout from its text form ``"BODY:START_S:END_S[:MODE]"`` (CLI flags, configs).
+
+        ``BODY`` ``*`` stops the whole stream; ``MODE`` is ``untracked`` (default) or ``missing``.
+
+        Raises
+        ------
+        ValueError
+            Malformed text, non-finite or negative times, or ``START_S >= END_S``.
+        """
+        why = f"expected 'BODY:START_S:END_S' (seconds of stream time, START_S < END_S), got {spec!r}"
+        if not isinstance(spec, str):
+            raise ValueError(why)
+        parts = spec.rsplit(":", 3) if spec.count(":") >= 3 else spec.rsplit(":", 2)
+        mode = "untracked"
+        if len(parts) == 4:
+            if parts[3] not in ("untracked", "missing"):
+                raise ValueError(why)
+            mode = parts[3]
+            parts = parts[:3]
+        if len(parts) != 3 or not parts[0]:
+            raise ValueError(why)
+        try:
+            start_s, end_s = float(parts[1]), float(parts[2])
+        except ValueError:
+            raise ValueError(why) from None
+        if not (math.isfinite(start_s) and 0.0 <= start_s < end_s) or math.isnan(end_s):
+            raise ValueError(why)
+        return cls(start_s, end_s, None if parts[0] == "*" else parts[0], mode)  # type: ignore[arg-type]
+
 
 @dataclass(frozen=True, slots=True)
 class EmulatorConfig:
@@ -371,6 +402,7 @@ class NatNetEmulator:
         self._task: asyncio.Task[None] | None = None
         self._clients: dict[tuple[str, int], float] = {}
         self._frame_index = 0
+        self._frame_time_s: float | None = None
         self._last_packet: bytes | None = None
         self._last_pose_motive: dict[str, tuple[Vec3, tuple[float, float, float, float]]] = {}
         self.frames_sent = 0
@@ -443,6 +475,13 @@ class NatNetEmulator:
         return self._frame_index
 
     @property
+    def frame_time_s(self) -> float:
+        """Nominal exposure time of the frame being built, on ``time.monotonic`` [s]: the stream
+        start plus ``frame_index / rate_hz`` while streaming (``time.monotonic()`` otherwise). A pose
+        source that can, samples its truth at this instant (see :mod:`swarmctl.mocap.sim_truth`)."""
+        return time.monotonic() if self._frame_time_s is None else self._frame_time_s
+
+    @property
     def stream_time_s(self) -> float:
         """Stream clock [s]."""
         return self._frame_index / self.config.rate_hz
@@ -506,6 +545,7 @@ class NatNetEmulator:
         t0 = time.monotonic()
         while True:
             k = self._frame_index
+            self._frame_time_s = t0 + k * period
             try:
                 packet = self.build_frame(k)
             except Exception:  # a broken pose source must not kill the server

@@ -4,6 +4,8 @@ Each vehicle behaves like PX4 SITL instance i: its own system id, and it sends M
 UDP port of the drone's ``url`` (``udpin://0.0.0.0:14541`` -> 127.0.0.1:14541), where the
 agent's MAVSDK listens. Per-drone overrides (mass, payload, parameter spread, battery,
 COM_OF_LOSS_T, offboard-loss action, noise) come from each drone's ``sim:`` section.
+With ``mocap.source: natnet`` a NatNet emulator in the same process streams every vehicle's
+true pose as its rigid body (:mod:`swarmctl.mocap.sim_truth`), standing in for Motive.
 Prints one line per vehicle and runs until Ctrl-C.
 """
 
@@ -62,9 +64,18 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Run the fleet until Ctrl-C / SIGTERM."""
+    """Run the fleet until Ctrl-C / SIGTERM.
+
+    ``args.mocap_emulator`` (an ``EmulatorConfig``, set by ``swarmctl mocap-emulate --graph``)
+    forces the NatNet emulator on; otherwise it runs when the config has ``mocap.source: natnet``.
+    """
     cfg = load_swarm(args.graph)
     options = vehicle_options(cfg)
+    mocap = getattr(args, "mocap_emulator", None)
+    if mocap is None and cfg.mocap.source == "natnet":
+        from swarmctl.mocap.sim_truth import emulator_config
+
+        mocap = emulator_config(cfg)
 
     async def main() -> None:
         stop = asyncio.Event()
@@ -73,7 +84,18 @@ def run(args: argparse.Namespace) -> int:
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.add_signal_handler(sig, stop.set)
         vehicles = [MockVehicle(o) for o in options]
+        emulator = None
         try:
+            if mocap is not None:
+                from swarmctl.mocap.sim_truth import fleet_emulator
+
+                plants = {d.rigid_body: v.plant for d, v in zip(cfg.drones, vehicles, strict=True)}
+                emulator = fleet_emulator(cfg, plants, mocap)
+                await emulator.start()
+                host, port = emulator.command_address
+                drops = [f"{d.body or '*'}:{d.start_s:g}:{d.end_s:g}" for d in mocap.dropouts]
+                print(f"natnet emulator: true poses of {len(vehicles)} vehicles on {host}:{port}, "
+                      f"{mocap.rate_hz:g} Hz, dropouts {drops or 'none'}", flush=True)
             for v, o, d in zip(vehicles, options, cfg.drones, strict=True):
                 await v.start()
                 host, port = v.local_address
@@ -83,6 +105,8 @@ def run(args: argparse.Namespace) -> int:
             print(f"mock fleet of {cfg.swarm}: {len(vehicles)} vehicles up; Ctrl-C to stop", flush=True)
             await stop.wait()
         finally:
+            if emulator is not None:
+                await emulator.stop()
             for v in vehicles:
                 await v.stop()
         print("mock fleet stopped", file=sys.stderr)

@@ -1,0 +1,107 @@
+# The paper's Experiment 5 flown on motion capture: OptiTrack Motive (NatNet) poses are forwarded to
+# PX4 as VISION_POSITION_ESTIMATE and the agents control on mocap z / v_z. With sim: true the mock
+# fleet runs a NatNet emulator streaming the vehicles' true poses (see docs/mocap.md).
+# Units are SI; NED frame (v_z > 0 is DOWN). Every key is optional unless marked required.
+swarm: three_chain_mocap      # swarm id, MQTT topic prefix swarm/<swarm>/ (required)
+sim: true                     # true: start one mock PX4 per drone in-process (false: real PX4 / SITL)
+broker: ""                    # MQTT broker URL mqtt://host:port; "" = embedded amqtt broker in-process
+loop_rate_hz: 50              # control loop rate of every agent [Hz], 1..250
+
+drones:                       # (required)
+  - id: leader                # drone id [A-Za-z0-9_-] (required)
+    role: leader              # leader (PID) | follower (DMRAC) (required)
+    url: udpin://0.0.0.0:14540  # MAVSDK URL; PX4 SITL instance i sends to UDP 14540+i (required)
+    system_id: 1              # MAVLink system id, unique in the swarm, 1..254 (required)
+    mocap_body: leader        # motion-capture rigid-body name (default: id)
+    sim:                      # mock vehicle properties (used when sim: true)
+      payload_kg: 0.0         # added mass the controllers are not told about [kg]
+      spread: 0.0             # relative random spread of drag, thrust lag, max thrust [1]
+      seed: 1                 # seed of spread and sensor noise [1]
+      battery_capacity_ah: 0.85  # battery capacity [A h]
+      com_of_loss_t_s: 1.0    # PX4 COM_OF_LOSS_T offboard setpoint timeout [s]
+  - id: f1                    # drone id [A-Za-z0-9_-] (required)
+    role: follower            # leader (PID) | follower (DMRAC) (required)
+    url: udpin://0.0.0.0:14541  # MAVSDK URL the agent listens on; the vehicle sends here
+    system_id: 2              # MAVLink system id, unique, 1..254
+    mocap_body: f1            # motion-capture rigid-body name
+    sim:                      # mock vehicle properties (sim: true)
+      payload_kg: 0.0         # [kg]
+      spread: 0.05            # [1]
+      seed: 2                 # [1]
+  - id: f2                    # drone id [A-Za-z0-9_-] (required)
+    role: follower            # leader (PID) | follower (DMRAC) (required)
+    url: udpin://0.0.0.0:14542  # MAVSDK URL the agent listens on; the vehicle sends here
+    system_id: 3              # MAVLink system id, unique, 1..254
+    mocap_body: f2            # motion-capture rigid-body name
+    sim:                      # mock vehicle properties (sim: true)
+      payload_kg: 0.0         # [kg]
+      spread: 0.05            # [1]
+      seed: 3                 # [1]
+
+edges:                        # communication graph "from -> to": to listens to from (required)
+  - leader -> f1
+  - f1 -> f2
+
+control:                      # controller parameters
+  leader:                     # leader cascade: altitude P -> v_z PID -> dF_z (also every drone's climb/hold loop)
+    gains: models/paper_vz_gains.yaml  # v_z PID gains file from `swarmctl tune` (relative to this file)
+    altitude_kp_1ps: 1.5      # altitude P gain [1/s]: v_z reference per metre of altitude error
+    vz_limit_mps: 1.0         # largest |v_z| the altitude loop commands [m/s]
+  dmrac:                      # follower DMRAC, paper eqs. 2, 6a, 8, 10, 11
+    a_m: [[0.0, 1.0], [-100.0, -16.0]]  # reference model A_m on x = [v_z, a_z] (wn 10 rad/s, zeta 0.8) [[-, 1/s], [1/s^2, 1/s]]
+    b_m: [0.0, 100.0]         # reference model B_m, unit DC gain [1/s^2]
+    q: [[100.0, 0.0], [0.0, 1.0]]  # Lyapunov weight Q (eq. 8), symmetric positive definite [1]
+    gamma: 0.05               # adaptation gain gamma of every parameter but those on a_z [1]
+    gamma_az: 0.001           # adaptation gain of the parameters on a_z (a noisy derivative) [1]
+    bias: true                # learn the hover-thrust offset (payload) [true|false]
+    drift_guard: none         # none | sigma | projection (none reproduces the paper)
+    sigma: 0.0                # sigma-modification leakage [1/s]
+    theta_max: 50.0           # projection bound on the parameter norm [1]
+    u_min_n: -4.0             # lower saturation of dF_z [N] (NED: negative = more thrust)
+    u_max_n: 4.0              # upper saturation of dF_z [N]
+  thrust:                     # dF_z [N] -> normalized PX4 thrust
+    mass_nominal_kg: 0.4614   # mass the controllers assume [kg] (identified model)
+    hover_thrust: null        # normalized hover thrust [0..1]; null = read MPC_THR_HOVER at connect
+    thrust_min: 0.05          # lowest normalized thrust sent in flight [0..1]
+    thrust_max: 0.9           # highest normalized thrust sent [0..1]
+    voltage_compensation: true  # scale thrust by (V_full/V)^2 as the battery sags [true|false]
+
+profile:                      # reference profile on v_z
+  kind: square                # square | steps | prbs
+  amplitude_mps: 0.3          # square-wave amplitude on v_z [m/s]
+  period_s: 4.0               # square-wave period [s]
+  duration_s: 24.0            # profile length [s]
+  start_altitude_m: 1.5       # altitude above home where the profile starts [m]
+
+failsafe:                     # failsafe thresholds
+  neighbour_stale_s: 0.5      # in-neighbour message older than this: follower holds v_z = 0 [s]
+  neighbour_lost_s: 10.0      # stale this long: the follower lands [s]
+  telemetry_timeout_s: 1.0    # own telemetry older than this: land [s]
+  min_altitude_m: 0.3         # altitude envelope during the profile [m]
+  max_altitude_m: 10.0        # [m]
+  max_abs_vz_mps: 3.0         # |v_z| above this is a tracking failure: hold [m/s]
+  battery_land_remaining: 0.10  # land below this remaining charge [0..1]
+  connect_timeout_s: 30.0     # time allowed to connect and become healthy [s]
+
+mocap:                        # motion capture (OptiTrack Motive over NatNet); rigid bodies = drones' mocap_body
+  source: natnet              # none | natnet
+  server: 127.0.0.1           # Motive host address (sim: true binds the emulator here)
+  command_port: 1510          # NatNet command port (Motive default 1510) [1]
+  multicast: false            # false: unicast from Motive; true: frames from multicast_group:data_port
+  multicast_group: 239.255.42.99  # NatNet multicast group (Motive default)
+  data_port: 1511             # NatNet data port, multicast only (Motive default 1511) [1]
+  local_address: 0.0.0.0      # local interface address for multicast (0.0.0.0 = the default interface)
+  up_axis: y                  # Motive streaming up axis: y (Motive default) | z
+  yaw_offset_deg: 0.0         # heading of Motive +X from North towards East [deg]
+  forward_rate_hz: 50.0       # VISION_POSITION_ESTIMATE rate sent to PX4 [Hz]
+  use_for_control: true       # agents control on mocap z and v_z instead of PX4's estimate [true|false]
+  vz_cutoff_hz: 10.0          # low-pass cut-off of the finite-difference mocap v_z [Hz]
+  dropout_warn_s: 0.2         # pose older than this: warning in the events log (once per dropout) [s]
+  dropout_land_s: 1.0         # pose older than this: that drone lands [s]
+  position_std_m: 0.005       # position standard deviation in the covariance sent to PX4 [m]
+  attitude_std_rad: 0.02      # attitude standard deviation in the covariance sent to PX4 [rad]
+  emulator:                   # the emulated Motive of the mock fleet (sim: true only)
+    rate_hz: 120.0            # frame rate [Hz]
+    noise_std_m: 0.0002       # white noise on every position axis [m]
+    seed: 7                   # noise seed [1]
+    dropouts: []              # scheduled losses "BODY:START_S:END_S" on the stream clock [s]; * = whole stream
