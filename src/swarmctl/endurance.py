@@ -67,13 +67,18 @@ def chosen_drones(cfg: SwarmConfig, controller: str) -> dict[str, str]:
 def run(args: argparse.Namespace) -> int:
     """Fly the endurance experiment; exit 0 when every drone landed."""
     from swarmctl.agent import EnduranceLimits
-    from swarmctl.fly import new_run_dir
+    from swarmctl.fly import FlightSetupError, check_ports_free, new_run_dir
 
     cfg = load_swarm(args.graph)
     drones = chosen_drones(cfg, args.controller)
     limits = EnduranceLimits(args.critical, args.tracking_error, args.tracking_time, args.max_duration)
-    run_dir = new_run_dir(Path(args.runs), cfg)
-    summary = asyncio.run(endurance(cfg, drones, limits, run_dir, args.broker, progress=not args.quiet))
+    try:
+        check_ports_free(cfg)
+        run_dir = new_run_dir(Path(args.runs), cfg)
+        summary = asyncio.run(endurance(cfg, drones, limits, run_dir, args.broker, progress=not args.quiet))
+    except FlightSetupError as err:
+        print(f"swarmctl endurance: {err}", file=sys.stderr)
+        return 2
     if args.json:
         print(json.dumps(summary))
     else:

@@ -47,12 +47,12 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_swarm(args.graph)
     try:
         check_ports_free(cfg)
-    except PortInUseError as err:
+        run_dir = new_run_dir(Path(args.runs), cfg)
+        summary = asyncio.run(fly_swarm(cfg, run_dir, broker=args.broker, distributed=args.distributed,
+                                        progress=not args.quiet))
+    except FlightSetupError as err:
         print(f"swarmctl fly: {err}", file=sys.stderr)
         return 2
-    run_dir = new_run_dir(Path(args.runs), cfg)
-    summary = asyncio.run(fly_swarm(cfg, run_dir, broker=args.broker, distributed=args.distributed,
-                                    progress=not args.quiet))
     if args.json:
         print(json.dumps(summary))
     else:
@@ -74,7 +74,11 @@ def new_run_dir(parent: Path, cfg: SwarmConfig) -> Path:
     return run_dir
 
 
-class PortInUseError(RuntimeError):
+class FlightSetupError(RuntimeError):
+    """Something the flight needs could not be set up; nothing took off."""
+
+
+class PortInUseError(FlightSetupError):
     """A drone's MAVLink UDP port is taken (two listeners on one port split the traffic silently)."""
 
 
@@ -127,7 +131,9 @@ class MockFleetProcess:
             line = self.proc.stdout.readline()
             if not line or time.monotonic() > deadline:
                 self.stop()
-                raise RuntimeError(f"mock fleet did not start; see {self.log_path}")
+                lines = self.log_path.read_text(errors="replace").strip().splitlines()
+                last = next((ln for ln in reversed(lines) if ln.strip()), "no output")
+                raise FlightSetupError(f"mock fleet did not start ({last.strip()}); full log: {self.log_path}")
             self._log.write(line)
             if line.startswith("vehicle "):
                 up += 1
