@@ -168,6 +168,10 @@ async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, 
                 await b.astart()
                 stack.push_async_callback(b.astop)
             else:
+                if cfg.loop_rate_hz > 100:
+                    log.warning("the embedded broker shares the agents' event loop and lags above 100 Hz "
+                                "(docs/performance.md: relay p99 289 ms at 250 Hz); use --broker mqtt://... "
+                                "or --distributed at %g Hz", cfg.loop_rate_hz)
                 b = EmbeddedBroker()
                 await b.start()
                 stack.push_async_callback(b.stop)
