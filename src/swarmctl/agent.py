@@ -52,14 +52,12 @@ from swarmctl.failsafe import land_reason
 from swarmctl.flight_log import FlightLog
 from swarmctl.graph import SwarmGraph
 from swarmctl.link.drone_link import DroneLink, LinkError
-from swarmctl.sim.fastsim import nominal_companion_model
+from swarmctl.model import nominal_companion_model
 
 log = logging.getLogger(__name__)
 
 #: Agent modes in which the agent sends offboard setpoints.
 FLYING_MODES = ("climb", "ready", "profile", "hold")
-#: Terminal modes.
-DONE_MODES = ("landed", "killed", "failed")
 
 LOG_COLUMNS = [
     "t_s", "mode", "z_m", "vz_mps", "az_mps2", "r_mps", "vz_ref_mps", "nb_vz_mps", "nb_az_mps2", "nb_u_n",

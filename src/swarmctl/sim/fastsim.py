@@ -31,14 +31,14 @@ from swarmctl.control.estimator import VerticalStateEstimator
 from swarmctl.control.pid import PID, PIDGains
 from swarmctl.control.thrust import GRAVITY_MPS2, ThrustMap
 from swarmctl.graph import SwarmGraph
+from swarmctl.model import nominal_companion_model
 from swarmctl.sim.battery import Battery, BatteryParams
-from swarmctl.sim.plant import PAPER_VZ_DEN, PAPER_VZ_NUM, Plant, PlantParams
+from swarmctl.sim.plant import Plant, PlantParams
 
 __all__ = [
     "ControllerParams",
     "SimDrone",
     "SimResult",
-    "nominal_companion_model",
     "simulate",
 ]
 
@@ -63,17 +63,6 @@ class SimDrone:
     role: str
     neighbour_id: str | None = None
     plant_params: PlantParams = field(default_factory=PlantParams)
-
-
-def nominal_companion_model(num=PAPER_VZ_NUM, den=PAPER_VZ_DEN) -> tuple[np.ndarray, np.ndarray]:
-    """Companion form ``(A, B)`` of ``b0 / (s^2 + a1 s + a0)`` (zero and delay neglected).
-
-    This is the nominal follower model for ``x = [v_z, a_z]`` used to initialize the adaptive
-    parameters at their matching values.
-    """
-    _, a1, a0 = (float(v) / float(den[0]) for v in den)
-    b0 = float(num[-1]) / float(den[0])
-    return np.array([[0.0, 1.0], [-a0, -a1]]), np.array([0.0, b0])
 
 
 @dataclass(frozen=True)

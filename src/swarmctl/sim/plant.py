@@ -29,15 +29,12 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
+from swarmctl.model import PAPER_VZ_DELAY_S, PAPER_VZ_DEN, PAPER_VZ_NUM
 from swarmctl.sim.battery import Battery
 
 GRAVITY_MPS2 = 9.80665
 AIR_DENSITY_KGPM3 = 1.225
 
-#: The paper's identified model: input F_z [N], output v_z [m/s], delay [s].
-PAPER_VZ_NUM = (0.319, 29.92)
-PAPER_VZ_DEN = (1.0, 14.03, 3.099)
-PAPER_VZ_DELAY_S = 0.02
 
 
 @dataclass(frozen=True)
