@@ -35,6 +35,7 @@ def run(args: argparse.Namespace) -> int:
     """Fly one drone; exit 0 when it ends landed."""
     from swarmctl.agent import Agent
     from swarmctl.bus.schema import CommandAction
+    from swarmctl.fly import FlightSetupError, check_ports_free
 
     cfg = load_swarm(args.graph)
     cfg.drone(args.id)  # KeyError names the known ids
@@ -42,6 +43,11 @@ def run(args: argparse.Namespace) -> int:
     if not url:
         print("swarmctl agent: no broker: pass --broker mqtt://host:port or set broker: in the config",
               file=sys.stderr)
+        return 2
+    try:
+        check_ports_free(cfg, only=[args.id])
+    except FlightSetupError as err:
+        print(f"swarmctl agent: {err}", file=sys.stderr)
         return 2
     run_dir = Path(args.run_dir or f"runs/{time.strftime('%Y%m%d-%H%M%S')}-{cfg.swarm}-{args.id}")
     run_dir.mkdir(parents=True, exist_ok=True)

@@ -82,7 +82,7 @@ class PortInUseError(FlightSetupError):
     """A drone's MAVLink UDP port is taken (two listeners on one port split the traffic silently)."""
 
 
-def check_ports_free(cfg: SwarmConfig) -> None:
+def check_ports_free(cfg: SwarmConfig, only: list[str] | None = None) -> None:
     """Fail before anything flies if a drone's ``udpin://`` port is already bound on this machine.
 
     MAVSDK lets two instances bind the same UDP port without an error, and the last one then
@@ -92,7 +92,7 @@ def check_ports_free(cfg: SwarmConfig) -> None:
     import socket
 
     for d in cfg.drones:
-        if not d.url.startswith("udpin://") or d.udp_port is None:
+        if (only is not None and d.id not in only) or not d.url.startswith("udpin://") or d.udp_port is None:
             continue
         with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
             try:
