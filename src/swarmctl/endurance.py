@@ -17,10 +17,8 @@ from __future__ import annotations
 
 import argparse
 import asyncio
-import contextlib
 import json
 import math
-import signal
 import sys
 import time
 from pathlib import Path
@@ -91,37 +89,12 @@ async def endurance(cfg: SwarmConfig, drones: dict[str, str], limits, run_dir: P
                     progress: bool = True) -> dict:
     """Fly ``drones`` (id -> solo law) until their end conditions; summary written to ``run_dir``."""
     from swarmctl.agent import Agent
-    from swarmctl.bus.broker import EmbeddedBroker
-    from swarmctl.fly import MockFleetProcess
+    from swarmctl.fly import flight_environment, run_agents
 
-    async with contextlib.AsyncExitStack() as stack:
-        url = broker or cfg.broker
-        if not url:
-            b = EmbeddedBroker()
-            await b.start()
-            stack.push_async_callback(b.stop)
-            url = b.url
-        if cfg.sim:
-            fleet = MockFleetProcess(cfg, run_dir / "mock_fleet.log")
-            await asyncio.to_thread(fleet.start)
-            stack.callback(fleet.stop)
+    async with flight_environment(cfg, run_dir, broker) as url:
         agents = [Agent(cfg, d, url, run_dir, solo=law, endurance=limits) for d, law in drones.items()]
-        loop = asyncio.get_running_loop()
-
-        def on_sigint() -> None:
-            print("\nswarmctl endurance: Ctrl-C: landing", file=sys.stderr)
-            for a in agents:
-                a.request_stop()
-
-        with contextlib.suppress(NotImplementedError, RuntimeError):
-            loop.add_signal_handler(signal.SIGINT, on_sigint)
-        printer = asyncio.create_task(_progress(agents)) if progress else None
-        try:
-            results = await asyncio.gather(*(a.run() for a in agents))
-        finally:
-            if printer:
-                printer.cancel()
-    return summarize(run_dir, cfg, drones, {r.drone_id: r for r in results})
+        results = await run_agents(agents, "swarmctl endurance", _progress(agents) if progress else None)
+    return summarize(run_dir, cfg, drones, results)
 
 
 async def _progress(agents) -> None:
@@ -172,10 +145,10 @@ def summarize(run_dir: Path, cfg: SwarmConfig, drones: dict[str, str], results: 
     for d, law in drones.items():
         cols = read_log(run_dir / f"{d}.csv")
         logs[d] = cols
-        res = results.get(d)
+        res = results.get(d, {})
         entry = {"controller": "PID" if law == "pid" else "DMRAC (eq. 6a, on-board reference model)",
-                 "mode": res.mode if res else "unknown", "reason": res.reason if res else "",
-                 "landed": bool(res.landed) if res else False}
+                 "mode": res.get("mode", "unknown"), "reason": res.get("reason", ""),
+                 "landed": bool(res.get("landed", False))}
         if cols.get("t_s"):
             t = np.asarray(cols["t_s"])
             mode = np.asarray(cols["mode"])

@@ -152,18 +152,21 @@ class MockFleetProcess:
             self._log.close()
 
 
-async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, distributed: bool = False,
-                    progress: bool = True) -> dict:
-    """Fly ``cfg`` and return the summary (also written to ``run_dir``)."""
-    from swarmctl.bus.broker import EmbeddedBroker, MosquittoBroker
-    from swarmctl.report import summarize
+@contextlib.asynccontextmanager
+async def flight_environment(cfg: SwarmConfig, run_dir: Path, broker: str | None = None,
+                             mosquitto: bool = False):
+    """What a flight needs around its agents; yields the broker URL.
 
-    check_ports_free(cfg)
+    The broker is ``broker``, else the config's, else one started here (in-process amqtt, or a
+    mosquitto subprocess with ``mosquitto=True``); with ``sim: true`` the mock fleet runs in a
+    child process. Everything started here is stopped on exit, in reverse order.
+    """
+    from swarmctl.bus.broker import EmbeddedBroker, MosquittoBroker
+
     url = broker or cfg.broker
-    stack = contextlib.AsyncExitStack()
-    async with stack:
+    async with contextlib.AsyncExitStack() as stack:
         if not url:
-            if distributed:
+            if mosquitto:
                 b = MosquittoBroker()
                 await b.astart()
                 stack.push_async_callback(b.astop)
@@ -176,37 +179,40 @@ async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, 
                 await b.start()
                 stack.push_async_callback(b.stop)
             url = b.url
-        fleet = None
         if cfg.sim:
             fleet = MockFleetProcess(cfg, run_dir / "mock_fleet.log")
             await asyncio.to_thread(fleet.start)
             stack.callback(fleet.stop)
         (run_dir / "broker.txt").write_text(url + "\n")
-        if distributed:
-            results = await _fly_distributed(cfg, url, run_dir, progress)
-        else:
-            results = await _fly_in_process(cfg, url, run_dir, progress)
-    summary = summarize(run_dir, cfg, results)
-    summary["all_landed"] = all(r.get("landed") for r in results.values()) and len(results) == len(cfg.drones)
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    return summary
+        yield url
 
 
-async def _fly_in_process(cfg: SwarmConfig, url: str, run_dir: Path, progress: bool) -> dict:
-    from swarmctl.agent import Agent
+async def run_agents(agents: list, name: str, progress=None) -> dict:
+    """Run agents in this event loop until each has ended; Ctrl-C lands them all.
 
-    agents = [Agent(cfg, d.id, url, run_dir) for d in cfg.drones]
+    Parameters
+    ----------
+    agents : list of Agent
+    name : str
+        Command name for the Ctrl-C message.
+    progress : coroutine or None
+        Progress printer, cancelled at the end.
+
+    Returns
+    -------
+    dict
+        drone id -> {mode, reason, landed, ticks}; a crashed agent is ``failed`` with the exception.
+    """
     loop = asyncio.get_running_loop()
 
     def on_sigint() -> None:
-        print("\nswarmctl fly: Ctrl-C: landing every drone", file=sys.stderr)
+        print(f"\n{name}: Ctrl-C: landing every drone", file=sys.stderr)
         for a in agents:
             a.request_stop()
 
     with contextlib.suppress(NotImplementedError, RuntimeError):
         loop.add_signal_handler(signal.SIGINT, on_sigint)
-    printer = asyncio.create_task(_progress(cfg, lambda: {a.drone.id: _agent_view(a) for a in agents})) \
-        if progress else None
+    printer = asyncio.create_task(progress) if progress is not None else None
     try:
         done = await asyncio.gather(*(a.run() for a in agents), return_exceptions=True)
     finally:
@@ -222,6 +228,26 @@ async def _fly_in_process(cfg: SwarmConfig, url: str, run_dir: Path, progress: b
         else:
             results[a.drone.id] = {"mode": res.mode, "reason": res.reason, "landed": res.landed, "ticks": res.ticks}
     return results
+
+
+async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, distributed: bool = False,
+                    progress: bool = True) -> dict:
+    """Fly ``cfg`` and return the summary (also written to ``run_dir``)."""
+    from swarmctl.agent import Agent
+    from swarmctl.report import summarize
+
+    check_ports_free(cfg)
+    async with flight_environment(cfg, run_dir, broker, mosquitto=distributed) as url:
+        if distributed:
+            results = await _fly_distributed(cfg, url, run_dir, progress)
+        else:
+            agents = [Agent(cfg, d.id, url, run_dir) for d in cfg.drones]
+            view = _progress(cfg, lambda: {a.drone.id: _agent_view(a) for a in agents}) if progress else None
+            results = await run_agents(agents, "swarmctl fly", view)
+    summary = summarize(run_dir, cfg, results)
+    summary["all_landed"] = all(r.get("landed") for r in results.values()) and len(results) == len(cfg.drones)
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary
 
 
 def _agent_view(a) -> dict:
