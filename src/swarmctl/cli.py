@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "monitor": ("swarmctl.monitor", "live ground-station view of a swarm on a broker"),
     "endurance": ("swarmctl.endurance", "battery-endurance experiment (paper Experiment 4)"),
     "mocap-emulate": ("swarmctl.mocap.emulate_cmd", "stream NatNet frames like OptiTrack Motive"),
+    "experiments": ("swarmctl.experiments", "the paper's experiments 2, 3 and 5 on the fast simulator"),
 }
 
 
