@@ -5,8 +5,9 @@ outbound deque (drop-oldest) drained by a background task, and :meth:`PeerBus.la
 latest-value slot filled by the receive task. A supervisor task owns the connection: it connects,
 registers the last will (offline :class:`~swarmctl.bus.schema.StatusMsg`, retained), publishes the
 retained online status, subscribes only to the in-neighbours' state and status topics plus the
-swarm command topic, and on any connection loss leaves the aiomqtt context and re-enters it after
-an exponential backoff (aiomqtt 2.x has no automatic reconnect).
+swarm command topic (a ground station with ``discover=True`` subscribes to every drone of the
+swarm through two wildcards instead), and on any connection loss leaves the aiomqtt context and
+re-enters it after an exponential backoff (aiomqtt 2.x has no automatic reconnect).
 
 Everything that arrives is validated (:mod:`swarmctl.bus.schema`); malformed, forged (sender
 differs from the topic's drone id), duplicate or reordered (seq not increasing) messages are
@@ -44,6 +45,7 @@ from swarmctl.bus.schema import (
     decode_state,
     decode_status,
     encode,
+    parse_topic,
     state_topic,
     status_topic,
     validate_id,
@@ -260,6 +262,11 @@ class PeerBus:
         TLS settings for ``mqtts://``.
     tcp_nodelay : bool
         Disable Nagle on the client socket (default). Off only to measure its effect.
+    discover : bool
+        Ground stations (monitors): subscribe to ``swarm/<swarm>/+/state`` and
+        ``swarm/<swarm>/+/status`` instead of the neighbours' topics; every drone heard on them
+        becomes a neighbour (its slot is created by its first message, see :attr:`peers`). Our
+        own messages echoed by the wildcards are ignored.
 
     Attributes
     ----------
@@ -291,6 +298,7 @@ class PeerBus:
         wall_clock: Callable[[], float] = time.time,
         tls_context: ssl.SSLContext | None = None,
         tcp_nodelay: bool = True,
+        discover: bool = False,
     ) -> None:
         self.address = parse_broker_url(url)
         self.swarm = validate_id(swarm, "swarm id")
@@ -312,6 +320,7 @@ class PeerBus:
         self.wall_clock = wall_clock
         self._tls_context = tls_context
         self.tcp_nodelay = bool(tcp_nodelay)
+        self.discover = bool(discover)
 
         self.state_topic = state_topic(self.swarm, self.drone)
         self.status_topic = status_topic(self.swarm, self.drone)
@@ -322,6 +331,8 @@ class PeerBus:
         for n in self.neighbours:
             self._routes[state_topic(self.swarm, n)] = ("state", n)
             self._routes[status_topic(self.swarm, n)] = ("status", n)
+        if self.discover:  # our own publishes come back through the wildcards
+            self._routes[self.state_topic] = self._routes[self.status_topic] = ("own", None)
 
         self.commands: asyncio.Queue[CommandMsg] = asyncio.Queue(maxsize=64)
         self._outbound: collections.deque[bytes] = collections.deque(maxlen=outbound_maxlen)
@@ -483,6 +494,12 @@ class PeerBus:
         self._wake.set()
 
     @property
+    def peers(self) -> tuple[str, ...]:
+        """Drones with a latest-value slot: the neighbours, plus (``discover=True``) every drone
+        heard so far, in order of first message."""
+        return tuple(self._slots)
+
+    @property
     def connected(self) -> bool:
         """True while connected to the broker with subscriptions in place."""
         return self._connected_evt.is_set()
@@ -502,8 +519,12 @@ class PeerBus:
     def _on_message(self, topic: str, payload: object) -> None:
         route = self._routes.get(topic)
         counts = self._counts
+        if route is None and self.discover:
+            route = self._discovered_route(topic)
         if route is None:
             counts["dropped_unexpected"] += 1
+            return
+        if route[0] == "own":
             return
         if not isinstance(payload, bytes | bytearray):
             counts["dropped_malformed"] += 1
@@ -522,6 +543,19 @@ class PeerBus:
             else:
                 counts["dropped_malformed"] += 1
             _log.debug("%s: dropped %s on %s: %s", self.drone, exc.kind, topic, exc)
+
+    def _discovered_route(self, topic: str) -> tuple[str, str | None] | None:
+        """discover mode: the first message of a drone of our swarm gives it a slot and routes."""
+        try:
+            swarm, drone, kind = parse_topic(topic)
+        except ValueError:
+            return None
+        if swarm != self.swarm or drone is None or kind == "cmd":
+            return None
+        self._slots[drone] = _Slot()
+        self._routes[state_topic(swarm, drone)] = ("state", drone)
+        self._routes[status_topic(swarm, drone)] = ("status", drone)
+        return self._routes[topic]
 
     def _on_state(self, drone: str, msg: StateMsg) -> None:
         slot = self._slots[drone]
@@ -631,7 +665,11 @@ class PeerBus:
 
     async def _serve(self, client: aiomqtt.Client) -> None:
         """One connected session: subscribe, announce, run rx/tx until loss or close."""
-        topics = [(t, 1 if kind != "state" else 0) for t, (kind, _) in self._routes.items()]
+        if self.discover:  # wildcards only: exact topics as well would deliver duplicates
+            wild = f"swarm/{self.swarm}/+"
+            topics = [(self.cmd_topic, 1), (f"{wild}/state", 0), (f"{wild}/status", 1)]
+        else:
+            topics = [(t, 1 if kind != "state" else 0) for t, (kind, _) in self._routes.items()]
         await client.subscribe(topics)
         self._status_dirty = True  # (re)announce online, retained
         self._counts["connects"] += 1
