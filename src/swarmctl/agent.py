@@ -215,7 +215,12 @@ class Agent:
         log.info("%s: %s -> %s (%s)", self.drone.id, self.mode, mode, reason)
         self.flog.event("mode", drone=self.drone.id, old=self.mode, new=mode, reason=reason)
         self.mode, self.reason = mode, reason
-        self.bus.update_status(mode=mode, reason=reason, armed=self.link.state.armed)
+        self.bus.update_status(mode=mode, reason=reason, **self._vehicle_status())
+
+    def _vehicle_status(self) -> dict:
+        """Armed flag and battery for the retained status (the bus publishes bad values as null)."""
+        st = self.link.state
+        return {"armed": st.armed, "battery_v": st.battery_v, "battery_pct": st.battery_remaining * 100.0}
 
     def request_stop(self, action: CommandAction = CommandAction.LAND, why: str = "Ctrl-C") -> None:
         """Ask the agent to land (or hold, or kill) at its next tick (Ctrl-C, ground command)."""
@@ -374,6 +379,8 @@ class Agent:
             thrust_norm=float(self.thrust),
             sync_err=float(self.sync_err_mps) if math.isfinite(self.sync_err_mps) else None,
             gain_norm=float(gain_norm)))
+        if self.ticks % max(1, round(self.cfg.loop_rate_hz)) == 0:  # the retained status, once a second
+            self.bus.update_status(**self._vehicle_status())
         gains = ";".join(f"{v:.5g}" for v in self.law.gains.values()) if self.law is not None else ""
         self.flog.row([
             time.time(), self.mode, st.z_m, st.vz_mps, float(x[1]), self.r_mps, vz_ref,
@@ -495,7 +502,7 @@ class Agent:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             st = self.link.state
-            self.bus.update_status(mode="land", armed=st.armed)
+            self.bus.update_status(mode="land", **self._vehicle_status())
             if st.landed_state == "ON_GROUND" and not st.armed:
                 self.set_mode("landed", f"on ground and disarmed ({self.reason})")
                 return
@@ -511,7 +518,7 @@ class Agent:
             if self.mode != "land":
                 self.set_mode("land", self.reason or "agent stopping")
             await self._land()
-        self.bus.update_status(mode=self.mode, reason=self.reason, armed=self.link.state.armed)
+        self.bus.update_status(mode=self.mode, reason=self.reason, **self._vehicle_status())
         await asyncio.sleep(0.1)
         if self.mocap is not None:
             await self.mocap.close()
