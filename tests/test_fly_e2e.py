@@ -28,6 +28,8 @@ from swarm_configs import fly_json, swarm_config, swarmctl
 from swarmctl.flight_log import read_events, read_log
 
 SYNC_RMS_LIMIT_MPS = 0.15
+#: Largest altitude difference [m] between a follower and the leader at the end of the profile.
+ALTITUDE_SPREAD_M = 0.25
 #: Below this RMS [m/s] the error is the bus-delay transient and estimate noise: no trend to judge.
 SYNC_NOISE_FLOOR_MPS = 0.03
 RUN_FILES = ["summary.json", "summary.md", "vz.png", "sync_error.png", "thrust.png", "gains.png", "config.yaml"]
@@ -54,6 +56,12 @@ def check_flight(summary: dict, run_dir: Path, drones=("leader", "f1", "f2")) ->
         modes = [e["new"] for e in read_events(run_dir / f"{d}.events.jsonl") if e["event"] == "mode"]
         assert modes[-1] == "landed" and "profile" in modes
         if entry["role"] == "follower":
+            # velocities in sync keep the altitudes together: no drift from a bad switch-over
+            lead = read_log(run_dir / "leader.csv")
+            lz = [z for z, m in zip(lead["z_m"], lead["mode"], strict=True) if m == "profile"]
+            fz = [z for z, m in zip(cols["z_m"], cols["mode"], strict=True) if m == "profile"]
+            assert abs(fz[-1] - lz[-1]) < ALTITUDE_SPREAD_M, (d, fz[-1], lz[-1])
+            assert max(abs(z - fz[0]) for z in fz) < 0.6 + ALTITUDE_SPREAD_M  # 0.3 m/s x 2 s half-period
             first = entry["rms_sync_neighbour_first_half_mps"]
             second = entry["rms_sync_neighbour_second_half_mps"]
             assert second < SYNC_RMS_LIMIT_MPS, (d, entry)

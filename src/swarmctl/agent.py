@@ -199,6 +199,7 @@ class Agent:
         self._ready_since: float | None = None
         self._stale_since: float | None = None
         self._law_started = False
+        self._nb_hover_u_n: float | None = None  # in-neighbour's control while it hovered (ready) [N]
         self._pending_cmd: CommandAction | None = None
         self._pending_why = ""
         self._stop = asyncio.Event()
@@ -335,6 +336,8 @@ class Agent:
         x = self.estimator.state
         nb = self.bus.latest(self.neighbour) if self.neighbour else None
         nb_msg, nb_age = (nb if nb is not None else (None, math.inf))
+        if nb_msg is not None and nb_msg.mode == "ready":
+            self._nb_hover_u_n = nb_msg.u_n
 
         self._check_failsafes(now, st, fs, nb_msg, nb_age)
         dt = self.dt_s
@@ -434,15 +437,17 @@ class Agent:
 
     def _enter_law(self, nb_msg, why: str) -> None:
         """Switch to the DMRAC law. The first time, its bias is set so that the law's output at the
-        hover it is leaving (reference 0, the neighbour's hover control) equals the hover control of
-        the local PID: a bumpless switch that keeps the law's reference feed-forward. On a resume
+        hover it is leaving (reference 0; for eq. 10 no error and the neighbour's control while it
+        hovered) equals the hover control of the local PID: a bumpless switch that keeps the law's
+        feed-forward on r / u_1 (the neighbour's first profile samples already carry its step). On a resume
         after a stale-neighbour hold the learned parameters are kept as they are."""
         if not self._law_started:
             x = self.estimator.state
             if self.law_kind == "eq6a":
                 self.law.reset_bias(self.u_n, x, 0.0)
-            else:
-                self.law.reset_bias(self.u_n, x, np.array(nb_msg.x), nb_msg.u_n)
+            else:  # the neighbour's control while it hovered, not its first profile sample
+                u1 = self._nb_hover_u_n if self._nb_hover_u_n is not None else nb_msg.u_n
+                self.law.reset_bias(self.u_n, x, x, u1)
             self._law_started = True
         self.set_mode("profile", why)
 
