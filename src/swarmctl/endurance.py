@@ -65,24 +65,13 @@ def chosen_drones(cfg: SwarmConfig, controller: str) -> dict[str, str]:
 def run(args: argparse.Namespace) -> int:
     """Fly the endurance experiment; exit 0 when every drone landed."""
     from swarmctl.agent import EnduranceLimits
-    from swarmctl.fly import FlightSetupError, check_ports_free, new_run_dir
+    from swarmctl.fly import run_and_report
 
     cfg = load_swarm(args.graph)
     drones = chosen_drones(cfg, args.controller)
     limits = EnduranceLimits(args.critical, args.tracking_error, args.tracking_time, args.max_duration)
-    try:
-        check_ports_free(cfg)
-        run_dir = new_run_dir(Path(args.runs), cfg)
-        summary = asyncio.run(endurance(cfg, drones, limits, run_dir, args.broker, progress=not args.quiet))
-    except FlightSetupError as err:
-        print(f"swarmctl endurance: {err}", file=sys.stderr)
-        return 2
-    if args.json:
-        print(json.dumps(summary))
-    else:
-        print((run_dir / "summary.md").read_text())
-        print(f"run folder: {run_dir}")
-    return 0 if summary["all_landed"] else 1
+    return run_and_report("swarmctl endurance", cfg, Path(args.runs), args.json, lambda run_dir: endurance(
+        cfg, drones, limits, run_dir, args.broker, progress=not args.quiet))
 
 
 async def endurance(cfg: SwarmConfig, drones: dict[str, str], limits, run_dir: Path, broker: str | None,

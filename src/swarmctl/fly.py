@@ -45,15 +45,24 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``swarmctl fly``: exit 0 when every drone landed, 1 otherwise."""
     cfg = load_swarm(args.graph)
+    return run_and_report("swarmctl fly", cfg, Path(args.runs), args.json, lambda run_dir: fly_swarm(
+        cfg, run_dir, broker=args.broker, distributed=args.distributed, progress=not args.quiet))
+
+
+def run_and_report(name: str, cfg: SwarmConfig, runs: Path, as_json: bool, flight) -> int:
+    """Check the ports, make the run folder, run ``flight(run_dir)`` (a coroutine), print the summary.
+
+    Returns the exit status: 0 when every drone landed, 1 otherwise, 2 when the flight could not
+    be set up (nothing took off).
+    """
     try:
         check_ports_free(cfg)
-        run_dir = new_run_dir(Path(args.runs), cfg)
-        summary = asyncio.run(fly_swarm(cfg, run_dir, broker=args.broker, distributed=args.distributed,
-                                        progress=not args.quiet))
+        run_dir = new_run_dir(runs, cfg)
+        summary = asyncio.run(flight(run_dir))
     except FlightSetupError as err:
-        print(f"swarmctl fly: {err}", file=sys.stderr)
+        print(f"{name}: {err}", file=sys.stderr)
         return 2
-    if args.json:
+    if as_json:
         print(json.dumps(summary))
     else:
         print((run_dir / "summary.md").read_text())
