@@ -194,6 +194,7 @@ class Agent:
         self._track_bad_since: float | None = None
         self.profile_t0: float | None = None
         self.z_hold_m = 0.0
+        self.yaw_hold_deg = 0.0  # heading at arming, held for the whole flight [deg]
         self.estimator = VerticalStateEstimator(cutoff_hz=5.0)
         self._last_pv_t = 0.0
         self._ready_since: float | None = None
@@ -299,7 +300,8 @@ class Agent:
         self.set_mode("arm", f"healthy, MPC_THR_HOVER={hover:.3f}, battery {st.battery_v:.2f} V")
         await self.link.arm(timeout_s=fs.connect_timeout_s)
         self.z_hold_m = -self.cfg.profile.start_altitude_m
-        await self.link.start_offboard(self.thrust_map.thrust_min)
+        self.yaw_hold_deg = self.link.state.yaw_deg if math.isfinite(self.link.state.yaw_deg) else 0.0
+        await self.link.start_offboard(self.thrust_map.thrust_min, yaw_deg=self.yaw_hold_deg)
         self.set_mode("climb", f"offboard: climbing to {self.cfg.profile.start_altitude_m:g} m")
 
     async def _fly(self) -> None:
@@ -309,7 +311,7 @@ class Agent:
             now = time.monotonic()
             self._tick(now, now - last_t)
             last_t = now
-            await self.link.set_attitude(0.0, 0.0, 0.0, self.thrust)
+            await self.link.set_attitude(0.0, 0.0, self.yaw_hold_deg, self.thrust)  # level, heading held
             next_t += self.dt_s
             delay = next_t - time.monotonic()
             if delay < -self.dt_s:  # fell behind by more than a tick: do not try to catch up

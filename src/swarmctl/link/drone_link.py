@@ -312,18 +312,14 @@ class DroneLink:
         """Switch PX4 to AUTO.LOITER (hold position)."""
         await self._command("hold", self.action.hold())
 
-    async def start_offboard(self, thrust: float) -> None:
-        """Send a first attitude setpoint, then enter offboard (PX4 needs the stream first)."""
-        await self.set_attitude(0.0, 0.0, self._yaw_deg(), thrust)
+    async def start_offboard(self, thrust: float, yaw_deg: float = 0.0) -> None:
+        """Send a first level attitude setpoint at ``yaw_deg``, then enter offboard (PX4 needs the stream first)."""
+        await self.set_attitude(0.0, 0.0, yaw_deg, thrust)
         await self._command("offboard start", self.offboard.start())
 
     async def stop_offboard(self) -> None:
         """Leave offboard (MAVSDK switches PX4 to hold)."""
         await self._command("offboard stop", self.offboard.stop())
-
-    def _yaw_deg(self) -> float:
-        yaw = self.state.yaw_deg
-        return 0.0 if not math.isfinite(yaw) else yaw
 
     async def set_attitude(self, roll_deg: float, pitch_deg: float, yaw_deg: float, thrust: float) -> None:
         """Attitude [deg] + normalized thrust [0..1] setpoint (MAVSDK resends it at 20 Hz)."""
