@@ -86,3 +86,47 @@ async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, m
     # while holding, the v_z reference is 0 and the drone does not run away
     assert all(cols["vz_ref_mps"][k] == 0.0 for k in hold_rows)
     assert max(abs(cols["vz_mps"][k]) for k in hold_rows[len(hold_rows) // 2:]) < 0.3
+
+
+async def test_pilot_takeover_releases_the_vehicle_and_is_not_fought(tmp_path, mosquitto_broker):
+    """A ground station switches the leader to HOLD mid-profile (real MAVLink from a second client):
+    the agent stops commanding, never sends its own land; its follower lands; the pilot lands it."""
+    from pymavlink import mavutil
+
+    def edit(data):
+        data["profile"]["duration_s"] = 60.0
+
+    cfg = load_swarm(swarm_config(tmp_path, "leader_follower.yaml", edit=edit))
+    vehicles = [MockVehicle(o) for o in vehicle_options(cfg)]
+    for v in vehicles:
+        await v.start()
+    run_dir = tmp_path / "run"
+    leader = Agent(cfg, "leader", mosquitto_broker.url, run_dir)
+    f1 = Agent(cfg, "f1", mosquitto_broker.url, run_dir)
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{vehicles[0].local_address[1]}", source_system=255,
+                                     source_component=190)
+    try:
+        tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
+        await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
+        await asyncio.sleep(2.0)
+        gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0)  # AUTO.LOITER
+        await wait_for(lambda: leader.mode == "released", 10, "leader released")
+        await asyncio.sleep(0.5)
+        setpoints = vehicles[0].counters.by_type["SET_ATTITUDE_TARGET"]
+        await asyncio.sleep(2.0)  # PX4 holds; the agent must not command anything, not even setpoints
+        assert vehicles[0].logic.mode.name == "AUTO_LOITER"
+        assert vehicles[0].counters.by_type["SET_ATTITUDE_TARGET"] == setpoints
+        gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)  # the pilot lands
+        results = await asyncio.wait_for(asyncio.gather(*tasks), 90)
+    finally:
+        gcs.close()
+        for v in vehicles:
+            await v.stop()
+    assert all(r.landed for r in results), results
+    lead = [(e["new"], e["reason"]) for e in read_events(run_dir / "leader.events.jsonl") if e["event"] == "mode"]
+    names = [m for m, _ in lead]
+    assert "released" in names and "land" not in names, lead  # it never commanded a landing
+    assert "PX4 left offboard on its own (now HOLD)" in lead[names.index("released")][1]
+    assert names[-1] == "landed" and "under PX4's control" in lead[-1][1]
+    fol = [(e["new"], e["reason"]) for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "mode"]
+    assert ("land", "in-neighbour leader is released") in fol

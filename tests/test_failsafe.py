@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 
 from swarmctl.config import FailsafeConfig
-from swarmctl.failsafe import land_reason
+from swarmctl.failsafe import land_reason, released_reason
 from swarmctl.link.drone_link import VehicleState
 
 LIMITS = FailsafeConfig()
@@ -18,7 +18,7 @@ HEALTHY = VehicleState(pv_time_s=NOW - 0.02, z_m=-1.5, vz_mps=0.3, battery_v=11.
 
 
 def reason(state, **kw):
-    opts = {"in_profile": True, "check_offboard": True, **kw}
+    opts = {"in_profile": True, **kw}
     return land_reason(state, NOW, LIMITS, **opts)
 
 
@@ -29,7 +29,6 @@ def test_healthy_state_flies_on():
 @pytest.mark.parametrize(("change", "words"), [
     ({"pv_time_s": NOW - 1.5}, "own telemetry 1.5 s old"),
     ({"pv_time_s": 0.0}, "own telemetry"),
-    ({"flight_mode": "HOLD"}, "PX4 left offboard on its own (now HOLD)"),
     ({"z_m": math.nan}, "non-finite position"),
     ({"vz_mps": math.inf}, "non-finite position"),
     ({"z_m": -10.5}, "above failsafe.max_altitude_m"),
@@ -46,8 +45,12 @@ def test_low_altitude_only_matters_during_the_profile():
     assert reason(low, in_profile=False) is None
 
 
-def test_offboard_check_waits_for_its_grace_period():
-    assert reason(replace(HEALTHY, flight_mode="HOLD"), check_offboard=False) is None
+def test_leaving_offboard_releases_the_vehicle_to_px4():
+    assert released_reason(HEALTHY) is None
+    assert released_reason(replace(HEALTHY, flight_mode="UNKNOWN")) is None
+    why = released_reason(replace(HEALTHY, flight_mode="HOLD"))
+    assert "PX4 left offboard on its own (now HOLD)" in why and "pilot" in why
+    assert reason(replace(HEALTHY, flight_mode="HOLD")) is None  # not a landing: PX4 decides
 
 
 def test_endurance_mode_skips_the_general_battery_limit():

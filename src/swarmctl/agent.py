@@ -5,6 +5,7 @@ Lifecycle (every transition logged with a reason)::
     connect -> preflight -> arm -> climb -> ready -> profile -> land -> landed
                                      \\-> hold (failsafe or command) -> land
     any state -> kill (ground command) / failed (link error: PX4's own failsafe takes over)
+    any flying state -> released (PX4 left offboard: pilot or PX4 failsafe; the agent stops commanding)
 
 * Every drone climbs to the start altitude with the altitude cascade (altitude P -> v_z PID).
 * The leader waits until every follower reports ``ready`` on the bus, then flies the
@@ -48,7 +49,7 @@ from swarmctl.control.estimator import VerticalStateEstimator
 from swarmctl.control.pid import PID, AltitudeCascade, PIDGains
 from swarmctl.control.reference import PRBS, SquareWave
 from swarmctl.control.thrust import ThrustMap
-from swarmctl.failsafe import land_reason
+from swarmctl.failsafe import land_reason, released_reason
 from swarmctl.flight_log import FlightLog
 from swarmctl.graph import SwarmGraph
 from swarmctl.link.drone_link import DroneLink, LinkError
@@ -320,6 +321,8 @@ class Agent:
             await asyncio.sleep(max(0.0, delay))
         if self.mode == "land":
             await self._land()
+        elif self.mode == "released":
+            await self._watch_released()
 
     # ------------------------------------------------------------------ the tick
 
@@ -463,10 +466,11 @@ class Agent:
             return
         if self.mocap is not None and self._check_mocap(now):
             return
-        reason = land_reason(st, now, fs, in_profile=self.mode == "profile",
-                             check_offboard=self.ticks > 2 * self.cfg.loop_rate_hz,
-                             check_battery=self.endurance is None)
-        if reason is not None:
+        released = released_reason(st) if self.ticks > 2 * self.cfg.loop_rate_hz else None  # 2 s grace
+        reason = land_reason(st, now, fs, in_profile=self.mode == "profile", check_battery=self.endurance is None)
+        if released is not None:
+            self.set_mode("released", released)
+        elif reason is not None:
             self.set_mode("land", reason)
         elif self.neighbour is not None and self.mode in ("profile", "hold"):
             self._check_neighbour(now, nb_msg, nb_age, fs)
@@ -484,7 +488,7 @@ class Agent:
         return False
 
     def _check_neighbour(self, now: float, nb_msg, nb_age: float, fs) -> None:
-        if nb_msg is not None and nb_msg.mode in ("land", "landed", "failed", "kill", "killed"):
+        if nb_msg is not None and nb_msg.mode in ("land", "landed", "failed", "kill", "killed", "released"):
             self.set_mode("land", f"in-neighbour {self.neighbour} is {nb_msg.mode}")
         elif nb_age > fs.neighbour_stale_s:
             self._stale_since = self._stale_since or now
@@ -516,12 +520,29 @@ class Agent:
             await asyncio.sleep(0.1)
         self.set_mode("failed", f"not landed {timeout_s:g} s after the land command")
 
+    async def _watch_released(self, timeout_s: float = 600.0) -> None:
+        """PX4 (or the pilot) has the vehicle: send nothing, wait until it is down and disarmed."""
+        self.link.release_offboard()
+        deadline = time.monotonic() + timeout_s
+        while time.monotonic() < deadline:
+            st = self.link.state
+            self.bus.update_status(**self._vehicle_status())
+            if st.landed_state == "ON_GROUND" and not st.armed:
+                self.set_mode("landed", f"on ground and disarmed under PX4's control ({self.reason})")
+                return
+            if self._pending_cmd is CommandAction.KILL:
+                self.set_mode("kill", f"kill command ({self._pending_why})")
+                return
+            await asyncio.sleep(0.1)
+        self.set_mode("failed", f"still flying {timeout_s:g} s after PX4 took over")
+
     async def _finish(self) -> None:
         if self.mode == "kill":
             with contextlib.suppress(LinkError):
                 await self.link.kill()
             self.set_mode("killed", "motors cut by kill command")
-        elif self.mode in FLYING_MODES or self.mode == "land" or (self.link.state.armed and self.mode != "killed"):
+        elif self.mode in FLYING_MODES or self.mode == "land" or (
+                self.link.state.armed and self.mode not in ("killed", "released")):
             if self.mode != "land":
                 self.set_mode("land", self.reason or "agent stopping")
             await self._land()

@@ -2,10 +2,11 @@
 
 Pure: the decision is a function of the latest telemetry, the time and the configured
 thresholds, so every rule is unit-tested without a vehicle. The agent calls
-:func:`land_reason` every tick while it flies and lands the drone (PX4 AUTO.LAND) with the
-returned reason. Failures of the *peers* (a stale or landing in-neighbour) are decided in the
-agent, because they have a hold state in between; the table of all failures and their states
-is in docs/architecture.md.
+:func:`released_reason` and :func:`land_reason` every tick while it flies: the first hands the
+vehicle over to PX4 (no more commands), the second lands it (PX4 AUTO.LAND) with the reason.
+Failures of the *peers* (a stale or landing in-neighbour) are decided in the agent, because they
+have a hold state in between; the table of all failures and their states is in
+docs/architecture.md.
 """
 
 from __future__ import annotations
@@ -16,8 +17,20 @@ from swarmctl.config import FailsafeConfig
 from swarmctl.link.drone_link import VehicleState
 
 
+def released_reason(state: VehicleState) -> str | None:
+    """Why PX4 is no longer taking the agent's setpoints, or None while it is in OFFBOARD.
+
+    PX4 leaves offboard on its own for a reason: the pilot switched modes from the RC or the
+    ground station, or one of PX4's failsafes (offboard loss, battery, geofence) took over. The
+    agent must then not fight it with commands of its own: it stops commanding and watches.
+    """
+    if state.flight_mode in ("OFFBOARD", "UNKNOWN"):
+        return None
+    return f"PX4 left offboard on its own (now {state.flight_mode}): control left to PX4 and the pilot"
+
+
 def land_reason(state: VehicleState, now_s: float, limits: FailsafeConfig, *, in_profile: bool,
-                check_offboard: bool, check_battery: bool = True) -> str | None:
+                check_battery: bool = True) -> str | None:
     """The reason a flying drone must land now, or None.
 
     Parameters
@@ -30,16 +43,12 @@ def land_reason(state: VehicleState, now_s: float, limits: FailsafeConfig, *, in
         Thresholds.
     in_profile : bool
         The profile is running (the lower altitude bound only applies then).
-    check_offboard : bool
-        PX4 should be in OFFBOARD by now (after a grace period from the offboard start).
     check_battery : bool
         Apply ``battery_land_remaining`` (the endurance mode has its own battery limit).
     """
     age_s = now_s - state.pv_time_s
     if not age_s <= limits.telemetry_timeout_s:  # also catches NaN
         return f"own telemetry {age_s:.1f} s old (> {limits.telemetry_timeout_s:g} s)"
-    if check_offboard and state.flight_mode not in ("OFFBOARD", "UNKNOWN"):
-        return f"PX4 left offboard on its own (now {state.flight_mode})"
     if not math.isfinite(state.z_m) or not math.isfinite(state.vz_mps):
         return f"non-finite position/velocity from PX4 (z {state.z_m}, v_z {state.vz_mps})"
     altitude_m = -state.z_m

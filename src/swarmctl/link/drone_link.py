@@ -321,6 +321,18 @@ class DroneLink:
         """Leave offboard (MAVSDK switches PX4 to hold)."""
         await self._command("offboard stop", self.offboard.stop())
 
+    def release_offboard(self) -> None:
+        """Stop MAVSDK's 20 Hz re-send of the last setpoint without sending any mode change.
+
+        ``offboard.stop()`` would switch PX4 to Hold: wrong when the pilot or a PX4 failsafe has
+        just chosen another mode. Destroying the plugin's handle is what ends the re-send (see
+        docs/mock_px4.md); the asyncio wrapper exposes no ``destroy``, hence its ``_plugin``.
+        """
+        plugin = getattr(self.offboard, "_plugin", None)
+        if plugin is not None:
+            plugin.destroy()
+        self.offboard = None
+
     async def set_attitude(self, roll_deg: float, pitch_deg: float, yaw_deg: float, thrust: float) -> None:
         """Attitude [deg] + normalized thrust [0..1] setpoint (MAVSDK resends it at 20 Hz)."""
         try:
