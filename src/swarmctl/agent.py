@@ -379,14 +379,7 @@ class Agent:
         thrust = self.thrust_map.to_thrust_norm(self.u_n, v_now)
         self.thrust = thrust if math.isfinite(thrust) else self.thrust_map.to_thrust_norm(0.0, v_now)
         gain_norm = self.law.gain_norm if self.law is not None else 0.0
-        self.seq += 1
-        self.bus.publish_state(StateMsg(
-            SCHEMA_VERSION, self.drone.id, self.seq, time.time(), (float(x[0]), float(x[1])),
-            float(st.z_m) if math.isfinite(st.z_m) else 0.0, float(self.u_n), float(self.r_mps), self.mode,
-            battery_v=float(st.battery_v) if math.isfinite(st.battery_v) else None,
-            thrust_norm=float(self.thrust),
-            sync_err=float(self.sync_err_mps) if math.isfinite(self.sync_err_mps) else None,
-            gain_norm=float(gain_norm)))
+        self._publish_state(st, x, gain_norm)
         if self.ticks % max(1, round(self.cfg.loop_rate_hz)) == 0:  # the retained status, once a second
             self.bus.update_status(**self._vehicle_status())
         gains = ";".join(f"{v:.5g}" for v in self.law.gains.values()) if self.law is not None else ""
@@ -414,6 +407,25 @@ class Agent:
                               f"{lim.tracking_time_s:g} s after {t:.1f} s")
         else:
             self._track_bad_since = None
+
+    def _publish_state(self, st, x, gain_norm: float) -> None:
+        """Broadcast the state the laws compare on (x = [v_z, a_z]), u, r and the mode."""
+        self.seq += 1
+        self.bus.publish_state(StateMsg(
+            SCHEMA_VERSION, self.drone.id, self.seq, time.time(), (float(x[0]), float(x[1])),
+            float(st.z_m) if math.isfinite(st.z_m) else 0.0, float(self.u_n), float(self.r_mps), self.mode,
+            battery_v=float(st.battery_v) if math.isfinite(st.battery_v) else None,
+            thrust_norm=float(self.thrust),
+            sync_err=float(self.sync_err_mps) if math.isfinite(self.sync_err_mps) else None,
+            gain_norm=float(gain_norm)))
+
+    def _publish_descent(self) -> None:
+        """While PX4 lands or holds the vehicle: its telemetry at 10 Hz, so the ground station sees it."""
+        st = self.link.state
+        self.bus.update_status(**self._vehicle_status())
+        if math.isfinite(st.vz_mps):
+            self.u_n, self.r_mps, self.sync_err_mps = 0.0, 0.0, math.nan
+            self._publish_state(st, (st.vz_mps, 0.0), self.law.gain_norm if self.law is not None else 0.0)
 
     def _maybe_ready(self, now: float, st) -> None:
         near = abs(st.z_m - self.z_hold_m) < 0.15 and abs(st.vz_mps) < 0.15
@@ -513,7 +525,7 @@ class Agent:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             st = self.link.state
-            self.bus.update_status(mode="land", **self._vehicle_status())
+            self._publish_descent()
             if st.landed_state == "ON_GROUND" and not st.armed:
                 self.set_mode("landed", f"on ground and disarmed ({self.reason})")
                 return
@@ -526,7 +538,7 @@ class Agent:
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             st = self.link.state
-            self.bus.update_status(**self._vehicle_status())
+            self._publish_descent()
             if st.landed_state == "ON_GROUND" and not st.armed:
                 self.set_mode("landed", f"on ground and disarmed under PX4's control ({self.reason})")
                 return
