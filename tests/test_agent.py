@@ -130,3 +130,33 @@ async def test_pilot_takeover_releases_the_vehicle_and_is_not_fought(tmp_path, m
     assert names[-1] == "landed" and "under PX4's control" in lead[-1][1]
     fol = [(e["new"], e["reason"]) for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "mode"]
     assert ("land", "in-neighbour leader is released") in fol
+
+
+async def test_follower_lands_when_neighbour_stays_silent(tmp_path, mosquitto_broker):
+    def edit(data):
+        data["profile"]["duration_s"] = 60.0
+        data["failsafe"]["neighbour_stale_s"] = 0.5
+        data["failsafe"]["neighbour_lost_s"] = 1.5
+
+    cfg = load_swarm(swarm_config(tmp_path, "leader_follower.yaml", edit=edit))
+    vehicles = [MockVehicle(o) for o in vehicle_options(cfg)]
+    for v in vehicles:
+        await v.start()
+    run_dir = tmp_path / "run"
+    leader = Agent(cfg, "leader", mosquitto_broker.url, run_dir)
+    f1 = Agent(cfg, "f1", mosquitto_broker.url, run_dir)
+    try:
+        tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
+        await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
+        leader.bus.publish_state = lambda msg: None  # silent for good, still flying
+        await wait_for(lambda: f1.mode in ("land", "landed"), 20, "f1 landing")
+        leader.request_stop()
+        results = await asyncio.wait_for(asyncio.gather(*tasks), 90)
+    finally:
+        for v in vehicles:
+            await v.stop()
+    assert all(r.landed for r in results), results
+    modes = [(e["new"], e["reason"]) for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "mode"]
+    names = [m for m, _ in modes]
+    assert names.index("hold") < names.index("land")  # first hold, then land
+    assert "in-neighbour leader silent for" in modes[names.index("land")][1]
