@@ -31,16 +31,13 @@ COMMANDS: dict[str, tuple[str, str]] = {
 
 def build_parser() -> argparse.ArgumentParser:
     """The argument parser with every available sub-command."""
-    parser = argparse.ArgumentParser(prog="swarmctl", description=__doc__.splitlines()[0])
+    parser = argparse.ArgumentParser(
+        prog="swarmctl", description="Fly a network of PX4 drones whose vertical velocities synchronize: the leader "
+        "on a loop-shaped PID, every follower on a distributed MRAC fed by its in-neighbour over MQTT.")
     parser.add_argument("--version", action="version", version=f"swarmctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
-        try:
-            module = importlib.import_module(module_name)
-        except ModuleNotFoundError as err:
-            if err.name != module_name:
-                raise
-            continue  # not built yet
+        module = importlib.import_module(module_name)
         p = sub.add_parser(name, help=help_text, description=help_text)
         module.add_arguments(p)
         p.set_defaults(_run=module.run)
