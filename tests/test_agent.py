@@ -8,6 +8,7 @@ fresh data returns, and land normally at the end.
 from __future__ import annotations
 
 import asyncio
+import contextlib
 
 import pytest
 
@@ -30,18 +31,32 @@ async def wait_for(pred, timeout_s: float, what: str, agents=()) -> None:
             await asyncio.sleep(0.05)
 
 
-async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, mosquitto_broker):
-    def edit(data):
-        data["profile"]["duration_s"] = 14.0
-        data["failsafe"]["neighbour_stale_s"] = 0.5
+@contextlib.asynccontextmanager
+async def leader_and_follower(tmp_path, broker_url: str, edit):
+    """leader_follower.yaml on free ports (edited), its mock vehicles started, one agent per drone.
 
+    Yields ``(cfg, vehicles, leader, f1, run_dir)``; the vehicles stop on exit.
+    """
     cfg = load_swarm(swarm_config(tmp_path, "leader_follower.yaml", edit=edit))
     vehicles = [MockVehicle(o) for o in vehicle_options(cfg)]
     for v in vehicles:
         await v.start()
     run_dir = tmp_path / "run"
-    leader = Agent(cfg, "leader", mosquitto_broker.url, run_dir)
-    f1 = Agent(cfg, "f1", mosquitto_broker.url, run_dir)
+    try:
+        yield cfg, vehicles, Agent(cfg, "leader", broker_url, run_dir), Agent(cfg, "f1", broker_url, run_dir), run_dir
+    finally:
+        for v in vehicles:
+            await v.stop()
+
+
+async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, mosquitto_broker):
+    def edit(data):
+        data["profile"]["duration_s"] = 14.0
+        data["failsafe"]["neighbour_stale_s"] = 0.5
+
+    stack = contextlib.AsyncExitStack()
+    cfg, _vehicles, leader, f1, run_dir = await stack.enter_async_context(
+        leader_and_follower(tmp_path, mosquitto_broker.url, edit))
     ground = PeerBus(mosquitto_broker.url, cfg.swarm, "ground", ["f1"], role="ground")
     await ground.start()
     seen_status: list[str] = []
@@ -69,8 +84,7 @@ async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, m
     finally:
         watcher.cancel()
         await ground.close()
-        for v in vehicles:
-            await v.stop()
+        await stack.aclose()
 
     assert all(r.landed and r.mode == "landed" for r in results), results
     modes = [(e["new"], e["reason"]) for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "mode"]
@@ -96,13 +110,9 @@ async def test_pilot_takeover_releases_the_vehicle_and_is_not_fought(tmp_path, m
     def edit(data):
         data["profile"]["duration_s"] = 60.0
 
-    cfg = load_swarm(swarm_config(tmp_path, "leader_follower.yaml", edit=edit))
-    vehicles = [MockVehicle(o) for o in vehicle_options(cfg)]
-    for v in vehicles:
-        await v.start()
-    run_dir = tmp_path / "run"
-    leader = Agent(cfg, "leader", mosquitto_broker.url, run_dir)
-    f1 = Agent(cfg, "f1", mosquitto_broker.url, run_dir)
+    stack = contextlib.AsyncExitStack()
+    _cfg, vehicles, leader, f1, run_dir = await stack.enter_async_context(
+        leader_and_follower(tmp_path, mosquitto_broker.url, edit))
     gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{vehicles[0].local_address[1]}", source_system=255,
                                      source_component=190)
     try:
@@ -120,8 +130,7 @@ async def test_pilot_takeover_releases_the_vehicle_and_is_not_fought(tmp_path, m
         results = await asyncio.wait_for(asyncio.gather(*tasks), 90)
     finally:
         gcs.close()
-        for v in vehicles:
-            await v.stop()
+        await stack.aclose()
     assert all(r.landed for r in results), results
     lead = [(e["new"], e["reason"]) for e in read_events(run_dir / "leader.events.jsonl") if e["event"] == "mode"]
     names = [m for m, _ in lead]
@@ -138,13 +147,9 @@ async def test_follower_lands_when_neighbour_stays_silent(tmp_path, mosquitto_br
         data["failsafe"]["neighbour_stale_s"] = 0.5
         data["failsafe"]["neighbour_lost_s"] = 1.5
 
-    cfg = load_swarm(swarm_config(tmp_path, "leader_follower.yaml", edit=edit))
-    vehicles = [MockVehicle(o) for o in vehicle_options(cfg)]
-    for v in vehicles:
-        await v.start()
-    run_dir = tmp_path / "run"
-    leader = Agent(cfg, "leader", mosquitto_broker.url, run_dir)
-    f1 = Agent(cfg, "f1", mosquitto_broker.url, run_dir)
+    stack = contextlib.AsyncExitStack()
+    _cfg, _vehicles, leader, f1, run_dir = await stack.enter_async_context(
+        leader_and_follower(tmp_path, mosquitto_broker.url, edit))
     try:
         tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
         await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
@@ -153,8 +158,7 @@ async def test_follower_lands_when_neighbour_stays_silent(tmp_path, mosquitto_br
         leader.request_stop()
         results = await asyncio.wait_for(asyncio.gather(*tasks), 90)
     finally:
-        for v in vehicles:
-            await v.stop()
+        await stack.aclose()
     assert all(r.landed for r in results), results
     modes = [(e["new"], e["reason"]) for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "mode"]
     names = [m for m, _ in modes]
