@@ -6,9 +6,19 @@ meaningless without a real broker, and a skip would hide that. Install: apt-get 
 
 from __future__ import annotations
 
+import os
+
 import pytest
+from hypothesis import settings
 
 from swarmctl.bus.broker import BrokerError, EmbeddedBroker, MosquittoBroker
+
+# Property tests must not pass or fail by luck: the default profile ("ci") is derandomized, so
+# every run of the suite draws the same examples. `HYPOTHESIS_PROFILE=explore` runs a longer
+# randomized search outside CI; what it finds becomes an explicit @example (docs/testing.md).
+settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
+settings.register_profile("explore", max_examples=2000, print_blob=True)
+settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
 @pytest.fixture

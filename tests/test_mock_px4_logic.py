@@ -9,7 +9,7 @@ from __future__ import annotations
 import math
 
 import pytest
-from hypothesis import given, settings
+from hypothesis import example, given, settings
 from hypothesis import strategies as st
 from pymavlink.dialects.v20 import common as mavlink
 
@@ -306,6 +306,10 @@ def test_random_datagrams_never_raise(data):
 @settings(deadline=None, max_examples=60)
 @given(st.sampled_from(_COMMANDS), st.lists(_FLOATS, min_size=7, max_size=7),
        st.sampled_from([0, 1, 2]))
+@example(176, [math.inf, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0], 1)   # found by hypothesis: int(inf) OverflowError
+@example(176, [math.nan, 6.0, 0.0, 0.0, 0.0, 0.0, 0.0], 1)
+@example(176, [129.0, math.nan, 0.0, 0.0, 0.0, 0.0, 0.0], 1)
+@example(176, [129.0, 1e9, -1.0, 0.0, 0.0, 0.0, 0.0], 1)
 def test_commands_with_any_params_never_break_the_handler(command, params, target):
     v = MockVehicle(VehicleOptions(system_id=1, ready_after_s=0.0))
     frame = _GCS.command_long_encode(target, 1, command, 0, *params).pack(_GCS)

@@ -323,6 +323,17 @@ class _Stream:
         self.next_due_s = 0.0
 
 
+
+def _mode_byte(value: float) -> int | None:
+    """A DO_SET_MODE parameter as the byte PX4 reads (``(uint8_t)param``), None when not finite.
+
+    NaN, +-inf or a value outside 0..255 is refused (the command is denied), never an exception:
+    ``int(inf)`` raised OverflowError here once and a property test found it.
+    """
+    if not math.isfinite(value) or not 0.0 <= value < 256.0:
+        return None
+    return int(value)
+
 class MockVehicle:
     """A simulated PX4 quadrotor that unmodified MAVSDK treats like PX4 SITL.
 
@@ -923,8 +934,9 @@ class MockVehicle:
                 outcome = Outcome(MAV_RESULT_DENIED)
         elif command == mavlink.MAV_CMD_DO_SET_MODE:
             mode = None
-            if int(p[0]) & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
-                mode = FlightMode.from_px4(int(p[1]), int(p[2]) if math.isfinite(p[2]) else 0)
+            base, main, sub = _mode_byte(p[0]), _mode_byte(p[1]), _mode_byte(p[2])
+            if base is not None and main is not None and base & mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED:
+                mode = FlightMode.from_px4(main, sub if sub is not None else 0)
             outcome = logic.set_mode(t, mode) if mode is not None else Outcome(MAV_RESULT_DENIED)
         elif command == mavlink.MAV_CMD_NAV_LAND:
             outcome = logic.set_mode(t, FlightMode.AUTO_LAND)
