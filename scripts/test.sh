@@ -1,16 +1,26 @@
 #!/usr/bin/env bash
-# The project's test command (the README and .ci/run both run exactly this).
-# Installs what the suite needs beyond pip when it is missing (Debian's mosquitto for the
-# broker tests), then runs the whole suite. pytest's exit 5 (no tests collected) is a failure.
+# The project's test command (the README's second command; .ci/run runs the README's two commands).
+# Installs what the suite needs when it is missing: the package with its [test] extra (pytest,
+# hypothesis, ruff...) into the active Python, and Debian's mosquitto for the broker tests; then
+# runs ruff and the whole suite. pytest's exit 5 (no tests collected) is a failure.
 set -euo pipefail
 cd "$(dirname "$0")/.."
+if ! python -c "import swarmctl, pytest, pytest_asyncio, pytest_timeout, hypothesis" >/dev/null 2>&1 \
+    || ! python -m ruff --version >/dev/null 2>&1; then
+  echo "scripts/test.sh: installing swarmctl with its test extra (pip install -e '.[test]')" >&2
+  python -m pip install --quiet -e '.[test]'
+fi
 if ! command -v mosquitto >/dev/null 2>&1 && [ ! -x /usr/sbin/mosquitto ]; then
   echo "scripts/test.sh: mosquitto missing, installing Debian's package" >&2
+  if ! command -v apt-get >/dev/null 2>&1; then
+    echo "scripts/test.sh: no apt-get here: install mosquitto (>= 2.0) with your package manager" >&2
+    exit 1
+  fi
   SUDO=""; [ "$(id -u)" -ne 0 ] && SUDO="sudo"
   $SUDO apt-get update -qq
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq mosquitto
 fi
-ruff check src tests bench
+python -m ruff check src tests bench
 set +e
 python -m pytest "$@"
 rc=$?
