@@ -1,9 +1,9 @@
 # The paper's Experiment 5 flown on motion capture: OptiTrack Motive (NatNet) poses are forwarded to
-# PX4 as VISION_POSITION_ESTIMATE and the agents control on mocap z / v_z. With sim: true the mock
+# PX4 as VISION_POSITION_ESTIMATE and the agents control on mocap z / v_z. With backend: mock the mock
 # fleet runs a NatNet emulator streaming the vehicles' true poses (see docs/mocap.md).
 # Units are SI; NED frame (v_z > 0 is DOWN). Every key is optional unless marked required.
 swarm: three_chain_mocap      # swarm id, MQTT topic prefix swarm/<swarm>/ (required)
-sim: true                     # true: start one mock PX4 per drone in-process (false: real PX4 / SITL)
+backend: mock                 # mock (swarmctl's mock PX4, one per drone) | sitl (PX4 SITL, see sitl/README.md) | hardware
 broker: ""                    # MQTT broker URL mqtt://host:port; "" = embedded amqtt broker in-process
 loop_rate_hz: 50              # control loop rate of every agent [Hz], 1..250
 
@@ -13,7 +13,7 @@ drones:                       # (required)
     url: udpin://0.0.0.0:14540  # MAVSDK URL; PX4 SITL instance i sends to UDP 14540+i (required)
     system_id: 1              # MAVLink system id, unique in the swarm, 1..254 (required)
     mocap_body: leader        # motion-capture rigid-body name (default: id)
-    sim:                      # mock vehicle properties (used when sim: true)
+    sim:                      # mock vehicle properties (backend: mock)
       payload_kg: 0.0         # added mass the controllers are not told about [kg]
       spread: 0.0             # relative random spread of drag, thrust lag, max thrust [1]
       seed: 1                 # seed of spread and sensor noise [1]
@@ -24,7 +24,7 @@ drones:                       # (required)
     url: udpin://0.0.0.0:14541  # MAVSDK URL the agent listens on; the vehicle sends here
     system_id: 2              # MAVLink system id, unique, 1..254
     mocap_body: f1            # motion-capture rigid-body name
-    sim:                      # mock vehicle properties (sim: true)
+    sim:                      # mock vehicle properties (backend: mock)
       payload_kg: 0.0         # [kg]
       spread: 0.05            # [1]
       seed: 2                 # [1]
@@ -33,7 +33,7 @@ drones:                       # (required)
     url: udpin://0.0.0.0:14542  # MAVSDK URL the agent listens on; the vehicle sends here
     system_id: 3              # MAVLink system id, unique, 1..254
     mocap_body: f2            # motion-capture rigid-body name
-    sim:                      # mock vehicle properties (sim: true)
+    sim:                      # mock vehicle properties (backend: mock)
       payload_kg: 0.0         # [kg]
       spread: 0.05            # [1]
       seed: 3                 # [1]
@@ -85,7 +85,7 @@ failsafe:                     # failsafe thresholds
 
 mocap:                        # motion capture (OptiTrack Motive over NatNet); rigid bodies = drones' mocap_body
   source: natnet              # none | natnet
-  server: 127.0.0.1           # Motive host address (sim: true binds the emulator here)
+  server: 127.0.0.1           # Motive host address (in simulation the emulator binds it here)
   command_port: 1510          # NatNet command port (Motive default 1510) [1]
   multicast: false            # false: unicast from Motive; true: frames from multicast_group:data_port
   multicast_group: 239.255.42.99  # NatNet multicast group (Motive default)
@@ -100,7 +100,7 @@ mocap:                        # motion capture (OptiTrack Motive over NatNet); r
   dropout_land_s: 1.0         # pose older than this: that drone lands [s]
   position_std_m: 0.005       # position standard deviation in the covariance sent to PX4 [m]
   attitude_std_rad: 0.02      # attitude standard deviation in the covariance sent to PX4 [rad]
-  emulator:                   # the emulated Motive of the mock fleet (sim: true only)
+  emulator:                   # the emulated Motive of a simulation (backend mock or sitl)
     rate_hz: 120.0            # frame rate [Hz]
     noise_std_m: 0.0002       # white noise on every position axis [m]
     seed: 7                   # noise seed [1]

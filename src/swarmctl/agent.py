@@ -46,6 +46,7 @@ from swarmctl.control.dmrac import (
     leader_follower_matching_gains,
 )
 from swarmctl.control.estimator import VerticalStateEstimator
+from swarmctl.control.horizontal import PositionHold, tilt_cosine
 from swarmctl.control.pid import PID, AltitudeCascade, PIDGains
 from swarmctl.control.reference import PRBS, SquareWave
 from swarmctl.control.thrust import ThrustMap
@@ -54,6 +55,7 @@ from swarmctl.flight_log import FlightLog
 from swarmctl.graph import SwarmGraph
 from swarmctl.link.drone_link import DroneLink, LinkError
 from swarmctl.model import nominal_companion_model
+from swarmctl.preflight import FAILSAFE_PARAMS, param_mismatches, same_param_value, unlisted_failsafe_params
 
 log = logging.getLogger(__name__)
 
@@ -64,6 +66,7 @@ LOG_COLUMNS = [
     "t_s", "mode", "z_m", "vz_mps", "az_mps2", "r_mps", "vz_ref_mps", "nb_vz_mps", "nb_az_mps2", "nb_u_n",
     "nb_age_s", "sync_err_mps", "u_n", "thrust_norm", "gain_norm", "gains", "battery_v", "battery_remaining",
     "battery_current_a", "px4_mode", "armed", "tick_dt_s", "xm_vz_mps", "mocap_age_s",
+    "north_m", "east_m", "roll_sp_deg", "pitch_sp_deg",
 ]
 
 
@@ -154,15 +157,19 @@ class Agent:
         against a reference model integrated on board (the paper's Experiments 1 and 4).
     endurance : EnduranceLimits or None
         Repeat the profile until the battery is critical or tracking fails.
+    dry_run : bool
+        Connect, check health and PX4 parameters (verify only, nothing is set), then stop
+        without arming (mode ``checked``).
     """
 
     def __init__(self, cfg: SwarmConfig, drone_id: str, broker_url: str, run_dir: Path,
-                 solo: str | None = None, endurance: EnduranceLimits | None = None) -> None:
+                 solo: str | None = None, endurance: EnduranceLimits | None = None, dry_run: bool = False) -> None:
         self.cfg = cfg
         self.drone = cfg.drone(drone_id)
         self.graph = SwarmGraph.from_config(cfg)
         self.solo = solo
         self.endurance = endurance
+        self.dry_run = dry_run
         self.is_leader = self.drone.role == "leader" and solo is None
         if solo is not None:
             self.neighbour, self.law_kind, self.followers = None, solo, []
@@ -196,6 +203,12 @@ class Agent:
         self.profile_t0: float | None = None
         self.z_hold_m = 0.0
         self.yaw_hold_deg = 0.0  # heading at arming, held for the whole flight [deg]
+        pc = cfg.control.position
+        self.position_hold = PositionHold(pc.kp_1ps2, pc.kd_1ps, pc.ki_1ps3, math.radians(pc.max_tilt_deg)) \
+            if pc.enabled else None
+        self.hold_ne_m = tuple(self.drone.hold_ned_m) if self.drone.hold_ned_m is not None else None
+        self.roll_deg = 0.0
+        self.pitch_deg = 0.0
         self.estimator = VerticalStateEstimator(cutoff_hz=5.0)
         self._last_pv_t = 0.0
         self._ready_since: float | None = None
@@ -244,7 +257,8 @@ class Agent:
         await self.bus.start()
         try:
             await self._preflight()
-            await self._fly()
+            if self.mode != "checked":
+                await self._fly()
         except LinkError as err:
             self.set_mode("failed", str(err))
         except asyncio.CancelledError:
@@ -262,6 +276,7 @@ class Agent:
         await self.link.connect(fs.connect_timeout_s)
         if not await self.bus.wait_connected(fs.connect_timeout_s):
             raise LinkError(f"{self.drone.id}: MQTT broker {self.bus.address} not reachable")
+        await self._check_px4_params()
         if self.mocap is not None:  # before health: a mocap-only PX4 needs vision to get a position
             m = self.cfg.mocap
             first = await self.mocap.start(self.link.mocap, fs.connect_timeout_s)
@@ -286,7 +301,7 @@ class Agent:
                                        kz_per_s=lc.altitude_kp_1ps, vz_limit_mps=lc.vz_limit_mps)
         if self.law_kind in ("eq6a", "eq10", "mrac"):
             adaptive = adaptive_config(self.cfg, u_lo, u_hi)
-            a_nom, b_nom = nominal_companion_model()
+            a_nom, b_nom = nominal_companion_model(*self.cfg.nominal_model())
             if self.law_kind in ("eq6a", "mrac"):
                 self.law = LeaderFollowerLaw(adaptive, theta0=leader_follower_matching_gains(adaptive, a_nom, b_nom))
             else:
@@ -298,12 +313,47 @@ class Agent:
                             f"failsafe.battery_land_remaining: not arming")
         if self._stop.is_set():
             raise LinkError(f"{self.drone.id}: stop requested before takeoff")
+        if self.dry_run:
+            self.set_mode("checked", f"dry run: connected, healthy, PX4 parameters as required, hover thrust "
+                          f"{hover:.3f}, battery {st.battery_v:.2f} V; not arming")
+            return
         self.set_mode("arm", f"healthy, MPC_THR_HOVER={hover:.3f}, battery {st.battery_v:.2f} V")
         await self.link.arm(timeout_s=fs.connect_timeout_s)
         self.z_hold_m = -self.cfg.profile.start_altitude_m
         self.yaw_hold_deg = self.link.state.yaw_deg if math.isfinite(self.link.state.yaw_deg) else 0.0
+        if self.hold_ne_m is None:  # hold where it took off
+            self.hold_ne_m = (self.link.state.north_m, self.link.state.east_m)
         await self.link.start_offboard(self.thrust_map.thrust_min, yaw_deg=self.yaw_hold_deg)
         self.set_mode("climb", f"offboard: climbing to {self.cfg.profile.start_altitude_m:g} m")
+
+    async def _check_px4_params(self) -> None:
+        """Set (policy ``set``, not in a dry run) and verify the config's ``px4_params``; log the
+        failsafe-relevant ones it does not list. LinkError naming the parameter when one differs."""
+        required = self.cfg.px4_params
+        setting = self.cfg.px4_param_policy == "set" and not self.dry_run
+        actual: dict[str, float] = {}
+        for name, want in required.items():
+            try:
+                value = await self.link.read_param(name)
+                if setting and not same_param_value(value, want):
+                    await self.link.write_param(name, want)
+                    self.flog.event("param", name=name, old=value, new=want, action="set")
+                    value = await self.link.read_param(name)
+            except LinkError as err:
+                self.flog.event("param", name=name, error=str(err))
+                continue
+            actual[name] = value
+        for name in unlisted_failsafe_params(required):
+            try:
+                value = await self.link.read_param(name)
+            except LinkError:
+                continue
+            self.flog.event("param", name=name, value=value, note=f"not in px4_params: {FAILSAFE_PARAMS[name]}")
+        bad = param_mismatches(required, actual)
+        if bad:
+            raise LinkError(f"{self.drone.id}: {'; '.join(bad)}: not arming")
+        if required:
+            self.flog.event("param", verified=dict(actual), policy=self.cfg.px4_param_policy)
 
     async def _fly(self) -> None:
         next_t = time.monotonic()
@@ -312,7 +362,7 @@ class Agent:
             now = time.monotonic()
             self._tick(now, now - last_t)
             last_t = now
-            await self.link.set_attitude(0.0, 0.0, self.yaw_hold_deg, self.thrust)  # level, heading held
+            await self.link.set_attitude(self.roll_deg, self.pitch_deg, self.yaw_hold_deg, self.thrust)
             next_t += self.dt_s
             delay = next_t - time.monotonic()
             if delay < -self.dt_s:  # fell behind by more than a tick: do not try to catch up
@@ -375,8 +425,10 @@ class Agent:
                 self.u_n = self.law.step(x, np.array(nb_msg.x), nb_msg.u_n, dt)
         if nb_msg is not None:
             self.sync_err_mps = x[0] - nb_msg.x[0]
+        self._hold_position(st, dt)
         v_now = st.battery_v if math.isfinite(st.battery_v) else None
-        thrust = self.thrust_map.to_thrust_norm(self.u_n, v_now)
+        tilt = tilt_cosine(math.radians(self.roll_deg), math.radians(self.pitch_deg))
+        thrust = self.thrust_map.to_thrust_norm(self.u_n, v_now, tilt)
         self.thrust = thrust if math.isfinite(thrust) else self.thrust_map.to_thrust_norm(0.0, v_now)
         gain_norm = self.law.gain_norm if self.law is not None else 0.0
         self._publish_state(st, x, gain_norm)
@@ -391,7 +443,19 @@ class Agent:
             st.battery_current_a, st.flight_mode, int(st.armed), tick_dt_s,
             float(self.x_m[0]) if self.profile_t0 is not None and self.neighbour is None else math.nan,
             self.mocap.age_s(now) if self.mocap is not None else math.nan,
+            st.north_m, st.east_m, self.roll_deg, self.pitch_deg,
         ])
+
+    def _hold_position(self, st, dt_s: float) -> None:
+        """Roll and pitch [deg] of the horizontal position hold (level when it is off or before
+        the drone leaves the ground: an integrator must not wind up on the floor)."""
+        if self.position_hold is None or self.hold_ne_m is None or self.mode not in FLYING_MODES \
+                or -st.z_m < 0.2:
+            self.roll_deg = self.pitch_deg = 0.0
+            return
+        roll, pitch = self.position_hold.step(self.hold_ne_m, (st.north_m, st.east_m), (st.vn_mps, st.ve_mps),
+                                              math.radians(self.yaw_hold_deg), dt_s)
+        self.roll_deg, self.pitch_deg = math.degrees(roll), math.degrees(pitch)
 
     def _check_endurance(self, now: float, t: float, x, st) -> None:
         lim = self.endurance

@@ -45,7 +45,7 @@ def run(args: argparse.Namespace) -> int:
               file=sys.stderr)
         return 2
     try:
-        check_ports_free(cfg, only=[args.id])
+        check_ports_free(cfg, only=[args.id], listen_s=0.0)  # its vehicle is already up
     except FlightSetupError as err:
         print(f"swarmctl agent: {err}", file=sys.stderr)
         return 2

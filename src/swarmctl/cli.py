@@ -20,7 +20,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "check": ("swarmctl.check_cmd", "validate a swarm config and print its communication graph"),
     "tune": ("swarmctl.tune", "loop-shaping PID design for the leader from an identified model"),
     "sim": ("swarmctl.sim.sim_cmd", "run one mock PX4 vehicle per drone of a swarm config"),
-    "fly": ("swarmctl.fly", "fly a swarm: agents, broker and (with sim: true) mock vehicles"),
+    "fly": ("swarmctl.fly", "fly a swarm: agents, broker and (backend mock or sitl) the simulated vehicles"),
     "agent": ("swarmctl.agent_cmd", "run one drone's agent alone (as on a companion computer)"),
     "monitor": ("swarmctl.monitor", "live ground-station view of a swarm on a broker"),
     "endurance": ("swarmctl.endurance", "battery-endurance experiment (paper Experiment 4)"),

@@ -14,6 +14,7 @@ from __future__ import annotations
 
 import dataclasses
 import difflib
+import math
 import re
 import typing
 from dataclasses import dataclass, field
@@ -54,7 +55,7 @@ def _f(default=dataclasses.MISSING, unit: str = "", lo: float | None = None, hi:
 
 @dataclass(frozen=True)
 class SimDroneConfig:
-    """Simulation-only properties of a drone (used when ``sim: true``).
+    """Mock-vehicle properties of a drone (used with ``backend: mock``).
 
     Attributes
     ----------
@@ -109,7 +110,9 @@ class DroneConfig:
     mocap_body : str
         Motion-capture rigid-body name (defaults to ``id``).
     sim : SimDroneConfig
-        Properties of the simulated vehicle.
+        Properties of the mock vehicle (``backend: mock``).
+    hold_ned_m : list of 2 float or None
+        North, east [m] (PX4 local frame) the position hold keeps; None = where it took off.
     """
 
     id: str = _f()
@@ -118,6 +121,7 @@ class DroneConfig:
     system_id: int = _f(unit="1", lo=1, hi=254)
     mocap_body: str = _f("")
     sim: SimDroneConfig = _f(SimDroneConfig())
+    hold_ned_m: list | None = _f(None, "m")
 
     @property
     def udp_port(self) -> int | None:
@@ -200,6 +204,9 @@ class DmracConfig:
         Bound on the adaptive-parameter norm (drift_guard: projection).
     u_min_n, u_max_n : float
         Saturation of the follower output dF_z [N] (NED: negative = more thrust).
+    nominal_model : str
+        Model YAML (``swarmctl tune`` format, relative to the config file) of the airframe the
+        followers' initial gains are matched to; "" = the paper's identified G_vz.
     """
 
     a_m: list = _f([[0.0, 1.0], [-100.0, -16.0]], "[[-, 1/s], [1/s^2, 1/s]]")
@@ -213,6 +220,7 @@ class DmracConfig:
     theta_max: float = _f(50.0, "1", 0.0, 1e6, lo_open=True)
     u_min_n: float = _f(-4.0, "N", -100.0, 0.0)
     u_max_n: float = _f(4.0, "N", 0.0, 100.0)
+    nominal_model: str = _f("")
 
 
 @dataclass(frozen=True)
@@ -239,6 +247,31 @@ class ThrustConfig:
 
 
 @dataclass(frozen=True)
+class PositionHoldConfig:
+    """Horizontal position hold while the vertical laws fly (north/east PID -> roll/pitch).
+
+    Attributes
+    ----------
+    enabled : bool
+        Hold north/east at the take-off point (or ``drones[i].hold_ned_m``); off: level attitude.
+    kp_1ps2 : float
+        Acceleration per metre of position error [1/s^2].
+    kd_1ps : float
+        Acceleration per m/s of velocity [1/s].
+    ki_1ps3 : float
+        Acceleration per metre-second of integrated error [1/s^3] (removes trim offsets).
+    max_tilt_deg : float
+        Largest roll / pitch commanded [deg].
+    """
+
+    enabled: bool = _f(True)
+    kp_1ps2: float = _f(1.0, "1/s^2", 0.0, 20.0)
+    kd_1ps: float = _f(1.6, "1/s", 0.0, 20.0)
+    ki_1ps3: float = _f(0.15, "1/s^3", 0.0, 10.0)
+    max_tilt_deg: float = _f(8.0, "deg", 0.0, 30.0, lo_open=True)
+
+
+@dataclass(frozen=True)
 class ControlConfig:
     """Controller parameters of the swarm.
 
@@ -250,11 +283,14 @@ class ControlConfig:
         Follower adaptive law.
     thrust : ThrustConfig
         Force-to-thrust mapping.
+    position : PositionHoldConfig
+        Horizontal position hold.
     """
 
     leader: LeaderControlConfig = _f(LeaderControlConfig())
     dmrac: DmracConfig = _f(DmracConfig())
     thrust: ThrustConfig = _f(ThrustConfig())
+    position: PositionHoldConfig = _f(PositionHoldConfig())
 
 
 @dataclass(frozen=True)
@@ -316,7 +352,9 @@ class FailsafeConfig:
 
 @dataclass(frozen=True)
 class MocapEmulatorConfig:
-    """The NatNet emulator that stands in for Motive when ``sim: true`` (``swarmctl sim``).
+    """The NatNet emulator that stands in for Motive in simulation (``backend: mock`` or ``sitl``):
+    ``swarmctl sim`` streams every simulated vehicle's true pose (the mock's plant, SIH's
+    HIL_STATE_QUATERNION) as its rigid body.
 
     Attributes
     ----------
@@ -330,12 +368,16 @@ class MocapEmulatorConfig:
         Scheduled tracking losses ``"BODY:START_S:END_S"`` on the stream clock (seconds since
         the emulator started; ``*`` as BODY stops the whole stream; an optional ``:missing``
         suffix leaves the body out of the frames instead of streaming it untracked).
+    latency_s : float
+        Age of every streamed pose [s]: a frame shows the truth this long before its time stamp
+        (a lab's camera-to-client latency, typically 5-15 ms).
     """
 
     rate_hz: float = _f(120.0, "Hz", 1.0, 1000.0)
     noise_std_m: float = _f(0.0, "m", 0.0, 0.1)
     seed: int = _f(0, "1", 0)
     dropouts: list = _f([])
+    latency_s: float = _f(0.0, "s", 0.0, 0.5)
 
 
 @dataclass(frozen=True)
@@ -350,7 +392,7 @@ class MocapConfig:
         'natnet': every agent receives its rigid body from the NatNet server and forwards it to
         PX4 as VISION_POSITION_ESTIMATE; 'none': no motion capture.
     server : str
-        Motive host address (with ``sim: true`` the emulator binds it).
+        Motive host address (in simulation the emulator binds it).
     command_port : int
         NatNet command port (Motive 1510).
     multicast : bool
@@ -380,7 +422,7 @@ class MocapConfig:
     attitude_std_rad : float
         Attitude standard deviation put in the covariance sent to PX4 [rad].
     emulator : MocapEmulatorConfig
-        The emulated Motive of the mock fleet (``sim: true`` only).
+        The emulated Motive of a simulation backend (``mock`` or ``sitl``).
     """
 
     source: Literal["none", "natnet"] = _f("none")
@@ -403,6 +445,38 @@ class MocapConfig:
 
 
 @dataclass(frozen=True)
+class SitlConfig:
+    """PX4 SITL (``backend: sitl``): real PX4 firmware with the SIH quadrotor, one instance per drone.
+
+    Drone ``i`` of the swarm is instance ``system_id - 1``: PX4 gives it MAV_SYS_ID ``i + 1`` and
+    sends to UDP ``14540 + i``, so its ``url`` must be ``udpin://0.0.0.0:<14540 + system_id - 1>``.
+
+    Attributes
+    ----------
+    start : bool
+        swarmctl starts the instances (and stops them after the flight); false: they are
+        already running (started by you, see sitl/README.md).
+    px4_dir : str
+        PX4-Autopilot checkout with ``build/px4_sitl_default`` ("" = ``$SWARMCTL_PX4_DIR``).
+    model : str
+        ``PX4_SIM_MODEL`` (``sihsim_quadx``: the SIH quadrotor).
+    speed_factor : float
+        ``PX4_SIM_SPEED_FACTOR`` (1 = real time; the agents' clock is the wall clock).
+    truth_rate_hz : float
+        Rate of the ground truth (HIL_STATE_QUATERNION) asked from each instance [Hz].
+    boot_timeout_s : float
+        Time allowed for every instance to boot and stream its truth [s].
+    """
+
+    start: bool = _f(True)
+    px4_dir: str = _f("")
+    model: str = _f("sihsim_quadx")
+    speed_factor: float = _f(1.0, "1", 0.1, 10.0)
+    truth_rate_hz: float = _f(100.0, "Hz", 1.0, 250.0)
+    boot_timeout_s: float = _f(30.0, "s", 1.0, 600.0)
+
+
+@dataclass(frozen=True)
 class SwarmConfig:
     """A whole flight.
 
@@ -410,8 +484,9 @@ class SwarmConfig:
     ----------
     swarm : str
         Swarm id (MQTT topic prefix ``swarm/<swarm>/``).
-    sim : bool
-        Start a mock PX4 vehicle for every drone.
+    backend : {'mock', 'sitl', 'hardware'}
+        What flies: swarmctl's mock PX4 (one per drone, started by ``fly``), PX4 SITL
+        (``sitl`` section) or real vehicles (never armed without a confirmation).
     broker : str
         MQTT broker URL (``mqtt://host:port``); empty = embedded broker in-process.
     loop_rate_hz : float
@@ -428,6 +503,14 @@ class SwarmConfig:
         Failsafe thresholds.
     mocap : MocapConfig
         Motion capture (off by default).
+    sitl : SitlConfig
+        PX4 SITL instances (``backend: sitl``).
+    px4_params : dict of str to float
+        PX4 parameters every vehicle must have: set at preflight while disarmed (``px4_param_policy:
+        set``) or only checked (``verify``), read back and compared; the flight refuses to arm,
+        naming the parameter, when one differs.
+    px4_param_policy : {'set', 'verify'}
+        Set the parameters, or only verify them (a lab that tunes its vehicles by hand).
     path : str
         The file it was loaded from (not a YAML key).
     """
@@ -435,14 +518,22 @@ class SwarmConfig:
     swarm: str = _f()
     drones: list = _f()
     edges: list = _f()
-    sim: bool = _f(True)
+    backend: Literal["mock", "sitl", "hardware"] = _f("mock")
     broker: str = _f("")
     loop_rate_hz: float = _f(50.0, "Hz", 1.0, 250.0)
     control: ControlConfig = _f(ControlConfig())
     profile: ProfileConfig = _f(ProfileConfig())
     failsafe: FailsafeConfig = _f(FailsafeConfig())
     mocap: MocapConfig = _f(MocapConfig())
+    sitl: SitlConfig = _f(SitlConfig())
+    px4_params: dict = _f({})
+    px4_param_policy: Literal["set", "verify"] = _f("set")
     path: str = field(default="", metadata={"internal": True})
+
+    @property
+    def sim(self) -> bool:
+        """swarmctl's mock PX4 flies (``backend: mock``)."""
+        return self.backend == "mock"
 
     @property
     def edge_pairs(self) -> list[tuple[str, str]]:
@@ -461,6 +552,34 @@ class SwarmConfig:
     def leader(self) -> DroneConfig:
         """The leader drone."""
         return next(d for d in self.drones if d.role == "leader")
+
+    def nominal_model(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
+        """``(num, den)`` of the followers' nominal airframe (``control.dmrac.nominal_model``, else
+        the paper's G_vz), F_z [N] -> v_z [m/s]; the DMRAC laws start at its matching gains.
+
+        Raises
+        ------
+        ConfigError
+            The model file is missing, malformed, or not of second order (the companion form of
+            ``x = [v_z, a_z]`` needs two poles).
+        """
+        from swarmctl.model import PAPER_VZ_DEN, PAPER_VZ_NUM
+
+        name = self.control.dmrac.nominal_model
+        if not name:
+            return PAPER_VZ_NUM, PAPER_VZ_DEN
+        from swarmctl.tune import ModelFileError, load_model
+
+        base = Path(self.path).parent if self.path else Path.cwd()
+        key = "control.dmrac.nominal_model"
+        try:
+            model = load_model(base / name)
+        except ModelFileError as err:
+            raise ConfigError([(key, str(err))], path=self.path) from None
+        if len(model["den"]) != 3 or len(model["num"]) > 2:
+            raise ConfigError([(key, f"{name}: expected a second-order model (den has 3 coefficients), got "
+                                     f"num {model['num']}, den {model['den']}")], path=self.path)
+        return tuple(model["num"]), tuple(model["den"])
 
     def leader_gains(self) -> PidGains:
         """The leader's PID gains, reading the gains file if the config references one."""
@@ -548,6 +667,8 @@ class _Loader:
                     return raw
                 if dataclasses.is_dataclass(a) and isinstance(raw, dict):
                     return self.build(a, raw, key)
+                if a is list and isinstance(raw, list):
+                    return raw
                 if a in (float, int) and _is_number(raw):
                     return self.value(a, raw, key, f)
             self.fail(key, f"expected {_type_name(tp)}{_unit(f)}, got {raw!r}")
@@ -586,10 +707,19 @@ class _Loader:
                 self.fail(key, f"expected a list, got {raw!r}")
                 return _BAD
             return raw
+        if tp is dict:
+            if not isinstance(raw, dict):
+                self.fail(key, f"expected a mapping, got {raw!r}")
+                return _BAD
+            return raw
         raise TypeError(f"unsupported schema type {tp}")  # pragma: no cover - schema bug
 
 
 _BAD = object()
+
+#: Top-level keys of earlier versions, and what replaced them.
+_RENAMED = {"sim": "replaced by 'backend: mock | sitl | hardware' (sim: true is backend: mock)"}
+_PX4_PARAM_RE = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")
 
 
 def _is_number(raw) -> bool:
@@ -688,6 +818,29 @@ def _check_swarm(loader: _Loader, raw: dict, cfg_kwargs: dict) -> None:
     mocap = cfg_kwargs.get("mocap")
     if isinstance(mocap, MocapConfig):
         _check_mocap(loader, mocap, drones)
+    for i, d in enumerate(drones):
+        if d.hold_ned_m is not None and not (len(d.hold_ned_m) == 2 and all(
+                _is_number(v) and math.isfinite(v) for v in d.hold_ned_m)):
+            loader.fail(f"drones[{i}].hold_ned_m", f"expected [north, east] in metres or null, got {d.hold_ned_m!r}")
+    if cfg_kwargs.get("backend") == "sitl":
+        _check_sitl(loader, drones)
+    for name, value in (cfg_kwargs.get("px4_params") or {}).items():
+        if not isinstance(name, str) or not _PX4_PARAM_RE.match(name):
+            loader.fail(f"px4_params.{name}", "expected a PX4 parameter name (A-Z, 0-9, _; at most 16 characters)")
+        elif not (_is_number(value) and math.isfinite(value)):
+            loader.fail(f"px4_params.{name}", f"expected a finite number, got {value!r}")
+
+
+def _check_sitl(loader: _Loader, drones: list[DroneConfig]) -> None:
+    """Each drone is SITL instance ``system_id - 1``, which sends to UDP 14540 + instance."""
+    for i, d in enumerate(drones):
+        instance = d.system_id - 1
+        if instance > 9:
+            loader.fail(f"drones[{i}].system_id", f"PX4 SITL numbers instances 0..9 (system ids 1..10), "
+                        f"got {d.system_id}")
+        elif d.udp_port != 14540 + instance:
+            loader.fail(f"drones[{i}].url", f"SITL instance {instance} (system_id {d.system_id}) sends to UDP "
+                        f"{14540 + instance}: expected udpin://0.0.0.0:{14540 + instance}, got {d.url!r}")
 
 
 def _check_mocap(loader: _Loader, mocap: MocapConfig, drones: list[DroneConfig]) -> None:
@@ -773,7 +926,9 @@ def load_swarm(path: str | Path, check_graph: bool = True) -> SwarmConfig:
     hints = typing.get_type_hints(SwarmConfig)
     kwargs: dict[str, Any] = {}
     for key in raw:
-        if key not in fields or fields[key].metadata.get("internal"):
+        if key in _RENAMED:
+            loader.fail(str(key), _RENAMED[key])
+        elif key not in fields or fields[key].metadata.get("internal"):
             names = [n for n, f in fields.items() if not f.metadata.get("internal")]
             close = difflib.get_close_matches(str(key), names, n=1)
             hint = f" (did you mean '{close[0]}'?)" if close else f"; known keys: {', '.join(names)}"
@@ -799,6 +954,7 @@ def load_swarm(path: str | Path, check_graph: bool = True) -> SwarmConfig:
     cfg = SwarmConfig(**kwargs, edges=list(raw["edges"]), path=str(p))
     if isinstance(cfg.control.leader.gains, str):
         cfg.leader_gains()  # fail now, naming the key, if the gains file is missing or bad
+    cfg.nominal_model()  # likewise for the followers' nominal model
     if check_graph:
         from swarmctl.graph import SwarmGraph
 

@@ -56,7 +56,7 @@ def run_and_report(name: str, cfg: SwarmConfig, runs: Path, as_json: bool, fligh
     be set up (nothing took off).
     """
     try:
-        check_ports_free(cfg)
+        check_ports_free(cfg, listen_s=0.3 if starts_vehicles(cfg) else 0.0)
         run_dir = new_run_dir(runs, cfg)
         summary = asyncio.run(flight(run_dir))
     except FlightSetupError as err:
@@ -91,24 +91,50 @@ class PortInUseError(FlightSetupError):
     """A drone's MAVLink UDP port is taken (two listeners on one port split the traffic silently)."""
 
 
-def check_ports_free(cfg: SwarmConfig, only: list[str] | None = None) -> None:
-    """Fail before anything flies if a drone's ``udpin://`` port is already bound on this machine.
+def starts_vehicles(cfg: SwarmConfig) -> bool:
+    """The flight starts its own vehicles: the mock fleet, or PX4 SITL with ``sitl.start``."""
+    return cfg.backend == "mock" or (cfg.backend == "sitl" and cfg.sitl.start)
+
+
+def check_ports_free(cfg: SwarmConfig, only: list[str] | None = None, listen_s: float = 0.3) -> None:
+    """Fail before anything flies if a drone's ``udpin://`` port is already bound on this machine,
+    or if something already sends to it.
 
     MAVSDK lets two instances bind the same UDP port without an error, and the last one then
     receives everything: another ``swarmctl fly`` or ground station on that port would steal the
-    vehicle's telemetry mid-flight.
+    vehicle's telemetry mid-flight. A port that receives datagrams before any vehicle of this
+    flight exists means a vehicle is already talking there — typically a PX4 SITL instance left
+    running (it sends to 14540 + i) while the mock fleet is about to use the same ports and
+    system ids: the agent would fly two vehicles at once. ``listen_s`` is how long the ports are
+    watched (all at once) [s]; 0 skips that check (the vehicles are expected to be running).
     """
+    import select
     import socket
 
-    for d in cfg.drones:
-        if (only is not None and d.id not in only) or not d.url.startswith("udpin://") or d.udp_port is None:
-            continue
-        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
+    socks: dict[socket.socket, object] = {}
+    try:
+        for d in cfg.drones:
+            if (only is not None and d.id not in only) or not d.url.startswith("udpin://") or d.udp_port is None:
+                continue
+            sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+            socks[sock] = d
             try:
                 sock.bind(("0.0.0.0", d.udp_port))
             except OSError:
                 raise PortInUseError(f"{cfg.path}: drone {d.id}: UDP port {d.udp_port} ({d.url}) is already in use "
                                      "on this machine (another swarmctl fly, agent or ground station?)") from None
+        if listen_s <= 0 or not socks:
+            return
+        ready, _, _ = select.select(list(socks), [], [], listen_s)
+        for sock in ready:
+            d = socks[sock]
+            _, addr = sock.recvfrom(4096)
+            raise PortInUseError(f"{cfg.path}: drone {d.id}: UDP port {d.udp_port} already receives datagrams from "
+                                 f"{addr[0]}:{addr[1]} before its vehicle was started: another vehicle (a PX4 SITL "
+                                 "instance still running?) sends there; stop it or give the drones other ports")
+    finally:
+        for sock in socks:
+            sock.close()
 
 
 def _die_with_parent() -> None:
@@ -245,7 +271,7 @@ async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, 
     from swarmctl.agent import Agent
     from swarmctl.report import summarize
 
-    check_ports_free(cfg)
+    check_ports_free(cfg, listen_s=0.3 if starts_vehicles(cfg) else 0.0)
     async with flight_environment(cfg, run_dir, broker, mosquitto=distributed) as url:
         if distributed:
             results = await _fly_distributed(cfg, url, run_dir, progress)

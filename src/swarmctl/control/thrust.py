@@ -71,15 +71,19 @@ class ThrustMap:
             return 1.0
         return (self.v_full_v / max(v_now_v, self.v_min_v)) ** 2
 
-    def to_thrust_norm(self, dfz_n: float, v_now_v: float | None = None) -> float:
+    def to_thrust_norm(self, dfz_n: float, v_now_v: float | None = None, tilt_cos: float = 1.0) -> float:
         """Normalized thrust for force deviation ``dfz_n`` [N] (NED; positive = less thrust).
 
-        Non-finite ``dfz_n`` maps to the hover thrust (safe value).
+        ``tilt_cos`` is ``cos(roll) cos(pitch)`` of the attitude setpoint: the thrust is divided by
+        it so that its vertical component stays the one the vertical laws asked for. Non-finite
+        ``dfz_n`` maps to the hover thrust (safe value); ``tilt_cos`` is clipped to [0.5, 1]
+        (at most twice the thrust for a tilt) and taken as level when not finite.
         """
         if not math.isfinite(dfz_n):
             dfz_n = 0.0
+        tilt_cos = min(max(tilt_cos, 0.5), 1.0) if math.isfinite(tilt_cos) else 1.0
         thrust_n = self.hover_force_n - dfz_n
-        norm = thrust_n / self.max_thrust_n * self._compensation(v_now_v)
+        norm = thrust_n / self.max_thrust_n * self._compensation(v_now_v) / tilt_cos
         return min(max(norm, self.thrust_min), self.thrust_max)
 
     def to_dfz(self, thrust_norm: float, v_now_v: float | None = None) -> float:

@@ -69,6 +69,8 @@ class VehicleState:
         Down velocity [m/s].
     north_m, east_m : float
         Horizontal position [m].
+    vn_mps, ve_mps : float
+        Horizontal velocity, north and east [m/s].
     roll_deg, pitch_deg, yaw_deg : float
         Attitude [deg].
     battery_v : float
@@ -94,6 +96,8 @@ class VehicleState:
     vz_mps: float = math.nan
     north_m: float = math.nan
     east_m: float = math.nan
+    vn_mps: float = math.nan
+    ve_mps: float = math.nan
     roll_deg: float = math.nan
     pitch_deg: float = math.nan
     yaw_deg: float = math.nan
@@ -139,6 +143,7 @@ class DroneLink:
         self.param: ParamAsync | None = None
         self.mocap: MocapAsync | None = None
         self.setpoints_sent = 0
+        self._param_types: dict[str, str] = {}  # parameter name -> "int" | "float", learned on read
 
     def _where(self) -> str:
         return f"{self.drone_id} (system id {self.system_id} on {self.url})"
@@ -189,7 +194,8 @@ class DroneLink:
         def pv(m):
             self.state = replace(self.state, pv_time_s=time.monotonic(), z_m=m.position.down_m,
                                  north_m=m.position.north_m, east_m=m.position.east_m,
-                                 vz_mps=m.velocity.down_m_s)
+                                 vz_mps=m.velocity.down_m_s, vn_mps=m.velocity.north_m_s,
+                                 ve_mps=m.velocity.east_m_s)
 
         def att(m):
             self.state = replace(self.state, roll_deg=m.roll_deg, pitch_deg=m.pitch_deg, yaw_deg=m.yaw_deg)
@@ -261,6 +267,47 @@ class DroneLink:
             return float(await self.param.get_param_float(name))
         except Exception as err:
             raise LinkError(f"{self._where()}: cannot read {name}: {err}") from None
+
+    async def read_param(self, name: str) -> float:
+        """A PX4 parameter of either type (INT32 or FLOAT) as a number; LinkError naming it on failure.
+
+        MAVSDK asks for the parameter with the type of the call; PX4 answers a mismatch with
+        WRONG_TYPE, so the other type is tried and remembered.
+        """
+        first = self._param_types.get(name, "float")
+        for kind in (first, "int" if first == "float" else "float"):
+            getter = self.param.get_param_int if kind == "int" else self.param.get_param_float
+            try:
+                value = await getter(name)
+            except Exception as err:
+                if "WRONG_TYPE" in str(err) or "TYPE_MISMATCH" in str(err):
+                    continue
+                raise LinkError(f"{self._where()}: cannot read parameter {name}: {err}") from None
+            self._param_types[name] = kind
+            return float(value)
+        raise LinkError(f"{self._where()}: cannot read parameter {name}: neither INT32 nor FLOAT")
+
+    async def write_param(self, name: str, value: float) -> None:
+        """Set a PX4 parameter with its own type (read it first to learn the type).
+
+        Raises
+        ------
+        LinkError
+            Naming the parameter: unknown, refused, or an integer parameter given a fraction.
+        """
+        if name not in self._param_types:
+            await self.read_param(name)
+        try:
+            if self._param_types[name] == "int":
+                if not float(value).is_integer():
+                    raise LinkError(f"{self._where()}: parameter {name} is an integer, got {value!r}")
+                await self.param.set_param_int(name, int(value))
+            else:
+                await self.param.set_param_float(name, float(value))
+        except LinkError:
+            raise
+        except Exception as err:
+            raise LinkError(f"{self._where()}: cannot set parameter {name} = {value:g}: {err}") from None
 
     async def set_rates(self, position_hz: float, battery_hz: float) -> None:
         """Ask for telemetry rates (a vehicle that refuses keeps its defaults; logged)."""
