@@ -1,70 +1,114 @@
-# The paper's Experiment 5 against three PX4 SITL instances (SIH quadrotor), see sitl/README.md:
-# instance i has MAV_SYS_ID i+1 and sends to UDP 14540+i. Start them first, then
-#   swarmctl fly --graph three_chain_sitl.yaml
+# The paper's Experiment 5 on real PX4 firmware: three PX4 SITL instances with the SIH quadrotor,
+# started by swarmctl from the PX4 build named by sitl.px4_dir or $SWARMCTL_PX4_DIR (sitl/README.md):
+#   SWARMCTL_PX4_DIR=~/PX4-Autopilot swarmctl fly --graph three_chain_sitl.yaml
+# As in the paper's lab, the drones fly on motion capture: SIH's ground truth is streamed as OptiTrack
+# NatNet frames (lab-like noise and latency), the agents control on it and forward it to PX4 as
+# vision, so PX4's own estimate and failsafes agree with what the agents fly on. The leader's gains
+# come from SIH's own identified model (models/sih_vz.yaml, see docs/identification.md).
+# Instance i = system_id - 1 has MAV_SYS_ID i+1 and sends to UDP 14540+i.
 # Units are SI; NED frame (v_z > 0 is DOWN). Every key is optional unless marked required.
 swarm: three_chain_sitl       # swarm id, MQTT topic prefix swarm/<swarm>/ (required)
-sim: false                    # false: fly vehicles that are already running (PX4 SITL here)
+backend: sitl                 # mock (swarmctl's mock PX4) | sitl (PX4 SITL, section sitl) | hardware
 broker: ""                    # MQTT broker URL mqtt://host:port; "" = embedded amqtt broker in-process
 loop_rate_hz: 50              # control loop rate of every agent [Hz], 1..250
+
+sitl:                         # PX4 SITL instances (backend: sitl)
+  start: true                 # swarmctl starts one instance per drone and stops them after the flight
+  px4_dir: ""                 # PX4-Autopilot checkout with build/px4_sitl_default; "" = $SWARMCTL_PX4_DIR
+  model: sihsim_quadx         # PX4_SIM_MODEL: the SIH quadrotor
+  speed_factor: 1.0           # PX4_SIM_SPEED_FACTOR (1 = real time) [1]
+  truth_rate_hz: 100          # ground truth HIL_STATE_QUATERNION rate asked from each instance [Hz]
+  boot_timeout_s: 30          # time for every instance to boot and stream its truth [s]
 
 drones:                       # (required)
   - id: leader                # drone id [A-Za-z0-9_-] (required)
     role: leader              # leader (PID) | follower (DMRAC) (required)
-    url: udpin://0.0.0.0:14540  # MAVSDK URL; PX4 SITL instance i sends to UDP 14540+i (required)
-    system_id: 1              # MAVLink system id, unique in the swarm, 1..254 (required)
+    url: udpin://0.0.0.0:14540  # MAVSDK URL; SITL instance i sends to UDP 14540+i (required)
+    system_id: 1              # MAVLink system id = SITL instance + 1, 1..10 (required)
     mocap_body: leader        # motion-capture rigid-body name (default: id)
-    sim:                      # mock vehicle properties (used when sim: true)
-      payload_kg: 0.0         # added mass the controllers are not told about [kg]
-      spread: 0.0             # relative random spread of drag, thrust lag, max thrust [1]
-      seed: 1                 # seed of spread and sensor noise [1]
-      battery_capacity_ah: 0.85  # battery capacity [A h]
-      com_of_loss_t_s: 1.0    # PX4 COM_OF_LOSS_T offboard setpoint timeout [s]
   - id: f1                    # drone id [A-Za-z0-9_-] (required)
     role: follower            # leader (PID) | follower (DMRAC) (required)
-    url: udpin://0.0.0.0:14541  # MAVSDK URL the agent listens on; the vehicle sends here
-    system_id: 2              # MAVLink system id, unique, 1..254
+    url: udpin://0.0.0.0:14541  # MAVSDK URL the agent listens on; instance 1 sends here
+    system_id: 2              # MAVLink system id = instance + 1
     mocap_body: f1            # motion-capture rigid-body name
-    sim:                      # mock vehicle properties (sim: true)
-      payload_kg: 0.0         # [kg]
-      spread: 0.05            # [1]
-      seed: 2                 # [1]
   - id: f2                    # drone id [A-Za-z0-9_-] (required)
     role: follower            # leader (PID) | follower (DMRAC) (required)
-    url: udpin://0.0.0.0:14542  # MAVSDK URL the agent listens on; the vehicle sends here
-    system_id: 3              # MAVLink system id, unique, 1..254
+    url: udpin://0.0.0.0:14542  # MAVSDK URL the agent listens on; instance 2 sends here
+    system_id: 3              # MAVLink system id = instance + 1
     mocap_body: f2            # motion-capture rigid-body name
-    sim:                      # mock vehicle properties (sim: true)
-      payload_kg: 0.0         # [kg]
-      spread: 0.05            # [1]
-      seed: 3                 # [1]
 
 edges:                        # communication graph "from -> to": to listens to from (required)
   - leader -> f1
   - f1 -> f2
 
+px4_params:                   # PX4 parameters every vehicle must have: set while disarmed, read back, verified
+  COM_OF_LOSS_T: 0.5          # offboard setpoint timeout [s]
+  COM_OBL_RC_ACT: 4           # offboard lost (agent dead): 4 = Land
+  NAV_RCL_ACT: 0              # RC-loss action: disabled (no RC in this setup)
+  COM_RC_IN_MODE: 4           # RC input: none at all
+  COM_LOW_BAT_ACT: 3          # battery failsafe: return at critical, land at emergency
+  EKF2_EV_CTRL: 15            # fuse vision: horizontal + vertical position, velocity, yaw (bits 0-3)
+  EKF2_HGT_REF: 3             # height reference: vision (mocap)
+  EKF2_GPS_CTRL: 0            # no GPS fusion (indoors)
+  EKF2_BARO_CTRL: 0           # no barometer fusion
+  EKF2_RNG_CTRL: 0            # no range-finder fusion
+  EKF2_EV_NOISE_MD: 1         # vision noise from the parameters below, not from the message
+  EKF2_EVP_NOISE: 0.01        # vision position noise [m]
+  EKF2_EVA_NOISE: 0.05        # vision angle noise [rad]
+  EKF2_EV_DELAY: 15           # mocap -> EKF delay [ms]
+  EKF2_ACC_NOISE: 1.0         # accelerometer noise [m/s^2] (SIH's is ~1.4 per sample, default 0.35)
+px4_param_policy: set         # set | verify (verify: only check, refuse to arm when one differs)
+
+mocap:                        # motion capture: the SIH truth as OptiTrack NatNet
+  source: natnet              # none | natnet
+  server: 127.0.0.1           # Motive host address (in simulation the emulator binds it here)
+  command_port: 1510          # NatNet command port (Motive default 1510) [1]
+  multicast: false            # receive frames by multicast instead of unicast [true|false]
+  up_axis: y                  # Motive streaming up axis: y (Motive default) | z
+  yaw_offset_deg: 0.0         # heading of Motive +X from North towards East [deg]
+  forward_rate_hz: 50         # VISION_POSITION_ESTIMATE rate to PX4 [Hz]
+  use_for_control: true       # agents take z and v_z from mocap instead of PX4's estimate [true|false]
+  vz_cutoff_hz: 10.0          # low-pass cut-off of the mocap finite-difference v_z [Hz]
+  dropout_warn_s: 0.2         # pose older than this: warning [s]
+  dropout_land_s: 1.0         # pose older than this: the drone lands [s]
+  position_std_m: 0.005       # position std in the covariance sent to PX4 [m]
+  attitude_std_rad: 0.02      # attitude std in the covariance sent to PX4 [rad]
+  emulator:                   # the emulated Motive streaming SIH's truth
+    rate_hz: 120              # frame rate [Hz]
+    noise_std_m: 0.0002       # white noise on each position axis [m] (a tuned OptiTrack room: 0.1-0.3 mm)
+    latency_s: 0.008          # age of every pose: camera -> client latency [s]
+    seed: 7                   # noise seed [1]
+
 control:                      # controller parameters
   leader:                     # leader cascade: altitude P -> v_z PID -> dF_z (also every drone's climb/hold loop)
-    gains: models/paper_vz_gains.yaml  # v_z PID gains file from `swarmctl tune` (relative to this file)
+    gains: models/sih_vz_gains.yaml  # v_z PID gains from `swarmctl tune --model models/sih_vz.yaml`
     altitude_kp_1ps: 1.5      # altitude P gain [1/s]: v_z reference per metre of altitude error
     vz_limit_mps: 1.0         # largest |v_z| the altitude loop commands [m/s]
   dmrac:                      # follower DMRAC, paper eqs. 2, 6a, 8, 10, 11
-    a_m: [[0.0, 1.0], [-100.0, -16.0]]  # reference model A_m on x = [v_z, a_z] (wn 10 rad/s, zeta 0.8) [[-, 1/s], [1/s^2, 1/s]]
+    a_m: [[0.0, 1.0], [-100.0, -16.0]]  # reference model A_m on x = [v_z, a_z] [[-, 1/s], [1/s^2, 1/s]]
     b_m: [0.0, 100.0]         # reference model B_m, unit DC gain [1/s^2]
     q: [[100.0, 0.0], [0.0, 1.0]]  # Lyapunov weight Q (eq. 8), symmetric positive definite [1]
     gamma: 0.05               # adaptation gain gamma of every parameter but those on a_z [1]
     gamma_az: 0.001           # adaptation gain of the parameters on a_z (a noisy derivative) [1]
-    bias: true                # learn the hover-thrust offset (payload) [true|false]
+    bias: true                # learn the hover-thrust offset [true|false]
     drift_guard: none         # none | sigma | projection (none reproduces the paper)
     sigma: 0.0                # sigma-modification leakage [1/s]
     theta_max: 50.0           # projection bound on the parameter norm [1]
     u_min_n: -4.0             # lower saturation of dF_z [N] (NED: negative = more thrust)
     u_max_n: 4.0              # upper saturation of dF_z [N]
+    nominal_model: models/sih_vz.yaml  # airframe the followers' initial gains are matched to
   thrust:                     # dF_z [N] -> normalized PX4 thrust
     mass_nominal_kg: 1.0      # mass the controllers assume [kg]: SIH_MASS of PX4's SIH quadrotor
     hover_thrust: null        # normalized hover thrust [0..1]; null = read MPC_THR_HOVER at connect
     thrust_min: 0.05          # lowest normalized thrust sent in flight [0..1]
     thrust_max: 0.9           # highest normalized thrust sent [0..1]
-    voltage_compensation: true  # scale thrust by (V_full/V)^2 as the battery sags [true|false]
+    voltage_compensation: false  # SIH's thrust does not depend on its simulated battery [true|false]
+  position:                   # horizontal position hold through roll/pitch while the vertical laws fly
+    enabled: true             # hold north/east at the take-off point [true|false]
+    kp_1ps2: 3.0              # acceleration per metre of position error [1/s^2]
+    kd_1ps: 3.0               # acceleration per m/s of velocity [1/s]
+    ki_1ps3: 1.5              # acceleration per metre-second of integrated error [1/s^3]
+    max_tilt_deg: 8.0         # largest roll/pitch commanded [deg]
 
 profile:                      # reference profile on v_z
   kind: square                # square | steps | prbs
@@ -81,4 +125,4 @@ failsafe:                     # failsafe thresholds
   max_altitude_m: 10.0        # [m]
   max_abs_vz_mps: 3.0         # |v_z| above this is a tracking failure: hold [m/s]
   battery_land_remaining: 0.10  # land below this remaining charge [0..1]
-  connect_timeout_s: 60.0     # time allowed to connect, become healthy and arm [s] (SITL: ~10 s to ready)
+  connect_timeout_s: 60.0     # time allowed to connect, become healthy and arm [s] (SITL: ~5-10 s to ready)

@@ -282,7 +282,7 @@ class Agent:
             first = await self.mocap.start(self.link.mocap, fs.connect_timeout_s)
             self.flog.event("mocap", what="started", body=self.drone.rigid_body, server=f"{m.server}:{m.command_port}",
                             z_m=first.z_m, forward_rate_hz=m.forward_rate_hz, use_for_control=m.use_for_control)
-        self.set_mode("preflight", "waiting for health_all_ok and position")
+        self.set_mode("preflight", "waiting for PX4 to be armable with a valid local position")
         await self.link.wait_healthy(fs.connect_timeout_s)
         await self.link.set_rates(position_hz=max(50.0, self.cfg.loop_rate_hz), battery_hz=10.0)
         tc = self.cfg.control.thrust
@@ -318,12 +318,14 @@ class Agent:
                           f"{hover:.3f}, battery {st.battery_v:.2f} V; not arming")
             return
         self.set_mode("arm", f"healthy, MPC_THR_HOVER={hover:.3f}, battery {st.battery_v:.2f} V")
-        await self.link.arm(timeout_s=fs.connect_timeout_s)
         self.z_hold_m = -self.cfg.profile.start_altitude_m
         self.yaw_hold_deg = self.link.state.yaw_deg if math.isfinite(self.link.state.yaw_deg) else 0.0
-        if self.hold_ne_m is None:  # hold where it took off
+        if self.hold_ne_m is None:  # hold where it takes off
             self.hold_ne_m = (self.link.state.north_m, self.link.state.east_m)
+        # Offboard first, then arm (PX4's own recommendation): PX4 checks arming for the mode it is in,
+        # and its default Hold needs a global position that an indoor, mocap-positioned vehicle lacks.
         await self.link.start_offboard(self.thrust_map.thrust_min, yaw_deg=self.yaw_hold_deg)
+        await self.link.arm(timeout_s=fs.connect_timeout_s)
         self.set_mode("climb", f"offboard: climbing to {self.cfg.profile.start_altitude_m:g} m")
 
     async def _check_px4_params(self) -> None:

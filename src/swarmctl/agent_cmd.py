@@ -27,6 +27,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="MQTT broker mqtt://host:port (default: the config's broker)")
     parser.add_argument("--run-dir", default=None, metavar="DIR",
                         help="folder for this drone's logs (default runs/<timestamp>-<swarm>-<id>)")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="connect, check health and PX4 parameters (nothing is set), then stop without arming")
+    parser.add_argument("--yes", action="store_true",
+                        help="backend hardware: arm the real vehicle without asking (for scripts)")
     parser.add_argument("--json", action="store_true", help="print the result as one JSON line")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every transition to stderr")
 
@@ -35,10 +39,12 @@ def run(args: argparse.Namespace) -> int:
     """Fly one drone; exit 0 when it ends landed."""
     from swarmctl.agent import Agent
     from swarmctl.bus.schema import CommandAction
-    from swarmctl.fly import FlightSetupError, check_ports_free
+    from swarmctl.fly import FlightSetupError, check_ports_free, confirm_real_vehicles
 
     cfg = load_swarm(args.graph)
     cfg.drone(args.id)  # KeyError names the known ids
+    if not confirm_real_vehicles("swarmctl agent", cfg, yes=args.yes, dry_run=args.dry_run):
+        return 2
     url = args.broker or cfg.broker
     if not url:
         print("swarmctl agent: no broker: pass --broker mqtt://host:port or set broker: in the config",
@@ -53,7 +59,7 @@ def run(args: argparse.Namespace) -> int:
     run_dir.mkdir(parents=True, exist_ok=True)
 
     async def main():
-        agent = Agent(cfg, args.id, url, run_dir)
+        agent = Agent(cfg, args.id, url, run_dir, dry_run=args.dry_run)
         loop = asyncio.get_running_loop()
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
@@ -65,4 +71,5 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps(dataclasses.asdict(result)))
     else:
         print(f"{result.drone_id}: {result.mode} ({result.reason}); log {result.log_path}")
-    return 0 if result.landed else 1
+    ok = result.mode == "checked" if args.dry_run else result.landed
+    return 0 if ok else 1

@@ -265,9 +265,9 @@ class PositionHoldConfig:
     """
 
     enabled: bool = _f(True)
-    kp_1ps2: float = _f(1.0, "1/s^2", 0.0, 20.0)
-    kd_1ps: float = _f(1.6, "1/s", 0.0, 20.0)
-    ki_1ps3: float = _f(0.15, "1/s^3", 0.0, 10.0)
+    kp_1ps2: float = _f(2.0, "1/s^2", 0.0, 20.0)
+    kd_1ps: float = _f(2.4, "1/s", 0.0, 20.0)
+    ki_1ps3: float = _f(0.6, "1/s^3", 0.0, 10.0)
     max_tilt_deg: float = _f(8.0, "deg", 0.0, 30.0, lo_open=True)
 
 

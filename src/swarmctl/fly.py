@@ -37,6 +37,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--runs", default="runs", metavar="DIR", help="parent folder of run folders (default runs/)")
     parser.add_argument("--distributed", action="store_true",
                         help="one process per drone plus a real mosquitto broker")
+    parser.add_argument("--dry-run", action="store_true",
+                        help="connect, check health and PX4 parameters (nothing is set), then stop without arming")
+    parser.add_argument("--yes", action="store_true",
+                        help="backend hardware: arm the real vehicles without asking (for scripts)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every transition to stderr")
@@ -45,8 +49,30 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 def run(args: argparse.Namespace) -> int:
     """Entry point of ``swarmctl fly``: exit 0 when every drone landed, 1 otherwise."""
     cfg = load_swarm(args.graph)
+    if not confirm_real_vehicles("swarmctl fly", cfg, yes=args.yes, dry_run=args.dry_run):
+        return 2
     return run_and_report("swarmctl fly", cfg, Path(args.runs), args.json, lambda run_dir: fly_swarm(
-        cfg, run_dir, broker=args.broker, distributed=args.distributed, progress=not args.quiet))
+        cfg, run_dir, broker=args.broker, distributed=args.distributed, progress=not args.quiet,
+        dry_run=args.dry_run))
+
+
+def confirm_real_vehicles(name: str, cfg: SwarmConfig, yes: bool, dry_run: bool) -> bool:
+    """Real vehicles (``backend: hardware``) never arm without an explicit confirmation: ``--yes``,
+    or ``yes`` typed at the prompt of an interactive terminal. True when the flight may go on."""
+    if cfg.backend != "hardware" or dry_run or yes:
+        return True
+    drones = ", ".join(f"{d.id} ({d.url}, sysid {d.system_id})" for d in cfg.drones)
+    if not sys.stdin.isatty():
+        print(f"{name}: {cfg.path} flies real vehicles ({drones}): pass --yes to arm them, or --dry-run to only "
+              "check them", file=sys.stderr)
+        return False
+    print(f"{name}: about to ARM {len(cfg.drones)} real vehicle(s): {drones}.\n"
+          "Clear the flight area, a safety pilot ready. Type 'yes' to arm: ", end="", file=sys.stderr, flush=True)
+    answer = sys.stdin.readline().strip().lower()
+    if answer != "yes":
+        print(f"{name}: not confirmed: nothing armed", file=sys.stderr)
+        return False
+    return True
 
 
 def run_and_report(name: str, cfg: SwarmConfig, runs: Path, as_json: bool, flight) -> int:
@@ -145,20 +171,35 @@ def _die_with_parent() -> None:
         ctypes.CDLL("libc.so.6", use_errno=True).prctl(1, signal.SIGTERM)  # PR_SET_PDEATHSIG
 
 
-class MockFleetProcess:
-    """The mock PX4 fleet of a config, in a child process (``swarmctl sim``), so its physics
-    does not share the agents' event loop."""
+class SimFleetProcess:
+    """The simulated vehicles of a config (``swarmctl sim``: the mock fleet, or PX4 SITL with its
+    ground truth) in a child process, so their physics does not share the agents' event loop.
 
-    def __init__(self, cfg: SwarmConfig, log_path: Path) -> None:
+    Parameters
+    ----------
+    cfg : SwarmConfig
+        ``backend: mock`` or ``sitl``.
+    log_path : Path
+        The child's output.
+    workdir : Path or None
+        ``backend: sitl``: parent of the PX4 instances' folders (their ULogs end up there).
+    """
+
+    def __init__(self, cfg: SwarmConfig, log_path: Path, workdir: Path | None = None) -> None:
         self.cfg = cfg
         self.log_path = log_path
+        self.workdir = workdir
         self.proc: subprocess.Popen | None = None
 
-    def start(self, timeout_s: float = 30.0) -> None:
-        """Start and wait until every vehicle is listed as up."""
+    def start(self, timeout_s: float | None = None) -> None:
+        """Start and wait until every vehicle is listed as up (SITL: ``sitl.boot_timeout_s`` + 10 s)."""
+        if timeout_s is None:
+            timeout_s = self.cfg.sitl.boot_timeout_s + 10.0 if self.cfg.backend == "sitl" else 30.0
+        argv = [sys.executable, "-m", "swarmctl.cli", "sim", "--graph", self.cfg.path]
+        if self.workdir is not None:
+            argv += ["--workdir", str(self.workdir)]
         self._log = open(self.log_path, "w")  # noqa: SIM115 - closed in stop()
-        self.proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "sim", "--graph", self.cfg.path],
-                                     stdout=subprocess.PIPE, stderr=self._log, text=True,
+        self.proc = subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=self._log, text=True,
                                      preexec_fn=_die_with_parent)
         deadline = time.monotonic() + timeout_s
         up = 0
@@ -168,7 +209,8 @@ class MockFleetProcess:
                 self.stop()
                 lines = self.log_path.read_text(errors="replace").strip().splitlines()
                 last = next((ln for ln in reversed(lines) if ln.strip()), "no output")
-                raise FlightSetupError(f"mock fleet did not start ({last.strip()}); full log: {self.log_path}")
+                raise FlightSetupError(f"{self.cfg.backend} fleet did not start ({last.strip()}); "
+                                       f"full log: {self.log_path}")
             self._log.write(line)
             if line.startswith("vehicle "):
                 up += 1
@@ -214,8 +256,9 @@ async def flight_environment(cfg: SwarmConfig, run_dir: Path, broker: str | None
                 await b.start()
                 stack.push_async_callback(b.stop)
             url = b.url
-        if cfg.sim:
-            fleet = MockFleetProcess(cfg, run_dir / "mock_fleet.log")
+        if cfg.backend == "mock" or (cfg.backend == "sitl" and (cfg.sitl.start or cfg.mocap.source == "natnet")):
+            fleet = SimFleetProcess(cfg, run_dir / f"{cfg.backend}_fleet.log",
+                                    workdir=run_dir / "px4" if cfg.backend == "sitl" else None)
             await asyncio.to_thread(fleet.start)
             stack.callback(fleet.stop)
         (run_dir / "broker.txt").write_text(url + "\n")
@@ -266,7 +309,7 @@ async def run_agents(agents: list, name: str, progress=None) -> dict:
 
 
 async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, distributed: bool = False,
-                    progress: bool = True) -> dict:
+                    progress: bool = True, dry_run: bool = False) -> dict:
     """Fly ``cfg`` and return the summary (also written to ``run_dir``)."""
     from swarmctl.agent import Agent
     from swarmctl.report import summarize
@@ -274,13 +317,16 @@ async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, 
     check_ports_free(cfg, listen_s=0.3 if starts_vehicles(cfg) else 0.0)
     async with flight_environment(cfg, run_dir, broker, mosquitto=distributed) as url:
         if distributed:
-            results = await _fly_distributed(cfg, url, run_dir, progress)
+            results = await _fly_distributed(cfg, url, run_dir, progress, dry_run)
         else:
-            agents = [Agent(cfg, d.id, url, run_dir) for d in cfg.drones]
+            agents = [Agent(cfg, d.id, url, run_dir, dry_run=dry_run) for d in cfg.drones]
             view = _progress(cfg, lambda: {a.drone.id: _agent_view(a) for a in agents}) if progress else None
             results = await run_agents(agents, "swarmctl fly", view)
     summary = summarize(run_dir, cfg, results)
     summary["all_landed"] = all(r.get("landed") for r in results.values()) and len(results) == len(cfg.drones)
+    if dry_run:
+        summary["dry_run"] = True
+        summary["all_landed"] = summary["all_landed"] and all(r.get("mode") == "checked" for r in results.values())
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
 
@@ -304,12 +350,13 @@ async def _progress(cfg: SwarmConfig, view, period_s: float = 1.0) -> None:
         print(f"\r[{time.monotonic() - t0:6.1f} s] " + " | ".join(parts), end="   ", file=sys.stderr, flush=True)
 
 
-async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: bool) -> dict:
+async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: bool, dry_run: bool = False) -> dict:
     procs = {}
+    extra = ["--dry-run"] if dry_run else ["--yes"]  # fly already had the confirmation
     for d in cfg.drones:
         procs[d.id] = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "swarmctl.cli", "agent", "--graph", cfg.path, "--id", d.id, "--broker", url,
-            "--run-dir", str(run_dir), "--json", stdout=asyncio.subprocess.PIPE,
+            "--run-dir", str(run_dir), "--json", *extra, stdout=asyncio.subprocess.PIPE,
             stderr=open(run_dir / f"{d.id}.agent.log", "w"))  # noqa: SIM115 - owned by the child
     loop = asyncio.get_running_loop()
 

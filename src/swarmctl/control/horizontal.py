@@ -55,9 +55,9 @@ class PositionHold:
         Steps with a non-finite input (the output is then level).
     """
 
-    kp_1ps2: float = 1.0
-    kd_1ps: float = 1.6
-    ki_1ps3: float = 0.15
+    kp_1ps2: float = 2.0
+    kd_1ps: float = 2.4
+    ki_1ps3: float = 0.6
     max_tilt_rad: float = math.radians(8.0)
 
     def __post_init__(self) -> None:

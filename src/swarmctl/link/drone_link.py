@@ -86,7 +86,12 @@ class VehicleState:
     landed_state : str
         ON_GROUND, IN_AIR, TAKING_OFF, LANDING or UNKNOWN.
     healthy : bool
-        MAVSDK's ``health_all_ok``.
+        Ready for offboard: PX4's local position is valid and the IMU is calibrated. Not MAVSDK's
+        ``health_all_ok``, which also needs a global (GPS) position that an indoor,
+        mocap-positioned vehicle never has; nor ``is_armable``, which PX4 reports for its current
+        mode (Hold needs GPS) while the agent arms in Offboard.
+    health : str
+        The failing health items, e.g. ``"local position"`` ("" when healthy).
     last_status_text : str
         Latest STATUSTEXT from the vehicle.
     """
@@ -108,6 +113,7 @@ class VehicleState:
     armed: bool = False
     landed_state: str = "UNKNOWN"
     healthy: bool = False
+    health: str = "no health report yet"
     last_status_text: str = ""
 
     @property
@@ -212,7 +218,7 @@ class DroneLink:
             (tel.subscribe_flight_mode, lambda m: self._set(flight_mode=getattr(m, "name", str(m)))),
             (tel.subscribe_armed, lambda m: self._set(armed=bool(m))),
             (tel.subscribe_landed_state, lambda m: self._set(landed_state=getattr(m, "name", str(m)))),
-            (tel.subscribe_health_all_ok, lambda m: self._set(healthy=bool(m))),
+            (tel.subscribe_health, self._health),
             (tel.subscribe_status_text, self._status_text),
         ]
         for subscribe, update in streams:
@@ -221,6 +227,13 @@ class DroneLink:
 
     def _set(self, **kw) -> None:
         self.state = replace(self.state, **kw)
+
+    def _health(self, m) -> None:
+        checks = {"gyro calibration": m.is_gyrometer_calibration_ok,
+                  "accelerometer calibration": m.is_accelerometer_calibration_ok,
+                  "local position": m.is_local_position_ok}
+        failing = ", ".join(name for name, ok in checks.items() if not ok)
+        self._set(healthy=not failing, health=failing)
 
     def _status_text(self, m) -> None:
         text = getattr(m, "text", str(m))
@@ -251,14 +264,14 @@ class DroneLink:
     # ------------------------------------------------------------------ preflight
 
     async def wait_healthy(self, timeout_s: float) -> None:
-        """Wait for ``health_all_ok`` and a first position; LinkError after ``timeout_s``."""
+        """Wait until :attr:`VehicleState.healthy` and a first position; LinkError after ``timeout_s``."""
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             if self.state.healthy and self.state.pv_time_s > 0:
                 return
             await asyncio.sleep(0.05)
         raise LinkError(f"{self._where()}: not healthy after {timeout_s:g} s "
-                        f"(health_all_ok={self.state.healthy}, position={'yes' if self.state.pv_time_s else 'no'}"
+                        f"(not ok: {self.state.health or '-'}; position={'yes' if self.state.pv_time_s else 'no'}"
                         f"{', PX4: ' + self.state.last_status_text if self.state.last_status_text else ''})")
 
     async def read_param_float(self, name: str) -> float:

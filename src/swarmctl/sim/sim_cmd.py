@@ -1,4 +1,10 @@
-"""``swarmctl sim --graph FILE``: one mock PX4 vehicle per drone of a swarm config.
+"""``swarmctl sim --graph FILE``: the simulated vehicles of a swarm config, until Ctrl-C.
+
+``backend: mock``: one mock PX4 per drone (below). ``backend: sitl``: one PX4 SITL instance per
+drone with its ground truth (:mod:`swarmctl.sitl.fleet`). Either way, with ``mocap.source:
+natnet`` a NatNet emulator streams the simulated truth as the drones' rigid bodies.
+
+The mock fleet:
 
 Each vehicle behaves like PX4 SITL instance i: its own system id, and it sends MAVLink to the
 UDP port of the drone's ``url`` (``udpin://0.0.0.0:14541`` -> 127.0.0.1:14541), where the
@@ -61,6 +67,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``swarmctl sim``."""
     parser.add_argument("--graph", required=True, metavar="FILE",
                         help="swarm config YAML (a bare name is looked up among the shipped configs)")
+    parser.add_argument("--workdir", metavar="DIR", default=None,
+                        help="backend sitl: parent of the PX4 instances' folders (parameters, ULogs); "
+                             "default: a new folder under sitl-runs/")
 
 
 def run(args: argparse.Namespace) -> int:
@@ -70,12 +79,18 @@ def run(args: argparse.Namespace) -> int:
     forces the NatNet emulator on; otherwise it runs when the config has ``mocap.source: natnet``.
     """
     cfg = load_swarm(args.graph)
-    options = vehicle_options(cfg)
     mocap = getattr(args, "mocap_emulator", None)
     if mocap is None and cfg.mocap.source == "natnet":
         from swarmctl.mocap.sim_truth import emulator_config
 
         mocap = emulator_config(cfg)
+    if cfg.backend == "sitl":
+        return _run_sitl(cfg, args, mocap)
+    if cfg.backend != "mock":
+        print(f"swarmctl sim: {cfg.path}: backend {cfg.backend!r} flies real vehicles: nothing to simulate",
+              file=sys.stderr)
+        return 2
+    options = vehicle_options(cfg)
 
     async def main() -> None:
         stop = asyncio.Event()
@@ -112,4 +127,31 @@ def run(args: argparse.Namespace) -> int:
         print("mock fleet stopped", file=sys.stderr)
 
     asyncio.run(main())
+    return 0
+
+
+def _run_sitl(cfg: SwarmConfig, args: argparse.Namespace, mocap) -> int:
+    """``backend: sitl``: the PX4 SITL fleet until Ctrl-C / SIGTERM; exit 2 when it cannot start."""
+    import time
+    from pathlib import Path
+
+    from swarmctl.sitl.fleet import run_sitl_fleet
+    from swarmctl.sitl.instances import SitlError
+
+    workdir = Path(args.workdir or f"sitl-runs/{time.strftime('%Y%m%d-%H%M%S')}-{cfg.swarm}")
+
+    async def main() -> None:
+        stop = asyncio.Event()
+        loop = asyncio.get_running_loop()
+        for sig in (signal.SIGINT, signal.SIGTERM):
+            with contextlib.suppress(NotImplementedError, RuntimeError):
+                loop.add_signal_handler(sig, stop.set)
+        await run_sitl_fleet(cfg, workdir, stop, mocap)
+
+    try:
+        asyncio.run(main())
+    except (SitlError, OSError) as err:
+        print(f"swarmctl sim: {err}", file=sys.stderr)
+        return 2
+    print("sitl fleet stopped", file=sys.stderr)
     return 0

@@ -114,7 +114,9 @@ class Px4SitlInstance:
     params : mapping of str to float
         Parameters applied at boot (``PX4_PARAM_<NAME>``).
     speed_factor : float
-        ``PX4_SIM_SPEED_FACTOR`` (1 = real time).
+        ``PX4_SIM_SPEED_FACTOR`` (1 = real time). Any other value makes PX4's rcS overwrite the
+        link-loss timeouts (COM_OF_LOSS_T = factor x 1 s, COM_DL_LOSS_T, COM_RC_LOSS_T,
+        COM_OBC_LOSS_T) after the boot parameters; the agent's preflight sets them back.
     """
 
     def __init__(self, build: Px4Build, instance: int, workdir: Path, model: str = "sihsim_quadx",
@@ -154,7 +156,10 @@ class Px4SitlInstance:
             raise SitlError(f"SITL instance {self.instance}: UDP port {port} is taken: a PX4 instance {self.instance} "
                             "is already running (stop it first) or another program uses the port")
         self.workdir.mkdir(parents=True, exist_ok=True)
-        env = dict(os.environ, PX4_SIM_MODEL=self.model, PX4_SIM_SPEED_FACTOR=f"{self.speed_factor:g}")
+        env = dict(os.environ, PX4_SIM_MODEL=self.model)
+        env.pop("PX4_SIM_SPEED_FACTOR", None)
+        if self.speed_factor != 1.0:  # rcS then also sets COM_OF_LOSS_T = factor x 1 s (and other timeouts)
+            env["PX4_SIM_SPEED_FACTOR"] = f"{self.speed_factor:g}"
         for name, value in self.params.items():
             env[f"PX4_PARAM_{name}"] = _param_text(value)
         self._log = open(self.log_path, "wb")  # noqa: SIM115 - closed in stop()

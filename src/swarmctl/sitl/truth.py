@@ -12,6 +12,13 @@ Quirks of the message (measured on PX4 v1.16.0): ``time_usec`` is 0 (the receive
 (int16), the acceleration fields are unusable. Positions are made local (NED, metres) about an
 origin, by default the first sample (the vehicle standing on its home point).
 
+The quantization matters: 1 mm of altitude between two samples 10 ms apart is 0.1 m/s, 1.1 cm
+horizontally 1.1 m/s, far more than a lab's motion capture (0.1-0.5 mm). The link therefore
+reconstructs the position with a complementary filter of the quantized position and the
+integrated velocity (:class:`TruthSmoother`, time constant 0.1 s): the velocity's 1 cm/s steps
+integrate to 0.1 mm per sample and the position keeps it from drifting. A lab-like noise is
+added afterwards by the NatNet emulator.
+
 :func:`truth_from_hil_state` is pure; :class:`SitlTruthLink` is the asyncio edge;
 :class:`TruthPoseSource` turns the latest samples into the pose source of a NatNet emulator.
 """
@@ -106,6 +113,40 @@ def truth_from_hil_state(msg, origin: GeoOrigin, received_s: float) -> TruthSamp
                        (float(q[0]), float(q[1]), float(q[2]), float(q[3])))
 
 
+class TruthSmoother:
+    """Complementary filter of quantized position and velocity (pure).
+
+    ``p <- p + v dt`` (prediction with the reported velocity), then ``p <- p + (dt / tau)
+    (p_meas - p)``: below ``1/tau`` the position follows the measurement, above it the
+    integrated velocity.
+
+    Parameters
+    ----------
+    tau_s : float
+        Cross-over time constant [s].
+    max_gap_s : float
+        A longer gap between samples restarts the filter at the measurement [s].
+    """
+
+    def __init__(self, tau_s: float = 0.1, max_gap_s: float = 0.1) -> None:
+        self.tau_s = tau_s
+        self.max_gap_s = max_gap_s
+        self._p: list[float] | None = None
+        self._t = 0.0
+
+    def update(self, t_s: float, position_m, velocity_mps) -> tuple[float, float, float]:
+        """Filtered position [m] after a sample at ``t_s`` [s]."""
+        dt = t_s - self._t
+        if self._p is None or not 0.0 < dt <= self.max_gap_s:
+            self._p = [float(v) for v in position_m]
+        else:
+            a = min(1.0, dt / self.tau_s)
+            self._p = [p + v * dt + a * (m - (p + v * dt))
+                       for p, v, m in zip(self._p, velocity_mps, position_m, strict=True)]
+        self._t = t_s
+        return (self._p[0], self._p[1], self._p[2])
+
+
 class _TruthProtocol(asyncio.DatagramProtocol):
     def __init__(self, link: SitlTruthLink) -> None:
         self.link = link
@@ -159,6 +200,7 @@ class SitlTruthLink:
         self._history: deque[TruthSample] = deque(maxlen=max(4, int(history_s * rate_hz * 2)))
         self._mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
         self._mav.robust_parsing = True
+        self._smoother = TruthSmoother()
         self._transport: asyncio.DatagramTransport | None = None
         self._task: asyncio.Task | None = None
         self._first = asyncio.Event()
@@ -263,6 +305,8 @@ class SitlTruthLink:
             if sample is None:
                 self.bad += 1
                 continue
+            sample = TruthSample(now, self._smoother.update(now, sample.position_ned_m, sample.velocity_ned_mps),
+                                 sample.velocity_ned_mps, sample.quaternion_wxyz)
             self.latest = sample
             self._history.append(sample)
             self.samples += 1
