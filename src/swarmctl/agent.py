@@ -60,13 +60,13 @@ from swarmctl.preflight import FAILSAFE_PARAMS, param_mismatches, same_param_val
 log = logging.getLogger(__name__)
 
 #: Agent modes in which the agent sends offboard setpoints.
-FLYING_MODES = ("climb", "ready", "profile", "hold")
+FLYING_MODES = ("climb", "ready", "profile", "excite", "hold")
 
 LOG_COLUMNS = [
     "t_s", "mode", "z_m", "vz_mps", "az_mps2", "r_mps", "vz_ref_mps", "nb_vz_mps", "nb_az_mps2", "nb_u_n",
     "nb_age_s", "sync_err_mps", "u_n", "thrust_norm", "gain_norm", "gains", "battery_v", "battery_remaining",
     "battery_current_a", "px4_mode", "armed", "tick_dt_s", "xm_vz_mps", "mocap_age_s",
-    "north_m", "east_m", "roll_sp_deg", "pitch_sp_deg",
+    "north_m", "east_m", "roll_sp_deg", "pitch_sp_deg", "exc_n",
 ]
 
 
@@ -152,24 +152,33 @@ class Agent:
         MQTT broker of the swarm.
     run_dir : Path
         Folder for ``<drone>.csv`` and ``<drone>.events.jsonl``.
-    solo : {None, 'pid', 'mrac'}
+    solo : {None, 'pid', 'mrac', 'excite'}
         Fly alone, ignoring the graph: 'pid' is the leader's cascade, 'mrac' the eq. 6a law
-        against a reference model integrated on board (the paper's Experiments 1 and 4).
+        against a reference model integrated on board (the paper's Experiments 1 and 4),
+        'excite' the identification flight: altitude hold with ``excitation`` added to its
+        force (mode ``excite``).
     endurance : EnduranceLimits or None
         Repeat the profile until the battery is critical or tracking fails.
     dry_run : bool
         Connect, check health and PX4 parameters (verify only, nothing is set), then stop
         without arming (mode ``checked``).
+    excitation : object with ``value(t_s) -> float`` and ``duration_s``, optional
+        ``solo='excite'``: the force [N] (NED dF_z) added to the altitude hold.
     """
 
     def __init__(self, cfg: SwarmConfig, drone_id: str, broker_url: str, run_dir: Path,
-                 solo: str | None = None, endurance: EnduranceLimits | None = None, dry_run: bool = False) -> None:
+                 solo: str | None = None, endurance: EnduranceLimits | None = None, dry_run: bool = False,
+                 excitation=None) -> None:
         self.cfg = cfg
         self.drone = cfg.drone(drone_id)
         self.graph = SwarmGraph.from_config(cfg)
         self.solo = solo
         self.endurance = endurance
         self.dry_run = dry_run
+        self.excitation = excitation
+        if (solo == "excite") != (excitation is not None):
+            raise ValueError("solo='excite' needs an excitation, and only it")
+        self.exc_n = 0.0
         self.is_leader = self.drone.role == "leader" and solo is None
         if solo is not None:
             self.neighbour, self.law_kind, self.followers = None, solo, []
@@ -406,6 +415,13 @@ class Agent:
         elif self.mode == "hold":
             self.u_n = self.cascade.step_velocity(0.0, x[0], dt)
             vz_ref = 0.0
+        elif self.mode == "excite":  # identification: altitude hold + excitation on the force
+            t = now - self.profile_t0
+            if t >= self.excitation.duration_s:
+                self.set_mode("land", f"excitation done after {t:.1f} s")
+            self.exc_n = self.excitation.value(t)
+            self.u_n = self.cascade.step_altitude(self.z_hold_m, st.z_m, x[0], dt) + self.exc_n
+            vz_ref = self.cascade.last_vz_ref_mps
         elif self.mode == "profile" and self.neighbour is None:  # the leader, or a solo drone
             t = now - self.profile_t0
             if self.endurance is None and t >= self.cfg.profile.duration_s:
@@ -445,7 +461,7 @@ class Agent:
             st.battery_current_a, st.flight_mode, int(st.armed), tick_dt_s,
             float(self.x_m[0]) if self.profile_t0 is not None and self.neighbour is None else math.nan,
             self.mocap.age_s(now) if self.mocap is not None else math.nan,
-            st.north_m, st.east_m, self.roll_deg, self.pitch_deg,
+            st.north_m, st.east_m, self.roll_deg, self.pitch_deg, self.exc_n,
         ])
 
     def _hold_position(self, st, dt_s: float) -> None:
@@ -500,7 +516,10 @@ class Agent:
             if self._ready_since is not None and now - self._ready_since > 1.0:
                 self.set_mode("ready", f"at {-st.z_m:.2f} m, waiting for the profile")
             return
-        if self.solo is not None:
+        if self.solo == "excite":
+            self.profile_t0 = now
+            self.set_mode("excite", f"injecting the excitation on F_z for {self.excitation.duration_s:g} s")
+        elif self.solo is not None:
             self.profile_t0 = now
             self.x_m = self.estimator.state.copy()
             if self.law_kind == "mrac":  # bumpless: the law starts from the hover force of the PID
@@ -545,7 +564,8 @@ class Agent:
         if self.mocap is not None and self._check_mocap(now):
             return
         released = released_reason(st) if self.ticks > 2 * self.cfg.loop_rate_hz else None  # 2 s grace
-        reason = land_reason(st, now, fs, in_profile=self.mode == "profile", check_battery=self.endurance is None)
+        reason = land_reason(st, now, fs, in_profile=self.mode in ("profile", "excite"),
+                             check_battery=self.endurance is None)
         if released is not None:
             self.set_mode("released", released)
         elif reason is not None:

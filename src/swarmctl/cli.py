@@ -19,10 +19,11 @@ from swarmctl.config import ConfigError
 COMMANDS: dict[str, tuple[str, str]] = {
     "check": ("swarmctl.check_cmd", "validate a swarm config and print its communication graph"),
     "tune": ("swarmctl.tune", "loop-shaping PID design for the leader from an identified model"),
-    "sim": ("swarmctl.sim.sim_cmd", "run one mock PX4 vehicle per drone of a swarm config"),
+    "sim": ("swarmctl.sim.sim_cmd", "run the simulated vehicles of a swarm config (mock PX4 or PX4 SITL)"),
     "fly": ("swarmctl.fly", "fly a swarm: agents, broker and (backend mock or sitl) the simulated vehicles"),
     "agent": ("swarmctl.agent_cmd", "run one drone's agent alone (as on a companion computer)"),
     "monitor": ("swarmctl.monitor", "live ground-station view of a swarm on a broker"),
+    "excite": ("swarmctl.excite", "identification flight: altitude hold + PRBS on the vertical force"),
     "endurance": ("swarmctl.endurance", "battery-endurance experiment (paper Experiment 4)"),
     "mocap-emulate": ("swarmctl.mocap.emulate_cmd", "stream NatNet frames like OptiTrack Motive"),
     "experiments": ("swarmctl.experiments", "the paper's experiments 2, 3 and 5 on the fast simulator"),

@@ -139,6 +139,10 @@ def summarize(run_dir: Path, cfg, results: dict | None = None) -> dict:
                    "kind": cfg.profile.kind, "amplitude_mps": cfg.profile.amplitude_mps,
                    "period_s": cfg.profile.period_s, "duration_s": cfg.profile.duration_s},
                "settling_band": SETTLING_BAND, "drones": drones}
+    if any((run_dir / "px4" / f"{d.id}.truth.csv").exists() for d in cfg.drones):
+        from swarmctl.sitl.assess import assess_run
+
+        summary["ground_truth"] = assess_run(run_dir, cfg)
     (run_dir / "summary.json").write_text(json.dumps(_clean(summary), indent=2))
     (run_dir / "summary.md").write_text(markdown(summary))
     plot_run(run_dir, cfg, logs)
@@ -176,7 +180,18 @@ def markdown(summary: dict) -> str:
                      f"{f(d.get('rms_sync_leader_mps'), '.3f')} | {f(d.get('thrust_variance'), '.5f')} | "
                      f"{f(d.get('min_battery_v'), '.2f')} |")
     reasons = [f"- {n}: {d.get('mode', '?')} — {d.get('reason', '')}" for n, d in summary["drones"].items()]
-    return "\n".join([*lines, "", "## How each drone ended", *reasons, ""])
+    truth = []
+    if summary.get("ground_truth"):
+        truth = ["", "## Ground truth (SIH, not what the agents measured)", "",
+                 "| drone | max altitude drift per period m | horizontal drift m | true sync RMS m/s (1st/2nd half) |",
+                 "|---|---|---|---|"]
+        for name, g in summary["ground_truth"].items():
+            sync = "-" if g.get("true_sync_rms_mps") is None else (
+                f"{f(g['true_sync_rms_mps'], '.3f')} ({f(g.get('true_sync_rms_first_half_mps'), '.3f')}/"
+                f"{f(g.get('true_sync_rms_second_half_mps'), '.3f')})")
+            truth.append(f"| {name} | {f(g.get('max_abs_altitude_drift_m'), '.3f')} | "
+                         f"{f(g.get('horizontal_drift_m'), '.3f')} | {sync} |")
+    return "\n".join([*lines, "", "## How each drone ended", *reasons, *truth, ""])
 
 
 def plot_run(run_dir: Path, cfg, logs: dict) -> None:

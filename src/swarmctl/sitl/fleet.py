@@ -20,7 +20,7 @@ from pathlib import Path
 
 from swarmctl.config import SwarmConfig
 from swarmctl.sitl.instances import Px4Build, Px4SitlInstance, SitlError
-from swarmctl.sitl.truth import SitlTruthLink, TruthPoseSource
+from swarmctl.sitl.truth import TRUTH_COLUMNS, SitlTruthLink, TruthPoseSource
 
 log = logging.getLogger(__name__)
 
@@ -48,7 +48,8 @@ async def run_sitl_fleet(cfg: SwarmConfig, workdir: Path, stop: asyncio.Event, e
     cfg : SwarmConfig
         ``backend: sitl``.
     workdir : Path
-        Parent of the instances' working folders (their parameters and ULogs).
+        Parent of the instances' working folders (their parameters and ULogs), and of every
+        drone's recorded ground truth ``<drone>.truth.csv``.
     stop : asyncio.Event
         Set to shut down.
     emulator_config : EmulatorConfig or None
@@ -59,8 +60,13 @@ async def run_sitl_fleet(cfg: SwarmConfig, workdir: Path, stop: asyncio.Event, e
     SitlError
         An instance did not start, or no truth arrived within ``sitl.boot_timeout_s``.
     """
+    from swarmctl.flight_log import FlightLog
+
     instances = sitl_instances(cfg, workdir) if cfg.sitl.start else []
-    links = {d.rigid_body: SitlTruthLink(d.system_id - 1, cfg.sitl.truth_rate_hz) for d in cfg.drones}
+    Path(workdir).mkdir(parents=True, exist_ok=True)
+    links = {d.rigid_body: SitlTruthLink(d.system_id - 1, cfg.sitl.truth_rate_hz,
+                                         record=FlightLog(Path(workdir) / f"{d.id}.truth.csv", TRUTH_COLUMNS))
+             for d in cfg.drones}
     emulator = None
     watchdog = None
     try:

@@ -41,6 +41,8 @@ log = logging.getLogger(__name__)
 
 #: Mean Earth radius used for the local tangent-plane projection [m] (as PX4's map projection).
 EARTH_RADIUS_M = 6371000.0
+#: Columns of a recorded truth (``<drone>.truth.csv``): wall-clock time [s], NED position [m], velocity [m/s].
+TRUTH_COLUMNS = ["t_s", "north_m", "east_m", "down_m", "vn_mps", "ve_mps", "vd_mps"]
 #: First UDP port PX4 SITL's SIH display link sends to (instance i: +i).
 TRUTH_PORT_BASE = 19410
 #: First UDP port the SIH display link listens on (instance i: +i).
@@ -172,6 +174,9 @@ class SitlTruthLink:
         Receive clock [s].
     history_s : float
         How much of the past is kept for :meth:`at` [s].
+    record : FlightLog or None
+        Every sample is appended to it (columns :data:`TRUTH_COLUMNS`, ``t_s`` on the wall clock
+        like the agents' logs), so a flight's true trajectory is part of its run folder.
 
     Attributes
     ----------
@@ -185,7 +190,7 @@ class SitlTruthLink:
 
     def __init__(self, instance: int, rate_hz: float = 100.0, host: str = "127.0.0.1",
                  origin: GeoOrigin | None = None, clock: Callable[[], float] = time.monotonic,
-                 history_s: float = 0.5) -> None:
+                 history_s: float = 0.5, record=None) -> None:
         if not rate_hz > 0:
             raise ValueError(f"rate_hz must be > 0, got {rate_hz!r}")
         self.instance = int(instance)
@@ -201,6 +206,7 @@ class SitlTruthLink:
         self._mav = mavlink.MAVLink(None, srcSystem=250, srcComponent=mavlink.MAV_COMP_ID_ONBOARD_COMPUTER)
         self._mav.robust_parsing = True
         self._smoother = TruthSmoother()
+        self.record = record
         self._transport: asyncio.DatagramTransport | None = None
         self._task: asyncio.Task | None = None
         self._first = asyncio.Event()
@@ -238,7 +244,7 @@ class SitlTruthLink:
         return self.latest
 
     async def close(self) -> None:
-        """Stop requesting and close the socket (idempotent)."""
+        """Stop requesting, close the socket and the record (idempotent)."""
         if self._task is not None:
             self._task.cancel()
             with contextlib.suppress(asyncio.CancelledError):
@@ -247,6 +253,9 @@ class SitlTruthLink:
         if self._transport is not None:
             self._transport.close()
             self._transport = None
+        if self.record is not None:
+            self.record.close()
+            self.record = None
 
     def at(self, t_s: float, max_extrapolation_s: float = 0.05) -> TruthSample | None:
         """The truth at time ``t_s`` (receive clock): interpolated between the two samples around
@@ -309,6 +318,8 @@ class SitlTruthLink:
                                  sample.velocity_ned_mps, sample.quaternion_wxyz)
             self.latest = sample
             self._history.append(sample)
+            if self.record is not None:
+                self.record.row([time.time(), *sample.position_ned_m, *sample.velocity_ned_mps])
             self.samples += 1
             self._first.set()
 
