@@ -55,6 +55,7 @@ px4_params:                   # PX4 parameters every vehicle must have: set whil
   EKF2_EV_NOISE_MD: 1         # vision noise from the parameters below, not from the message
   EKF2_EVP_NOISE: 0.01        # vision position noise [m]
   EKF2_EVA_NOISE: 0.05        # vision angle noise [rad]
+  EKF2_EVV_NOISE: 0.05        # vision velocity noise [m/s]
   EKF2_EV_DELAY: 15           # mocap -> EKF delay [ms]
   EKF2_ACC_NOISE: 1.0         # accelerometer noise [m/s^2] (SIH's is ~1.4 per sample, default 0.35)
 px4_param_policy: set         # set | verify (verify: only check, refuse to arm when one differs)
@@ -66,13 +67,15 @@ mocap:                        # motion capture: the SIH truth as OptiTrack NatNe
   multicast: false            # receive frames by multicast instead of unicast [true|false]
   up_axis: y                  # Motive streaming up axis: y (Motive default) | z
   yaw_offset_deg: 0.0         # heading of Motive +X from North towards East [deg]
-  forward_rate_hz: 50         # VISION_POSITION_ESTIMATE rate to PX4 [Hz]
+  forward_rate_hz: 50         # rate of the poses sent to PX4 [Hz]
+  forward_as: odometry        # vision_position (VISION_POSITION_ESTIMATE) | odometry (ODOMETRY type VISION, + velocity)
   use_for_control: true       # agents take z and v_z from mocap instead of PX4's estimate [true|false]
   vz_cutoff_hz: 10.0          # low-pass cut-off of the mocap finite-difference v_z [Hz]
   dropout_warn_s: 0.2         # pose older than this: warning [s]
   dropout_land_s: 1.0         # pose older than this: the drone lands [s]
   position_std_m: 0.005       # position std in the covariance sent to PX4 [m]
   attitude_std_rad: 0.02      # attitude std in the covariance sent to PX4 [rad]
+  velocity_std_mps: 0.05      # velocity std in the ODOMETRY sent to PX4 [m/s]
   emulator:                   # the emulated Motive streaming SIH's truth
     rate_hz: 120              # frame rate [Hz]
     noise_std_m: 0.0002       # white noise on each position axis [m] (a tuned OptiTrack room: 0.1-0.3 mm)

@@ -263,7 +263,7 @@ async def test_bridge_forwards_into_the_mock_vehicle_which_switches_to_mocap():
     mocap = DroneMocap(cfg, "cf1", "cf1")
     try:
         await link.connect(20.0)
-        first = await mocap.start(link.mocap, 10.0)
+        first = await mocap.start(link, 10.0)
         assert first.z_m == pytest.approx(-0.5, abs=1e-5)
         await wait_until(lambda: vehicle.estimator.mocap_samples >= 20, "vision samples reach the vehicle")
         est = vehicle.last_estimate

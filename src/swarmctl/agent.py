@@ -288,7 +288,7 @@ class Agent:
         await self._check_px4_params()
         if self.mocap is not None:  # before health: a mocap-only PX4 needs vision to get a position
             m = self.cfg.mocap
-            first = await self.mocap.start(self.link.mocap, fs.connect_timeout_s)
+            first = await self.mocap.start(self.link, fs.connect_timeout_s)
             self.flog.event("mocap", what="started", body=self.drone.rigid_body, server=f"{m.server}:{m.command_port}",
                             z_m=first.z_m, forward_rate_hz=m.forward_rate_hz, use_for_control=m.use_for_control)
         self.set_mode("preflight", "waiting for PX4 to be armable with a valid local position")

@@ -408,7 +408,12 @@ class MocapConfig:
     yaw_offset_deg : float
         Heading of Motive +X measured from North towards East [deg].
     forward_rate_hz : float
-        Rate of VISION_POSITION_ESTIMATE sent to PX4 [Hz] (at most the mocap frame rate).
+        Rate of the poses sent to PX4 [Hz] (at most the mocap frame rate).
+    forward_as : {'vision_position', 'odometry'}
+        What PX4 receives: VISION_POSITION_ESTIMATE (position and attitude), or ODOMETRY with
+        estimator type VISION (also the mocap velocity: PX4's EKF2 then corrects its tilt from
+        velocity errors, not only from position errors; fuse it with ``EKF2_EV_CTRL`` bit 2).
+        Not MAVSDK's ``set_odometry``: it sends estimator type MOCAP, which PX4 v1.16 ignores.
     use_for_control : bool
         The agents take z and v_z (NED) from mocap instead of PX4's estimate.
     vz_cutoff_hz : float
@@ -421,6 +426,8 @@ class MocapConfig:
         Position standard deviation put in the covariance sent to PX4 [m].
     attitude_std_rad : float
         Attitude standard deviation put in the covariance sent to PX4 [rad].
+    velocity_std_mps : float
+        Velocity standard deviation put in the ODOMETRY sent to PX4 (``forward_as: odometry``) [m/s].
     emulator : MocapEmulatorConfig
         The emulated Motive of a simulation backend (``mock`` or ``sitl``).
     """
@@ -435,12 +442,14 @@ class MocapConfig:
     up_axis: Literal["y", "z"] = _f("y")
     yaw_offset_deg: float = _f(0.0, "deg", -180.0, 180.0)
     forward_rate_hz: float = _f(50.0, "Hz", 1.0, 500.0)
+    forward_as: Literal["vision_position", "odometry"] = _f("vision_position")
     use_for_control: bool = _f(True)
     vz_cutoff_hz: float = _f(10.0, "Hz", 0.5, 200.0)
     dropout_warn_s: float = _f(0.2, "s", 0.0, 10.0, lo_open=True)
     dropout_land_s: float = _f(1.0, "s", 0.0, 60.0, lo_open=True)
     position_std_m: float = _f(0.005, "m", 0.0, 1.0, lo_open=True)
     attitude_std_rad: float = _f(0.02, "rad", 0.0, 1.0, lo_open=True)
+    velocity_std_mps: float = _f(0.05, "m/s", 0.0, 10.0, lo_open=True)
     emulator: MocapEmulatorConfig = _f(MocapEmulatorConfig())
 
 

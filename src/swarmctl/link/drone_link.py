@@ -24,6 +24,7 @@ from dataclasses import dataclass, replace
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.mocap import MocapAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
 from mavsdk.asyncio.plugins.param import ParamAsync
@@ -148,6 +149,7 @@ class DroneLink:
         self.offboard: OffboardAsync | None = None  # kept for the whole flight (see notes)
         self.param: ParamAsync | None = None
         self.mocap: MocapAsync | None = None
+        self.mavlink_direct: MavlinkDirectAsync | None = None  # raw messages MAVSDK has no call for (ODOMETRY)
         self.setpoints_sent = 0
         self._param_types: dict[str, str] = {}  # parameter name -> "int" | "float", learned on read
 
@@ -191,6 +193,7 @@ class DroneLink:
         self.offboard = OffboardAsync(self._system)
         self.param = ParamAsync(self._system)
         self.mocap = MocapAsync(self._system)
+        self.mavlink_direct = MavlinkDirectAsync(self._system)
         self._start_drains()
         log.info("%s: connected", self._where())
 

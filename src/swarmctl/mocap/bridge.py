@@ -33,7 +33,13 @@ from swarmctl.link.drone_link import LinkError
 from swarmctl.mocap import frames
 from swarmctl.mocap.client import NatNetClient, TrackedPose
 from swarmctl.mocap.dropout import DropoutEvent, DropoutMonitor
-from swarmctl.mocap.forward import ForwardSchedule, pose_covariance, time_usec, vision_position_estimate
+from swarmctl.mocap.forward import (
+    ForwardSchedule,
+    odometry_message,
+    pose_covariance,
+    time_usec,
+    vision_position_estimate,
+)
 from swarmctl.mocap.natnet import FrameOfData
 from swarmctl.mocap.vertical import VerticalSample, VerticalVelocityEstimator
 
@@ -87,6 +93,10 @@ class MocapBridge:
                                    local_address=config.local_address, clock=clock, on_frame=self._on_frame)
         self._vertical = {d: VerticalVelocityEstimator(config.vz_cutoff_hz, max_gap_s=config.dropout_warn_s)
                           for d in self.bodies}
+        # north and east rates (the same filtered finite difference), for ODOMETRY's velocity
+        self._horizontal = {d: (VerticalVelocityEstimator(config.vz_cutoff_hz, max_gap_s=config.dropout_warn_s),
+                                VerticalVelocityEstimator(config.vz_cutoff_hz, max_gap_s=config.dropout_warn_s))
+                            for d in self.bodies}
         self._new_pose = {d: asyncio.Event() for d in self.bodies}
         self._stats = {d: ForwardStats() for d in self.bodies}
         self._tasks: dict[str, asyncio.Task] = {}
@@ -153,11 +163,12 @@ class MocapBridge:
         raise MocapUnavailable(f"mocap: no valid pose of rigid body {self.bodies[drone_id]!r} from NatNet server "
                                f"{self.server} within {timeout_s:g} s: {seen}")
 
-    def forward_to(self, drone_id: str, mocap_plugin) -> None:
-        """Start forwarding ``drone_id``'s poses to PX4 through a MAVSDK ``MocapAsync``."""
+    def forward_to(self, drone_id: str, link) -> None:
+        """Start forwarding ``drone_id``'s poses to PX4 through the MAVSDK plugins of ``link``
+        (``link.mocap`` for VISION_POSITION_ESTIMATE, ``link.mavlink_direct`` for ODOMETRY)."""
         if drone_id in self._tasks:
             raise RuntimeError(f"already forwarding {drone_id}")
-        self._tasks[drone_id] = asyncio.create_task(self._forward(drone_id, mocap_plugin),
+        self._tasks[drone_id] = asyncio.create_task(self._forward(drone_id, link),
                                                     name=f"{drone_id}:mocap-forward")
 
     # ------------------------------------------------------------------ queries (O(1), for the tick)
@@ -188,6 +199,8 @@ class MocapBridge:
             p_ned = frames.position_motive_to_ned(sample.pose.position_m, self.frame)
             stamp = sample.timestamp_s if sample.timestamp_s > 0 else received_s
             self._vertical[drone_id].update(stamp, float(p_ned[2]), received_s)
+            for k, est in enumerate(self._horizontal[drone_id]):
+                est.update(stamp, float(p_ned[k]), received_s)
             self._new_pose[drone_id].set()
 
     async def _forward(self, drone_id: str, plugin) -> None:
@@ -208,10 +221,18 @@ class MocapBridge:
             if not schedule.due(sample.received_s):
                 continue
             pose = frames.pose_motive_to_ned(sample.pose.position_m, sample.pose.quaternion_xyzw, self.frame)
-            msg = vision_position_estimate(pose.position_ned_m, frames.quaternion_to_euler(pose.quaternion_wxyz),
-                                           time_usec(sample.received_s), self._covariance, resets)
+            stamp = time_usec(sample.received_s)
+            velocity = (self._horizontal[drone_id][0].sample.vz_mps, self._horizontal[drone_id][1].sample.vz_mps,
+                        self._vertical[drone_id].sample.vz_mps)
             try:
-                await plugin.set_vision_position_estimate(msg)
+                if self.config.forward_as == "odometry" and all(math.isfinite(v) for v in velocity):
+                    await plugin.mavlink_direct.send_message(odometry_message(
+                        pose.position_ned_m, pose.quaternion_wxyz, velocity, stamp, self._covariance,
+                        self.config.velocity_std_mps, resets))
+                else:
+                    await plugin.mocap.set_vision_position_estimate(vision_position_estimate(
+                        pose.position_ned_m, frames.quaternion_to_euler(pose.quaternion_wxyz), stamp,
+                        self._covariance, resets))
                 forwarded += 1
             except asyncio.CancelledError:
                 raise
@@ -242,7 +263,7 @@ class DroneMocap:
         self.bridge = MocapBridge(config, {drone_id: rigid_body})
         self.monitor = DropoutMonitor(config.dropout_warn_s, config.dropout_land_s)
 
-    async def start(self, mocap_plugin, timeout_s: float) -> VerticalSample:
+    async def start(self, link, timeout_s: float) -> VerticalSample:
         """Connect, wait for the first valid pose, start forwarding to PX4; the first sample.
 
         Raises
@@ -256,7 +277,7 @@ class DroneMocap:
         except MocapUnavailable:
             await self.bridge.close()
             raise
-        self.bridge.forward_to(self.drone_id, mocap_plugin)
+        self.bridge.forward_to(self.drone_id, link)
         return first
 
     def age_s(self, now_s: float) -> float:

@@ -81,6 +81,9 @@ class ClientStats:
         Sum of gaps in frame numbers (frames lost on the wire or skipped by the server).
     stream_restarts : int
         Large backward jumps of the frame number (Motive restart, playback loop).
+    foreign_packets : int
+        Unicast datagrams dropped because they did not come from the server's address and its
+        command or data port (another NatNet server on the network, a stale stream, a forgery).
     """
 
     packets_received: int = 0
@@ -90,13 +93,18 @@ class ClientStats:
     stale_frames: int = 0
     frames_missed: int = 0
     stream_restarts: int = 0
+    foreign_packets: int = 0
 
 
 class _Protocol(asyncio.DatagramProtocol):
-    def __init__(self, client: NatNetClient) -> None:
+    def __init__(self, client: NatNetClient, unicast: bool) -> None:
         self.client = client
+        self.unicast = unicast  # the command socket: only the server may talk to it
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
+        if self.unicast and not self.client._from_server(addr):
+            self.client._c["foreign_packets"] += 1
+            return
         self.client._on_datagram(data)
 
     def error_received(self, exc: Exception) -> None:  # ICMP port unreachable etc.
@@ -179,14 +187,18 @@ class NatNetClient:
         self._modeldef_event = asyncio.Event()
         self._frame_event = asyncio.Event()
         self._c = dict.fromkeys(ClientStats.__slots__, 0)
+        self._server_ips: set[str] = {server_address}
 
     # -- lifecycle -------------------------------------------------------------------------
     async def start(self) -> None:
         """Open the sockets (does not send anything; see :meth:`connect`)."""
         loop = asyncio.get_running_loop()
+        infos = await loop.getaddrinfo(self.server_address, self.command_port, family=socket.AF_INET,
+                                       type=socket.SOCK_DGRAM)
+        self._server_ips = {info[4][0] for info in infos} or {self.server_address}
         bind = "0.0.0.0" if self.local_address in ("", "0.0.0.0") else self.local_address
         self._cmd, _ = await loop.create_datagram_endpoint(  # type: ignore[assignment]
-            lambda: _Protocol(self), local_addr=(bind, 0)
+            lambda: _Protocol(self, unicast=True), local_addr=(bind, 0)
         )
         if self.multicast or self.listen_data_port:
             sock = socket.socket(socket.AF_INET, socket.SOCK_DGRAM, socket.IPPROTO_UDP)
@@ -205,7 +217,7 @@ class NatNetClient:
                 raise
             sock.setblocking(False)
             self._data, _ = await loop.create_datagram_endpoint(  # type: ignore[assignment]
-                lambda: _Protocol(self), sock=sock
+                lambda: _Protocol(self, unicast=False), sock=sock
             )
         if not self.multicast and self.keepalive_interval_s > 0:
             self._keepalive = asyncio.create_task(self._keepalive_loop(), name="natnet-keepalive")
@@ -334,6 +346,11 @@ class NatNetClient:
         return (self.clock() if now_s is None else now_s) - s.received_s
 
     # -- receive path ----------------------------------------------------------------------
+    def _from_server(self, addr: tuple[str, int]) -> bool:
+        """A datagram on the command socket is the server's when it comes from the server's address
+        and its command or data port (Motive answers from 1510 and may stream from 1511)."""
+        return addr[0] in self._server_ips and addr[1] in (self.command_port, self.data_port)
+
     def _on_datagram(self, data: bytes) -> None:
         c = self._c
         c["packets_received"] += 1

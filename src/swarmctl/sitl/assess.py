@@ -57,9 +57,9 @@ def assess_drone(truth: dict, profile_t0_s: float, profile_t1_s: float, period_s
     """
     t = np.asarray(truth["t_s"], float)
     alt = -np.asarray(truth["down_m"], float)
-    n_periods = math.floor((profile_t1_s - profile_t0_s) / period_s + 1e-6)
+    n_periods = math.floor((profile_t1_s - profile_t0_s) / period_s + 0.02)  # the log ends within a tick
     alt0 = float(_interp([profile_t0_s], t, alt)[0])
-    ends = profile_t0_s + period_s * np.arange(1, n_periods + 1)
+    ends = np.minimum(profile_t0_s + period_s * np.arange(1, n_periods + 1), profile_t1_s)
     drift = [float(a - alt0) for a in _interp(ends, t, alt)]
     ne = np.column_stack([truth["north_m"], truth["east_m"]]).astype(float)
     home = np.array([_interp([takeoff_t_s], t, ne[:, k])[0] for k in range(2)])

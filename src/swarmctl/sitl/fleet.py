@@ -27,7 +27,8 @@ log = logging.getLogger(__name__)
 
 def sitl_instances(cfg: SwarmConfig, workdir: Path) -> list[Px4SitlInstance]:
     """One (not yet started) instance per drone, each in ``workdir/inst<i>``, booting with the
-    config's ``px4_params``.
+    config's ``px4_params`` when ``px4_param_policy`` is ``set`` (``verify`` leaves the vehicle as it
+    boots: the agents then only check).
 
     Raises
     ------
@@ -36,7 +37,8 @@ def sitl_instances(cfg: SwarmConfig, workdir: Path) -> list[Px4SitlInstance]:
     """
     build = Px4Build.locate(cfg.sitl.px4_dir)
     return [Px4SitlInstance(build, d.system_id - 1, Path(workdir) / f"inst{d.system_id - 1}", cfg.sitl.model,
-                            params=cfg.px4_params, speed_factor=cfg.sitl.speed_factor) for d in cfg.drones]
+                            params=cfg.px4_params if cfg.px4_param_policy == "set" else {},
+                            speed_factor=cfg.sitl.speed_factor) for d in cfg.drones]
 
 
 async def run_sitl_fleet(cfg: SwarmConfig, workdir: Path, stop: asyncio.Event, emulator_config=None) -> None:
