@@ -135,10 +135,52 @@ async def test_pilot_takeover_releases_the_vehicle_and_is_not_fought(tmp_path, m
     lead = [(e["new"], e["reason"]) for e in read_events(run_dir / "leader.events.jsonl") if e["event"] == "mode"]
     names = [m for m, _ in lead]
     assert "released" in names and "land" not in names, lead  # it never commanded a landing
-    assert "PX4 left offboard on its own (now HOLD)" in lead[names.index("released")][1]
+    assert "PX4 left offboard on its own (now HOLD for" in lead[names.index("released")][1]
     assert names[-1] == "landed" and "under PX4's control" in lead[-1][1]
     fol = [(e["new"], e["reason"]) for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "mode"]
     assert ("land", "in-neighbour leader is released") in fol
+
+
+async def test_a_forged_heartbeat_does_not_release_the_vehicle_and_a_released_one_still_lands(
+        tmp_path, mosquitto_broker):
+    """Issue 12: one spoofed HEARTBEAT (POSCTL, the leader's system id) put its agent in `released` for
+    good. Now it must persist past a heartbeat period; and once PX4 really took over, the operator's
+    land (Ctrl-C) still lands the vehicle."""
+    from pymavlink import mavutil
+
+    def edit(data):
+        data["profile"]["duration_s"] = 60.0
+
+    stack = contextlib.AsyncExitStack()
+    _cfg, vehicles, leader, f1, run_dir = await stack.enter_async_context(
+        leader_and_follower(tmp_path, mosquitto_broker.url, edit))
+    port = leader.drone.udp_port
+    spoof = mavutil.mavlink_connection(f"udpout:127.0.0.1:{port}", source_system=1, source_component=1)
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{vehicles[0].local_address[1]}", source_system=255,
+                                     source_component=190)
+    posctl = (mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
+    try:
+        tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
+        await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
+        for _ in range(3):  # three forged heartbeats, each undone by the vehicle's own within a second
+            spoof.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4,
+                                     posctl, 3 << 16, mavutil.mavlink.MAV_STATE_ACTIVE)  # main mode 3: POSCTL
+            await wait_for(lambda: leader.link.state.flight_mode == "POSCTL", 2, "forgery seen", (leader, f1))
+            await wait_for(lambda: leader.link.state.flight_mode == "OFFBOARD", 2, "real heartbeat", (leader, f1))
+        assert leader.mode == "profile" and f1.mode == "profile"  # the forgeries reached it and changed nothing
+        gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0)  # real HOLD
+        await wait_for(lambda: leader.mode == "released", 10, "leader released")
+        leader.request_stop()  # Ctrl-C
+        results = await asyncio.wait_for(asyncio.gather(*tasks), 90)
+    finally:
+        spoof.close()
+        gcs.close()
+        await stack.aclose()
+    assert all(r.landed for r in results), results
+    assert vehicles[0].counters.commands[mavutil.mavlink.MAV_CMD_NAV_LAND] >= 1  # the agent landed it
+    lead = [(e["new"], e["reason"]) for e in read_events(run_dir / "leader.events.jsonl") if e["event"] == "mode"]
+    assert [m for m, _ in lead].count("released") == 1, lead
+    assert lead[-1][0] == "landed", lead
 
 
 async def test_follower_lands_when_neighbour_stays_silent(tmp_path, mosquitto_broker):

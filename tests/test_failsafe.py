@@ -8,7 +8,7 @@ from dataclasses import replace
 import pytest
 
 from swarmctl.config import FailsafeConfig
-from swarmctl.failsafe import land_reason, released_reason
+from swarmctl.failsafe import RELEASE_CONFIRM_S, land_reason, released_reason
 from swarmctl.link.drone_link import VehicleState
 
 LIMITS = FailsafeConfig()
@@ -45,12 +45,23 @@ def test_low_altitude_only_matters_during_the_profile():
     assert reason(low, in_profile=False) is None
 
 
-def test_leaving_offboard_releases_the_vehicle_to_px4():
-    assert released_reason(HEALTHY) is None
-    assert released_reason(replace(HEALTHY, flight_mode="UNKNOWN")) is None
-    why = released_reason(replace(HEALTHY, flight_mode="HOLD"))
-    assert "PX4 left offboard on its own (now HOLD)" in why and "pilot" in why
-    assert reason(replace(HEALTHY, flight_mode="HOLD")) is None  # not a landing: PX4 decides
+def test_leaving_offboard_releases_the_vehicle_to_px4_once_confirmed():
+    hold = replace(HEALTHY, flight_mode="HOLD")
+    assert released_reason(HEALTHY, None, 10.0) is None
+    assert released_reason(replace(HEALTHY, flight_mode="UNKNOWN"), 5.0, 10.0) is None
+    why = released_reason(hold, 10.0 - RELEASE_CONFIRM_S, 10.0)
+    assert "PX4 left offboard on its own (now HOLD for 1.5 s)" in why and "pilot" in why
+    assert reason(hold) is None  # not a landing: PX4 decides
+
+
+def test_one_heartbeat_of_another_mode_does_not_release_the_vehicle():
+    """A forged HEARTBEAT (any client may send one with the vehicle's system id) flips the mode for
+    less than a heartbeat period: just below the confirmation time nothing happens."""
+    posctl = replace(HEALTHY, flight_mode="POSCTL")
+    assert released_reason(posctl, 10.0, 10.0) is None
+    assert released_reason(posctl, 10.0, 10.0 + RELEASE_CONFIRM_S - 1e-3) is None
+    assert released_reason(posctl, 10.0, 10.0 + RELEASE_CONFIRM_S) is not None
+    assert RELEASE_CONFIRM_S > 1.0  # PX4's HEARTBEAT period: its own next heartbeat decides
 
 
 def test_endurance_mode_skips_the_general_battery_limit():

@@ -222,6 +222,7 @@ class Agent:
         self._last_pv_t = 0.0
         self._ready_since: float | None = None
         self._stale_since: float | None = None
+        self._not_offboard_since: float | None = None  # first tick PX4 reported a mode other than OFFBOARD
         self._law_started = False
         self._nb_hover_u_n: float | None = None  # in-neighbour's control while it hovered (ready) [N]
         self._pending_cmd: CommandAction | None = None
@@ -563,7 +564,12 @@ class Agent:
             return
         if self.mocap is not None and self._check_mocap(now):
             return
-        released = released_reason(st) if self.ticks > 2 * self.cfg.loop_rate_hz else None  # 2 s grace
+        if st.flight_mode in ("OFFBOARD", "UNKNOWN"):
+            self._not_offboard_since = None
+        elif self._not_offboard_since is None:
+            self._not_offboard_since = now
+        released = released_reason(st, self._not_offboard_since, now) if self.ticks > 2 * self.cfg.loop_rate_hz \
+            else None  # 2 s grace
         reason = land_reason(st, now, fs, in_profile=self.mode in ("profile", "excite"),
                              check_battery=self.endurance is None)
         if released is not None:
@@ -619,9 +625,13 @@ class Agent:
         self.set_mode("failed", f"not landed {timeout_s:g} s after the land command")
 
     async def _watch_released(self, timeout_s: float = 600.0) -> None:
-        """PX4 (or the pilot) has the vehicle: send nothing, wait until it is down and disarmed."""
+        """PX4 (or the pilot) has the vehicle: send nothing, wait until it is down and disarmed.
+
+        A ground ``land`` or Ctrl-C still lands it (PX4 AUTO.LAND), a ``kill`` still cuts the motors:
+        the operator's stop always works, whoever flies the vehicle."""
         self.link.release_offboard()
         deadline = time.monotonic() + timeout_s
+        landing = False
         while time.monotonic() < deadline:
             st = self.link.state
             self._publish_descent()
@@ -631,6 +641,15 @@ class Agent:
             if self._pending_cmd is CommandAction.KILL:
                 self.set_mode("kill", f"kill command ({self._pending_why})")
                 return
+            if self._pending_cmd is not None and not landing:
+                why = f"{self._pending_cmd.value} command ({self._pending_why}) while released"
+                self._pending_cmd = None
+                try:
+                    await self.link.land()
+                    landing = True
+                    self.flog.event("command", action="land", note=why)
+                except LinkError as err:
+                    self.flog.event("error", message=f"{why}: {err}")
             await asyncio.sleep(0.1)
         self.set_mode("failed", f"still flying {timeout_s:g} s after PX4 took over")
 

@@ -16,17 +16,32 @@ import math
 from swarmctl.config import FailsafeConfig
 from swarmctl.link.drone_link import VehicleState
 
+#: How long a flight mode other than OFFBOARD must be reported before the agent lets go [s]:
+#: more than one HEARTBEAT period (1 s), so one forged HEARTBEAT cannot release a drone.
+RELEASE_CONFIRM_S = 1.5
 
-def released_reason(state: VehicleState) -> str | None:
+
+def released_reason(state: VehicleState, not_offboard_since_s: float | None, now_s: float,
+                    confirm_s: float = RELEASE_CONFIRM_S) -> str | None:
     """Why PX4 is no longer taking the agent's setpoints, or None while it is in OFFBOARD.
 
     PX4 leaves offboard on its own for a reason: the pilot switched modes from the RC or the
     ground station, or one of PX4's failsafes (offboard loss, battery, geofence) took over. The
     agent must then not fight it with commands of its own: it stops commanding and watches.
+
+    The flight mode comes from HEARTBEATs only (1 Hz), and MAVSDK merges every HEARTBEAT that
+    carries the vehicle's system id, whoever sent it: one forged HEARTBEAT would otherwise release
+    the drone for good. A mode other than OFFBOARD therefore counts only once it has been
+    reported continuously for ``confirm_s`` [s] (longer than one heartbeat period, so the
+    vehicle's own next HEARTBEAT has confirmed it); ``not_offboard_since_s`` is when it was first
+    seen [s] (None while in OFFBOARD).
     """
-    if state.flight_mode in ("OFFBOARD", "UNKNOWN"):
+    if state.flight_mode in ("OFFBOARD", "UNKNOWN") or not_offboard_since_s is None:
         return None
-    return f"PX4 left offboard on its own (now {state.flight_mode}): control left to PX4 and the pilot"
+    if now_s - not_offboard_since_s < confirm_s:
+        return None
+    return (f"PX4 left offboard on its own (now {state.flight_mode} for {now_s - not_offboard_since_s:.1f} s): "
+            "control left to PX4 and the pilot")
 
 
 def land_reason(state: VehicleState, now_s: float, limits: FailsafeConfig, *, in_profile: bool,
