@@ -43,6 +43,7 @@ from typing import ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink
 
+from swarmctl.link.datagram import parse_datagram
 from swarmctl.sim.battery import Battery, BatteryParams
 from swarmctl.sim.plant import Plant, PlantParams
 from swarmctl.sim.px4_control import (
@@ -836,25 +837,13 @@ class MockVehicle:
     def _on_datagram(self, data: bytes, addr) -> None:
         c = self.counters
         c.rx_datagrams += 1
-        parser = self._parser
-        if parser.buf_len() > 0:
-            # UDP: every datagram holds whole frames. Left-over bytes of a truncated frame
-            # must not swallow the start of the next datagram.
+        msgs, bad = parse_datagram(self._parser, data)  # UDP: no bytes carried over between datagrams
+        if bad:
             c.rx_bad += 1
-            self._reset_parser()
-        try:
-            msgs = parser.parse_buffer(data)
-        except Exception:  # pymavlink raises on some malformed frames even when robust
-            c.rx_bad += 1
-            self._reset_parser()
-            return
-        for msg in msgs or ():
+        for msg in msgs:
             mtype = msg.get_type()
-            if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
-                if mtype == "BAD_DATA":
-                    c.rx_bad += 1
-                else:
-                    c.rx_unknown += 1
+            if mtype.startswith("UNKNOWN"):
+                c.rx_unknown += 1
                 continue
             c.rx_messages += 1
             c.by_type[mtype] += 1
@@ -868,13 +857,6 @@ class MockVehicle:
                 c.handler_errors += 1
                 if c.handler_errors <= 10:  # no log flood from a client that keeps sending it
                     log.exception("%s: handling %s failed", self.options.label, mtype)
-
-    def _reset_parser(self) -> None:
-        parser = self._parser
-        parser.buf = bytearray()
-        parser.buf_index = 0
-        parser.expected_length = mavlink.HEADER_LEN_V1 + 2
-        parser.have_prefix_error = False
 
     def _addressed_to_me(self, msg, check_component: bool = True) -> bool:
         ts = getattr(msg, "target_system", 0)

@@ -37,6 +37,8 @@ from dataclasses import dataclass
 import numpy as np
 from pymavlink.dialects.v20 import common as mavlink
 
+from swarmctl.link.datagram import parse_datagram
+
 log = logging.getLogger(__name__)
 
 #: Mean Earth radius used for the local tangent-plane projection [m] (as PX4's map projection).
@@ -299,11 +301,8 @@ class SitlTruthLink:
                 await asyncio.sleep(4.0)
 
     def _on_datagram(self, data: bytes, addr) -> None:
-        try:
-            msgs = self._mav.parse_buffer(data) or []
-        except Exception:  # robust_parsing makes this rare; never let a datagram kill the link
-            self.bad += 1
-            return
+        msgs, bad = parse_datagram(self._mav, data)
+        self.bad += int(bad)
         now = self.clock()
         for msg in msgs:
             if msg.get_type() != "HIL_STATE_QUATERNION" or msg.get_srcSystem() != self.system_id:
