@@ -5,8 +5,9 @@ from __future__ import annotations
 import argparse
 import json
 
-from swarmctl.config import load_swarm
+from swarmctl.config import SwarmConfig, load_swarm
 from swarmctl.graph import SwarmGraph
+from swarmctl.preflight import FAILSAFE_PARAMS, unlisted_failsafe_params
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -16,18 +17,32 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the graph as one JSON object")
 
 
+def warnings(cfg: SwarmConfig) -> list[str]:
+    """What a valid config leaves to chance on real firmware: failsafe-relevant PX4 parameters it
+    does not require (the mock has its own defaults, so only for ``sitl`` and ``hardware``)."""
+    if cfg.backend == "mock":
+        return []
+    return [f"px4_params does not set {name} ({FAILSAFE_PARAMS[name]}): the vehicle keeps whatever it has"
+            for name in unlisted_failsafe_params(cfg.px4_params)]
+
+
 def run(args: argparse.Namespace) -> int:
     """Load, validate, print. ConfigError propagates to the CLI (exit 2)."""
     cfg = load_swarm(args.graph)
     graph = SwarmGraph.from_config(cfg)
+    warned = warnings(cfg)
     if args.json:
         depth = graph.depth()
         print(json.dumps({
-            "swarm": cfg.swarm, "path": cfg.path, "order": graph.topological_order(),
+            "swarm": cfg.swarm, "path": cfg.path, "backend": cfg.backend, "order": graph.topological_order(),
             "drones": {n: {"role": graph.roles[n], "depth": depth[n], "hears": graph.in_neighbours(n),
                            "law": graph.law(n)} for n in graph.roles},
+            "warnings": warned,
         }))
         return 0
-    print(f"{cfg.path}: swarm {cfg.swarm!r}, {len(cfg.drones)} drones, {len(cfg.edges)} edges — OK")
+    print(f"{cfg.path}: swarm {cfg.swarm!r}, backend {cfg.backend}, {len(cfg.drones)} drones, "
+          f"{len(cfg.edges)} edges — OK")
     print(graph.describe())
+    for w in warned:
+        print(f"warning: {w}")
     return 0
