@@ -18,6 +18,7 @@ from swarmctl.config import ConfigError
 #: sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
     "check": ("swarmctl.check_cmd", "validate a swarm config and print its communication graph"),
+    "identify": ("swarmctl.identify_cmd", "identify the vertical-velocity model from an excitation flight log"),
     "tune": ("swarmctl.tune", "loop-shaping PID design for the leader from an identified model"),
     "sim": ("swarmctl.sim.sim_cmd", "run the simulated vehicles of a swarm config (mock PX4 or PX4 SITL)"),
     "fly": ("swarmctl.fly", "fly a swarm: agents, broker and (backend mock or sitl) the simulated vehicles"),

@@ -101,10 +101,12 @@ def load_model(path: str | Path) -> dict:
         raise ModelFileError(f"{path}: not valid YAML: {err}") from None
     if not isinstance(raw, dict):
         raise ModelFileError(f"{path}: expected a mapping at the top level")
-    known = {"name", "description", "input", "output", "num", "den", "delay_s", "design"}
+    known = {"name", "description", "input", "output", "num", "den", "delay_s", "design", "provenance"}
     for key in raw:
         if key not in known:
             raise ModelFileError(f"{path}: unknown key '{key}' (known: {', '.join(sorted(known))})")
+    if not isinstance(raw.get("provenance", {}), dict):
+        raise ModelFileError(f"{path}: key 'provenance' must be a mapping")
     num, den = _poly(raw, "num", str(path)), _poly(raw, "den", str(path))
     if den[0] == 0.0:
         raise ModelFileError(f"{path}: key 'den' must have a non-zero leading coefficient")

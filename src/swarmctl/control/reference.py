@@ -2,7 +2,9 @@
 
 Each signal is a small frozen object with ``value(t_s) -> float``; the value is 0 before
 ``t = 0`` and from ``duration_s`` on (so a finished profile commands hover).  Units of the value
-are those of the reference, normally ``v_z`` [m/s] NED (positive down).
+are those of the reference, normally ``v_z`` [m/s] NED (positive down); the identification
+excitations (:class:`PRBS`, :class:`Multisine`, designed by :mod:`swarmctl.ident.excitation`)
+are forces ``dF_z`` [N].
 """
 
 from __future__ import annotations
@@ -12,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["PRBS", "Constant", "SquareWave", "Steps"]
+__all__ = ["PRBS", "Constant", "Multisine", "SquareWave", "Steps"]
 
 
 def _inside(t_s: float, duration_s: float) -> bool:
@@ -155,3 +157,65 @@ class PRBS:
         # small epsilon: t = n * clock computed in floating point must land in slot n
         k = min(math.floor(t_s / self.clock_period_s + 1e-9), len(self._levels) - 1)
         return self.offset + self.amplitude * float(self._levels[k])
+
+
+@dataclass(frozen=True)
+class Multisine:
+    """Periodic sum of harmonics with Schroeder phases, scaled to a given peak.
+
+    ``value(t) = offset + amplitude * sum_k cos(k w0 t + phi_k) / peak`` with ``w0 = 2 pi / period_s``,
+    ``phi_k = -pi k_i (k_i - 1) / K`` (Schroeder's low-crest-factor phases, ``k_i`` the index of
+    the ``i``-th harmonic among the ``K``), and ``peak`` the largest ``|sum|`` over a period, so
+    ``|value - offset| <= amplitude``.  A whole number of periods gives leakage-free spectra.
+
+    Attributes
+    ----------
+    amplitude : float
+        Peak deviation from ``offset``.
+    period_s : float
+        Period [s]; the frequency grid is ``k 2 pi / period_s`` rad/s.
+    harmonics : tuple of int
+        Harmonic numbers ``k`` (>= 1) present.
+    duration_s : float
+        Active time [s].
+    offset : float
+        Constant added while active.
+    """
+
+    amplitude: float
+    period_s: float
+    harmonics: tuple[int, ...]
+    duration_s: float
+    offset: float = 0.0
+    _phases: np.ndarray = field(init=False, repr=False, compare=False)
+    _peak: float = field(init=False, repr=False, compare=False)
+
+    def __post_init__(self) -> None:
+        if not (self.period_s > 0.0 and math.isfinite(self.period_s)):
+            raise ValueError(f"Multisine.period_s must be finite and > 0, got {self.period_s!r}")
+        harmonics = tuple(int(k) for k in self.harmonics)
+        if not harmonics or min(harmonics) < 1 or len(set(harmonics)) != len(harmonics):
+            raise ValueError(f"Multisine.harmonics must be distinct integers >= 1, got {self.harmonics!r}")
+        object.__setattr__(self, "harmonics", harmonics)
+        count = len(harmonics)
+        phases = np.array([-math.pi * i * (i - 1) / count for i in range(1, count + 1)])
+        phases.setflags(write=False)
+        object.__setattr__(self, "_phases", phases)
+        grid = np.linspace(0.0, self.period_s, 40 * max(harmonics) + 1)
+        object.__setattr__(self, "_peak", float(np.max(np.abs(self._sum(grid)))))
+
+    def _sum(self, t_s: np.ndarray) -> np.ndarray:
+        w0 = 2.0 * math.pi / self.period_s
+        k = np.asarray(self.harmonics, dtype=float)
+        return np.cos(np.multiply.outer(np.asarray(t_s, dtype=float), k * w0) + self._phases).sum(axis=-1)
+
+    @property
+    def frequencies_rps(self) -> np.ndarray:
+        """Frequencies present [rad/s], shape (K,)."""
+        return 2.0 * math.pi / self.period_s * np.asarray(self.harmonics, dtype=float)
+
+    def value(self, t_s: float) -> float:
+        """Excitation at time ``t_s`` [s]."""
+        if not _inside(t_s, self.duration_s):
+            return 0.0
+        return self.offset + self.amplitude * float(self._sum(np.array([t_s]))[0]) / self._peak

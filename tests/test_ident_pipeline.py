@@ -1,0 +1,50 @@
+"""The whole identification of ``swarmctl identify`` on closed-loop data from known plants."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from ident_support import PAPER, SIH, closed_loop
+from swarmctl.ident.excitation import design_prbs
+from swarmctl.ident.pipeline import identify
+
+
+@pytest.mark.parametrize(("plant", "band", "amplitude", "noise", "duration", "seed"), [
+    (PAPER, 10.0, 0.5, 0.025, 300.0, 3),  # the records of test_ident_pbsid; its slow pole (0.22 rad/s) needs long
+    (SIH, 30.0, 1.0, 0.01, 120.0, 11),    # records: over 20 seeds its error is 1.6 +- 3.2 % (docs/identification.md)
+], ids=["paper", "sih"])
+def test_order_delay_model_and_validation(plant, band, amplitude, noise, duration, seed):
+    num, den, delay, gains = plant
+    est = closed_loop(num, den, delay, gains, design_prbs(amplitude, duration, band_rps=band, seed=seed), duration,
+                      noise, seed)
+    val = closed_loop(num, den, delay, gains, design_prbs(amplitude, 60.0, band_rps=band, seed=seed + 100), 60.0,
+                      noise, seed + 100)
+    steps = []
+    res = identify(est.data("est"), val.data("val"), progress=steps.append)
+    assert res.fit.order == 2 and res.delay_s == pytest.approx(delay)
+    assert res.validation_is_separate and res.validation_fit.vaf_pct >= 95.0
+    assert np.sort(res.continuous.poles().real) == pytest.approx(np.sort(np.roots(den)), rel=0.05)
+    assert res.continuous.dc_gain()[0, 0] == pytest.approx(num[-1] / den[-1], rel=0.05)
+    assert res.den[0] == 1.0 and len(res.den) == 3 and len(res.num) <= 2
+    assert res.frf.instrument == "excitation"
+    assert any(s.startswith("delay: scanning") for s in steps)
+
+
+def test_imposed_order_and_delay_and_held_out_validation():
+    num, den, delay, gains = PAPER
+    est = closed_loop(num, den, delay, gains, design_prbs(0.5, 90.0, seed=13), 90.0, 0.02, 13)
+    res = identify(est.data("est"), order=3, delay_s=0.02, reduce_to=2, holdout=0.25)
+    assert res.delay is None and res.delay_samples == 1 and res.fit.order == 3
+    assert not res.validation_is_separate and "held out" in res.validation.source
+    assert res.validation.n_samples == pytest.approx(0.25 * 4500, abs=1)
+    assert res.continuous.order == 2 and "balanced residualization" in res.continuous.method
+    assert res.validation_fit.vaf_pct >= 95.0
+
+
+def test_mismatched_sample_periods_are_refused():
+    num, den, delay, gains = PAPER
+    est = closed_loop(num, den, delay, gains, design_prbs(0.5, 30.0, seed=1), 30.0, 0.02, 1)
+    val = closed_loop(num, den, delay, gains, design_prbs(0.5, 30.0, seed=2), 30.0, 0.02, 2, dt_s=0.01)
+    with pytest.raises(ValueError, match="resample both"):
+        identify(est.data(), val.data())
