@@ -75,13 +75,14 @@ def write_excite_csv(path: Path, rec: LoopRecord, exc_column: bool = True, t0_s:
                      hover_s: float = 2.0) -> Path:
     """A swarmctl tick log of an excitation flight, written by the real :class:`FlightLog`.
 
-    Columns :data:`swarmctl.agent.LOG_COLUMNS` plus ``exc_n`` (unless ``exc_column`` is False);
-    ``mode`` is ``ready`` for the first ``hover_s`` seconds, then ``excite``; wall-clock ``t_s``.
+    Columns :data:`swarmctl.agent.LOG_COLUMNS` (which hold ``exc_n``; without it when
+    ``exc_column`` is False, as logs of older versions); ``mode`` is ``ready`` for the first
+    ``hover_s`` seconds, then ``excite``; wall-clock ``t_s``.
     """
     from swarmctl.agent import LOG_COLUMNS
     from swarmctl.flight_log import FlightLog
 
-    columns = [*LOG_COLUMNS, "exc_n"] if exc_column else list(LOG_COLUMNS)
+    columns = [c for c in LOG_COLUMNS if exc_column or c != "exc_n"]
     log = FlightLog(Path(path), columns)
     for k in range(rec.t_s.size):
         row = dict.fromkeys(columns, "")

@@ -101,3 +101,47 @@ def test_invalid_yaml_exit_2(tmp_path):
     bad.write_text("num: [1, 2\n")
     p = tune("--model", str(bad), cwd=tmp_path)
     assert p.returncode == 2 and "broken.yaml" in p.stderr
+
+
+def test_design_with_too_little_phase_margin_is_refused(tmp_path):
+    model = tmp_path / "laggy.yaml"
+    model.write_text("num: [20.0]\nden: [1.0, 21.0, 20.0]\ndelay_s: 0.15\n")
+    out = tmp_path / "laggy_gains.yaml"
+    p = tune("--model", str(model), "--out", str(out), cwd=tmp_path)
+    assert p.returncode == 2
+    assert "laggy.yaml" in p.stderr and "phase margin 40.8 deg is below the minimum 45 deg" in p.stderr
+    assert "PM 40.83 deg" in p.stdout  # the margins are printed before the refusal
+    assert not out.exists() and "Traceback" not in p.stderr
+    p = tune("--model", str(model), "--out", str(out), "--min-phase-margin", "40", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert out.exists() and "minimum phase margin 40 deg: ok" in p.stdout
+
+
+def test_identified_model_file_with_method_and_provenance(tmp_path):
+    """A third-order model with provenance (as `swarmctl identify` writes), designed by crossover."""
+    model = tmp_path / "ident.yaml"
+    model.write_text(yaml.safe_dump({
+        "name": "ident", "num": [0.3, 30.0], "den": [0.005, 1.07, 14.05, 3.1], "delay_s": 0.02,
+        "design": {"w_c_rps": 5.0, "method": "crossover"},
+        "provenance": {"generator": "swarmctl identify", "vaf_validation_pct": 96.0}}))
+    p = tune("--model", str(model), "--no-write", "--json", cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    s = json.loads(p.stdout)
+    assert s["design"]["method"] == "crossover" and s["design"]["w1_rps"] == 10.0
+    assert s["crossover_rps"] == pytest.approx(5.0, rel=1e-6) and s["refused"] == []
+    p = tune("--model", str(model), "--no-write", "--json", "--method", "paper", cwd=tmp_path)
+    assert json.loads(p.stdout)["design"]["method"] == "paper"
+
+
+@pytest.mark.parametrize(("body", "key"), [
+    ("num: [1]\nden: [1, 0]\ndesign:\n  method: fast\n", "design.method"),
+    ("num: [1]\nden: [1, 0]\nprovenance: 3\n", "provenance"),
+])
+def test_bad_method_or_provenance(tmp_path, capsys, body, key):
+    bad = tmp_path / "bad.yaml"
+    bad.write_text(body)
+    parser = argparse.ArgumentParser()
+    add_arguments(parser)
+    assert run(parser.parse_args(["--model", str(bad), "--no-write"])) == 2
+    err = capsys.readouterr().err
+    assert "bad.yaml" in err and key in err

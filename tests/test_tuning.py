@@ -10,10 +10,14 @@ import numpy as np
 import pytest
 
 from swarmctl.control.tuning import (
+    DEFAULT_MIN_PHASE_MARGIN_DEG,
+    check_design,
+    closed_loop_poles,
     design_pid,
     fit_reference_model,
     loop_margins,
     loop_shaping_gains,
+    pid_freqresp,
     reduce_model,
 )
 
@@ -114,3 +118,64 @@ def test_reference_model_fit_is_unit_dc_companion():
     assert fit.b_m[1] == pytest.approx(-fit.a_m[1, 0])  # unit DC gain
     assert np.all(np.linalg.eigvals(fit.a_m).real < 0)
     assert fit.rms_fit_error < 0.05
+
+
+# ---- designs from other models (docs/control.md, "Designs from other models") -------------------
+
+SIH_NUM, SIH_DEN, SIH_DELAY = (20.0,), (1.0, 21.0, 20.0), 0.04  # 1/((s+1)(0.05 s+1)) e^{-0.04 s}, 1 kg
+
+
+def test_default_match_frequencies_are_twice_the_crossover():
+    """w1 = w2 = 2 w_c by default: the paper's 10 rad/s for 5, so its numbers do not move."""
+    assert design_pid(NUM, DEN, DELAY).kp == design_pid(NUM, DEN, DELAY, w1=10.0, w2=10.0).kp
+    res = design_pid(NUM, DEN, DELAY, w_c=3.0)
+    assert (res.design["w1"], res.design["w2"]) == (6.0, 6.0)
+    assert res.mu_red == pytest.approx(reduce_model(NUM, DEN, DELAY, 6.0, 6.0)[0])
+
+
+def test_crossover_method_puts_the_full_loop_crossover_at_w_c():
+    res = design_pid(NUM, DEN, DELAY, method="crossover")
+    g = np.polyval(NUM, 5j) / np.polyval(DEN, 5j) * np.exp(-5j * DELAY)
+    assert abs(pid_freqresp(res.kp, res.ki, res.kd, res.tau_f, 5.0) * g) == pytest.approx(1.0, rel=1e-12)
+    assert res.margins.w_gain_crossover_rps == pytest.approx(5.0, rel=1e-6)
+    paper = design_pid(NUM, DEN, DELAY)
+    assert (res.tau1_s, res.tau2_s) == (paper.tau1_s, paper.tau2_s)  # same zeros, only the gain moves
+    assert res.kp / paper.kp == pytest.approx(res.ki / paper.ki) == pytest.approx(res.kd / paper.kd)
+    assert res.ki / paper.ki == pytest.approx(0.8407, abs=1e-3)  # |G(j5)| is 19 % above the reduction's
+
+
+def test_sih_model_gets_a_sane_design_with_either_method():
+    for method in ("paper", "crossover"):
+        res = design_pid(SIH_NUM, SIH_DEN, SIH_DELAY, method=method)
+        assert 4.5 < res.margins.w_gain_crossover_rps < 6.0
+        assert res.margins.phase_margin_deg > 70.0 and res.margins.gain_margin_db > 12.0
+        assert check_design(SIH_NUM, SIH_DEN, SIH_DELAY, res) == []
+    # a first-order view of it (the app sees tau 1.13 s, 45 ms): the same recipe applies
+    res = design_pid([1 / 1.13], [1.0, 1 / 1.13], 0.045)
+    assert res.margins.phase_margin_deg > 80.0
+
+
+def test_plant_without_integrator_equivalent_needs_the_crossover_method():
+    with pytest.raises(ValueError, match="method: crossover"):
+        design_pid([1.0], [1.0, 100.0], 0.0)
+    res = design_pid([1.0], [1.0, 100.0], 0.0, method="crossover")
+    assert math.isnan(res.mu_red) and res.margins_reduced is None
+    assert check_design([1.0], [1.0, 100.0], 0.0, res) == []
+
+
+def test_check_design_names_the_margin():
+    res = design_pid(SIH_NUM, SIH_DEN, 0.15)  # 0.15 s of delay eats the phase margin
+    assert DEFAULT_MIN_PHASE_MARGIN_DEG == 45.0
+    problems = check_design(SIH_NUM, SIH_DEN, 0.15, res)
+    assert len(problems) == 1 and problems[0].startswith("phase margin 40.8 deg is below the minimum 45 deg")
+    assert check_design(SIH_NUM, SIH_DEN, 0.15, res, min_phase_margin_deg=40.0) == []
+    res = design_pid(SIH_NUM, SIH_DEN, 0.35)
+    problems = check_design(SIH_NUM, SIH_DEN, 0.35, res)
+    assert any("closed loop unstable" in p for p in problems)
+    assert res.margins.phase_margin_deg < 0
+
+
+def test_closed_loop_poles_of_the_paper_design_are_stable():
+    res = design_pid(NUM, DEN, DELAY)
+    poles = closed_loop_poles(NUM, DEN, DELAY, res.kp, res.ki, res.kd, res.tau_f)
+    assert np.all(poles.real < 0) and poles.size == 2 + 2 + 6  # plant, PID (integrator + filter), Pade-6

@@ -27,8 +27,9 @@ from swarmctl.ident.logs import LogError, crop, file_sha256, read_series
 from swarmctl.ident.pipeline import IdentificationResult, identify
 from swarmctl.ident.statespace import dc_gain
 
-#: Loop-shaping hyper-parameters written into every identified model (the paper's values).
-DEFAULT_DESIGN = {"w1_rps": 10.0, "w2_rps": 10.0, "w_c_rps": 5.0, "a": 0.1, "b": 4.0, "tau_f_s": 0.022}
+#: Loop-shaping hyper-parameters written into every identified model (the paper's values and recipe).
+DEFAULT_DESIGN = {"w1_rps": 10.0, "w2_rps": 10.0, "w_c_rps": 5.0, "a": 0.1, "b": 4.0, "tau_f_s": 0.022,
+                  "method": "paper"}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -170,7 +171,8 @@ def model_yaml(s: dict, command: str) -> str:
         f"#   G_vz(s) = {s['model']}\n"
         f"#   VAF {s['vaf_validation_pct']:.1f} % on {s['validation']}\n"
         "# input dF_z [N] (NED, F_z = -thrust, deviation from hover), output v_z [m/s] (NED, positive down).\n"
-        "# num/den highest power first; delay_s [s]; design: w1/w2/w_c [rad/s], a, b [-], tau_f_s [s].\n"
+        "# num/den highest power first; delay_s [s]; design: w1/w2/w_c [rad/s], a, b [-], tau_f_s [s],\n"
+        "# method paper (eq. 28 as printed) | crossover (ki from |R G(j w_c)| = 1), see docs/control.md.\n"
     )
     prov = {k: s[k] for k in ("log", "log_sha256", "validation", "validation_sha256", "rate_hz",
                               "samples_estimation", "samples_validation", "past", "future", "order",

@@ -1,9 +1,13 @@
 """``swarmctl tune``: leader PID from an identified model (paper eqs. 19, 20, 28).
 
-Reads a model YAML (continuous transfer function ``num``/``den`` with ``delay_s`` and the design
-hyper-parameters), prints the reduced model, the gains and the achieved margins, writes a gains
-YAML (keys ``kp``, ``ki``, ``kd``, ``tau_f_s`` + provenance) that a swarm config references, and
-optionally a Bode plot.  All design math lives in :mod:`swarmctl.control.tuning`.
+Reads a model YAML (continuous transfer function ``num``/``den`` of any order with ``delay_s``
+and the design hyper-parameters -- the paper's model, or one written by ``swarmctl identify``),
+prints the reduced model, the gains and the achieved margins, refuses (exit 2, naming the margin)
+a design whose phase margin is below ``--min-phase-margin`` (default
+:data:`~swarmctl.control.tuning.DEFAULT_MIN_PHASE_MARGIN_DEG`) or whose closed loop is
+unstable, writes a gains YAML (keys ``kp``, ``ki``, ``kd``, ``tau_f_s`` + provenance) that a swarm
+config references, and optionally a Bode plot.  All design math lives in
+:mod:`swarmctl.control.tuning`.
 """
 
 from __future__ import annotations
@@ -20,22 +24,28 @@ import yaml
 
 from swarmctl import __version__
 from swarmctl.control.tuning import (
+    DEFAULT_MIN_PHASE_MARGIN_DEG,
+    METHODS,
     TuningResult,
+    check_design,
     design_pid,
     fit_reference_model,
     freqresp,
     pid_freqresp,
 )
 
-#: design key -> (default, unit) ; keys of the ``design:`` mapping of a model file
-DESIGN_KEYS: dict[str, tuple[float, str]] = {
-    "w1_rps": (10.0, "rad/s"),
-    "w2_rps": (10.0, "rad/s"),
+#: numeric design key -> (default, unit) ; keys of the ``design:`` mapping of a model file.
+#: ``None``: ``w1_rps`` and ``w2_rps`` default to ``2 w_c_rps`` (the paper's 10 for 5 rad/s).
+DESIGN_KEYS: dict[str, tuple[float | None, str]] = {
+    "w1_rps": (None, "rad/s"),
+    "w2_rps": (None, "rad/s"),
     "w_c_rps": (5.0, "rad/s"),
     "a": (0.1, "-"),
     "b": (4.0, "-"),
     "tau_f_s": (0.022, "s"),
 }
+#: the non-numeric design key: ``paper`` (eq. 28 as printed) or ``crossover`` (|R G(j w_c)| = 1).
+DESIGN_METHOD_KEY = "method"
 
 
 class ModelFileError(Exception):
@@ -51,6 +61,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--no-write", action="store_true", help="do not write a gains file")
     parser.add_argument("--plot", metavar="PNG", default=None,
                         help="save a Bode plot (full vs reduced model, open loop)")
+    parser.add_argument("--method", choices=METHODS, default=None,
+                        help="override design.method: paper (eq. 28 as printed, default) or crossover "
+                             "(ki from |R G(j w_c)| = 1 on the full model)")
+    parser.add_argument("--min-phase-margin", type=float, default=DEFAULT_MIN_PHASE_MARGIN_DEG, metavar="DEG",
+                        help="refuse a design below this phase margin [deg] "
+                             f"(default {DEFAULT_MIN_PHASE_MARGIN_DEG:g})")
     parser.add_argument("--json", action="store_true", help="print one JSON object")
 
 
@@ -83,7 +99,8 @@ def load_model(path: str | Path) -> dict:
     Returns
     -------
     dict
-        ``name``, ``num``, ``den``, ``delay_s`` and ``design`` (all of :data:`DESIGN_KEYS`).
+        ``name``, ``num``, ``den``, ``delay_s`` and ``design`` (all of :data:`DESIGN_KEYS`, and
+        ``method``).
 
     Raises
     ------
@@ -119,17 +136,27 @@ def load_model(path: str | Path) -> dict:
     if not isinstance(design_raw, dict):
         raise ModelFileError(f"{path}: key 'design' must be a mapping")
     for key in design_raw:
-        if key not in DESIGN_KEYS:
+        if key not in DESIGN_KEYS and key != DESIGN_METHOD_KEY:
             raise ModelFileError(f"{path}: unknown key 'design.{key}' "
-                                 f"(known: {', '.join(DESIGN_KEYS)})")
-    design = {}
+                                 f"(known: {', '.join([*DESIGN_KEYS, DESIGN_METHOD_KEY])})")
+    design: dict = {}
     for key, (default, _unit) in DESIGN_KEYS.items():
+        if default is None and key not in design_raw:
+            continue  # w1/w2: filled from w_c below
         value = _number(design_raw, key, str(path), "design.", default=default)
         if key != "tau_f_s" and value <= 0:
             raise ModelFileError(f"{path}: key 'design.{key}' must be > 0, got {value}")
         if key == "tau_f_s" and value < 0:
             raise ModelFileError(f"{path}: key 'design.tau_f_s' must be >= 0, got {value}")
         design[key] = value
+    for key in ("w1_rps", "w2_rps"):
+        design.setdefault(key, 2.0 * design["w_c_rps"])
+    method = design_raw.get(DESIGN_METHOD_KEY, "paper")
+    if method not in METHODS:
+        raise ModelFileError(f"{path}: key 'design.{DESIGN_METHOD_KEY}' must be one of {', '.join(METHODS)}, "
+                             f"got {method!r}")
+    design[DESIGN_METHOD_KEY] = method
+    design = {k: design[k] for k in (*DESIGN_KEYS, DESIGN_METHOD_KEY)}
     name = str(raw.get("name") or p.stem)
     return {"name": name, "num": num, "den": den, "delay_s": delay, "design": design}
 
@@ -138,26 +165,32 @@ def tune_model(model: dict) -> tuple[TuningResult, object]:
     """Run the design and the reference-model fit for a loaded model."""
     d = model["design"]
     res = design_pid(model["num"], model["den"], model["delay_s"], w1=d["w1_rps"],
-                     w2=d["w2_rps"], w_c=d["w_c_rps"], a=d["a"], b=d["b"], tau_f=d["tau_f_s"])
+                     w2=d["w2_rps"], w_c=d["w_c_rps"], a=d["a"], b=d["b"], tau_f=d["tau_f_s"],
+                     method=d[DESIGN_METHOD_KEY])
     fit = fit_reference_model(model["num"], model["den"], model["delay_s"], res.kp, res.ki,
                               res.kd, res.tau_f)
     return res, fit
 
 
+def _finite(x: float) -> float | None:
+    return float(x) if math.isfinite(x) else None
+
+
 def _summary(model: dict, path: str, res: TuningResult, fit) -> dict:
     m = res.margins
+    red = res.margins_reduced
     return {
         "model": str(path), "name": model["name"],
         "num": model["num"], "den": model["den"], "delay_s": model["delay_s"],
         "design": model["design"],
-        "mu_red": res.mu_red, "tau_red_s": res.tau_red,
-        "tau1_s": res.tau1_s, "tau2_s": res.tau2_s, "mu": res.mu,
+        "mu_red": _finite(res.mu_red), "tau_red_s": _finite(res.tau_red),
+        "tau1_s": res.tau1_s, "tau2_s": res.tau2_s, "mu": _finite(res.mu),
         "kp": res.kp, "ki": res.ki, "kd": res.kd, "tau_f_s": res.tau_f,
         "gain_margin": m.gain_margin, "gain_margin_db": m.gain_margin_db,
         "phase_margin_deg": m.phase_margin_deg, "crossover_rps": m.w_gain_crossover_rps,
         "phase_crossover_rps": m.w_phase_crossover_rps, "delay_margin_s": m.delay_margin_s,
-        "reduced_crossover_rps": res.margins_reduced.w_gain_crossover_rps,
-        "reduced_phase_margin_deg": res.margins_reduced.phase_margin_deg,
+        "reduced_crossover_rps": red.w_gain_crossover_rps if red else None,
+        "reduced_phase_margin_deg": red.phase_margin_deg if red else None,
         "margins_method": m.method,
         "reference_model": {"wn_rps": fit.wn_rps, "zeta": fit.zeta,
                             "a_m": fit.a_m.tolist(), "b_m": fit.b_m.tolist(),
@@ -179,8 +212,8 @@ def gains_yaml(summary: dict, model_path: str, model_sha256: str) -> str:
         "provenance": {
             "model": str(model_path), "model_sha256": model_sha256, "generator": "swarmctl tune",
             "swarmctl_version": __version__,
-            "mu_red": float(s["mu_red"]), "tau_red_s": float(s["tau_red_s"]),
-            "design": {k: float(v) for k, v in s["design"].items()},
+            "mu_red": s["mu_red"], "tau_red_s": s["tau_red_s"],
+            "design": {k: v if isinstance(v, str) else float(v) for k, v in s["design"].items()},
             "achieved": {
                 "crossover_rps": float(s["crossover_rps"]),
                 "phase_margin_deg": float(s["phase_margin_deg"]),
@@ -204,7 +237,7 @@ def bode_plot(model: dict, res: TuningResult, png: str | Path) -> None:
 
     w = np.geomspace(0.05, 500.0, 1500)
     g = freqresp(model["num"], model["den"], model["delay_s"], w)
-    g_red = res.mu_red / (1j * w) * np.exp(-1j * w * res.tau_red)
+    g_red = res.mu_red / (1j * w) * np.exp(-1j * w * res.tau_red) if math.isfinite(res.mu_red) else None
     loop = pid_freqresp(res.kp, res.ki, res.kd, res.tau_f, w) * g
 
     def phase_deg(h, delay):
@@ -213,7 +246,8 @@ def bode_plot(model: dict, res: TuningResult, png: str | Path) -> None:
 
     fig, ax = plt.subplots(2, 1, sharex=True, figsize=(8, 6))
     ax[0].semilogx(w, 20 * np.log10(np.abs(g)), label="G_vz full")
-    ax[0].semilogx(w, 20 * np.log10(np.abs(g_red)), "--", label="G_vz reduced")
+    if g_red is not None:
+        ax[0].semilogx(w, 20 * np.log10(np.abs(g_red)), "--", label="G_vz reduced")
     ax[0].semilogx(w, 20 * np.log10(np.abs(loop)), label="L = R G_vz")
     ax[0].axhline(0.0, color="k", lw=0.5)
     ax[0].axvline(res.margins.w_gain_crossover_rps, color="gray", ls=":")
@@ -223,7 +257,8 @@ def bode_plot(model: dict, res: TuningResult, png: str | Path) -> None:
                     f"PM={res.margins.phase_margin_deg:.1f} deg at "
                     f"{res.margins.w_gain_crossover_rps:.2f} rad/s")
     ax[1].semilogx(w, phase_deg(g, model["delay_s"]))
-    ax[1].semilogx(w, phase_deg(g_red, res.tau_red), "--")
+    if g_red is not None:
+        ax[1].semilogx(w, phase_deg(g_red, res.tau_red), "--")
     ax[1].semilogx(w, phase_deg(loop, model["delay_s"]))
     ax[1].axhline(-180.0, color="k", lw=0.5)
     ax[1].set_ylim(-360, 30)
@@ -243,12 +278,26 @@ def run(args: argparse.Namespace) -> int:
     except ModelFileError as err:
         print(f"swarmctl tune: {err}", file=sys.stderr)
         return 2
+    if args.method:
+        model["design"][DESIGN_METHOD_KEY] = args.method
     try:
         res, fit = tune_model(model)
     except ValueError as err:
         print(f"swarmctl tune: {args.model}: design failed: {err}", file=sys.stderr)
         return 2
     summary = _summary(model, args.model, res, fit)
+    problems = check_design(model["num"], model["den"], model["delay_s"], res, args.min_phase_margin)
+    summary["min_phase_margin_deg"] = args.min_phase_margin
+    summary["refused"] = problems
+    if problems:
+        if args.json:
+            print(json.dumps(summary))
+        else:
+            _print_report(summary, args.model, None, None)
+        for why in problems:
+            print(f"swarmctl tune: {args.model}: design refused: {why} (--min-phase-margin, design.w_c_rps or "
+                  "design.method change it); no gains written", file=sys.stderr)
+        return 2
     out = None
     if not args.no_write:
         out = Path(args.out) if args.out else Path.cwd() / f"{model['name']}_gains.yaml"
@@ -272,22 +321,37 @@ def run(args: argparse.Namespace) -> int:
     if args.json:
         print(json.dumps(summary))
         return 0
-    s = summary
-    print(f"model       {s['name']} ({args.model}): delay {s['delay_s']} s")
-    print(f"reduced     mu_red = {s['mu_red']:.6g} m/(N s^2)   tau_red = {s['tau_red_s']:.6g} s"
-          f"   (|G| matched at {s['design']['w1_rps']:g}, phase at {s['design']['w2_rps']:g} rad/s)")
-    print(f"zeros       tau1 = {s['tau1_s']:.6g} s   tau2 = {s['tau2_s']:.6g} s   mu = {s['mu']:.6g}")
+    _print_report(summary, args.model, out, args.plot)
+    return 0
+
+
+def _print_report(s: dict, model_path: str, out: Path | None, plot: str | None) -> None:
+    d = s["design"]
+    print(f"model       {s['name']} ({model_path}): delay {s['delay_s']} s")
+    if s["mu_red"] is not None:
+        print(f"reduced     mu_red = {s['mu_red']:.6g} m/(N s^2)   tau_red = {s['tau_red_s']:.6g} s"
+              f"   (|G| matched at {d['w1_rps']:g}, phase at {d['w2_rps']:g} rad/s)")
+    else:
+        print(f"reduced     none: the phase at {d['w2_rps']:g} rad/s is above -90 deg")
+    mu = f"{s['mu']:.6g}" if s["mu"] is not None else "n/a"
+    how = ("ki = mu/mu_red, eq. 28" if d[DESIGN_METHOD_KEY] == "paper"
+           else "ki from |R G(j w_c)| = 1 on the full model")
+    print(f"zeros       tau1 = {s['tau1_s']:.6g} s   tau2 = {s['tau2_s']:.6g} s   mu = {mu}   "
+          f"(method {d[DESIGN_METHOD_KEY]}: {how})")
     print(f"gains       kp = {s['kp']:.6g}   ki = {s['ki']:.6g}   kd = {s['kd']:.6g}"
           f"   tau_f = {s['tau_f_s']:.6g} s")
-    print(f"achieved    crossover {s['crossover_rps']:.4g} rad/s (designed {s['design']['w_c_rps']:g};"
-          f" reduced model {s['reduced_crossover_rps']:.4g})   PM {s['phase_margin_deg']:.2f} deg"
+    reduced = f"{s['reduced_crossover_rps']:.4g}" if s["reduced_crossover_rps"] is not None else "n/a"
+    print(f"achieved    crossover {s['crossover_rps']:.4g} rad/s (designed {d['w_c_rps']:g};"
+          f" reduced model {reduced})   PM {s['phase_margin_deg']:.2f} deg"
           f"   GM {s['gain_margin_db']:.2f} dB at {s['phase_crossover_rps']:.4g} rad/s"
           f"   delay margin {s['delay_margin_s']:.4g} s")
+    verdict = "; ".join(s["refused"]) if s["refused"] else "closed loop stable (Pade-6 delay)"
+    print(f"check       minimum phase margin {s['min_phase_margin_deg']:g} deg: "
+          f"{'REFUSED: ' if s['refused'] else 'ok; '}{verdict}")
     rm = s["reference_model"]
     print(f"ref. model  wn = {rm['wn_rps']:.4g} rad/s  zeta = {rm['zeta']:.3g} "
           f"(2nd-order fit of the leader's closed loop, rms {rm['rms_fit_error']:.3g})")
     if out:
         print(f"wrote       {out}")
-    if args.plot:
-        print(f"plot        {args.plot}")
-    return 0
+    if plot:
+        print(f"plot        {plot}")

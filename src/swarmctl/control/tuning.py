@@ -17,6 +17,15 @@ Steps (all pure functions):
    ``e^{-j w tau}`` (no Pade), crossings refined with Brent's method.
 4. :func:`fit_reference_model` -- fit a unit-DC-gain 2nd-order companion-form reference model
    ``(A_m, B_m)`` to the leader's closed-loop step response (delay via Pade, order 3).
+5. :func:`check_design` -- refuse a design whose phase margin is below a minimum
+   (:data:`DEFAULT_MIN_PHASE_MARGIN_DEG`) or whose closed loop is unstable.
+
+Generalization beyond the paper's model (``docs/control.md``, "Designs from other models"):
+the printed recipe assumes a plant that behaves like ``mu e^{-tau s}/s`` at ``w1 = w2 = 10``
+rad/s = 2 ``w_c``.  Here ``w1``, ``w2`` default to ``2 w_c`` (the paper's ratio, so its numbers are
+unchanged), and ``method='crossover'`` sets ``ki`` so that ``|R G(j w_c)| = 1`` on the *full*
+model (same zeros, filter and factorization), which needs no reduction and so also designs for
+plants whose phase at ``w2`` is above -90 deg (no integrator-plus-delay equivalent).
 
 Units: frequencies [rad/s], times [s], ``G`` maps ``F_z`` [N] to ``v_z`` [m/s] (NED).
 """
@@ -30,9 +39,13 @@ import numpy as np
 from scipy import optimize
 
 __all__ = [
+    "DEFAULT_MIN_PHASE_MARGIN_DEG",
+    "METHODS",
     "LoopMargins",
     "ReferenceModelFit",
     "TuningResult",
+    "check_design",
+    "closed_loop_poles",
     "companion_reference_model",
     "design_pid",
     "fit_reference_model",
@@ -42,6 +55,12 @@ __all__ = [
     "pid_freqresp",
     "reduce_model",
 ]
+
+
+#: Smallest phase margin a design may have unless the caller lowers it [deg].
+DEFAULT_MIN_PHASE_MARGIN_DEG = 45.0
+#: Design methods of :func:`design_pid`.
+METHODS = ("paper", "crossover")
 
 
 def freqresp(num, den, delay_s: float, w_rps) -> np.ndarray:
@@ -326,9 +345,10 @@ class TuningResult:
     Attributes
     ----------
     mu_red : float
-        Reduced model gain [m/(N s^2)] (eq. 19).
+        Reduced model gain [m/(N s^2)] (eq. 19); ``nan`` when no reduction exists
+        (method ``crossover`` on a plant whose phase at ``w2`` is above -90 deg).
     tau_red : float
-        Reduced model delay [s] (eq. 20).
+        Reduced model delay [s] (eq. 20); ``nan`` likewise.
     kp, ki, kd : float
         PID gains (eq. 28) [N s/m, N/m, N s^2/m].
     tau_f : float
@@ -336,13 +356,15 @@ class TuningResult:
     tau1_s, tau2_s : float
         Controller zeros' time constants [s].
     mu : float
-        Loop gain ``w_c / tau1`` [1/s^2].
+        Open-loop gain ``ki mu_red`` [1/s^2] (``w_c / tau1`` with method ``paper``; ``nan`` without
+        a reduction).
     margins : LoopMargins
         Achieved margins of PID x full model (with delay).
-    margins_reduced : LoopMargins
-        Margins of PID x reduced model (what the recipe designs for).
+    margins_reduced : LoopMargins or None
+        Margins of PID x reduced model (what the paper's recipe designs for); None without a
+        reduction.
     design : dict
-        Hyper-parameters used (``w1``, ``w2``, ``w_c``, ``a``, ``b``, ``tau_f``).
+        Hyper-parameters used (``w1``, ``w2``, ``w_c``, ``a``, ``b``, ``tau_f``, ``method``).
     """
 
     mu_red: float
@@ -355,37 +377,115 @@ class TuningResult:
     tau2_s: float
     mu: float
     margins: LoopMargins
-    margins_reduced: LoopMargins
+    margins_reduced: LoopMargins | None
     design: dict
 
 
-def design_pid(num, den, delay_s: float, w1: float = 10.0, w2: float = 10.0, w_c: float = 5.0,
-               a: float = 0.1, b: float = 4.0, tau_f: float = 0.022) -> TuningResult:
+def design_pid(num, den, delay_s: float, w1: float | None = None, w2: float | None = None,
+               w_c: float = 5.0, a: float = 0.1, b: float = 4.0, tau_f: float = 0.022,
+               method: str = "paper") -> TuningResult:
     """Full recipe: reduction (eqs. 19-20), loop shaping (eq. 28), achieved margins.
 
     Parameters
     ----------
     num, den : array_like
-        Full model ``F_z`` [N] -> ``v_z`` [m/s] (highest power first).
+        Full model ``F_z`` [N] -> ``v_z`` [m/s] (highest power first), any order.
     delay_s : float
         Model delay [s].
-    w1, w2, w_c : float
-        Magnitude-match, phase-match and desired crossover frequencies [rad/s].
+    w1, w2 : float, optional
+        Magnitude- and phase-match frequencies of the reduction [rad/s]; default ``2 w_c``
+        (the paper: 10 rad/s for ``w_c = 5``).
+    w_c : float
+        Desired crossover frequency [rad/s].
     a, b : float
         Zero placement hyper-parameters [-].
     tau_f : float
         Derivative filter time constant [s].
+    method : {'paper', 'crossover'}
+        ``paper``: ``ki = mu / mu_red`` with ``mu = w_c / tau1`` (eq. 28, the crossover is exact only
+        for the reduced model).  ``crossover``: ``ki`` such that ``|R(j w_c) G(j w_c)| = 1`` on the
+        full model with its delay; ``kp``, ``kd`` from eq. 28 with that ``ki``.
 
     Returns
     -------
     TuningResult
+
+    Raises
+    ------
+    ValueError
+        Unknown method, or method ``paper`` on a plant without an integrator-plus-delay
+        reduction at ``w2``.
     """
-    mu_red, tau_red = reduce_model(num, den, delay_s, w1, w2)
-    g = loop_shaping_gains(mu_red, w_c, a, b, tau_f)
+    if method not in METHODS:
+        raise ValueError(f"method must be one of {', '.join(METHODS)}, got {method!r}")
+    w1 = 2.0 * w_c if w1 is None else w1
+    w2 = 2.0 * w_c if w2 is None else w2
+    try:
+        mu_red, tau_red = reduce_model(num, den, delay_s, w1, w2)
+    except ValueError as err:
+        if method == "paper":
+            raise ValueError(f"{err} (design.method: crossover designs without the reduction)") from None
+        mu_red, tau_red = math.nan, math.nan
+    if method == "paper":
+        g = loop_shaping_gains(mu_red, w_c, a, b, tau_f)
+    else:
+        unit = loop_shaping_gains(1.0, w_c, a, b, tau_f)  # ki = mu = w_c / tau1 for mu_red = 1
+        zeros = pid_freqresp(unit["kp"], unit["ki"], unit["kd"], tau_f, w_c) / unit["ki"]
+        ki = 1.0 / abs(complex(zeros * freqresp(num, den, delay_s, w_c)))
+        g = {k: v * ki / unit["ki"] for k, v in unit.items() if k in ("kp", "ki", "kd")}
+        g.update(tau1_s=unit["tau1_s"], tau2_s=unit["tau2_s"], mu=g["ki"] * mu_red)
     full = loop_margins(num, den, delay_s, g["kp"], g["ki"], g["kd"], tau_f)
-    red = loop_margins([mu_red], [1.0, 0.0], tau_red, g["kp"], g["ki"], g["kd"], tau_f)
+    red = None if math.isnan(mu_red) else loop_margins([mu_red], [1.0, 0.0], tau_red, g["kp"], g["ki"],
+                                                       g["kd"], tau_f)
     return TuningResult(
         mu_red=mu_red, tau_red=tau_red, kp=g["kp"], ki=g["ki"], kd=g["kd"], tau_f=tau_f,
         tau1_s=g["tau1_s"], tau2_s=g["tau2_s"], mu=g["mu"], margins=full, margins_reduced=red,
-        design={"w1": w1, "w2": w2, "w_c": w_c, "a": a, "b": b, "tau_f": tau_f},
+        design={"w1": w1, "w2": w2, "w_c": w_c, "a": a, "b": b, "tau_f": tau_f, "method": method},
     )
+
+
+def closed_loop_poles(num, den, delay_s: float, kp: float, ki: float, kd: float, tau_f_s: float,
+                      pade_order: int = 6) -> np.ndarray:
+    """Poles [rad/s] of ``R G / (1 + R G)``, the delay as a Pade approximant of ``pade_order``."""
+    import control as ct
+
+    s = ct.tf("s")
+    pid = kp + ki / s + kd * s / (tau_f_s * s + 1)
+    plant = ct.tf(list(num), list(den))
+    if delay_s > 0:
+        pn, pd = ct.pade(delay_s, pade_order)
+        plant = plant * ct.tf(pn, pd)
+    return np.asarray(ct.feedback(pid * plant, 1).poles())
+
+
+def check_design(num, den, delay_s: float, res: TuningResult,
+                 min_phase_margin_deg: float = DEFAULT_MIN_PHASE_MARGIN_DEG) -> list[str]:
+    """Why a design must be refused (empty when it may fly).
+
+    Parameters
+    ----------
+    num, den, delay_s
+        The full model the design is for.
+    res : TuningResult
+    min_phase_margin_deg : float
+        Smallest acceptable phase margin [deg].
+
+    Returns
+    -------
+    list of str
+        One sentence per problem, naming the margin: no gain crossover, a phase margin below
+        the minimum, or an unstable closed loop (Pade-6 delay; catches open-loop-unstable
+        models whose Bode margins mislead).
+    """
+    problems = []
+    pm = res.margins.phase_margin_deg
+    if not math.isfinite(pm):
+        problems.append("no gain crossover: |R G| never crosses 1, the phase margin is undefined")
+    elif pm < min_phase_margin_deg:
+        problems.append(f"phase margin {pm:.1f} deg is below the minimum {min_phase_margin_deg:g} deg "
+                        f"(crossover {res.margins.w_gain_crossover_rps:.3g} rad/s)")
+    poles = closed_loop_poles(num, den, delay_s, res.kp, res.ki, res.kd, res.tau_f)
+    if np.any(poles.real >= 0):
+        worst = poles[np.argmax(poles.real)]
+        problems.append(f"closed loop unstable: pole {worst:.3g} rad/s (delay as Pade-6)")
+    return problems

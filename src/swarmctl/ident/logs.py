@@ -4,11 +4,12 @@ This is the I/O side of :mod:`swarmctl.ident` (the math modules read no files). 
 a :class:`LogError` whose message names the file, the column (or topic and field) and what was
 expected.  The mappings are documented in ``docs/identification.md`` (Sec. "Log formats"):
 
-**swarmctl CSV** (:class:`swarmctl.flight_log.FlightLog`, columns :data:`swarmctl.agent.LOG_COLUMNS`
-plus ``exc_n`` on excitation flights): ``t_s`` [s, wall clock], ``u_n`` = total commanded ``dF_z``
+**swarmctl CSV** (:class:`swarmctl.flight_log.FlightLog`, columns :data:`swarmctl.agent.LOG_COLUMNS`,
+written by ``swarmctl excite``): ``t_s`` [s, wall clock], ``u_n`` = total commanded ``dF_z``
 [N] (NED, deviation from hover, positive = less thrust) as input, ``vz_mps`` [m/s, NED] as output,
-``exc_n`` [N] the injected excitation (optional: without it the frequency-response estimate has no
-instrument), ``mode`` to select the rows (``excite`` by default).
+``exc_n`` [N] the injected excitation (optional, for logs of other flights or older versions:
+without it the frequency-response estimate has no instrument), ``mode`` to select the rows
+(``excite`` by default).
 
 **PX4 ULog** (pyulog): output ``vehicle_local_position_groundtruth.vz`` (SITL, logged at 50 Hz)
 or ``vehicle_local_position.vz`` (the EKF2 estimate) [m/s, NED]; input from the normalized
