@@ -166,3 +166,39 @@ def write_sitl_ulog(path: Path, rec: LoopRecord, mass_kg: float = 1.0, hover_thr
                            [(start_us, 2, 2), (int(t_us[0]) + 2_000_000 - 5_000, 14, 2)]),
     }
     return write_ulog(path, topics, {"MPC_THR_HOVER": hover_thrust, "SIH_MASS": mass_kg}, start_us)
+
+
+def mock_excitation_flight(duration_s: float, seed: int, amplitude_n: float = 0.54, band_rps: float = 20.0,
+                           noise_mps: float = 0.01, dt_s: float = 0.02) -> IdentData:
+    """An excitation flight of the mock PX4's airframe, in simulated time.
+
+    :class:`swarmctl.sim.plant.Plant` (the paper's airframe: thrust lag, lead zero, 20 ms delay
+    at 2 ms substeps) at 10 m, held by the leader's real :class:`AltitudeCascade` with the paper's
+    gains through :class:`ThrustMap`, a PRBS added to the force as ``swarmctl excite`` does
+    (clock a whole number of loop periods, -3 dB edge near ``band_rps``; amplitude default
+    0.12 m g), noisy v_z (white, ``noise_mps``) and altitude (5 mm).
+    """
+    from swarmctl.control.pid import AltitudeCascade
+    from swarmctl.control.reference import PRBS
+    from swarmctl.control.thrust import GRAVITY_MPS2, ThrustMap
+    from swarmctl.sim.plant import Plant, PlantParams
+
+    params = PlantParams()
+    plant = Plant.hovering(params, 10.0, max_substep_s=0.002)
+    thrust_map = ThrustMap(params.mass_kg, params.mass_kg * GRAVITY_MPS2 / params.max_thrust_n, 0.05, 0.9)
+    lo, hi = thrust_map.dfz_limits()
+    cascade = AltitudeCascade(PID(PAPER[3], u_min=lo, u_max=hi), kz_per_s=1.0)
+    clock = max(1, round(0.443 * 2 * np.pi / band_rps / dt_s)) * dt_s
+    prbs = PRBS(amplitude_n, clock, duration_s, seed=seed)
+    rng = np.random.default_rng(seed)
+    n = round(duration_s / dt_s)
+    t = np.arange(n) * dt_s
+    u, vz, exc = np.zeros(n), np.zeros(n), np.zeros(n)
+    z_hold = float(plant.position_ned_m[2])
+    for k in range(n):
+        vz[k] = plant.velocity_ned_mps[2] + noise_mps * rng.standard_normal()
+        z = plant.position_ned_m[2] + 0.005 * rng.standard_normal()
+        exc[k] = prbs.value(t[k])
+        u[k] = cascade.step_altitude(z_hold, z, vz[k], dt_s) + exc[k]
+        plant.step(dt_s, thrust_map.to_thrust_norm(u[k]))
+    return IdentData(source=f"mock flight seed {seed}", dt_s=dt_s, t_s=t, u_n=u, vz_mps=vz, exc_n=exc)

@@ -48,3 +48,20 @@ def test_mismatched_sample_periods_are_refused():
     val = closed_loop(num, den, delay, gains, design_prbs(0.5, 30.0, seed=2), 30.0, 0.02, 2, dt_s=0.01)
     with pytest.raises(ValueError, match="resample both"):
         identify(est.data(), val.data())
+
+
+def test_mock_airframe_excitation_gives_the_paper_gains():
+    """The mock PX4's plant (the paper's airframe) excited as `swarmctl excite` does, 60 s + 60 s:
+    the tuned gains come back within 2 % of the paper's (the must-show asks 10 %).  The delay found
+    is 0 or 1 sample: the model's zero at 94 rad/s cancels about half of its 20 ms."""
+    from ident_support import mock_excitation_flight
+    from swarmctl.control.tuning import design_pid
+
+    num, den, delay, _ = PAPER
+    res = identify(mock_excitation_flight(60.0, seed=1), mock_excitation_flight(60.0, seed=2))
+    assert res.fit.order == 2 and res.delay_samples in (0, 1)
+    assert res.validation_fit.vaf_pct > 98.0
+    paper, new = design_pid(num, den, delay), design_pid(res.num, res.den, res.delay_s)
+    for k in ("kp", "ki", "kd"):
+        assert getattr(new, k) == pytest.approx(getattr(paper, k), rel=0.02), k
+    assert new.margins.phase_margin_deg == pytest.approx(paper.margins.phase_margin_deg, abs=2.0)

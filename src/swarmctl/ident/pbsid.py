@@ -47,6 +47,7 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
+from scipy import linalg
 
 from swarmctl.ident.statespace import DiscreteModel, as_columns
 
@@ -120,6 +121,22 @@ def select_order(singular_values, max_order: int = 8, gap: float = 3.0) -> int:
     return int(drops[-1] + 1) if drops.size else int(np.argmax(ratios) + 1)
 
 
+def _lstsq(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Least squares ``argmin ||a x - b||`` by pivoted QR (LAPACK gelsy: faster than SVD-based)."""
+    return linalg.lstsq(a, b, lapack_driver="gelsy", check_finite=False)[0]
+
+
+def _row_svd(m: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """Singular values and right singular vectors ``V^T`` of a wide matrix (q, N), q << N.
+
+    Through the economy QR ``m^T = Q R``: ``m = R^T Q^T`` and the SVD of the small ``R^T``
+    (``U Σ W^T``) gives ``V^T = (Q W)^T``; as accurate as a direct SVD, much cheaper.
+    """
+    q, r = np.linalg.qr(m.T)
+    _, sv, wt = np.linalg.svd(r.T)
+    return sv, wt @ q.T
+
+
 def _stack_past(z: np.ndarray, past: int) -> np.ndarray:
     """``Z_p``: column ``k - p`` holds ``[z_{k-p}; ...; z_{k-1}]``, shape (p * m, N - p)."""
     n_samples, m = z.shape
@@ -182,14 +199,13 @@ def pbsid_opt(u, y, dt_s: float, past: int = 30, future: int | None = None,
     z_past = _stack_past(np.hstack([uu, yy]), past)
     y_now, u_now = yy[past:].T, uu[past:].T
     regressor = np.vstack([z_past, u_now]) if feedthrough else z_past
-    coef, *_ = np.linalg.lstsq(regressor.T, y_now.T, rcond=None)  # eq. I4
-    coef = coef.T
+    coef = _lstsq(regressor.T, y_now.T).T  # eq. I4
     varx = coef[:, :past * m]
 
     gamma_k = np.zeros((future * l, past * m))  # eq. I5
     for i in range(future):
         gamma_k[i * l:(i + 1) * l, i * m:] = varx[:, :(past - i) * m]
-    _, sv, vt = np.linalg.svd(gamma_k @ z_past, full_matrices=False)  # eq. I6
+    sv, vt = _row_svd(gamma_k @ z_past)  # eq. I6
     suggested = select_order(sv, max_order)
     n = suggested if order is None else int(order)
     if not (1 <= n <= future * l):
@@ -197,15 +213,13 @@ def pbsid_opt(u, y, dt_s: float, past: int = 30, future: int | None = None,
     x = np.sqrt(sv[:n])[:, None] * vt[:n]
 
     if feedthrough:  # eq. I7
-        cd, *_ = np.linalg.lstsq(np.vstack([x, u_now]).T, y_now.T, rcond=None)
-        c, d = cd.T[:, :n], cd.T[:, n:]
+        cd = _lstsq(np.vstack([x, u_now]).T, y_now.T).T
+        c, d = cd[:, :n], cd[:, n:]
     else:
-        c_t, *_ = np.linalg.lstsq(x.T, y_now.T, rcond=None)
-        c, d = c_t.T, np.zeros((l, r))
+        c, d = _lstsq(x.T, y_now.T).T, np.zeros((l, r))
     innov = y_now - c @ x - d @ u_now
     reg = np.vstack([x[:, :-1], u_now[:, :-1], innov[:, :-1]])
-    abk, *_ = np.linalg.lstsq(reg.T, x[:, 1:].T, rcond=None)
-    abk = abk.T
+    abk = _lstsq(reg.T, x[:, 1:].T).T
     model = DiscreteModel(a=abk[:, :n], b=abk[:, n:n + r], c=c, d=d, k=abk[:, n + r:], dt_s=float(dt_s))
     return PBSIDResult(model=model, singular_values=sv, order=n, suggested_order=suggested,
                        past=int(past), future=future, varx=varx, n_samples=n_samples)
