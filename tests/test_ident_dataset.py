@@ -5,7 +5,7 @@ from __future__ import annotations
 import numpy as np
 import pytest
 
-from swarmctl.ident.dataset import LogSeries, longest_segment, resample, split
+from swarmctl.ident.dataset import LogSeries, longest_segment, resample, sample_period_s, split
 
 
 def series(t, u, y, exc=None):
@@ -25,6 +25,14 @@ def test_jittered_ticks_map_to_their_own_grid_sample():
     assert np.array_equal(data.u_n, u[:data.n_samples])  # no sample shifted by the jitter
     assert np.array_equal(data.exc_n, -u[:data.n_samples])
     assert "resampled to 50 Hz" in data.notes[-1]
+
+
+def test_sample_period_ignores_jitter_and_dropped_ticks():
+    rng = np.random.default_rng(1)
+    t = np.arange(3000) * 0.02 + rng.uniform(-0.005, 0.005, 3000)
+    t = np.delete(t, rng.choice(np.arange(1, 2999), size=60, replace=False))  # 2 % of the ticks lost
+    assert sample_period_s(t) == pytest.approx(0.02, rel=1e-3)
+    assert (t.size - 1) / (t[-1] - t[0]) == pytest.approx(49.0, abs=0.1)  # what the mean rate says
 
 
 def test_input_is_held_output_interpolated_when_upsampling():

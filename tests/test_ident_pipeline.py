@@ -6,6 +6,7 @@ import numpy as np
 import pytest
 
 from ident_support import PAPER, SIH, closed_loop
+from swarmctl.ident.dataset import IdentData
 from swarmctl.ident.excitation import design_prbs
 from swarmctl.ident.pipeline import identify
 
@@ -40,6 +41,14 @@ def test_imposed_order_and_delay_and_held_out_validation():
     assert res.validation.n_samples == pytest.approx(0.25 * 4500, abs=1)
     assert res.continuous.order == 2 and "balanced residualization" in res.continuous.method
     assert res.validation_fit.vaf_pct >= 95.0
+
+
+def test_constant_record_is_refused():
+    num, den, delay, gains = PAPER
+    data = closed_loop(num, den, delay, gains, design_prbs(0.5, 30.0, seed=1), 30.0, 0.02, 1).data("flat.csv")
+    flat = IdentData("flat.csv", data.dt_s, data.t_s, np.zeros_like(data.u_n), data.vz_mps, None)
+    with pytest.raises(ValueError, match="input u_n is constant"):
+        identify(flat)
 
 
 def test_mismatched_sample_periods_are_refused():

@@ -147,7 +147,8 @@ def summary(res: IdentificationResult, log: str, validation: str | None, name: s
         "delay_method": res.delay.method if res.delay is not None else "imposed (--delay-s)",
         "delay_scan": None if res.delay is None else {
             "samples": res.delay.candidates.tolist(),
-            "prediction_error_rel": (res.delay.prediction_error / np.min(res.delay.prediction_error)).tolist()},
+            "prediction_error_rel": [float(v) if math.isfinite(v) else None  # None: the model diverged
+                                     for v in res.delay.prediction_error / np.min(res.delay.prediction_error)]},
         "vaf_validation_pct": res.validation_fit.vaf_pct, "vaf_estimation_pct": res.estimation_fit.vaf_pct,
         "num": res.num, "den": res.den, "model": model_text(res.num, res.den, res.delay_s),
         "poles_rps": [[float(p.real), float(p.imag)] for p in poles],
@@ -204,8 +205,9 @@ def _report(s: dict, out: Path | None, files: list[Path]) -> None:
     print(f"order       {s['order']} ({chosen}; suggested {s['order_suggested']}: last ratio "
           "sigma_n/sigma_n+1 >= 3)")
     if s["delay_scan"]:
-        scan = ", ".join(f"{d}:{e:.3f}" for d, e in zip(s["delay_scan"]["samples"],
-                                                      s["delay_scan"]["prediction_error_rel"], strict=True))
+        scan = ", ".join(f"{d}:{e:.3f}" if e is not None else f"{d}:diverged"
+                         for d, e in zip(s["delay_scan"]["samples"], s["delay_scan"]["prediction_error_rel"],
+                                         strict=True))
         print(f"delay       {s['delay_s']:.4g} s = {s['delay_samples']} samples (prediction error relative "
               f"to the best, per shift: {scan})")
     else:

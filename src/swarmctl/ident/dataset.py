@@ -19,7 +19,7 @@ from dataclasses import dataclass, replace
 
 import numpy as np
 
-__all__ = ["IdentData", "LogSeries", "longest_segment", "resample", "split"]
+__all__ = ["IdentData", "LogSeries", "longest_segment", "resample", "sample_period_s", "split"]
 
 
 @dataclass(frozen=True)
@@ -106,6 +106,21 @@ def longest_segment(t_s, max_gap_s: float) -> slice:
     return slice(int(starts[i]), int(ends[i]))
 
 
+def sample_period_s(t_s) -> float:
+    """Nominal period [s] of time stamps with jitter and dropped samples.
+
+    The mean of the intervals within half a median period of the median: a dropped tick (an
+    interval of about two periods) is left out instead of lowering the rate as it does the mean
+    rate (a 50 Hz loop on a loaded machine logged 48.9 Hz of mean rate, 49.7 Hz by this); consecutive kept
+    intervals telescope, so stamp jitter averages out over the span.
+    """
+    d = np.diff(np.asarray(t_s, dtype=float))
+    if d.size == 0:
+        return float("nan")
+    p0 = float(np.median(d))
+    return float(np.mean(d[np.abs(d - p0) < 0.5 * p0]))
+
+
 def _hold(t_src: np.ndarray, x: np.ndarray, t: np.ndarray, tol_s: float) -> np.ndarray:
     """Zero-order hold: the last sample stamped at or before ``t + tol_s``."""
     idx = np.searchsorted(t_src, t + tol_s, side="right") - 1
@@ -120,9 +135,8 @@ def resample(series: LogSeries, rate_hz: float | None = None, max_gap_s: float =
     series : LogSeries
         Samples as read.
     rate_hz : float, optional
-        Grid rate [Hz]; default the lower of the mean input and output sample rates (samples
-        over time span, insensitive to stamp jitter), rounded to 0.1 Hz (a ULog logs each topic
-        at its own rate).
+        Grid rate [Hz]; default the lower of the input and output sample rates
+        (:func:`sample_period_s`), rounded to 0.1 Hz (a ULog logs each topic at its own rate).
     max_gap_s : float
         Longest tolerated step between input samples [s]; the longest gap-free stretch is used.
 
@@ -149,10 +163,8 @@ def resample(series: LogSeries, rate_hz: float | None = None, max_gap_s: float =
     u = np.asarray(series.u_n, dtype=float)[seg]
     exc = None if series.exc_n is None else np.asarray(series.exc_n, dtype=float)[seg]
     if rate_hz is None:
-        t_y = np.asarray(series.t_y_s, dtype=float)
-        rate_u = (t_u.size - 1) / (t_u[-1] - t_u[0])
-        rate_y = (t_y.size - 1) / (t_y[-1] - t_y[0])
-        rate_hz = round(min(rate_u, rate_y), 1)
+        slowest = max(sample_period_s(t_u), sample_period_s(np.asarray(series.t_y_s, dtype=float)))
+        rate_hz = round(1.0 / slowest, 1)
     dt = 1.0 / float(rate_hz)
     t0 = max(t_u[0], float(series.t_y_s[0]))
     t1 = min(t_u[-1], float(series.t_y_s[-1]))

@@ -129,8 +129,8 @@ def identify(estimation: IdentData, validation: IdentData | None = None, past: i
     Raises
     ------
     ValueError
-        Records too short for the windows, sample periods that differ, a model that cannot be
-        converted or reduced.
+        A constant input or output, records too short for the windows, sample periods that
+        differ, a model that cannot be converted or reduced.
     """
     say = progress or (lambda _msg: None)
     separate = validation is not None
@@ -141,6 +141,10 @@ def identify(estimation: IdentData, validation: IdentData | None = None, past: i
     else:
         estimation, validation = split(estimation, holdout)
     dt = estimation.dt_s
+    for rec in (estimation, validation):
+        for name, x in (("input u_n", rec.u_n), ("output vz_mps", rec.vz_mps)):
+            if not np.std(x) > 0:
+                raise ValueError(f"{rec.source}: the {name} is constant: nothing to identify from")
     u, y = _centered(estimation)
     uv, yv = _centered(validation)
 
