@@ -88,9 +88,9 @@ control:                      # controller parameters
     altitude_kp_1ps: 1.5      # altitude P gain [1/s]: v_z reference per metre of altitude error
     vz_limit_mps: 1.0         # largest |v_z| the altitude loop commands [m/s]
   dmrac:                      # follower DMRAC, paper eqs. 2, 6a, 8, 10, 11
-    a_m: [[0.0, 1.0], [-100.0, -16.0]]  # reference model A_m on x = [v_z, a_z] [[-, 1/s], [1/s^2, 1/s]]
-    b_m: [0.0, 100.0]         # reference model B_m, unit DC gain [1/s^2]
-    q: [[100.0, 0.0], [0.0, 1.0]]  # Lyapunov weight Q (eq. 8), symmetric positive definite [1]
+    a_m: [[0.0, 1.0], [-125.4, -24.2]]  # reference model A_m on x = [v_z, a_z]: the SIH leader closed loop (wn 11.2 rad/s, zeta 1.08, `swarmctl tune`) [[-, 1/s], [1/s^2, 1/s]]
+    b_m: [0.0, 125.4]         # reference model B_m, unit DC gain [1/s^2]
+    q: [[125.4, 0.0], [0.0, 1.0]]  # Lyapunov weight Q = diag(wn^2, 1) (eq. 8), symmetric positive definite [1]
     gamma: 0.05               # adaptation gain gamma of every parameter but those on a_z [1]
     gamma_az: 0.001           # adaptation gain of the parameters on a_z (a noisy derivative) [1]
     bias: true                # learn the hover-thrust offset [true|false]

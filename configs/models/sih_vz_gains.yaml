@@ -2,17 +2,17 @@
 # (swarmctl 0.1.0; paper eqs. 19, 20, 28). Do not edit: re-run the command.
 # R(s) = kp + ki/s + kd s/(tau_f s + 1); input v_z error [m/s] (NED), output dF_z [N].
 # units: kp [N s/m], ki [N/m], kd [N s^2/m], tau_f_s [s]; mu_red [m/(N s^2)], tau_red_s [s]
-kp: 5.696703981250912
-ki: 2.809025631780529
-kd: 0.15557507559053285
+kp: 5.901531079405688
+ki: 2.9100251870836726
+kd: 0.1611688349614422
 tau_f_s: 0.022
 provenance:
   model: configs/models/sih_vz.yaml
-  model_sha256: 6b8fc7107928bfb5a508247b691d50879573dcdbfc254fc487fc31a72b3cb44a
+  model_sha256: 679bd29efa20b3b8154a8b9fffe476b19e6fd977b4145781516656935b85ead4
   generator: swarmctl tune
   swarmctl_version: 0.1.0
-  mu_red: 0.8899883189799696
-  tau_red_s: 0.07639789565096441
+  mu_red: 0.8590990934018046
+  tau_red_s: 0.07507194856154387
   design:
     w1_rps: 10.0
     w2_rps: 10.0
@@ -20,9 +20,10 @@ provenance:
     a: 0.1
     b: 4.0
     tau_f_s: 0.022
+    method: paper
   achieved:
-    crossover_rps: 5.510129923290357
-    phase_margin_deg: 75.56125422378653
-    gain_margin_db: 14.761622017403644
-    delay_margin_s: 0.2393396692094756
+    crossover_rps: 5.698915290139952
+    phase_margin_deg: 74.57354012216888
+    gain_margin_db: 17.400255172023712
+    delay_margin_s: 0.2283862355792234
     method: frequency grid 1e-3..1e3 rad/s, exact delay exp(-j w tau), Brent refinement

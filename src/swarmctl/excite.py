@@ -31,9 +31,8 @@ import numpy as np
 from swarmctl.config import SwarmConfig, load_swarm
 from swarmctl.control.reference import PRBS
 from swarmctl.control.thrust import GRAVITY_MPS2
+from swarmctl.ident.excitation import prbs_band_rps, prbs_clock_period_s
 
-#: PRBS -3 dB edge as a fraction of the clock frequency ``1 / T_c``.
-PRBS_EDGE_PER_CLOCK = 0.443
 #: Default excitation amplitude as a fraction of the nominal hover force ``m_nom g``.
 DEFAULT_AMPLITUDE_FRACTION = 0.12
 
@@ -71,9 +70,8 @@ def design_prbs(cfg: SwarmConfig, duration_s: float, amplitude_n: float | None, 
     if not (band_max_rps > 0 and math.isfinite(band_max_rps)):
         raise ValueError(f"--band-max-rps must be > 0, got {band_max_rps!r}")
     dt = 1.0 / cfg.loop_rate_hz
-    clock = max(1, round(PRBS_EDGE_PER_CLOCK * 2 * math.pi / band_max_rps / dt)) * dt
-    edge_rps = PRBS_EDGE_PER_CLOCK * 2 * math.pi / clock
-    if edge_rps < 0.8 * band_max_rps:  # the clock cannot be shorter than one loop period
+    clock = max(1, round(prbs_clock_period_s(band_max_rps) / dt)) * dt
+    if prbs_band_rps(clock) < 0.8 * band_max_rps:  # the clock cannot be shorter than one loop period
         raise ValueError(f"--band-max-rps {band_max_rps:g} rad/s needs a PRBS clock below one loop period "
                          f"({dt * 1e3:g} ms at {cfg.loop_rate_hz:g} Hz)")
     if amplitude_n is None:
@@ -148,7 +146,7 @@ def summarize(run_dir: Path, cfg: SwarmConfig, drone_id: str, prbs: PRBS, result
                       "excitation": {"kind": "prbs", "amplitude_n": prbs.amplitude,
                                      "clock_period_s": prbs.clock_period_s, "duration_s": prbs.duration_s,
                                      "seed": prbs.seed,
-                                     "band_edge_rps": PRBS_EDGE_PER_CLOCK * 2 * math.pi / prbs.clock_period_s},
+                                     "band_edge_rps": prbs_band_rps(prbs.clock_period_s)},
                       "drones": {drone_id: entry}, "log": str(run_dir / f"{drone_id}.csv"),
                       "all_landed": entry["landed"] and entry["mode"] == "landed"
                       and entry.get("excite_duration_s", 0.0) >= 0.95 * prbs.duration_s})
