@@ -13,12 +13,14 @@ from swarmctl.control.tuning import (
     DEFAULT_MIN_PHASE_MARGIN_DEG,
     check_design,
     closed_loop_poles,
+    closed_loop_step,
     design_pid,
     fit_reference_model,
     loop_margins,
     loop_shaping_gains,
     pid_freqresp,
     reduce_model,
+    step_prediction,
 )
 
 NUM, DEN, DELAY = (0.319, 29.92), (1.0, 14.03, 3.099), 0.02
@@ -179,3 +181,21 @@ def test_closed_loop_poles_of_the_paper_design_are_stable():
     res = design_pid(NUM, DEN, DELAY)
     poles = closed_loop_poles(NUM, DEN, DELAY, res.kp, res.ki, res.kd, res.tau_f)
     assert np.all(poles.real < 0) and poles.size == 2 + 2 + 6  # plant, PID (integrator + filter), Pade-6
+
+
+def test_step_prediction_reads_overshoot_and_settling_like_the_flight_summary():
+    t = np.linspace(0.0, 2.0, 2001)
+    y = 1.0 - np.exp(-t / 0.1) * np.cos(20.0 * t)  # peaks above 1, then settles
+    over, settle = step_prediction(t, y, band=0.1)
+    assert over == pytest.approx((float(np.max(y)) - 1.0) * 100.0)
+    last_out = t[np.flatnonzero(np.abs(y - 1.0) > 0.1)[-1] + 1]
+    assert settle == pytest.approx(last_out)
+    assert step_prediction(t, np.ones_like(t), band=0.1) == (0.0, 0.0)
+
+
+def test_paper_design_predicts_its_closed_loop_step():
+    t, y = closed_loop_step(NUM, DEN, DELAY, 2.8730521643108973, 1.4166923887134604,
+                            0.07846209125650631, 0.022)
+    over, settle = step_prediction(t, y, band=0.1)
+    assert over == pytest.approx(4.3, abs=0.2)  # docs/control.md: 4.3 % on a unit step
+    assert 0.2 < settle < 0.4

@@ -28,10 +28,12 @@ from swarmctl.control.tuning import (
     METHODS,
     TuningResult,
     check_design,
+    closed_loop_step,
     design_pid,
     fit_reference_model,
     freqresp,
     pid_freqresp,
+    step_prediction,
 )
 
 #: numeric design key -> (default, unit) ; keys of the ``design:`` mapping of a model file.
@@ -195,7 +197,18 @@ def _summary(model: dict, path: str, res: TuningResult, fit) -> dict:
         "reference_model": {"wn_rps": fit.wn_rps, "zeta": fit.zeta,
                             "a_m": fit.a_m.tolist(), "b_m": fit.b_m.tolist(),
                             "rms_fit_error": fit.rms_fit_error},
+        "predicted_step": _predicted_step(model, res),
     }
+
+
+def _predicted_step(model: dict, res: TuningResult) -> dict:
+    """Overshoot and settling time the design predicts for a v_z step (what a flight summary measures)."""
+    from swarmctl.report import SETTLING_BAND
+
+    t, y = closed_loop_step(model["num"], model["den"], model["delay_s"], res.kp, res.ki, res.kd, res.tau_f)
+    over, settle = step_prediction(t, y, SETTLING_BAND)
+    return {"overshoot_pct": over, "settling_time_s": settle, "band": SETTLING_BAND,
+            "method": "continuous closed loop PID x model, delay as Pade-3"}
 
 
 def gains_yaml(summary: dict, model_path: str, model_sha256: str) -> str:
@@ -348,6 +361,9 @@ def _print_report(s: dict, model_path: str, out: Path | None, plot: str | None) 
     verdict = "; ".join(s["refused"]) if s["refused"] else "closed loop stable (Pade-6 delay)"
     print(f"check       minimum phase margin {s['min_phase_margin_deg']:g} deg: "
           f"{'REFUSED: ' if s['refused'] else 'ok; '}{verdict}")
+    ps = s["predicted_step"]
+    print(f"predicted   v_z step: overshoot {ps['overshoot_pct']:.1f} %, settling {ps['settling_time_s']:.2f} s "
+          f"(+-{ps['band']:.0%} band; {ps['method']})")
     rm = s["reference_model"]
     print(f"ref. model  wn = {rm['wn_rps']:.4g} rad/s  zeta = {rm['zeta']:.3g} "
           f"(2nd-order fit of the leader's closed loop, rms {rm['rms_fit_error']:.3g})")

@@ -309,12 +309,15 @@ def _second_order_step(wn: float, zeta: float, t: np.ndarray) -> np.ndarray:
     return ct.step_response(sys, T=t).outputs.ravel()
 
 
-def fit_reference_model(num, den, delay_s: float, kp: float, ki: float, kd: float,
-                        tau_f_s: float, horizon_s: float = 4.0) -> ReferenceModelFit:
-    """Fit ``(wn, zeta)`` to the step response of the leader's closed loop ``L/(1+L)``.
+def closed_loop_step(num, den, delay_s: float, kp: float, ki: float, kd: float, tau_f_s: float,
+                     horizon_s: float = 4.0, n_points: int = 801) -> tuple[np.ndarray, np.ndarray]:
+    """Unit step response of the leader's v_z loop ``L/(1+L)``, ``L = R_PID G`` (continuous, the
+    delay as a 3rd-order Pade approximant).
 
-    The delay is a 3rd-order Pade approximant here (time-domain simulation); the fit is a
-    least-squares fit of the unit step response over ``[0, horizon_s]``.
+    Returns
+    -------
+    t, y : ndarray, shape (n_points,)
+        Time [s] and response [-] (a unit step of the v_z reference).
     """
     import control as ct
 
@@ -325,8 +328,25 @@ def fit_reference_model(num, den, delay_s: float, kp: float, ki: float, kd: floa
         pn, pd = ct.pade(delay_s, 3)
         plant = plant * ct.tf(pn, pd)
     closed = ct.feedback(pid * plant, 1)
-    t = np.linspace(0.0, horizon_s, 801)
-    y = ct.step_response(closed, T=t).outputs.ravel()
+    t = np.linspace(0.0, horizon_s, n_points)
+    return t, ct.step_response(closed, T=t).outputs.ravel()
+
+
+def step_prediction(t: np.ndarray, y: np.ndarray, band: float = 0.1) -> tuple[float, float]:
+    """Overshoot [%] and settling time [s] (last exit from ``1 +- band``) of a unit step response,
+    the definitions the flight summaries use (:func:`swarmctl.report.step_metrics`)."""
+    overshoot = max(0.0, float(np.max(y)) - 1.0) * 100.0
+    outside = np.flatnonzero(np.abs(y - 1.0) > band)
+    settling = 0.0 if len(outside) == 0 else float(t[min(outside[-1] + 1, len(t) - 1)])
+    return overshoot, settling
+
+
+def fit_reference_model(num, den, delay_s: float, kp: float, ki: float, kd: float,
+                        tau_f_s: float, horizon_s: float = 4.0) -> ReferenceModelFit:
+    """Fit ``(wn, zeta)`` to the step response of the leader's closed loop ``L/(1+L)``
+    (:func:`closed_loop_step`); a least-squares fit of the unit step response over ``[0, horizon_s]``.
+    """
+    t, y = closed_loop_step(num, den, delay_s, kp, ki, kd, tau_f_s, horizon_s)
 
     def resid(p):
         return _second_order_step(p[0], p[1], t) - y
