@@ -13,6 +13,12 @@ Everything that arrives is validated (:mod:`swarmctl.bus.schema`); malformed, fo
 differs from the topic's drone id), duplicate or reordered (seq not increasing) messages are
 counted and dropped. Nothing a peer sends can raise out of this module.
 
+With ``auth`` (:class:`~swarmctl.bus.auth.MessageAuth`) every outgoing payload is sealed
+(HMAC on state/status, ground-station signature on commands, per-boot epoch, per-topic seq,
+timestamp) at transmit time, and every incoming one must pass :func:`~swarmctl.bus.auth.open_envelope`
+and the :class:`~swarmctl.bus.auth.ReplayGuard` before it is decoded: forged, replayed and stale
+messages are counted per reason and dropped.
+
 All methods must be called from the event-loop thread that called :meth:`PeerBus.start`.
 """
 
@@ -29,11 +35,12 @@ import socket
 import ssl
 import time
 from collections.abc import Awaitable, Callable, Iterable
-from urllib.parse import unquote, urlsplit
+from urllib.parse import quote, unquote, urlsplit
 
 import aiomqtt
 import msgspec
 
+from swarmctl.bus.auth import AuthError, MessageAuth, ReplayGuard, Sealer, open_envelope
 from swarmctl.bus.schema import (
     SCHEMA_VERSION,
     CommandMsg,
@@ -51,7 +58,7 @@ from swarmctl.bus.schema import (
     validate_id,
 )
 
-__all__ = ["BrokerAddress", "BusCounters", "PeerBus", "parse_broker_url"]
+__all__ = ["BrokerAddress", "BusCounters", "PeerBus", "parse_broker_url", "redact_url"]
 
 _log = logging.getLogger(__name__)
 
@@ -71,14 +78,20 @@ class BrokerAddress:
     tls : bool
         True for ``mqtts://``.
     username, password : str or None
-        Credentials from ``user:pass@`` (percent-decoded).
+        Credentials from ``user:pass@`` (percent-decoded). The password is left out of
+        ``repr()`` and ``str()``.
     """
 
     host: str
     port: int
     tls: bool = False
     username: str | None = None
-    password: str | None = None
+    password: str | None = dataclasses.field(default=None, repr=False)
+
+    def __str__(self) -> str:
+        """The URL without the password: ``mqtts://user@host:port``."""
+        user = f"{quote(self.username, safe='')}@" if self.username else ""
+        return f"{'mqtts' if self.tls else 'mqtt'}://{user}{self.host}:{self.port}"
 
 
 def parse_broker_url(url: str) -> BrokerAddress:
@@ -110,6 +123,18 @@ def parse_broker_url(url: str) -> BrokerAddress:
     )
 
 
+def redact_url(url: str) -> str:
+    """``url`` with any password replaced by ``***`` (for logs, summaries, files). Never raises."""
+    try:
+        parts = urlsplit(url)
+        if parts.password is None:
+            return url
+        host = parts.netloc.rpartition("@")[2]
+        return parts._replace(netloc=f"{parts.username}:***@{host}").geturl()
+    except ValueError:
+        return "<unparsable broker URL>"
+
+
 @dataclasses.dataclass(frozen=True)
 class BusCounters:
     """Snapshot of a PeerBus's counters (all monotonically increasing).
@@ -127,7 +152,13 @@ class BusCounters:
     dropped_malformed : int
         Undecodable, wrong-version, out-of-range or oversize payloads.
     dropped_forged : int
-        Payloads whose ``sender`` differs from the drone id of their topic.
+        Payloads whose ``sender`` differs from the drone id of their topic; with authentication
+        also every payload without a valid MAC / ground-station signature.
+    dropped_replayed : int
+        Authenticated payloads already seen (seq not newer in the sender's epoch, an earlier
+        epoch, a will that is not the announced one). QoS 1 redeliveries count here too.
+    dropped_stale : int
+        Authenticated payloads outside the freshness window (sender clock vs receiver clock).
     dropped_old : int
         State messages whose seq is not newer than the last accepted one; repeated command nonces.
     dropped_outbound : int
@@ -151,6 +182,8 @@ class BusCounters:
     received_commands: int = 0
     dropped_malformed: int = 0
     dropped_forged: int = 0
+    dropped_replayed: int = 0
+    dropped_stale: int = 0
     dropped_old: int = 0
     dropped_outbound: int = 0
     dropped_unexpected: int = 0
@@ -226,6 +259,10 @@ class PeerBus:
     url : str
         Broker URL, ``mqtt://[user:pass@]host[:port]`` (``mqtts://`` uses ``tls_context`` or the
         system default CA store).
+    auth : MessageAuth or None
+        Seal and verify every message (see the module docstring); ``None``: plain payloads.
+    username, password : str or None
+        Broker credentials; override those of the URL.
     swarm : str
         Swarm id (topic prefix ``swarm/<swarm>/``).
     drone : str
@@ -286,6 +323,9 @@ class PeerBus:
         neighbours: Iterable[str] = (),
         *,
         role: str = "follower",
+        auth: MessageAuth | None = None,
+        username: str | None = None,
+        password: str | None = None,
         on_state: Callable[[str, StateMsg], None] | None = None,
         on_command: CommandCallback | None = None,
         outbound_maxlen: int = 16,
@@ -301,6 +341,12 @@ class PeerBus:
         discover: bool = False,
     ) -> None:
         self.address = parse_broker_url(url)
+        if username is not None or password is not None:
+            self.address = dataclasses.replace(self.address, username=username, password=password)
+        self.auth = auth
+        self._sealer = Sealer(auth.keys) if auth is not None else None
+        self._guard = ReplayGuard(auth.freshness_s) if auth is not None else None
+        self._cmd_guard = ReplayGuard(auth.freshness_s, multi_session=True) if auth is not None else None
         self.swarm = validate_id(swarm, "swarm id")
         self.drone = validate_id(drone, "drone id")
         self.neighbours = tuple(dict.fromkeys(validate_id(n, "neighbour id") for n in neighbours))
@@ -485,6 +531,8 @@ class PeerBus:
 
         Raises ``ValueError`` if the command would fail validation at the receivers.
         """
+        if self.auth is not None and self.auth.keys.ground_private is None:
+            raise ValueError(f"{self.drone}: no ground-station key: this bus cannot sign commands")
         if self._closing.is_set():
             self._counts["dropped_outbound"] += 1
             return
@@ -530,6 +578,16 @@ class PeerBus:
             counts["dropped_malformed"] += 1
             return
         kind, drone = route
+        if self.auth is not None:
+            try:
+                env = open_envelope(self.auth.keys, topic, payload)
+                guard = self._cmd_guard if kind == "cmd" else self._guard
+                guard.check(topic, env, self.wall_clock())
+            except AuthError as exc:
+                counts[f"dropped_{exc.kind}"] += 1
+                _log.debug("%s: dropped %s on %s: %s", self.drone, exc.kind, topic, exc)
+                return
+            payload = env.body
         try:
             if kind == "state":
                 self._on_state(drone, decode_state(payload, drone))  # type: ignore[arg-type]
@@ -563,6 +621,7 @@ class PeerBus:
         last = slot.msg
         if (
             last is not None
+            and self.auth is None  # authenticated: the replay guard already ordered it
             and msg.seq <= last.seq
             and not slot.reset_seq
             and now - slot.recv_s <= self.seq_reset_s
@@ -615,6 +674,12 @@ class PeerBus:
 
     # ------------------------------------------------------------------ connection (aiomqtt)
 
+    def _wire(self, topic: str, body: bytes, *, will: bool = False) -> bytes:
+        """The payload as published: sealed when authenticating (stamped now), else as is."""
+        if self._sealer is None:
+            return body
+        return self._sealer.seal(topic, body, self.wall_clock(), will=will)
+
     def _make_client(self) -> aiomqtt.Client:
         will_status = msgspec.structs.replace(
             self._status, online=False, reason="connection lost", t_s=self.wall_clock()
@@ -629,7 +694,8 @@ class PeerBus:
             password=self.address.password,
             identifier=f"swarmctl-{self.swarm}-{self.drone}",
             protocol=aiomqtt.ProtocolVersion.V311,
-            will=aiomqtt.Will(self.status_topic, encode(will_status), qos=1, retain=True),
+            will=aiomqtt.Will(self.status_topic, self._wire(self.status_topic, encode(will_status), will=True),
+                              qos=1, retain=True),
             clean_session=True,
             keepalive=self.keepalive_s,
             timeout=self.timeout_s,
@@ -693,7 +759,7 @@ class PeerBus:
             with contextlib.suppress(aiomqtt.MqttError, TimeoutError):
                 await client.publish(
                     self.status_topic,
-                    encode(msgspec.structs.replace(self._status, t_s=self.wall_clock())),
+                    self._wire(self.status_topic, encode(msgspec.structs.replace(self._status, t_s=self.wall_clock()))),
                     qos=1,
                     retain=True,
                 )
@@ -719,12 +785,13 @@ class PeerBus:
             if self._status_dirty:
                 self._status_dirty = False
                 status = msgspec.structs.replace(self._status, t_s=self.wall_clock())
-                await client.publish(self.status_topic, encode(status), qos=1, retain=True)
+                await client.publish(self.status_topic, self._wire(self.status_topic, encode(status)),
+                                     qos=1, retain=True)
                 counts["sent_status"] += 1
             while cmds and not self._closing.is_set():
                 payload = cmds.popleft()
                 try:
-                    await client.publish(self.cmd_topic, payload, qos=1)
+                    await client.publish(self.cmd_topic, self._wire(self.cmd_topic, payload), qos=1)
                 except aiomqtt.MqttError:
                     counts["dropped_outbound"] += 1
                     raise
@@ -732,7 +799,7 @@ class PeerBus:
             while out and not self._closing.is_set():
                 payload = out.popleft()
                 try:
-                    await client.publish(self.state_topic, payload, qos=0)
+                    await client.publish(self.state_topic, self._wire(self.state_topic, payload), qos=0)
                 except aiomqtt.MqttError:
                     counts["dropped_outbound"] += 1
                     raise
