@@ -8,6 +8,12 @@ with the file, the key path and what was expected, e.g.::
     configs/three_chain.yaml: drones[1].sim.mass_kg: expected a number >= 0.05, got -1
 
 Graph rules (paper Assumption 1) are checked by :mod:`swarmctl.graph` and reported the same way.
+
+Every bad input ends in :class:`ConfigError` (exit 2 from the CLI), never another exception: the
+file is read as bytes and must be UTF-8; YAML is parsed with duplicate keys refused and its
+nesting depth and size (aliases expanded) bounded; strings must not hold control characters;
+numbers are converted without overflow (integers fit 64 bits); and any exception a validator
+still raises is reported as a problem of the file rather than a traceback.
 """
 
 from __future__ import annotations
@@ -27,6 +33,11 @@ import yaml
 SHIPPED_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
 
 _ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
+_CONTROL_RE = re.compile(r"[\x00-\x1f\x7f]")
+_PORT_URL_RE = re.compile(r"^(?:udpin|udpout|udp|tcpin|tcpout|tcp)://[^:/]*:(\d+)$")
+
+#: Largest number of YAML values (mappings, lists and scalars, aliases expanded) a config may hold.
+MAX_YAML_VALUES = 100_000
 _EDGE_RE = re.compile(r"^\s*([^\s>-][^\s>]*?)\s*->\s*(\S+)\s*$")
 
 
@@ -483,6 +494,32 @@ class SitlConfig:
     speed_factor: float = _f(1.0, "1", 0.1, 10.0)
     truth_rate_hz: float = _f(100.0, "Hz", 1.0, 250.0)
     boot_timeout_s: float = _f(30.0, "s", 1.0, 600.0)
+class SecurityConfig:
+    """Who may talk on the bus (docs/security.md).
+
+    Attributes
+    ----------
+    message_auth : bool
+        Seal every bus message (HMAC-SHA256 with the swarm key on states and statuses, an Ed25519
+        ground-station signature on commands, per-boot epoch, sequence, timestamp) and drop every
+        incoming one that is forged, replayed or stale. On by default; off only to measure its cost.
+    secrets : str
+        Folder of the swarm's keys and certificates (``swarmctl secure init``), relative to the
+        config file; empty = ``$SWARMCTL_HOME/swarms/<swarm>`` (``~/.swarmctl``), which ``fly``
+        fills on first use.
+    freshness_s : float
+        A message whose sender timestamp differs from the receiver's wall clock by more is dropped
+        as stale [s]; the swarm's clocks must agree to well within it.
+    tls : bool
+        The secure bus: connect over TLS with this member's client certificate and password; the
+        broker (mosquitto) enforces the ACL (a drone publishes only its own topics, only the ground
+        station publishes commands). Without a broker URL, ``fly`` starts such a mosquitto itself.
+    """
+
+    message_auth: bool = _f(True)
+    secrets: str = _f("")
+    freshness_s: float = _f(3.0, "s", 0.05, 3600.0)
+    tls: bool = _f(False)
 
 
 @dataclass(frozen=True)
@@ -520,6 +557,8 @@ class SwarmConfig:
         naming the parameter, when one differs.
     px4_param_policy : {'set', 'verify'}
         Set the parameters, or only verify them (a lab that tunes its vehicles by hand).
+    security : SecurityConfig
+        Message authentication and the secure bus.
     path : str
         The file it was loaded from (not a YAML key).
     """
@@ -537,6 +576,7 @@ class SwarmConfig:
     sitl: SitlConfig = _f(SitlConfig())
     px4_params: dict = _f({})
     px4_param_policy: Literal["set", "verify"] = _f("set")
+    security: SecurityConfig = _f(SecurityConfig())
     path: str = field(default="", metadata={"internal": True})
 
     @property
@@ -673,7 +713,7 @@ class _Loader:
                 if a is type(None):
                     continue
                 if a is str and isinstance(raw, str):
-                    return raw
+                    return self.value(str, raw, key, f)
                 if dataclasses.is_dataclass(a) and isinstance(raw, dict):
                     return self.build(a, raw, key)
                 if a is list and isinstance(raw, list):
@@ -694,21 +734,31 @@ class _Loader:
             if not isinstance(raw, str):
                 self.fail(key, f"expected a string, got {raw!r}")
                 return _BAD
+            if _CONTROL_RE.search(raw):
+                self.fail(key, f"expected a string without control characters (NUL, newline, ...), got {raw!r}")
+                return _BAD
             return raw
         if tp in (int, float):
-            if not _is_number(raw) or (tp is int and not float(raw).is_integer()):
-                self.fail(key, f"expected {_type_name(tp)}{_unit(f)}, got {raw!r}")
+            if not _is_number(raw) or (tp is int and isinstance(raw, float) and not raw.is_integer()):
+                self.fail(key, f"expected {_type_name(tp)}{_unit(f)}, got {_short(raw)}")
                 return _BAD
-            v = int(raw) if tp is int else float(raw)
+            try:  # int(inf), float(10**400) overflow
+                v = int(raw) if tp is int else float(raw)
+            except (OverflowError, ValueError):
+                self.fail(key, f"expected a finite number{_unit(f)}, got {_short(raw)}")
+                return _BAD
             lo, hi, lo_open = f.metadata.get("lo"), f.metadata.get("hi"), f.metadata.get("lo_open")
             if v != v or v in (float("inf"), float("-inf")):
                 self.fail(key, f"expected a finite number{_unit(f)}, got {raw!r}")
                 return _BAD
             if lo is not None and (v < lo or (lo_open and v == lo)):
-                self.fail(key, f"expected a number {'>' if lo_open else '>='} {lo:g}{_unit(f)}, got {raw!r}")
+                self.fail(key, f"expected a number {'>' if lo_open else '>='} {lo:g}{_unit(f)}, got {_short(raw)}")
                 return _BAD
             if hi is not None and v > hi:
-                self.fail(key, f"expected a number <= {hi:g}{_unit(f)}, got {raw!r}")
+                self.fail(key, f"expected a number <= {hi:g}{_unit(f)}, got {_short(raw)}")
+                return _BAD
+            if tp is int and not -(2**63) <= v < 2**63:
+                self.fail(key, f"expected an integer that fits 64 bits, got {_short(raw)}")
                 return _BAD
             return v
         if tp is list:
@@ -733,6 +783,12 @@ _PX4_PARAM_RE = re.compile(r"^[A-Z][A-Z0-9_]{0,15}$")
 
 def _is_number(raw) -> bool:
     return isinstance(raw, (int, float)) and not isinstance(raw, bool)
+
+
+def _short(raw) -> str:
+    """``repr`` of a value cut to 60 characters (a 10**400 literal must not flood the error)."""
+    text = repr(raw) if not isinstance(raw, int) or abs(raw) < 10**40 else f"an integer of {len(str(abs(raw)))} digits"
+    return text if len(text) <= 60 else text[:57] + "..."
 
 
 def _unit(f) -> str:
@@ -783,6 +839,8 @@ def _check_swarm(loader: _Loader, raw: dict, cfg_kwargs: dict) -> None:
             loader.fail(f"drones[{i}].url", f"expected a MAVSDK URL such as udpin://0.0.0.0:14541, got {d.url!r}")
         elif d.url.startswith("udpin://:"):
             loader.fail(f"drones[{i}].url", f"MAVSDK 4 rejects {d.url!r}: write udpin://0.0.0.0:PORT")
+        elif (m := _PORT_URL_RE.match(d.url)) and not 1 <= int(m.group(1)) <= 65535:
+            loader.fail(f"drones[{i}].url", f"expected a port in 1..65535, got {m.group(1)} in {d.url!r}")
         for attr in seen:
             v = getattr(d, attr)
             if v is None:
@@ -817,6 +875,23 @@ def _check_swarm(loader: _Loader, raw: dict, cfg_kwargs: dict) -> None:
         if control.thrust.thrust_min >= control.thrust.thrust_max:
             loader.fail("control.thrust.thrust_min", "expected thrust_min < thrust_max")
     failsafe = cfg_kwargs.get("failsafe")
+    if isinstance(failsafe, FailsafeConfig) and failsafe.neighbour_stale_s >= failsafe.neighbour_lost_s:
+        loader.fail("failsafe.neighbour_stale_s",
+                    f"expected less than failsafe.neighbour_lost_s ({failsafe.neighbour_lost_s:g} s), "
+                    f"got {failsafe.neighbour_stale_s:g} s")
+    broker = cfg_kwargs.get("broker")
+    security = cfg_kwargs.get("security", SecurityConfig())
+    if isinstance(broker, str) and broker:
+        from swarmctl.bus.peer_bus import parse_broker_url, redact_url
+
+        try:
+            address = parse_broker_url(broker)
+        except ValueError as err:
+            loader.fail("broker", f"expected mqtt://host:port or mqtts://host:port, got {redact_url(broker)!r} "
+                        f"({str(err).rpartition(': ')[2]})")
+        else:
+            if isinstance(security, SecurityConfig) and security.tls and not address.tls:
+                loader.fail("broker", f"security.tls is true: expected an mqtts:// URL, got {redact_url(broker)!r}")
     profile = cfg_kwargs.get("profile")
     if isinstance(failsafe, FailsafeConfig) and isinstance(profile, ProfileConfig) and not (
             failsafe.min_altitude_m < profile.start_altitude_m < failsafe.max_altitude_m):
@@ -893,6 +968,8 @@ def resolve_config_path(name: str | Path) -> Path:
 
     ``three_chain.yaml`` that is not a file in the current folder is found in ``configs/``.
     """
+    if "\x00" in str(name):
+        raise ConfigError([("", "expected a file name, got one with a NUL byte")], path=repr(str(name)))
     p = Path(name)
     if p.exists():
         return p
@@ -920,14 +997,86 @@ def load_swarm(path: str | Path, check_graph: bool = True) -> SwarmConfig:
         Every problem found, each naming the file, the key path and what was expected.
     """
     p = resolve_config_path(path)
+    raw = read_yaml(p)
     try:
-        raw = yaml.safe_load(p.read_text())
+        return _validate(raw, p, check_graph)
+    except ConfigError:
+        raise
+    except (ArithmeticError, LookupError, TypeError, ValueError, RecursionError, OSError) as err:
+        # a validator that still raises must not become a traceback; the message says it is ours
+        raise ConfigError([("", f"could not validate this file (internal error {type(err).__name__}: {err}); "
+                                "please report it")], path=p) from None
+
+
+def read_yaml(p: Path, key: str = "") -> Any:
+    """Parse a YAML file strictly; every problem is a :class:`ConfigError` naming the file.
+
+    The file must be UTF-8 text; duplicate mapping keys, nesting deeper than Python's recursion
+    limit and more than :data:`MAX_YAML_VALUES` values (aliases expanded) are refused.
+    """
+    try:
+        data = Path(p).read_bytes()
+    except OSError as err:
+        raise ConfigError([(key, f"cannot read: {err.strerror}")], path=p) from None
+    except ValueError as err:  # NUL byte in the path
+        raise ConfigError([(key, f"cannot read: {err}")], path=repr(str(p))) from None
+    try:
+        text = data.decode("utf-8")
+    except UnicodeDecodeError as err:
+        raise ConfigError([(key, f"not UTF-8 text (byte {err.start} is {data[err.start]:#04x}); save the file as UTF-8")],
+                          path=p) from None
+    try:
+        raw = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
-        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else ""
-        raise ConfigError([(where, f"invalid YAML: {getattr(err, 'problem', err)}")], path=p) from None
-    except OSError as err:
-        raise ConfigError([("", f"cannot read: {err.strerror}")], path=p) from None
+        where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else key
+        raise ConfigError([(where, f"invalid YAML: {getattr(err, 'problem', None) or err}")], path=p) from None
+    except RecursionError:
+        raise ConfigError([(key, "invalid YAML: nested too deeply")], path=p) from None
+    if _count_values(raw, MAX_YAML_VALUES) > MAX_YAML_VALUES:
+        raise ConfigError([(key, f"more than {MAX_YAML_VALUES} values (YAML aliases expanded): not a swarmctl file")],
+                          path=p)
+    return raw
+
+
+class _StrictLoader(yaml.SafeLoader):
+    """``yaml.SafeLoader`` that refuses a key repeated in one mapping (YAML 1.2 requires unique keys)."""
+
+    def construct_mapping(self, node, deep=False):
+        seen: dict[object, int] = {}
+        for key_node, _ in node.value:
+            key = self.construct_object(key_node, deep=deep)
+            try:
+                hash(key)
+            except TypeError:
+                raise yaml.constructor.ConstructorError(None, None, f"unhashable key {key!r}",
+                                                        key_node.start_mark) from None
+            if key in seen:
+                raise yaml.constructor.ConstructorError(
+                    None, None, f"duplicate key {key!r} (first on line {seen[key] + 1})", key_node.start_mark)
+            seen[key] = key_node.start_mark.line
+        return super().construct_mapping(node, deep)
+
+
+_StrictLoader.add_constructor(yaml.resolver.BaseResolver.DEFAULT_MAPPING_TAG, _StrictLoader.construct_mapping)
+
+
+def _count_values(raw: Any, limit: int) -> int:
+    """Number of values in a parsed YAML document, counting stops just past ``limit`` (iterative)."""
+    count, stack = 0, [raw]
+    while stack and count <= limit:
+        v = stack.pop()
+        count += 1
+        if isinstance(v, dict):
+            stack.extend(v.keys())
+            stack.extend(v.values())
+        elif isinstance(v, list):
+            stack.extend(v)
+    return count
+
+
+def _validate(raw: Any, p: Path, check_graph: bool) -> SwarmConfig:
+    """The parsed document -> a checked :class:`SwarmConfig` (the body of :func:`load_swarm`)."""
     loader = _Loader()
     if not isinstance(raw, dict):
         raise ConfigError([("(top level)", "expected a mapping with swarm, drones, edges, ...")], path=p)
@@ -976,13 +1125,13 @@ def load_swarm(path: str | Path, check_graph: bool = True) -> SwarmConfig:
 def load_gains(path: Path, key: str = "gains", config_path: str | None = None) -> PidGains:
     """Read a gains YAML written by ``swarmctl tune`` (keys kp, ki, kd, tau_f_s; others ignored)."""
     where = config_path or str(path)
-    try:
-        raw = yaml.safe_load(Path(path).read_text())
-    except OSError:
+    if not Path(path).is_file():
         raise ConfigError([(key, f"gains file {str(path)!r} not found (write it with `swarmctl tune`)")],
                           path=where) from None
-    except yaml.YAMLError as err:
-        raise ConfigError([(key, f"gains file {str(path)!r} is not valid YAML: {err}")], path=where) from None
+    try:
+        raw = read_yaml(Path(path))
+    except ConfigError as err:
+        raise ConfigError([(key, f"gains file {str(path)!r}: {err}")], path=where) from None
     if not isinstance(raw, dict):
         raise ConfigError([(key, f"gains file {str(path)!r}: expected a mapping")], path=where)
     loader = _Loader()
