@@ -1023,10 +1023,10 @@ def read_yaml(p: Path, key: str = "") -> Any:
     try:
         text = data.decode("utf-8")
     except UnicodeDecodeError as err:
-        raise ConfigError([(key, f"not UTF-8 text (byte {err.start} is {data[err.start]:#04x}); save the file as UTF-8")],
-                          path=p) from None
+        why = f"not UTF-8 text (byte {err.start} is {data[err.start]:#04x}); save the file as UTF-8"
+        raise ConfigError([(key, why)], path=p) from None
     try:
-        raw = yaml.load(text, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
+        raw = yaml.load(text, Loader=_StrictLoader)  # a SafeLoader subclass
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
         where = f"line {mark.line + 1}, column {mark.column + 1}" if mark else key
