@@ -153,7 +153,11 @@ def _username(member: str) -> str:
 
 
 def _mkdir_private(path: Path) -> None:
-    path.mkdir(parents=True, exist_ok=True, mode=0o700)
+    """Create ``path`` and its missing parents, each mode 0700 (existing folders are left alone)."""
+    if path.is_dir():
+        return
+    _mkdir_private(path.parent)
+    path.mkdir(mode=0o700, exist_ok=True)
     os.chmod(path, 0o700)
 
 
