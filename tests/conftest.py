@@ -21,6 +21,20 @@ settings.register_profile("explore", max_examples=2000, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
+@pytest.fixture(autouse=True, scope="session")
+def swarmctl_home(tmp_path_factory):
+    """Generated swarm secrets go to a temporary SWARMCTL_HOME (inherited by the CLI subprocesses),
+    never to the user's ~/.swarmctl."""
+    home = tmp_path_factory.mktemp("swarmctl-home")
+    old = os.environ.get("SWARMCTL_HOME")
+    os.environ["SWARMCTL_HOME"] = str(home)
+    yield home
+    if old is None:
+        os.environ.pop("SWARMCTL_HOME", None)
+    else:
+        os.environ["SWARMCTL_HOME"] = old
+
+
 @pytest.fixture
 def mosquitto_broker():
     """A running mosquitto on a free 127.0.0.1 port; yields the MosquittoBroker (``.url``)."""

@@ -14,9 +14,10 @@ import pytest
 
 from swarm_configs import swarm_config
 from swarmctl.agent import Agent
-from swarmctl.bus.peer_bus import PeerBus
 from swarmctl.config import load_swarm
 from swarmctl.flight_log import read_events, read_log
+from swarmctl.security.join import member_bus, prepare
+from swarmctl.security.store import GROUND
 from swarmctl.sim.sim_cmd import vehicle_options
 from swarmctl.sim.vehicle import MockVehicle
 
@@ -38,6 +39,7 @@ async def leader_and_follower(tmp_path, broker_url: str, edit):
     Yields ``(cfg, vehicles, leader, f1, run_dir)``; the vehicles stop on exit.
     """
     cfg = load_swarm(swarm_config(tmp_path, "leader_follower.yaml", edit=edit))
+    prepare(cfg)  # the swarm's keys, as `fly` makes them
     vehicles = [MockVehicle(o) for o in vehicle_options(cfg)]
     for v in vehicles:
         await v.start()
@@ -57,7 +59,7 @@ async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, m
     stack = contextlib.AsyncExitStack()
     cfg, _vehicles, leader, f1, run_dir = await stack.enter_async_context(
         leader_and_follower(tmp_path, mosquitto_broker.url, edit))
-    ground = PeerBus(mosquitto_broker.url, cfg.swarm, "ground", ["f1"], role="ground")
+    ground = member_bus(cfg, mosquitto_broker.url, "ground", ["f1"], member=GROUND, role="ground")
     await ground.start()
     seen_status: list[str] = []
 

@@ -32,6 +32,7 @@ from swarmctl.mocap.emulator import Dropout, EmulatedBody, EmulatorConfig, NatNe
 from swarmctl.mocap.forward import COVARIANCE_DIAGONAL, ForwardSchedule, pose_covariance, vision_position_estimate
 from swarmctl.mocap.sim_truth import PlantTruth, SimClockOffset, emulator_config
 from swarmctl.mocap.vertical import VerticalVelocityEstimator
+from swarmctl.security.join import prepare
 from swarmctl.sim.vehicle import MockVehicle, VehicleOptions
 
 # --------------------------------------------------------------------------- config section
@@ -354,6 +355,7 @@ async def test_agent_preflight_fails_clearly_without_a_mocap_server(tmp_path, am
         data["failsafe"]["connect_timeout_s"] = 2.0
 
     cfg = load_swarm(swarm_config(tmp_path, "three_chain_mocap.yaml", edit=edit))
+    prepare(cfg)  # the swarm's keys, as `fly` makes them
     d = cfg.drone("f2")
     vehicle = MockVehicle(VehicleOptions(system_id=d.system_id, client_port=d.udp_port, name="f2"))
     await vehicle.start()

@@ -27,6 +27,8 @@ from swarmctl.config import load_swarm
 from swarmctl.flight_log import read_events
 from swarmctl.monitor import ConfirmKill, MonitorApp, SwarmLink, graph_text, row_cells, sparkline, warnings_text
 from swarmctl.monitor_view import MonitorLimits, SwarmView
+from swarmctl.security.join import bus_kwargs, prepare
+from swarmctl.security.store import GROUND
 
 DRONES = ("leader", "f1", "f2")
 FLYING = ("climb", "ready", "profile")
@@ -231,7 +233,8 @@ def flight(cfg: Path, broker_url: str, runs: Path, *extra: str):
 def monitor_app(cfg_path: Path, broker_url: str) -> MonitorApp:
     cfg = load_swarm(cfg_path)
     view = SwarmView(cfg.swarm, {d.id: d.role for d in cfg.drones}, cfg.edge_pairs)
-    return MonitorApp(SwarmLink(broker_url, view, [d.id for d in cfg.drones]), refresh_s=0.2)
+    options = bus_kwargs(prepare(cfg), GROUND, cfg.security)  # the ground station's keys, as `fly` makes them
+    return MonitorApp(SwarmLink(broker_url, view, [d.id for d in cfg.drones], bus_options=options), refresh_s=0.2)
 
 
 def cell(app: MonitorApp, drone: str, column: str) -> str:

@@ -34,7 +34,6 @@ from pathlib import Path
 
 import numpy as np
 
-from swarmctl.bus.peer_bus import PeerBus
 from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg
 from swarmctl.config import SwarmConfig
 from swarmctl.control.dmrac import (
@@ -56,6 +55,7 @@ from swarmctl.graph import SwarmGraph
 from swarmctl.link.drone_link import DroneLink, LinkError
 from swarmctl.model import nominal_companion_model
 from swarmctl.preflight import FAILSAFE_PARAMS, param_mismatches, same_param_value, unlisted_failsafe_params
+from swarmctl.security.join import member_bus
 
 log = logging.getLogger(__name__)
 
@@ -187,7 +187,7 @@ class Agent:
             self.law_kind = self.graph.law(drone_id)
             self.followers = [d.id for d in cfg.drones if d.role == "follower"] if self.is_leader else []
         watch = self.followers if self.is_leader else ([self.neighbour] if self.neighbour else [])
-        self.bus = PeerBus(broker_url, cfg.swarm, drone_id, watch, role=self.drone.role)
+        self.bus = member_bus(cfg, broker_url, drone_id, watch, role=self.drone.role)  # keys/TLS of cfg.security
         self.link = DroneLink(drone_id, self.drone.url, self.drone.system_id)
         self.flog = FlightLog(Path(run_dir) / f"{drone_id}.csv", LOG_COLUMNS)
         self.mocap = None  # DroneMocap when mocap.source is natnet (poses to PX4; z, v_z to the tick)

@@ -24,7 +24,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--graph", required=True, metavar="FILE", help="swarm config YAML")
     parser.add_argument("--id", required=True, help="which drone of the config to fly")
     parser.add_argument("--broker", default=None, metavar="URL",
-                        help="MQTT broker mqtt://host:port (default: the config's broker)")
+                        help="MQTT broker mqtt://host:port or mqtts://host:port (default: the config's broker); "
+                        "'-' reads it from the first line of stdin (keeps a password out of argv)")
     parser.add_argument("--run-dir", default=None, metavar="DIR",
                         help="folder for this drone's logs (default runs/<timestamp>-<swarm>-<id>)")
     parser.add_argument("--dry-run", action="store_true",
@@ -39,13 +40,15 @@ def run(args: argparse.Namespace) -> int:
     """Fly one drone; exit 0 when it ends landed."""
     from swarmctl.agent import Agent
     from swarmctl.bus.schema import CommandAction
-    from swarmctl.fly import FlightSetupError, check_ports_free, confirm_real_vehicles
+    from swarmctl.fly import FlightSetupError, check_broker_arg, check_ports_free, confirm_real_vehicles
 
     cfg = load_swarm(args.graph)
     cfg.drone(args.id)  # KeyError names the known ids
+    url = sys.stdin.readline().strip() if args.broker == "-" else args.broker  # before any confirmation prompt
+    check_broker_arg(url, from_argv=args.broker != "-")
     if not confirm_real_vehicles("swarmctl agent", cfg, yes=args.yes, dry_run=args.dry_run):
         return 2
-    url = args.broker or cfg.broker
+    url = url or cfg.broker
     if not url:
         print("swarmctl agent: no broker: pass --broker mqtt://host:port or set broker: in the config",
               file=sys.stderr)

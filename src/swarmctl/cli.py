@@ -14,6 +14,7 @@ import sys
 
 from swarmctl import __version__
 from swarmctl.config import ConfigError
+from swarmctl.security.store import SecretsError
 
 #: sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
@@ -28,6 +29,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "endurance": ("swarmctl.endurance", "battery-endurance experiment (paper Experiment 4)"),
     "mocap-emulate": ("swarmctl.mocap.emulate_cmd", "stream NatNet frames like OptiTrack Motive"),
     "experiments": ("swarmctl.experiments", "the paper's experiments 2, 3 and 5 on the fast simulator"),
+    "secure": ("swarmctl.security.secure_cmd", "make the swarm's keys, certificates, passwords, ACL; run its broker"),
 }
 
 
@@ -66,6 +68,9 @@ def main(argv: list[str] | None = None) -> int:
         return int(args._run(args) or 0)
     except ConfigError as err:
         print(f"swarmctl {args.command}: configuration error:\n{err}", file=sys.stderr)
+        return 2
+    except SecretsError as err:
+        print(f"swarmctl {args.command}: secrets: {err}", file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"swarmctl {args.command}: interrupted", file=sys.stderr)

@@ -23,9 +23,13 @@ import sys
 import time
 from pathlib import Path
 
-from swarmctl.config import SwarmConfig, load_swarm
+from swarmctl.config import ConfigError, SwarmConfig, load_swarm
 
 log = logging.getLogger("swarmctl.fly")
+
+#: A drone flew "its whole profile" when its profile lasted at least the configured duration
+#: minus this [s] (a follower enters one relay delay after the leader and leaves when it lands).
+PROFILE_SLACK_S = 1.0
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -33,7 +37,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--graph", required=True, metavar="FILE",
                         help="swarm config YAML (a bare name is looked up among the shipped configs)")
     parser.add_argument("--broker", default=None, metavar="URL",
-                        help="external MQTT broker mqtt://host:port (default: the config's, else embedded)")
+                        help="external MQTT broker mqtt://host:port or mqtts://host:port (default: the config's, "
+                        "else embedded); put credentials in security.secrets, not here (argv is public)")
     parser.add_argument("--runs", default="runs", metavar="DIR", help="parent folder of run folders (default runs/)")
     parser.add_argument("--distributed", action="store_true",
                         help="one process per drone plus a real mosquitto broker")
@@ -47,8 +52,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of ``swarmctl fly``: exit 0 when every drone landed, 1 otherwise."""
+    """Entry point of ``swarmctl fly``: exit 0 when every drone flew its whole profile and landed,
+    1 otherwise, 2 when nothing could take off."""
     cfg = load_swarm(args.graph)
+    check_broker_arg(args.broker)
     if not confirm_real_vehicles("swarmctl fly", cfg, yes=args.yes, dry_run=args.dry_run):
         return 2
     return run_and_report("swarmctl fly", cfg, Path(args.runs), args.json, lambda run_dir: fly_swarm(
@@ -75,11 +82,34 @@ def confirm_real_vehicles(name: str, cfg: SwarmConfig, yes: bool, dry_run: bool)
     return True
 
 
+def check_broker_arg(url: str | None, *, from_argv: bool = True) -> None:
+    """A ``--broker`` argument must parse; one given in argv with a password gets a warning (argv is
+    world-readable).
+
+    Raises
+    ------
+    ConfigError
+        The URL is not ``mqtt://host:port`` / ``mqtts://host:port``.
+    """
+    from swarmctl.bus.peer_bus import parse_broker_url, redact_url
+
+    if url is None:
+        return
+    try:
+        address = parse_broker_url(url)
+    except ValueError as err:
+        raise ConfigError([("--broker", f"expected mqtt://host:port or mqtts://host:port, got {redact_url(url)!r} "
+                                        f"({str(err).rpartition(': ')[2]})")], path="command line") from None
+    if address.password is not None and from_argv:
+        log.warning("a password in --broker is visible to every user of this machine (ps); use security.secrets")
+
+
 def run_and_report(name: str, cfg: SwarmConfig, runs: Path, as_json: bool, flight) -> int:
     """Check the ports, make the run folder, run ``flight(run_dir)`` (a coroutine), print the summary.
 
-    Returns the exit status: 0 when every drone landed, 1 otherwise, 2 when the flight could not
-    be set up (nothing took off).
+    Returns the exit status: 0 when every drone landed (``all_landed``) and, where the summary
+    says so, flew its whole profile (``all_flew_profile``); 1 otherwise; 2 when the flight could
+    not be set up (nothing took off).
     """
     try:
         check_ports_free(cfg, listen_s=0.3 if starts_vehicles(cfg) else 0.0)
@@ -93,7 +123,7 @@ def run_and_report(name: str, cfg: SwarmConfig, runs: Path, as_json: bool, fligh
     else:
         print((run_dir / "summary.md").read_text())
         print(f"run folder: {run_dir}")
-    return 0 if summary.get("all_landed") else 1
+    return 0 if summary.get("all_landed") and summary.get("all_flew_profile", True) else 1
 
 
 def new_run_dir(parent: Path, cfg: SwarmConfig) -> Path:
@@ -239,11 +269,18 @@ async def flight_environment(cfg: SwarmConfig, run_dir: Path, broker: str | None
     child process. Everything started here is stopped on exit, in reverse order.
     """
     from swarmctl.bus.broker import EmbeddedBroker, MosquittoBroker
+    from swarmctl.bus.peer_bus import redact_url
+    from swarmctl.security.join import prepare, secure_broker
 
     url = broker or cfg.broker
+    prepare(cfg)  # the swarm's keys (and TLS files) when missing
     async with contextlib.AsyncExitStack() as stack:
         if not url:
-            if mosquitto:
+            if cfg.security.tls:  # the secure bus: TLS, per-drone passwords, the ACL
+                b = secure_broker(cfg)
+                await b.astart()
+                stack.push_async_callback(b.astop)
+            elif mosquitto:
                 b = MosquittoBroker()
                 await b.astart()
                 stack.push_async_callback(b.astop)
@@ -261,7 +298,7 @@ async def flight_environment(cfg: SwarmConfig, run_dir: Path, broker: str | None
                                     workdir=run_dir / "px4" if cfg.backend == "sitl" else None)
             await asyncio.to_thread(fleet.start)
             stack.callback(fleet.stop)
-        (run_dir / "broker.txt").write_text(url + "\n")
+        (run_dir / "broker.txt").write_text(redact_url(url) + "\n")
         yield url
 
 
@@ -323,10 +360,18 @@ async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, 
             view = _progress(cfg, lambda: {a.drone.id: _agent_view(a) for a in agents}) if progress else None
             results = await run_agents(agents, "swarmctl fly", view)
     summary = summarize(run_dir, cfg, results)
-    summary["all_landed"] = all(r.get("landed") for r in results.values()) and len(results) == len(cfg.drones)
-    if dry_run:
+    need_s = cfg.profile.duration_s - PROFILE_SLACK_S
+    for entry in summary["drones"].values():
+        entry["flew_profile"] = (entry.get("profile_s") or 0.0) >= need_s
+    # a drone that failed before takeoff is on the ground and disarmed, but it did not land
+    summary["all_landed"] = len(results) == len(cfg.drones) and all(
+        r.get("landed") and r.get("mode") == "landed" for r in results.values())
+    summary["all_flew_profile"] = all(e["flew_profile"] for e in summary["drones"].values())
+    if dry_run:  # nothing flies: every drone must have been checked
         summary["dry_run"] = True
-        summary["all_landed"] = summary["all_landed"] and all(r.get("mode") == "checked" for r in results.values())
+        summary["all_landed"] = len(results) == len(cfg.drones) and all(
+            r.get("landed") and r.get("mode") == "checked" for r in results.values())
+        summary["all_flew_profile"] = summary["all_landed"]
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
 
@@ -353,11 +398,14 @@ async def _progress(cfg: SwarmConfig, view, period_s: float = 1.0) -> None:
 async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: bool, dry_run: bool = False) -> dict:
     procs = {}
     extra = ["--dry-run"] if dry_run else ["--yes"]  # fly already had the confirmation
-    for d in cfg.drones:
+    for d in cfg.drones:  # the URL goes through stdin: it may hold a password, and argv is world-readable
         procs[d.id] = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "swarmctl.cli", "agent", "--graph", cfg.path, "--id", d.id, "--broker", url,
-            "--run-dir", str(run_dir), "--json", *extra, stdout=asyncio.subprocess.PIPE,
+            sys.executable, "-m", "swarmctl.cli", "agent", "--graph", cfg.path, "--id", d.id, "--broker", "-",
+            "--run-dir", str(run_dir), "--json", *extra, stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE,
             stderr=open(run_dir / f"{d.id}.agent.log", "w"))  # noqa: SIM115 - owned by the child
+        procs[d.id].stdin.write(url.encode() + b"\n")
+        await procs[d.id].stdin.drain()
+        procs[d.id].stdin.close()
     loop = asyncio.get_running_loop()
 
     def on_sigint() -> None:
@@ -395,10 +443,11 @@ class _GroundWatch:
     """Progress view from the bus (what a ground station sees), for the distributed mode."""
 
     def __init__(self, cfg: SwarmConfig, url: str) -> None:
-        from swarmctl.bus.peer_bus import PeerBus
+        from swarmctl.security.join import member_bus
+        from swarmctl.security.store import GROUND
 
         self.cfg = cfg
-        self.bus = PeerBus(url, cfg.swarm, "fly-progress", [d.id for d in cfg.drones], role="ground")
+        self.bus = member_bus(cfg, url, "fly-progress", [d.id for d in cfg.drones], member=GROUND, role="ground")
 
     async def start(self) -> None:
         await self.bus.start()

@@ -17,6 +17,7 @@ from __future__ import annotations
 
 import argparse
 import asyncio
+import dataclasses
 import json
 import math
 import os
@@ -24,6 +25,7 @@ import random
 import sys
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import ClassVar
 
 from rich.text import Text
@@ -35,7 +37,7 @@ from textual.screen import ModalScreen
 from textual.timer import Timer
 from textual.widgets import DataTable, Footer, Label, Static
 
-from swarmctl.bus.peer_bus import PeerBus
+from swarmctl.bus.peer_bus import PeerBus, redact_url
 from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, CommandMsg, StatusMsg
 from swarmctl.monitor_view import DONE_MODES, DroneRow, MonitorLimits, Snapshot, SwarmView
 
@@ -75,6 +77,9 @@ class SwarmLink:
     discover : bool
         Subscribe to every drone of the swarm (``swarm/<swarm>/+/state`` and ``+/status``)
         instead of ``drones``: the rows appear as the drones are heard.
+    bus_options : dict or None
+        Security arguments of the PeerBus (``auth``, ``username``, ``password``, ``tls_context``:
+        :func:`swarmctl.security.join.bus_kwargs` for the ground station).
 
     Attributes
     ----------
@@ -86,13 +91,15 @@ class SwarmLink:
     """
 
     def __init__(self, url: str, view: SwarmView, drones=(), ground_id: str | None = None,
-                 clock: Callable[[], float] = time.monotonic, discover: bool = False) -> None:
+                 clock: Callable[[], float] = time.monotonic, discover: bool = False,
+                 bus_options: dict | None = None) -> None:
         self.url = url
         self.view = view
         self.clock = clock
         ground_id = ground_id or f"monitor-{os.getpid()}-{random.randrange(16**4):04x}"
         self.bus = PeerBus(url, view.swarm, ground_id, list(drones), role="ground",
-                           on_state=lambda _drone, msg: view.ingest_state(msg, clock()), discover=discover)
+                           on_state=lambda _drone, msg: view.ingest_state(msg, clock()), discover=discover,
+                           **(bus_options or {}))
         self._seen: dict[str, StatusMsg] = {}
         self.ever_connected = False
 
@@ -305,7 +312,7 @@ class MonitorApp(App[int]):
         self._timer: Timer | None = None
 
     def compose(self) -> ComposeResult:
-        yield Static(f"swarm {self.link.view.swarm} on {self.link.url}", id="title")
+        yield Static(f"swarm {self.link.view.swarm} on {redact_url(self.link.url)}", id="title")
         yield Static(self.waiting_text(), id="waiting")
         table = DataTable(id="drones", cursor_type="row", zebra_stripes=True)
         for key, header in COLUMNS:
@@ -321,7 +328,7 @@ class MonitorApp(App[int]):
 
     def waiting_text(self) -> str:
         """The line shown until the first message arrives."""
-        return f"waiting for swarm {self.link.view.swarm} on {self.link.url}…"
+        return f"waiting for swarm {self.link.view.swarm} on {redact_url(self.link.url)}…"
 
     async def on_mount(self) -> None:
         """Connect and start refreshing."""
@@ -361,11 +368,8 @@ class MonitorApp(App[int]):
                 for key, _ in COLUMNS:
                     table.update_cell(row.drone, key, cells[key], update_width=True)
         online = sum(1 for r in snap.rows if r.online and not r.stale)
-        c = self.link.bus.counters
-        title.update(
-            f"swarm {snap.swarm} on {self.link.url}{connected} — {len(snap.rows)} drones, {online} online — "
-            f"bus: {c.received} states, {c.received_status} statuses, "
-            f"{c.dropped_malformed + c.dropped_forged} dropped, {c.reconnects} reconnects")
+        title.update(f"swarm {snap.swarm} on {redact_url(self.link.url)}{connected} — {len(snap.rows)} drones, "
+                     f"{online} online — {bus_text(self.link.bus.counters)}")
         width = plot.content_size.width - max(len(r.drone) for r in snap.rows) - 1
         plot.update(plot_text(self.link.view, snap, max(width, 10)))
         graph.update(graph_text(snap))
@@ -409,13 +413,29 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="warn below this remaining battery [%%] (default 20)")
     parser.add_argument("--id", default=None,
                         help="this ground station's bus id (default monitor-<pid>-<random>)")
+    parser.add_argument("--secrets", default=None, metavar="DIR",
+                        help="the swarm's secrets folder (default: the --graph config's security.secrets, else "
+                        "$SWARMCTL_HOME/swarms/<swarm>); the ground station's keys are in DIR/ground")
+    parser.add_argument("--no-auth", action="store_true",
+                        help="the swarm flies with security.message_auth: false (without --graph)")
 
 
-def _setup(args: argparse.Namespace) -> tuple[str, SwarmView, list[str]] | str:
-    """(broker URL, view, drones) from the arguments, or an error message. No drones = discover."""
+def _setup(args: argparse.Namespace) -> tuple[str, SwarmView, list[str], dict] | str:
+    """(broker URL, view, drones, bus options) from the arguments, or an error message. No drones = discover.
+
+    Raises
+    ------
+    SecretsError
+        The ground station's keys (or TLS files) are missing.
+    """
+    from swarmctl.config import SecurityConfig
+    from swarmctl.security.join import bus_kwargs, secrets_root
+    from swarmctl.security.store import GROUND, default_root
+
     roles: dict[str, str] = {}
     edges: list[tuple[str, str]] = []
     swarm, url = args.swarm, args.broker
+    security, root = None, Path(args.secrets) if args.secrets else None
     if args.graph:
         from swarmctl.config import load_swarm
 
@@ -424,12 +444,23 @@ def _setup(args: argparse.Namespace) -> tuple[str, SwarmView, list[str]] | str:
         edges = list(cfg.edge_pairs)
         swarm = swarm or cfg.swarm
         url = url or cfg.broker or None
+        security, root = cfg.security, root or secrets_root(cfg)
     if not swarm:
         return "no swarm: pass --swarm ID or --graph FILE"
     if not url:
         return "no broker: pass --broker mqtt://host:port (or a --graph config with broker: set)"
+    if security is None:
+        security = SecurityConfig(message_auth=not args.no_auth, tls=url.startswith("mqtts://"))
+    options = bus_kwargs(root or default_root(swarm), GROUND, security)
     limits = MonitorLimits(stale_s=args.stale, low_battery_pct=args.low_battery)
-    return url, SwarmView(swarm, roles, edges, limits), list(roles)
+    return url, SwarmView(swarm, roles, edges, limits), list(roles), options
+
+
+def bus_text(c) -> str:
+    """The bus counters of the title bar: accepted traffic, and every drop by its reason."""
+    return (f"bus: {c.received} states, {c.received_status} statuses, {c.reconnects} reconnects — dropped: "
+            f"{c.dropped_forged} forged, {c.dropped_replayed} replayed, {c.dropped_stale} stale, "
+            f"{c.dropped_malformed} malformed")
 
 
 async def snapshot_once(link: SwarmLink, timeout_s: float, settle_s: float = 1.0) -> Snapshot:
@@ -475,20 +506,24 @@ def run(args: argparse.Namespace) -> int:
     if isinstance(setup, str):
         print(f"swarmctl monitor: {setup}", file=sys.stderr)
         return 2
-    url, view, drones = setup
+    url, view, drones, options = setup
     if args.once:
-        link = SwarmLink(url, view, drones, args.id, discover=not drones)
+        link = SwarmLink(url, view, drones, args.id, discover=not drones, bus_options=options)
         snap = asyncio.run(snapshot_once(link, args.timeout))
         if not link.ever_connected:
-            print(f"swarmctl monitor: could not connect to the broker {url} within {args.timeout:g} s",
+            print(f"swarmctl monitor: could not connect to the broker {redact_url(url)} within {args.timeout:g} s",
                   file=sys.stderr)
             return 1
         if not snap.has_data:
-            print(f"swarmctl monitor: nothing from swarm {view.swarm} on {url} within {args.timeout:g} s "
+            print(f"swarmctl monitor: nothing from swarm {view.swarm} on {redact_url(url)} within {args.timeout:g} s "
                   f"(is a flight running on that broker?)", file=sys.stderr)
             return 1
-        print(json.dumps(snap.to_dict()) if args.json else format_snapshot(snap))
+        c = link.bus.counters
+        if args.json:
+            print(json.dumps({**snap.to_dict(), "bus": dataclasses.asdict(c)}))
+        else:
+            print(format_snapshot(snap) + "\n" + bus_text(c))
         return 0
-    app = MonitorApp(SwarmLink(url, view, drones, args.id, discover=not drones))
+    app = MonitorApp(SwarmLink(url, view, drones, args.id, discover=not drones, bus_options=options))
     app.run()
     return 0
