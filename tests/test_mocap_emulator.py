@@ -385,3 +385,39 @@ async def test_raw_requests_frame_of_data_and_bitstream():
             assert emu.clients == ()
         finally:
             sock.close()
+
+
+def test_zero_quaternion_marked_tracking_valid_is_kept_as_untracked():
+    """issue 12: a tracking-valid body with quaternion (0, 0, 0, 0) raised ValueError in
+    MocapBridge._forward and ended vision forwarding for the rest of the flight."""
+    from swarmctl.mocap.emulator import encode_frame
+    from swarmctl.mocap.natnet import RigidBodyPose
+
+    client = NatNetClient("127.0.0.1", natnet_version=(4, 1))
+    client._on_datagram(encode_frame(1, [RigidBodyPose(5, (0.0, 1.0, 0.0), (0.0, 0.0, 0.0, 1.0))]))
+    for n, q in enumerate([(0.0, 0.0, 0.0, 0.0), (math.nan, 0.0, 0.0, 1.0), (0.0, 0.0, 0.0, 7.0)], start=2):
+        client._on_datagram(encode_frame(n, [RigidBodyPose(5, (0.0, 1.0, 0.0), q)]))
+    assert client.stats.invalid_poses == 3 and client.stats.frames_received == 4
+    assert client.latest_valid(5).frame_number == 1  # the last usable pose; the watchdog sees it age
+    assert client.latest(5).frame_number == 4
+
+
+async def test_forged_server_info_from_a_foreign_source_is_ignored():
+    """issue 12: a NAT_SERVERINFO from any UDP source switched the stream version and every later
+    frame was dropped. Now only the server's address and command port may answer."""
+    import socket
+
+    from swarmctl.mocap.emulator import encode_server_info
+
+    async with NatNetEmulator(BODIES, truth, cfg(natnet_version=(4, 1))) as emu:
+        client = await connected(emu)
+        try:
+            await client.wait_frames(5, timeout_s=10)
+            target = client._cmd.get_extra_info("sockname")
+            with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as rogue:  # same host, another port
+                rogue.sendto(encode_server_info(natnet_version=(2, 9, 0, 0)), ("127.0.0.1", target[1]))
+            await client.wait_frames(30, timeout_s=10)
+            assert client.stats.foreign_packets >= 1 and client.version == (4, 1)
+            assert client.stats.parse_errors == 0
+        finally:
+            await client.close()

@@ -592,16 +592,20 @@ class Agent:
         return False
 
     def _check_neighbour(self, now: float, nb_msg, nb_age: float, fs) -> None:
+        # its last will (or clean offline status) counts as stale at once: hold now, land after neighbour_lost_s
+        status = self.bus.status_of(self.neighbour)
+        offline = status is not None and not status.online
         if nb_msg is not None and nb_msg.mode in ("land", "landed", "failed", "kill", "killed", "released"):
             self.set_mode("land", f"in-neighbour {self.neighbour} is {nb_msg.mode}")
-        elif nb_age > fs.neighbour_stale_s:
+        elif offline or nb_age > fs.neighbour_stale_s:
             self._stale_since = self._stale_since or now
             if now - self._stale_since > fs.neighbour_lost_s:
                 self.set_mode("land", f"in-neighbour {self.neighbour} silent for {now - self._stale_since:.1f} s")
             elif self.mode == "profile":
                 self.cascade.inner.reset(self.u_n, 0.0, self.estimator.state[0])
-                self.set_mode("hold", f"in-neighbour {self.neighbour} stale ({nb_age:.2f} s > "
-                              f"{fs.neighbour_stale_s:g} s): holding v_z = 0")
+                why = (f"offline ({status.reason})" if offline else
+                       f"stale ({nb_age:.2f} s > {fs.neighbour_stale_s:g} s)")
+                self.set_mode("hold", f"in-neighbour {self.neighbour} {why}: holding v_z = 0")
         else:
             self._stale_since = None
             if self.mode == "hold" and self.reason.startswith("in-neighbour") and nb_msg.mode == "profile":

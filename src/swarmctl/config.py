@@ -87,7 +87,8 @@ class SimDroneConfig:
     com_of_loss_t_s : float
         PX4 COM_OF_LOSS_T: offboard setpoint timeout [s].
     offboard_loss_action : {'hold', 'land'}
-        What the mock does when offboard is lost (PX4 COM_OBL_RC_ACT).
+        What the mock does when offboard is lost (PX4 COM_OBL_RC_ACT); ``land`` by default, so the
+        vehicle of a killed agent lands instead of hovering armed.
     noise_vz_mps : float
         Standard deviation of the velocity estimate noise [m/s].
     """
@@ -100,7 +101,7 @@ class SimDroneConfig:
     battery_capacity_ah: float = _f(0.85, "A h", 0.0, 100.0, lo_open=True)
     battery_soc: float = _f(1.0, "1", 0.0, 1.0)
     com_of_loss_t_s: float = _f(1.0, "s", 0.0, 60.0, lo_open=True)
-    offboard_loss_action: Literal["hold", "land"] = _f("hold")
+    offboard_loss_action: Literal["hold", "land"] = _f("land")
     noise_vz_mps: float = _f(0.0, "m/s", 0.0, 1.0)
 
 

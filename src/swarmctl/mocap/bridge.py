@@ -220,11 +220,11 @@ class MocapBridge:
             last_frame, last_received = sample.frame_number, sample.received_s
             if not schedule.due(sample.received_s):
                 continue
-            pose = frames.pose_motive_to_ned(sample.pose.position_m, sample.pose.quaternion_xyzw, self.frame)
             stamp = time_usec(sample.received_s)
             velocity = (self._horizontal[drone_id][0].sample.vz_mps, self._horizontal[drone_id][1].sample.vz_mps,
                         self._vertical[drone_id].sample.vz_mps)
-            try:
+            try:  # a pose the client let through but the conversion rejects must not end this task
+                pose = frames.pose_motive_to_ned(sample.pose.position_m, sample.pose.quaternion_xyzw, self.frame)
                 if self.config.forward_as == "odometry" and all(math.isfinite(v) for v in velocity):
                     await plugin.mavlink_direct.send_message(odometry_message(
                         pose.position_ned_m, pose.quaternion_wxyz, velocity, stamp, self._covariance,

@@ -8,6 +8,14 @@ socket bound to the data port (1511) joined to the group (239.255.42.99).
 
 No threads, no blocking: datagrams are parsed in the protocol callback; the tick reads
 :meth:`NatNetClient.latest_valid` (an O(1) dict lookup). Bad packets are counted and dropped.
+
+NatNet has no authentication. What the client does check: datagrams on the command socket must
+come from the server's address and its command or data port, and the data socket takes frames
+only; anything else is counted in ``foreign_packets`` and dropped (a forged NAT_SERVERINFO could
+otherwise switch the stream version and make every later frame unparsable). Multicast frames
+cannot be checked by source (it is the server's interface address, not necessarily the
+configured one). A rigid body whose pose is not finite or whose quaternion is not close to unit
+length is treated as not tracked (``invalid_poses``).
 """
 
 from __future__ import annotations
@@ -37,6 +45,8 @@ log = logging.getLogger(__name__)
 #: Frames at most this far *behind* the last one are reordered/duplicated datagrams (dropped);
 #: a larger backward jump means Motive restarted or looped playback (accepted, counted).
 REORDER_WINDOW_FRAMES = 10
+
+_FRAME_ID = natnet.NAT_FRAMEOFDATA.to_bytes(2, "little")  # the message id at the start of a packet
 
 
 @dataclass(frozen=True, slots=True)
@@ -82,8 +92,13 @@ class ClientStats:
     stream_restarts : int
         Large backward jumps of the frame number (Motive restart, playback loop).
     foreign_packets : int
-        Unicast datagrams dropped because they did not come from the server's address and its
-        command or data port (another NatNet server on the network, a stale stream, a forgery).
+        Datagrams dropped because they did not come from the server: on the command socket not from
+        the server's address and its command or data port (another NatNet server on the network, a
+        stale stream, a forgery); on the data socket anything but a frame (a forged NAT_SERVERINFO
+        sent to the multicast group would otherwise switch the stream version).
+    invalid_poses : int
+        Rigid-body samples flagged tracking-valid whose pose is non-finite or whose quaternion
+        norm is outside 0.9..1.1 (e.g. (0, 0, 0, 0)); kept as untracked.
     """
 
     packets_received: int = 0
@@ -94,6 +109,16 @@ class ClientStats:
     frames_missed: int = 0
     stream_restarts: int = 0
     foreign_packets: int = 0
+    invalid_poses: int = 0
+
+
+def _usable(rb: RigidBodyPose) -> bool:
+    """A pose that can be converted: finite, quaternion of (nearly) unit norm."""
+    q = rb.quaternion_xyzw
+    values = (*rb.position_m, *q)
+    if not all(math.isfinite(v) for v in values):
+        return False
+    return 0.81 <= q[0] * q[0] + q[1] * q[1] + q[2] * q[2] + q[3] * q[3] <= 1.21
 
 
 class _Protocol(asyncio.DatagramProtocol):
@@ -103,6 +128,9 @@ class _Protocol(asyncio.DatagramProtocol):
 
     def datagram_received(self, data: bytes, addr: tuple[str, int]) -> None:
         if self.unicast and not self.client._from_server(addr):
+            self.client._c["foreign_packets"] += 1
+            return
+        if not self.unicast and data[:2] != _FRAME_ID:  # the data socket carries frames only
             self.client._c["foreign_packets"] += 1
             return
         self.client._on_datagram(data)
@@ -395,7 +423,10 @@ class NatNetClient:
             sample = TrackedPose(rb, frame.frame_number, frame.timestamp_s, now)
             self._latest[rb.id] = sample
             if rb.tracking_valid:
-                self._latest_valid[rb.id] = sample
+                if _usable(rb):
+                    self._latest_valid[rb.id] = sample
+                else:
+                    c["invalid_poses"] += 1
         self.last_frame = frame
         c["frames_received"] += 1
         self._frame_event.set()

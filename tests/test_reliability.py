@@ -1,0 +1,242 @@
+"""Rows of the fault matrix (docs/reliability.md) that need a whole swarm: crashes, attackers, leaks.
+
+Each test injects the fault of its row into a real flight (mock PX4s over MAVLink, real brokers)
+and asserts on events, counters and exit codes, never on wall-clock durations.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import contextlib
+import json
+import os
+import signal
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import aiomqtt
+import psutil
+import pytest
+
+from swarm_configs import swarm_config, swarmctl
+from swarmctl.bus.auth import MessageKeys, Sealer
+from swarmctl.bus.broker import MosquittoBroker, free_tcp_port
+from swarmctl.bus.peer_bus import parse_broker_url
+from swarmctl.bus.schema import (
+    SCHEMA_VERSION,
+    CommandAction,
+    CommandMsg,
+    StateMsg,
+    StatusMsg,
+    cmd_topic,
+    encode,
+    state_topic,
+    status_topic,
+)
+from swarmctl.config import load_swarm
+from swarmctl.flight_log import read_events
+from swarmctl.fly import fly_swarm, new_run_dir
+from swarmctl.security import store
+from swarmctl.security.join import secrets_root
+from swarmctl.security.mosquitto_auth import password_line
+from swarmctl.sim.sim_cmd import vehicle_options
+
+pytestmark = pytest.mark.slow
+
+
+def modes_of(run_dir: Path, drone: str) -> list[tuple[str, str]]:
+    return [(e["new"], e["reason"]) for e in read_events(run_dir / f"{drone}.events.jsonl") if e["event"] == "mode"]
+
+
+def test_default_offboard_loss_action_is_land(tmp_path):
+    """A killed agent's vehicle lands: the mock's COM_OBL_RC_ACT is 4 (Land) unless the config says hold
+    (the landing itself: test_mock_px4_flight, COM_OBL_RC_ACT=4)."""
+    cfg = load_swarm(swarm_config(tmp_path))
+    assert {o.params["COM_OBL_RC_ACT"] for o in vehicle_options(cfg)} == {4}
+
+
+def test_killed_leader_agent_its_follower_acts_on_the_last_will(tmp_path):
+    """``kill -9`` of the leader's agent in ``--distributed``: f1 holds on the will at once (its
+    reason says offline, not stale: neighbour_stale_s is 5 s here), lands after neighbour_lost_s;
+    f2 follows f1 down; fly exits 1 (not every drone flew its profile)."""
+
+    def edit(data):
+        data["profile"]["duration_s"] = 60.0
+        data["failsafe"]["neighbour_stale_s"] = 5.0
+        data["failsafe"]["neighbour_lost_s"] = 6.0
+
+    cfg = swarm_config(tmp_path, edit=edit)
+    runs = tmp_path / "runs"
+    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--graph", str(cfg), "--runs", str(runs),
+                             "--distributed", "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
+                            text=True)
+    try:
+        deadline = time.monotonic() + 120
+        while time.monotonic() < deadline:
+            ev = list(runs.glob("*/f2.events.jsonl"))
+            if ev and any(e.get("new") == "profile" for e in read_events(ev[0])):
+                break
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.2)
+        else:
+            pytest.fail("the flight never reached the profile")
+        leader = [p for p in psutil.Process(proc.pid).children(recursive=True)
+                  if "agent" in p.cmdline() and "leader" in p.cmdline()]
+        assert len(leader) == 1
+        leader[0].send_signal(signal.SIGKILL)
+        out, err = proc.communicate(timeout=120)
+    finally:
+        if proc.poll() is None:
+            proc.kill()
+    assert proc.returncode == 1, err[-3000:]
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["drones"]["leader"]["mode"] == "failed"
+    run_dir = next(runs.iterdir())
+    f1 = modes_of(run_dir, "f1")
+    i_hold = [m for m, _ in f1].index("hold")
+    assert f1[i_hold][1] == "in-neighbour leader offline (connection lost): holding v_z = 0", f1
+    assert f1[i_hold + 1][0] == "land" and "silent for" in f1[i_hold + 1][1], f1
+    assert f1[-1][0] == "landed"
+    f2 = modes_of(run_dir, "f2")
+    assert ("land", "in-neighbour f1 is land") in f2 and f2[-1][0] == "landed", f2
+
+
+def test_fly_with_an_unreachable_broker_fails(tmp_path):
+    """issue 12: every drone failed before takeoff, yet fly said all_landed: true and exited 0."""
+
+    def edit(data):
+        data["failsafe"]["connect_timeout_s"] = 3.0
+
+    cfg = swarm_config(tmp_path, edit=edit)
+    proc = swarmctl("fly", "--graph", str(cfg), "--runs", str(tmp_path / "runs"), "--json", "--quiet",
+                    "--broker", f"mqtt://127.0.0.1:{free_tcp_port()}", timeout=180)
+    assert proc.returncode == 1, proc.stderr[-2000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["all_landed"] is False and summary["all_flew_profile"] is False
+    assert {d["mode"] for d in summary["drones"].values()} == {"failed"}
+
+
+def test_broker_password_never_leaks(tmp_path):
+    """A broker password (user:pass@ in the URL) appears in no run file, no output, no agent argv."""
+    secret = "s3cr3t-Pw-4-leak-test"
+    pw_dir = Path(tempfile.mkdtemp(prefix="swarmctl-pw-"))
+    os.chmod(pw_dir, 0o755)  # mosquitto reads it after dropping to its own user
+    pw = pw_dir / "passwd"
+    pw.write_text(password_line("lab", secret) + "\n")
+    os.chmod(pw, 0o644)
+    broker = MosquittoBroker(extra_config=f"password_file {pw}\nallow_anonymous false\n")
+    broker.start()
+    try:
+        cfg = swarm_config(tmp_path, edit=lambda d: d["profile"].update(duration_s=6.0))
+        runs = tmp_path / "runs"
+        url = f"mqtt://lab:{secret}@127.0.0.1:{broker.port}"
+        proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--graph", str(cfg), "--runs",
+                                 str(runs), "--distributed", "--broker", url], stdout=subprocess.PIPE,
+                                stderr=subprocess.PIPE, text=True)
+        argv_seen: list[str] = []
+        while proc.poll() is None:
+            for p in psutil.Process(proc.pid).children(recursive=True):
+                with contextlib.suppress(psutil.Error):
+                    argv_seen.append(" ".join(p.cmdline()))
+            time.sleep(0.2)
+        out, err = proc.communicate()
+    finally:
+        broker.stop()
+        pw.unlink()
+        pw_dir.rmdir()
+    assert proc.returncode == 0, err[-3000:]
+    assert any("agent" in a for a in argv_seen)
+    assert not [a for a in argv_seen if secret in a]
+    assert secret not in out and secret not in err.replace(f"--broker {url}", "")  # our own argv aside
+    files = [f for f in runs.rglob("*") if f.is_file()]
+    assert any(f.name == "broker.txt" for f in files)
+    leaks = [f.name for f in files if secret.encode() in f.read_bytes()]
+    assert leaks == [], leaks
+
+
+# ---------------------------------------------------------------------- attackers during a flight
+
+
+async def _attack(run_dir: Path, cfg, creds: dict, stop: asyncio.Event, sent: dict) -> None:
+    """Everything issue 12 tried, on repeat until ``stop``: forged commands, forged and replayed
+    leader states, forged statuses, a recording of an earlier flight."""
+    broker_txt = run_dir / "broker.txt"
+    while not broker_txt.exists():
+        await asyncio.sleep(0.05)
+    addr = parse_broker_url(broker_txt.read_text().strip())
+    swarm = cfg.swarm
+    other = Sealer(MessageKeys.generate())  # not the swarm's keys
+    old_flight = Sealer(creds.get("keys") or MessageKeys.generate())
+    recorded: list[tuple[str, bytes]] = []
+    async with aiomqtt.Client(addr.host, addr.port, identifier="attacker", timeout=5,
+                              username=creds.get("username"), password=creds.get("password"),
+                              tls_context=creds.get("tls")) as c:
+        await c.subscribe(f"swarm/{swarm}/#")
+        seq = 10**12
+        while not stop.is_set():
+            seq += 1
+            now = time.time()
+            for action in (CommandAction.KILL, CommandAction.LAND, CommandAction.HOLD):
+                cmd = encode(CommandMsg(SCHEMA_VERSION, "attacker", action, now, seq))
+                forged = [cmd, other.seal(cmd_topic(swarm), cmd, now)]  # unsigned; signed by a foreign key
+                if "keys" in creds:  # a drone's swarm key makes a MAC, not a ground signature
+                    forged.append(Sealer(creds["keys"]).seal(state_topic(swarm, "f2"), cmd, now))
+                for p in forged:
+                    await c.publish(cmd_topic(swarm), p)
+                    sent["n"] += 1
+            evil = encode(StateMsg(SCHEMA_VERSION, "leader", seq, now, (-100.0, 0.0), -1.5, 0.0, -100.0, "land"))
+            topic = state_topic(swarm, "leader")
+            for p in (evil, other.seal(topic, evil, now), old_flight.seal(topic, evil, now - 120.0)):
+                await c.publish(topic, p)
+                sent["n"] += 1
+            offline = encode(StatusMsg(SCHEMA_VERSION, "leader", False, "leader", "kill", False, "forged", now))
+            await c.publish(status_topic(swarm, "leader"), offline, retain=True)
+            sent["n"] += 1
+            for topic, p in recorded[-20:]:  # replay of this flight
+                await c.publish(topic, p)
+                sent["n"] += 1
+            with contextlib.suppress(TimeoutError):  # record for the next round, ~10 rounds a second
+                async with asyncio.timeout(0.1):
+                    async for m in c.messages:
+                        if not m.topic.value.endswith("/cmd"):
+                            recorded.append((m.topic.value, bytes(m.payload)))
+                        if len(recorded) > 200:
+                            del recorded[:100]
+
+
+@pytest.mark.parametrize("secure", [False, True], ids=["open-embedded-broker", "secure-bus-f2-credentials"])
+async def test_attacker_changes_no_drones_behaviour(tmp_path, secure):
+    """An attacker floods forged kill/land/hold commands, forged and replayed leader states, a forged
+    offline status and an earlier flight's recording for the whole flight. Open embedded broker: it
+    has nothing; secure bus: it has f2's certificate, password and the swarm key (a compromised
+    drone). Every drone still flies its whole profile and lands; the drops are counted."""
+
+    def edit(data):
+        data["profile"]["duration_s"] = 8.0
+        if secure:
+            data["security"] = {"tls": True, "secrets": str(tmp_path / "secrets")}
+
+    cfg = load_swarm(swarm_config(tmp_path, edit=edit))
+    run_dir = new_run_dir(tmp_path / "runs", cfg)
+    creds: dict = {}
+    if secure:
+        store.ensure(secrets_root(cfg), cfg.swarm, [d.id for d in cfg.drones], tls=True)
+        f2 = store.load_member(secrets_root(cfg), "f2", tls=True)
+        creds = {"username": f2.username, "password": f2.password, "tls": f2.tls.context(), "keys": f2.keys}
+    stop, sent = asyncio.Event(), {"n": 0}
+    attacker = asyncio.create_task(_attack(run_dir, cfg, creds, stop, sent))
+    try:
+        summary = await asyncio.wait_for(fly_swarm(cfg, run_dir, progress=False), 240)
+    finally:
+        stop.set()
+        await asyncio.wait_for(attacker, 30)
+    assert sent["n"] > 50
+    assert summary["all_landed"] and summary["all_flew_profile"], summary
+    for d in ("leader", "f1", "f2"):
+        modes = modes_of(run_dir, d)
+        assert not [m for m in modes if m[0] in ("hold", "kill", "killed")], (d, modes)
+        assert not [e for e in read_events(run_dir / f"{d}.events.jsonl") if e["event"] == "command"]
+    assert "profile done" in summary["drones"]["leader"]["reason"]
