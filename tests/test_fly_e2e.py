@@ -140,9 +140,9 @@ def test_ctrl_c_lands_every_drone(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 0, err[-3000:]
+    assert proc.returncode == 1, err[-3000:]  # landed, but the profile was cut short
     summary = json.loads(out.strip().splitlines()[-1])
-    assert summary["all_landed"]
+    assert summary["all_landed"] and not summary["all_flew_profile"]
     run_dir = only_run_dir(runs)
     for d in ("leader", "f1", "f2"):
         modes = [(e["new"], e["reason"]) for e in read_events(run_dir / f"{d}.events.jsonl") if e["event"] == "mode"]

@@ -171,6 +171,11 @@ async def _attack(run_dir: Path, cfg, creds: dict, stop: asyncio.Event, sent: di
     other = Sealer(MessageKeys.generate())  # not the swarm's keys
     old_flight = Sealer(creds.get("keys") or MessageKeys.generate())
     recorded: list[tuple[str, bytes]] = []
+    with contextlib.suppress(aiomqtt.MqttError):  # the flight's broker stops at its end
+        await _flood(addr, swarm, creds, stop, sent, other, old_flight, recorded)
+
+
+async def _flood(addr, swarm, creds, stop, sent, other, old_flight, recorded) -> None:
     async with aiomqtt.Client(addr.host, addr.port, identifier="attacker", timeout=5,
                               username=creds.get("username"), password=creds.get("password"),
                               tls_context=creds.get("tls")) as c:
