@@ -34,10 +34,14 @@ def _edited(**top) -> str:
 CASES = {
     "huge int": (_edited(loop_rate_hz=10**400), "loop_rate_hz", "finite number"),
     "huge int, integer key": (_edited(drones__0__system_id=10**30), "drones[0].system_id", "<= 254"),
+    "huge int in a matrix": (_edited(control__dmrac__a_m=[[10**400, 1.0], [-100.0, -16.0]]), "control.dmrac.a_m",
+                             "finite numeric array"),  # found by bench/bench_fuzz.py
     "huge seed": (_edited(drones__0__sim__seed=2**70), "drones[0].sim.seed", "64 bits"),
     "NUL in the gains path": (_edited(control__leader__gains="gains\x00.yaml"), "control.leader.gains",
                               "control characters"),
-    "deep nesting": ("swarm: " + "[" * 5000 + "]" * 5000 + "\n", "", "nested too deeply"),
+    "deep nesting": ("swarm: " + "[" * 5000 + "]" * 5000 + "\n", "", "nest"),
+    "deep block nesting": ("".join(f"{' ' * i}k{i}:\n" for i in range(200)) + " " * 200 + "v: 1\n", "",
+                           "nested deeper"),
     "UDP port 99999": (_edited(drones__1__url="udpin://0.0.0.0:99999"), "drones[1].url", "1..65535"),
     "broker not a url": (_edited(broker="not a url"), "broker", "mqtt://host:port"),
     "broker bad port": (_edited(broker="mqtt://127.0.0.1:70000"), "broker", "mqtt://host:port"),

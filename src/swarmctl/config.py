@@ -38,6 +38,12 @@ _PORT_URL_RE = re.compile(r"^(?:udpin|udpout|udp|tcpin|tcpout|tcp)://[^:/]*:(\d+
 
 #: Largest number of YAML values (mappings, lists and scalars, aliases expanded) a config may hold.
 MAX_YAML_VALUES = 100_000
+
+#: Deepest nesting of YAML mappings and lists a config may have (the shipped ones need 5).
+MAX_YAML_DEPTH = 64
+
+# libyaml's parser when PyYAML has it (~10x faster than the pure-Python one)
+_YAML_BASE = getattr(yaml, "CSafeLoader", yaml.SafeLoader)
 _EDGE_RE = re.compile(r"^\s*([^\s>-][^\s>]*?)\s*->\s*(\S+)\s*$")
 
 
@@ -808,7 +814,7 @@ def _matrix(loader: _Loader, raw, shape: tuple[int, ...], key: str):
 
     try:
         arr = np.array(raw, dtype=float)
-    except (TypeError, ValueError):
+    except (TypeError, ValueError, OverflowError):
         loader.fail(key, f"expected a numeric array of shape {shape}, got {raw!r}")
         return None
     if arr.shape != shape or not np.all(np.isfinite(arr)):
@@ -1027,6 +1033,8 @@ def read_yaml(p: Path, key: str = "") -> Any:
         why = f"not UTF-8 text (byte {err.start} is {data[err.start]:#04x}); save the file as UTF-8"
         raise ConfigError([(key, why)], path=p) from None
     try:
+        if _nesting(text) > MAX_YAML_DEPTH:  # before composing: libyaml's composer recurses in C
+            raise ConfigError([(key, f"invalid YAML: nested deeper than {MAX_YAML_DEPTH} levels")], path=p)
         raw = yaml.load(text, Loader=_StrictLoader)  # a SafeLoader subclass
     except yaml.YAMLError as err:
         mark = getattr(err, "problem_mark", None)
@@ -1040,8 +1048,22 @@ def read_yaml(p: Path, key: str = "") -> Any:
     return raw
 
 
-class _StrictLoader(yaml.SafeLoader):
-    """``yaml.SafeLoader`` that refuses a key repeated in one mapping (YAML 1.2 requires unique keys)."""
+def _nesting(text: str) -> int:
+    """Deepest mapping/list nesting of a YAML text, from the parser's event stream (no recursion)."""
+    depth = deepest = 0
+    for event in yaml.parse(text, Loader=_YAML_BASE):
+        if isinstance(event, (yaml.MappingStartEvent, yaml.SequenceStartEvent)):
+            depth += 1
+            deepest = max(deepest, depth)
+            if deepest > MAX_YAML_DEPTH:
+                break
+        elif isinstance(event, (yaml.MappingEndEvent, yaml.SequenceEndEvent)):
+            depth -= 1
+    return deepest
+
+
+class _StrictLoader(_YAML_BASE):
+    """PyYAML's safe loader that refuses a key repeated in one mapping (YAML 1.2 requires unique keys)."""
 
     def construct_mapping(self, node, deep=False):
         seen: dict[object, int] = {}
