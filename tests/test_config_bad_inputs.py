@@ -35,7 +35,7 @@ CASES = {
     "huge int": (_edited(loop_rate_hz=10**400), "loop_rate_hz", "finite number"),
     "huge int, integer key": (_edited(drones__0__system_id=10**30), "drones[0].system_id", "<= 254"),
     "huge int in a matrix": (_edited(control__dmrac__a_m=[[10**400, 1.0], [-100.0, -16.0]]), "control.dmrac.a_m",
-                             "finite numeric array"),  # found by bench/bench_fuzz.py
+                             "numeric array of shape (2, 2)"),  # found by bench/bench_fuzz.py
     "huge seed": (_edited(drones__0__sim__seed=2**70), "drones[0].sim.seed", "64 bits"),
     "NUL in the gains path": (_edited(control__leader__gains="gains\x00.yaml"), "control.leader.gains",
                               "control characters"),

@@ -815,10 +815,10 @@ def _matrix(loader: _Loader, raw, shape: tuple[int, ...], key: str):
     try:
         arr = np.array(raw, dtype=float)
     except (TypeError, ValueError, OverflowError):
-        loader.fail(key, f"expected a numeric array of shape {shape}, got {raw!r}")
+        loader.fail(key, f"expected a numeric array of shape {shape}, got {_short(raw)}")
         return None
     if arr.shape != shape or not np.all(np.isfinite(arr)):
-        loader.fail(key, f"expected a finite numeric array of shape {shape}, got {raw!r}")
+        loader.fail(key, f"expected a finite numeric array of shape {shape}, got {_short(raw)}")
         return None
     return arr
 
