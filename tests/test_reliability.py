@@ -21,7 +21,7 @@ import aiomqtt
 import psutil
 import pytest
 
-from swarm_configs import swarm_config, swarmctl
+from swarm_configs import fly_json, swarm_config, swarmctl
 from swarmctl.bus.auth import MessageKeys, Sealer
 from swarmctl.bus.broker import MosquittoBroker, free_tcp_port
 from swarmctl.bus.peer_bus import parse_broker_url
@@ -245,3 +245,16 @@ async def test_attacker_changes_no_drones_behaviour(tmp_path, secure):
         assert not [m for m in modes if m[0] in ("hold", "kill", "killed")], (d, modes)
         assert not [e for e in read_events(run_dir / f"{d}.events.jsonl") if e["event"] == "command"]
     assert "profile done" in summary["drones"]["leader"]["reason"]
+
+
+def test_shipped_secure_config_flies_through_the_secure_bus(tmp_path):
+    """``swarmctl fly --graph three_chain_secure.yaml``: secrets made, TLS mosquitto with passwords and
+    ACL started, every drone flies its profile over it."""
+    cfg = swarm_config(tmp_path, "three_chain_secure.yaml",
+                       edit=lambda d: (d["profile"].update(duration_s=6.0),
+                                       d["security"].update(secrets=str(tmp_path / "secrets"))))
+    summary, _ = fly_json(cfg, tmp_path / "runs")
+    assert summary["all_landed"] and summary["all_flew_profile"]
+    run_dir = next((tmp_path / "runs").iterdir())
+    assert (run_dir / "broker.txt").read_text().startswith("mqtts://127.0.0.1:")
+    assert (tmp_path / "secrets" / "broker" / "acl").exists()

@@ -1,0 +1,91 @@
+# The paper's Experiment 5 (leader -> f1 -> f2) on the secure bus: `swarmctl fly --graph three_chain_secure.yaml`
+# starts mosquitto with TLS (client certificates signed by the swarm's own CA), one password per drone and
+# the ACL (a drone publishes only its own topics, only the ground station commands), making what is missing
+# in the secrets folder first (`swarmctl secure init --graph three_chain_secure.yaml` makes it alone).
+# Units are SI; NED frame (v_z > 0 is DOWN). Every key is optional unless marked required.
+swarm: three_chain_secure     # swarm id, MQTT topic prefix swarm/<swarm>/ (required)
+sim: true                     # true: start one mock PX4 per drone in-process (false: real PX4 / SITL)
+broker: ""                    # mqtts://host:port of the lab's `swarmctl secure broker`; "" = fly starts the secure mosquitto
+loop_rate_hz: 50              # control loop rate of every agent [Hz], 1..250
+
+drones:                       # (required)
+  - id: leader                # drone id [A-Za-z0-9_-] (required)
+    role: leader              # leader (PID) | follower (DMRAC) (required)
+    url: udpin://0.0.0.0:14540  # MAVSDK URL; PX4 SITL instance i sends to UDP 14540+i (required)
+    system_id: 1              # MAVLink system id, unique in the swarm, 1..254 (required)
+    mocap_body: leader        # motion-capture rigid-body name (default: id)
+    sim:                      # mock vehicle properties (used when sim: true)
+      payload_kg: 0.0         # added mass the controllers are not told about [kg]
+      spread: 0.0             # relative random spread of drag, thrust lag, max thrust [1]
+      seed: 1                 # seed of spread and sensor noise [1]
+      battery_capacity_ah: 0.85  # battery capacity [A h]
+      com_of_loss_t_s: 1.0    # PX4 COM_OF_LOSS_T offboard setpoint timeout [s]
+  - id: f1                    # drone id [A-Za-z0-9_-] (required)
+    role: follower            # leader (PID) | follower (DMRAC) (required)
+    url: udpin://0.0.0.0:14541  # MAVSDK URL the agent listens on; the vehicle sends here
+    system_id: 2              # MAVLink system id, unique, 1..254
+    mocap_body: f1            # motion-capture rigid-body name
+    sim:                      # mock vehicle properties (sim: true)
+      payload_kg: 0.0         # [kg]
+      spread: 0.05            # [1]
+      seed: 2                 # [1]
+  - id: f2                    # drone id [A-Za-z0-9_-] (required)
+    role: follower            # leader (PID) | follower (DMRAC) (required)
+    url: udpin://0.0.0.0:14542  # MAVSDK URL the agent listens on; the vehicle sends here
+    system_id: 3              # MAVLink system id, unique, 1..254
+    mocap_body: f2            # motion-capture rigid-body name
+    sim:                      # mock vehicle properties (sim: true)
+      payload_kg: 0.0         # [kg]
+      spread: 0.05            # [1]
+      seed: 3                 # [1]
+
+edges:                        # communication graph "from -> to": to listens to from (required)
+  - leader -> f1
+  - f1 -> f2
+
+control:                      # controller parameters
+  leader:                     # leader cascade: altitude P -> v_z PID -> dF_z (also every drone's climb/hold loop)
+    gains: models/paper_vz_gains.yaml  # v_z PID gains file from `swarmctl tune` (relative to this file)
+    altitude_kp_1ps: 1.5      # altitude P gain [1/s]: v_z reference per metre of altitude error
+    vz_limit_mps: 1.0         # largest |v_z| the altitude loop commands [m/s]
+  dmrac:                      # follower DMRAC, paper eqs. 2, 6a, 8, 10, 11
+    a_m: [[0.0, 1.0], [-100.0, -16.0]]  # reference model A_m on x = [v_z, a_z] (wn 10 rad/s, zeta 0.8) [[-, 1/s], [1/s^2, 1/s]]
+    b_m: [0.0, 100.0]         # reference model B_m, unit DC gain [1/s^2]
+    q: [[100.0, 0.0], [0.0, 1.0]]  # Lyapunov weight Q (eq. 8), symmetric positive definite [1]
+    gamma: 0.05               # adaptation gain gamma of every parameter but those on a_z [1]
+    gamma_az: 0.001           # adaptation gain of the parameters on a_z (a noisy derivative) [1]
+    bias: true                # learn the hover-thrust offset (payload) [true|false]
+    drift_guard: none         # none | sigma | projection (none reproduces the paper)
+    sigma: 0.0                # sigma-modification leakage [1/s]
+    theta_max: 50.0           # projection bound on the parameter norm [1]
+    u_min_n: -4.0             # lower saturation of dF_z [N] (NED: negative = more thrust)
+    u_max_n: 4.0              # upper saturation of dF_z [N]
+  thrust:                     # dF_z [N] -> normalized PX4 thrust
+    mass_nominal_kg: 0.4614   # mass the controllers assume [kg] (identified model)
+    hover_thrust: null        # normalized hover thrust [0..1]; null = read MPC_THR_HOVER at connect
+    thrust_min: 0.05          # lowest normalized thrust sent in flight [0..1]
+    thrust_max: 0.9           # highest normalized thrust sent [0..1]
+    voltage_compensation: true  # scale thrust by (V_full/V)^2 as the battery sags [true|false]
+
+profile:                      # reference profile on v_z
+  kind: square                # square | steps | prbs
+  amplitude_mps: 0.3          # square-wave amplitude on v_z [m/s]
+  period_s: 4.0               # square-wave period [s]
+  duration_s: 24.0            # profile length [s]
+  start_altitude_m: 1.5       # altitude above home where the profile starts [m]
+
+failsafe:                     # failsafe thresholds
+  neighbour_stale_s: 0.5      # in-neighbour message older than this: follower holds v_z = 0 [s]
+  neighbour_lost_s: 10.0      # stale this long: the follower lands [s]
+  telemetry_timeout_s: 1.0    # own telemetry older than this: land [s]
+  min_altitude_m: 0.3         # altitude envelope during the profile [m]
+  max_altitude_m: 10.0        # [m]
+  max_abs_vz_mps: 3.0         # |v_z| above this is a tracking failure: hold [m/s]
+  battery_land_remaining: 0.10  # land below this remaining charge [0..1]
+  connect_timeout_s: 30.0     # time allowed to connect and become healthy [s]
+
+security:                     # who may talk on the bus (docs/security.md)
+  message_auth: true          # MAC/signature, epoch, seq, timestamp on every message; forged/replayed/stale dropped [true|false]
+  secrets: ""                 # keys folder (swarmctl secure init), relative to this file; "" = ~/.swarmctl/swarms/<swarm>
+  freshness_s: 3.0            # messages whose timestamp is off the receiver's clock by more are stale [s]
+  tls: true                   # the secure bus: TLS + client certificates + passwords + ACL on mosquitto [true|false]
