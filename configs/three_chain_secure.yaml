@@ -4,7 +4,7 @@
 # in the secrets folder first (`swarmctl secure init --graph three_chain_secure.yaml` makes it alone).
 # Units are SI; NED frame (v_z > 0 is DOWN). Every key is optional unless marked required.
 swarm: three_chain_secure     # swarm id, MQTT topic prefix swarm/<swarm>/ (required)
-sim: true                     # true: start one mock PX4 per drone in-process (false: real PX4 / SITL)
+backend: mock                 # mock (swarmctl's mock PX4, one per drone) | sitl (PX4 SITL, see sitl/README.md) | hardware
 broker: ""                    # mqtts://host:port of the lab's `swarmctl secure broker`; "" = fly starts the secure mosquitto
 loop_rate_hz: 50              # control loop rate of every agent [Hz], 1..250
 
@@ -14,7 +14,7 @@ drones:                       # (required)
     url: udpin://0.0.0.0:14540  # MAVSDK URL; PX4 SITL instance i sends to UDP 14540+i (required)
     system_id: 1              # MAVLink system id, unique in the swarm, 1..254 (required)
     mocap_body: leader        # motion-capture rigid-body name (default: id)
-    sim:                      # mock vehicle properties (used when sim: true)
+    sim:                      # mock vehicle properties (backend: mock)
       payload_kg: 0.0         # added mass the controllers are not told about [kg]
       spread: 0.0             # relative random spread of drag, thrust lag, max thrust [1]
       seed: 1                 # seed of spread and sensor noise [1]
@@ -25,7 +25,7 @@ drones:                       # (required)
     url: udpin://0.0.0.0:14541  # MAVSDK URL the agent listens on; the vehicle sends here
     system_id: 2              # MAVLink system id, unique, 1..254
     mocap_body: f1            # motion-capture rigid-body name
-    sim:                      # mock vehicle properties (sim: true)
+    sim:                      # mock vehicle properties (backend: mock)
       payload_kg: 0.0         # [kg]
       spread: 0.05            # [1]
       seed: 2                 # [1]
@@ -34,7 +34,7 @@ drones:                       # (required)
     url: udpin://0.0.0.0:14542  # MAVSDK URL the agent listens on; the vehicle sends here
     system_id: 3              # MAVLink system id, unique, 1..254
     mocap_body: f2            # motion-capture rigid-body name
-    sim:                      # mock vehicle properties (sim: true)
+    sim:                      # mock vehicle properties (backend: mock)
       payload_kg: 0.0         # [kg]
       spread: 0.05            # [1]
       seed: 3                 # [1]
