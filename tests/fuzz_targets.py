@@ -175,9 +175,9 @@ class _BusTarget:
         if kind == "random":
             payload = data.draw(st.binary(max_size=700))
         elif kind == "mutated-sealed":
-            b = bytearray(self.sealer.seal(topic, body, time.time()))
-            for _ in range(data.draw(st.integers(1, 4))):
-                b[data.draw(st.integers(0, len(b) - 1))] = data.draw(st.integers(0, 255))
+            b = bytearray(self.sealer.seal(topic, body, time.time()))  # its length grows with the seq:
+            for _ in range(data.draw(st.integers(1, 4))):  # draws must not depend on it (hypothesis replays)
+                b[data.draw(st.integers(0, 10**6)) % len(b)] = data.draw(st.integers(0, 255))
             payload = bytes(b)
         else:
             if kind == "sealed-hostile-body":

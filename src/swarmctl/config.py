@@ -501,6 +501,9 @@ class SitlConfig:
     speed_factor: float = _f(1.0, "1", 0.1, 10.0)
     truth_rate_hz: float = _f(100.0, "Hz", 1.0, 250.0)
     boot_timeout_s: float = _f(30.0, "s", 1.0, 600.0)
+
+
+@dataclass(frozen=True)
 class SecurityConfig:
     """Who may talk on the bus (docs/security.md).
 
