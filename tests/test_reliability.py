@@ -38,7 +38,6 @@ from swarmctl.bus.schema import (
 )
 from swarmctl.config import load_swarm
 from swarmctl.flight_log import read_events
-from swarmctl.fly import fly_swarm, new_run_dir
 from swarmctl.security import store
 from swarmctl.security.join import secrets_root
 from swarmctl.security.mosquitto_auth import password_line
@@ -212,32 +211,51 @@ async def _flood(addr, swarm, creds, stop, sent, other, old_flight, recorded) ->
                             del recorded[:100]
 
 
-@pytest.mark.parametrize("secure", [False, True], ids=["open-embedded-broker", "secure-bus-f2-credentials"])
-async def test_attacker_changes_no_drones_behaviour(tmp_path, secure):
+@pytest.mark.parametrize("secure", [False, True], ids=["open-mosquitto", "secure-bus-f2-credentials"])
+async def test_attacker_changes_no_drones_behaviour(tmp_path, secure, mosquitto_broker):
     """An attacker floods forged kill/land/hold commands, forged and replayed leader states, a forged
-    offline status and an earlier flight's recording for the whole flight. Open embedded broker: it
-    has nothing; secure bus: it has f2's certificate, password and the swarm key (a compromised
-    drone). Every drone still flies its whole profile and lands; the drops are counted."""
+    offline status and an earlier flight's recording for the whole flight. Open (anonymous)
+    mosquitto: it has nothing; secure bus: it has f2's certificate, password and the swarm key (a
+    compromised drone). Every drone still flies its whole profile and lands.
+
+    Not the embedded amqtt broker: under this flood amqtt 0.12 stopped routing between the agents
+    (its log: "messages not broadcasted", connection resets): the followers never heard the leader
+    and hovered in ``ready``. Authentication held; the broker did not (docs/reliability.md)."""
 
     def edit(data):
         data["profile"]["duration_s"] = 8.0
         if secure:
             data["security"] = {"tls": True, "secrets": str(tmp_path / "secrets")}
 
-    cfg = load_swarm(swarm_config(tmp_path, edit=edit))
-    run_dir = new_run_dir(tmp_path / "runs", cfg)
+    cfg_path = swarm_config(tmp_path, edit=edit)
+    cfg = load_swarm(cfg_path)
     creds: dict = {}
     if secure:
         store.ensure(secrets_root(cfg), cfg.swarm, [d.id for d in cfg.drones], tls=True)
         f2 = store.load_member(secrets_root(cfg), "f2", tls=True)
         creds = {"username": f2.username, "password": f2.password, "tls": f2.tls.context(), "keys": f2.keys}
+    runs = tmp_path / "runs"
+    # the swarm in its own process (the attacker is another machine: it must not share the agents' loop)
+    broker = [] if secure else ["--broker", mosquitto_broker.url]
+    fly = await asyncio.create_subprocess_exec(
+        sys.executable, "-m", "swarmctl.cli", "fly", "--graph", str(cfg_path), "--runs", str(runs), "--json",
+        "--quiet", *broker, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
     stop, sent = asyncio.Event(), {"n": 0}
-    attacker = asyncio.create_task(_attack(run_dir, cfg, creds, stop, sent))
     try:
-        summary = await asyncio.wait_for(fly_swarm(cfg, run_dir, progress=False), 240)
+        while not list(runs.glob("*/broker.txt")):
+            assert fly.returncode is None, await fly.communicate()
+            await asyncio.sleep(0.1)
+        run_dir = next(runs.iterdir())
+        attacker = asyncio.create_task(_attack(run_dir, cfg, creds, stop, sent))
+        out, err = await asyncio.wait_for(fly.communicate(), 240)
     finally:
         stop.set()
-        await asyncio.wait_for(attacker, 30)
+        if fly.returncode is None:
+            fly.kill()
+            await fly.wait()
+    await asyncio.wait_for(attacker, 30)
+    assert fly.returncode == 0, err.decode()[-3000:]
+    summary = json.loads(out.decode().strip().splitlines()[-1])
     assert sent["n"] > 50
     assert summary["all_landed"] and summary["all_flew_profile"], summary
     for d in ("leader", "f1", "f2"):
