@@ -322,7 +322,10 @@ async def test_app_shows_a_killed_agent_offline(tmp_path, mosquitto_broker):
     """Without --graph: the drones are discovered through the wildcard subscription."""
     cfg = _cfg(tmp_path)
     runs = tmp_path / "runs"
-    app = MonitorApp(SwarmLink(mosquitto_broker.url, SwarmView("three_chain"), discover=True), refresh_s=0.2)
+    loaded = load_swarm(cfg)
+    options = bus_kwargs(prepare(loaded), GROUND, loaded.security)  # the ground station's keys
+    app = MonitorApp(SwarmLink(mosquitto_broker.url, SwarmView("three_chain"), discover=True, bus_options=options),
+                     refresh_s=0.2)
     async with app.run_test(size=(180, 50)) as pilot:
         with flight(cfg, mosquitto_broker.url, runs, "--distributed") as fly:
             await until(pilot, lambda: rows_in(app, FLYING), 75, "a row per drone, online, flying", fly)
@@ -379,9 +382,15 @@ def test_once_json_during_a_flight(tmp_path, mosquitto_broker):
 
 def test_once_json_with_nothing_on_the_broker(mosquitto_broker):
     proc = swarmctl("monitor", "--swarm", "nobody", "--broker", mosquitto_broker.url,
-                    "--once", "--json", "--timeout", "1", timeout=30)
+                    "--once", "--json", "--timeout", "1", "--no-auth", timeout=30)
     assert proc.returncode == 1 and proc.stdout == ""
     assert f"nothing from swarm nobody on {mosquitto_broker.url} within 1 s" in proc.stderr
+
+
+def test_monitor_without_the_ground_keys_exits_2(mosquitto_broker):
+    """A ground station that cannot verify (or sign) anything does not show unverified data."""
+    proc = swarmctl("monitor", "--swarm", "nobody", "--broker", mosquitto_broker.url, "--once", timeout=30)
+    assert proc.returncode == 2 and "no message keys for 'ground'" in proc.stderr and "secure init" in proc.stderr
 
 
 def test_once_with_an_unreachable_broker():

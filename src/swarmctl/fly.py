@@ -27,8 +27,9 @@ from swarmctl.config import ConfigError, SwarmConfig, load_swarm
 
 log = logging.getLogger("swarmctl.fly")
 
-#: A drone flew "its whole profile" when its profile lasted at least the configured duration
-#: minus this [s] (a follower enters one relay delay after the leader and leaves when it lands).
+#: Tolerance of "flew its whole profile" [s]: the leader's profile lasted the configured duration
+#: minus this, and every follower was still in its profile this close to the leader's end (a
+#: follower may enter late, while its chain reaches it, but must not leave early).
 PROFILE_SLACK_S = 1.0
 
 
@@ -360,9 +361,8 @@ async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, 
             view = _progress(cfg, lambda: {a.drone.id: _agent_view(a) for a in agents}) if progress else None
             results = await run_agents(agents, "swarmctl fly", view)
     summary = summarize(run_dir, cfg, results)
-    need_s = cfg.profile.duration_s - PROFILE_SLACK_S
-    for entry in summary["drones"].values():
-        entry["flew_profile"] = (entry.get("profile_s") or 0.0) >= need_s
+    for name, flew in flew_whole_profile(run_dir, cfg).items():
+        summary["drones"][name]["flew_profile"] = flew
     # a drone that failed before takeoff is on the ground and disarmed, but it did not land
     summary["all_landed"] = len(results) == len(cfg.drones) and all(
         r.get("landed") and r.get("mode") == "landed" for r in results.values())
@@ -374,6 +374,27 @@ async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, 
         summary["all_flew_profile"] = summary["all_landed"]
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     return summary
+
+
+def flew_whole_profile(run_dir: Path, cfg: SwarmConfig) -> dict[str, bool]:
+    """Per drone: did it fly the whole profile? From the tick logs (``mode`` and ``t_s`` columns).
+
+    The leader must have been in ``profile`` for ``profile.duration_s`` (less
+    :data:`PROFILE_SLACK_S`); a follower must have still been in ``profile`` within
+    :data:`PROFILE_SLACK_S` of the leader's last profile tick.
+    """
+    from swarmctl.flight_log import read_log
+
+    spans: dict[str, tuple[float, float] | None] = {}
+    for d in cfg.drones:
+        path = run_dir / f"{d.id}.csv"
+        cols = read_log(path) if path.exists() else {}
+        t = [float(ts) for ts, m in zip(cols.get("t_s", []), cols.get("mode", []), strict=True) if m == "profile"]
+        spans[d.id] = (t[0], t[-1]) if t else None
+    lead = spans.get(cfg.leader.id)
+    if lead is None or lead[1] - lead[0] < cfg.profile.duration_s - PROFILE_SLACK_S:
+        return dict.fromkeys(spans, False)
+    return {name: span is not None and span[1] >= lead[1] - PROFILE_SLACK_S for name, span in spans.items()}
 
 
 def _agent_view(a) -> dict:
