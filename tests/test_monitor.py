@@ -27,6 +27,8 @@ from swarmctl.config import load_swarm
 from swarmctl.flight_log import read_events
 from swarmctl.monitor import ConfirmKill, MonitorApp, SwarmLink, graph_text, row_cells, sparkline, warnings_text
 from swarmctl.monitor_view import MonitorLimits, SwarmView
+from swarmctl.security.join import bus_kwargs, prepare
+from swarmctl.security.store import GROUND
 
 DRONES = ("leader", "f1", "f2")
 FLYING = ("climb", "ready", "profile")
@@ -231,7 +233,8 @@ def flight(cfg: Path, broker_url: str, runs: Path, *extra: str):
 def monitor_app(cfg_path: Path, broker_url: str) -> MonitorApp:
     cfg = load_swarm(cfg_path)
     view = SwarmView(cfg.swarm, {d.id: d.role for d in cfg.drones}, cfg.edge_pairs)
-    return MonitorApp(SwarmLink(broker_url, view, [d.id for d in cfg.drones]), refresh_s=0.2)
+    options = bus_kwargs(prepare(cfg), GROUND, cfg.security)  # the ground station's keys, as `fly` makes them
+    return MonitorApp(SwarmLink(broker_url, view, [d.id for d in cfg.drones], bus_options=options), refresh_s=0.2)
 
 
 def cell(app: MonitorApp, drone: str, column: str) -> str:
@@ -305,7 +308,7 @@ async def test_app_rows_then_l_lands_every_vehicle(tmp_path, mosquitto_broker):
             out, _ = fly.communicate(timeout=10)
             await pilot.pause(0.5)
             assert {cell(app, d, "mode") for d in DRONES} <= {"land", "landed"}
-    assert fly.returncode == 0, fly_log(fly)
+    assert fly.returncode == 1, fly_log(fly)  # every drone landed, before the end of its profile
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["all_landed"] is True
     run_dir = only_run_dir(runs)
@@ -319,7 +322,10 @@ async def test_app_shows_a_killed_agent_offline(tmp_path, mosquitto_broker):
     """Without --graph: the drones are discovered through the wildcard subscription."""
     cfg = _cfg(tmp_path)
     runs = tmp_path / "runs"
-    app = MonitorApp(SwarmLink(mosquitto_broker.url, SwarmView("three_chain"), discover=True), refresh_s=0.2)
+    loaded = load_swarm(cfg)
+    options = bus_kwargs(prepare(loaded), GROUND, loaded.security)  # the ground station's keys
+    app = MonitorApp(SwarmLink(mosquitto_broker.url, SwarmView("three_chain"), discover=True, bus_options=options),
+                     refresh_s=0.2)
     async with app.run_test(size=(180, 50)) as pilot:
         with flight(cfg, mosquitto_broker.url, runs, "--distributed") as fly:
             await until(pilot, lambda: rows_in(app, FLYING), 75, "a row per drone, online, flying", fly)
@@ -376,9 +382,15 @@ def test_once_json_during_a_flight(tmp_path, mosquitto_broker):
 
 def test_once_json_with_nothing_on_the_broker(mosquitto_broker):
     proc = swarmctl("monitor", "--swarm", "nobody", "--broker", mosquitto_broker.url,
-                    "--once", "--json", "--timeout", "1", timeout=30)
+                    "--once", "--json", "--timeout", "1", "--no-auth", timeout=30)
     assert proc.returncode == 1 and proc.stdout == ""
     assert f"nothing from swarm nobody on {mosquitto_broker.url} within 1 s" in proc.stderr
+
+
+def test_monitor_without_the_ground_keys_exits_2(mosquitto_broker):
+    """A ground station that cannot verify (or sign) anything does not show unverified data."""
+    proc = swarmctl("monitor", "--swarm", "nobody", "--broker", mosquitto_broker.url, "--once", timeout=30)
+    assert proc.returncode == 2 and "no message keys for 'ground'" in proc.stderr and "secure init" in proc.stderr
 
 
 def test_once_with_an_unreachable_broker():
