@@ -79,9 +79,9 @@ control:                      # controller parameters
     voltage_compensation: false  # SIH's thrust does not depend on its simulated battery [true|false]
   position:                   # horizontal position hold through roll/pitch while the vertical laws fly
     enabled: true             # hold north/east at the take-off point [true|false]
-    kp_1ps2: 3.0              # acceleration per metre of position error [1/s^2]
-    kd_1ps: 3.0               # acceleration per m/s of velocity [1/s]
-    ki_1ps3: 1.5              # acceleration per metre-second of integrated error [1/s^3]
+    kp_1ps2: 4.0              # acceleration per metre of position error [1/s^2]
+    kd_1ps: 3.6               # acceleration per m/s of velocity [1/s]
+    ki_1ps3: 2.5              # acceleration per metre-second of integrated error [1/s^3]
     max_tilt_deg: 8.0         # largest roll/pitch commanded [deg]
 
 profile:                      # reference profile on v_z

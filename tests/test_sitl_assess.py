@@ -45,8 +45,10 @@ def test_horizontal_drift_is_measured_from_the_take_off_point_while_airborne():
     east = np.where(t < 2.0, 0.0, 0.2 * np.cos(t))
     east[t > 29.0] = 9.0  # after landing (alt 0): not counted
     alt[t > 29.0] = 0.0
+    east[(t > 25.5) & (t <= 29.0)] = 0.5  # PX4 lands it after the profile (ends at 25 s): reported apart
     g = assess_drone(truth_of(t, alt, np.zeros_like(t), north, east), 5.0, 25.0, 4.0, 1.0)
     assert g["horizontal_drift_m"] == pytest.approx(0.2, abs=2e-3)  # max of hypot(0.1 sin t, 0.2 cos t)
+    assert g["horizontal_drift_with_landing_m"] == pytest.approx(0.5, abs=0.02)
 
 
 def test_true_sync_error_against_the_neighbour_per_half():

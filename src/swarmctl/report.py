@@ -183,14 +183,16 @@ def markdown(summary: dict) -> str:
     truth = []
     if summary.get("ground_truth"):
         truth = ["", "## Ground truth (SIH, not what the agents measured)", "",
-                 "| drone | max altitude drift per period m | horizontal drift m | true sync RMS m/s (1st/2nd half) |",
+                 "| drone | max altitude drift per period m | horizontal drift m (with PX4's landing) | "
+                 "true sync RMS m/s (1st/2nd half) |",
                  "|---|---|---|---|"]
         for name, g in summary["ground_truth"].items():
             sync = "-" if g.get("true_sync_rms_mps") is None else (
                 f"{f(g['true_sync_rms_mps'], '.3f')} ({f(g.get('true_sync_rms_first_half_mps'), '.3f')}/"
                 f"{f(g.get('true_sync_rms_second_half_mps'), '.3f')})")
+            landing = f(g.get('horizontal_drift_with_landing_m'), '.3f')
             truth.append(f"| {name} | {f(g.get('max_abs_altitude_drift_m'), '.3f')} | "
-                         f"{f(g.get('horizontal_drift_m'), '.3f')} | {sync} |")
+                         f"{f(g.get('horizontal_drift_m'), '.3f')} ({landing}) | {sync} |")
     return "\n".join([*lines, "", "## How each drone ended", *reasons, *truth, ""])
 
 

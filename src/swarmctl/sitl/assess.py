@@ -10,7 +10,9 @@ Measures (NED: altitude = -down):
 * ``altitude_drift_m``: true altitude at the end of each full period of the square-wave profile
   minus the true altitude at the profile's start (the profile returns to its start altitude
   after every period, so a loop flying on a biased v_z drifts here);
-* ``horizontal_drift_m``: largest true horizontal distance from the take-off point while airborne;
+* ``horizontal_drift_m``: largest true horizontal distance from the take-off point while the agent
+  flies it (airborne, up to the end of its profile; ``horizontal_drift_with_landing_m`` includes
+  PX4's own landing, whose position control is PX4's, not swarmctl's);
 * ``true_sync_rms_mps``: RMS of the true v_z minus the in-neighbour's true v_z over the profile,
   whole and per half (the agents' own figure includes their measurement noise).
 """
@@ -52,7 +54,7 @@ def assess_drone(truth: dict, profile_t0_s: float, profile_t1_s: float, period_s
     -------
     dict
         ``altitude_drift_m`` (list, one per completed period), ``max_abs_altitude_drift_m``,
-        ``horizontal_drift_m``, and for a follower ``true_sync_rms_mps`` /
+        ``horizontal_drift_m``, ``horizontal_drift_with_landing_m``, and for a follower ``true_sync_rms_mps`` /
         ``true_sync_rms_first_half_mps`` / ``true_sync_rms_second_half_mps``.
     """
     t = np.asarray(truth["t_s"], float)
@@ -64,10 +66,14 @@ def assess_drone(truth: dict, profile_t0_s: float, profile_t1_s: float, period_s
     ne = np.column_stack([truth["north_m"], truth["east_m"]]).astype(float)
     home = np.array([_interp([takeoff_t_s], t, ne[:, k])[0] for k in range(2)])
     air = alt > 0.2
-    horiz = float(np.max(np.hypot(*(ne[air] - home).T))) if air.any() else math.nan
+
+    def horizontal(mask):
+        return float(np.max(np.hypot(*(ne[mask] - home).T))) if mask.any() else math.nan
+
     out = {"altitude_drift_m": drift,
            "max_abs_altitude_drift_m": float(np.max(np.abs(drift))) if drift else math.nan,
-           "horizontal_drift_m": horiz}
+           "horizontal_drift_m": horizontal(air & (t <= profile_t1_s)),
+           "horizontal_drift_with_landing_m": horizontal(air)}
     if neighbour_truth is not None:
         grid = np.arange(profile_t0_s, profile_t1_s, 1.0 / grid_hz)
         own = _interp(grid, t, np.asarray(truth["vd_mps"], float))
