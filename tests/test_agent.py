@@ -185,6 +185,28 @@ async def test_a_forged_heartbeat_does_not_release_the_vehicle_and_a_released_on
     assert lead[-1][0] == "landed", lead
 
 
+async def test_follower_waiting_in_ready_lands_when_its_neighbour_never_comes(tmp_path, mosquitto_broker):
+    """Issue 14: with 20 drones the followers kept hovering in `ready` for 200 s after their leader
+    was gone. A follower whose in-neighbour is silent lands in every phase, `ready` included."""
+    def edit(data):
+        data["failsafe"]["neighbour_stale_s"] = 0.5
+        data["failsafe"]["neighbour_lost_s"] = 1.5
+
+    stack = contextlib.AsyncExitStack()
+    _cfg, _vehicles, _leader, f1, run_dir = await stack.enter_async_context(
+        leader_and_follower(tmp_path, mosquitto_broker.url, edit))
+    try:
+        result = await asyncio.wait_for(f1.run(), 90)  # the leader's agent never runs
+    finally:
+        await stack.aclose()
+    assert result.landed, result
+    modes = [(e["new"], e["reason"]) for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "mode"]
+    names = [m for m, _ in modes]
+    assert "ready" in names and "profile" not in names, modes
+    assert names.index("ready") < names.index("land")
+    assert "in-neighbour leader silent for" in modes[names.index("land")][1]
+
+
 async def test_follower_lands_when_neighbour_stays_silent(tmp_path, mosquitto_broker):
     def edit(data):
         data["profile"]["duration_s"] = 60.0

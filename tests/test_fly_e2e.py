@@ -159,3 +159,30 @@ def test_fly_refuses_a_port_in_use(tmp_path):
     assert proc.returncode == 2
     assert f"drone f1: UDP port {port}" in proc.stderr and "already in use" in proc.stderr
     assert not (tmp_path / "runs").exists()  # nothing started, no run folder
+
+
+def test_fly_refuses_ports_a_stray_vehicle_already_sends_to(tmp_path):
+    """A PX4 SITL instance left running sends MAVLink to 14540+i with system ids 1..3: the mock fleet on
+    the same ports and ids would be flown together with it (seen: the agents flew SITL and mock at once)."""
+    import threading
+
+    cfg = swarm_config(tmp_path)
+    port = int(yaml.safe_load(cfg.read_text())["drones"][2]["url"].rsplit(":", 1)[1])
+    stop = threading.Event()
+
+    def stray_vehicle():
+        with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
+            while not stop.is_set():
+                s.sendto(b"\xfd\x09\x00\x00\x00\x03\x01\x00\x00\x00", ("127.0.0.1", port))
+                stop.wait(0.01)
+
+    sender = threading.Thread(target=stray_vehicle, daemon=True)
+    sender.start()
+    try:
+        proc = swarmctl("fly", "--graph", str(cfg), "--runs", str(tmp_path / "runs"))
+    finally:
+        stop.set()
+        sender.join()
+    assert proc.returncode == 2, proc.stderr
+    assert f"drone f2: UDP port {port} already receives datagrams" in proc.stderr
+    assert not (tmp_path / "runs").exists()

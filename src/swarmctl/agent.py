@@ -576,7 +576,7 @@ class Agent:
             self.set_mode("released", released)
         elif reason is not None:
             self.set_mode("land", reason)
-        elif self.neighbour is not None and self.mode in ("profile", "hold"):
+        elif self.neighbour is not None and self.mode in ("ready", "profile", "hold"):
             self._check_neighbour(now, nb_msg, nb_age, fs)
 
     def _check_mocap(self, now: float) -> bool:
@@ -592,7 +592,10 @@ class Agent:
         return False
 
     def _check_neighbour(self, now: float, nb_msg, nb_age: float, fs) -> None:
-        # its last will (or clean offline status) counts as stale at once: hold now, land after neighbour_lost_s
+        """The in-neighbour's failures, in every phase that waits on it (ready, profile, hold): landing
+        or gone -> land; stale or offline (its last will counts at once) -> hold v_z = 0 (in ``ready``
+        the altitude hold already holds), land after ``neighbour_lost_s``. A neighbour never heard
+        is stale from the first check on."""
         status = self.bus.status_of(self.neighbour)
         offline = status is not None and not status.online
         if nb_msg is not None and nb_msg.mode in ("land", "landed", "failed", "kill", "killed", "released"):
