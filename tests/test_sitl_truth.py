@@ -70,7 +70,7 @@ def test_smoother_removes_the_altitude_quantization_and_keeps_no_bias():
 async def test_link_requests_the_stream_parses_it_and_ignores_other_systems():
     """A fake PX4 display link on real UDP: it must see SET_MESSAGE_INTERVAL for HIL_STATE_QUATERNION
     (on) and HIL_ACTUATOR_CONTROLS (off), and the link keeps only its own system's truth."""
-    link = SitlTruthLink(instance=7, rate_hz=100.0)
+    link = SitlTruthLink(instance=7, rate_hz=100.0, origin=geo_origin(hil()))
     loop = asyncio.get_running_loop()
     got: list = []
 
@@ -94,13 +94,35 @@ async def test_link_requests_the_stream_parses_it_and_ignores_other_systems():
     finally:
         await link.close()
         px4_tx.close()
-    assert link.origin.alt_m == pytest.approx(ALT0_MM / 1000)  # origin = its own first sample, not the other's
-    assert link.samples == 2
+    assert link.samples == 2  # its own two, not the other vehicle's
     assert link.latest.position_ned_m[2] < 0.0  # 1 m up: the smoothed position moves towards it
     intervals = {int(m.param1): m.param2 for m in got if m.get_type() == "COMMAND_LONG"}
     assert intervals[mavlink.MAVLINK_MSG_ID_HIL_STATE_QUATERNION] == pytest.approx(1e4)
     assert intervals[mavlink.MAVLINK_MSG_ID_HIL_ACTUATOR_CONTROLS] == -1
     assert all(m.target_system == 8 for m in got if m.get_type() == "COMMAND_LONG")
+
+
+def test_origin_is_where_the_vehicle_first_rests_and_nothing_is_served_before():
+    """SIH may start a vehicle 0.4 m above its ground plane and drop it: the origin must be the ground."""
+    now = [0.0]
+    link = SitlTruthLink(instance=0, clock=lambda: now[0])
+    mav = mavlink.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def feed(alt_mm, vz_cms):
+        link._on_datagram(hil(alt=alt_mm, vz=vz_cms).pack(mav), ("127.0.0.1", 19450))
+        now[0] += 0.01
+
+    for _ in range(50):  # 0.5 s at rest 0.4 m up: not long enough
+        feed(ALT0_MM + 400, 0)
+    for k in range(40):  # falls to the ground
+        feed(ALT0_MM + 400 - 10 * k, 100)
+    for _ in range(99):  # still on the ground for 0.99 s: not yet
+        feed(ALT0_MM, 0)
+    assert link.latest is None and link.origin is None
+    for _ in range(3):
+        feed(ALT0_MM, 0)
+    assert link.origin.alt_m == pytest.approx(ALT0_MM / 1000)
+    assert link.latest.position_ned_m[2] == pytest.approx(0.0)
 
 
 def test_pose_source_interpolates_at_the_frame_time_minus_the_latency():

@@ -10,7 +10,9 @@ with MAV_CMD_SET_MESSAGE_INTERVAL, so the truth never competes with the agent's 
 Quirks of the message (measured on PX4 v1.16.0): ``time_usec`` is 0 (the receive time is used),
 ``lat``/``lon`` in 1e-7 deg (~1.1 cm), ``alt`` in mm above MSL, ``vx, vy, vz`` in cm/s NED
 (int16), the acceleration fields are unusable. Positions are made local (NED, metres) about an
-origin, by default the first sample (the vehicle standing on its home point).
+origin: by default where the vehicle first rests on the ground for :data:`REST_S` (SIH can start
+an instance ~0.4 m above its ground plane and drop it there: an origin taken from the very first
+sample put that drone's "ground" 0.4 m up). No sample is served before the origin is fixed.
 
 The quantization matters: 1 mm of altitude between two samples 10 ms apart is 0.1 m/s, 1.1 cm
 horizontally 1.1 m/s, far more than a lab's motion capture (0.1-0.5 mm). The link therefore
@@ -45,6 +47,8 @@ log = logging.getLogger(__name__)
 EARTH_RADIUS_M = 6371000.0
 #: Columns of a recorded truth (``<drone>.truth.csv``): wall-clock time [s], NED position [m], velocity [m/s].
 TRUTH_COLUMNS = ["t_s", "north_m", "east_m", "down_m", "vn_mps", "ve_mps", "vd_mps"]
+#: How long the vehicle must be still (|v_z| <= 1 cm/s, altitude within 2 mm) to fix the origin [s].
+REST_S = 1.0
 #: First UDP port PX4 SITL's SIH display link sends to (instance i: +i).
 TRUTH_PORT_BASE = 19410
 #: First UDP port the SIH display link listens on (instance i: +i).
@@ -171,7 +175,7 @@ class SitlTruthLink:
     host : str
         Address of the PX4 instance.
     origin : GeoOrigin or None
-        Local frame origin; None = the first sample.
+        Local frame origin; None = where the vehicle first rests for :data:`REST_S`.
     clock : callable
         Receive clock [s].
     history_s : float
@@ -209,6 +213,7 @@ class SitlTruthLink:
         self._mav.robust_parsing = True
         self._smoother = TruthSmoother()
         self.record = record
+        self._rest: tuple[float, int] | None = None  # (since [s], altitude [mm]) while waiting to fix the origin
         self._transport: asyncio.DatagramTransport | None = None
         self._task: asyncio.Task | None = None
         self._first = asyncio.Event()
@@ -240,7 +245,9 @@ class SitlTruthLink:
         try:
             await asyncio.wait_for(self._first.wait(), timeout_s)
         except TimeoutError:
-            raise TimeoutError(f"SITL instance {self.instance}: no HIL_STATE_QUATERNION on udp {self.local_port} "
+            what = ("the vehicle never rested still on the ground" if self._rest is not None
+                    else "no HIL_STATE_QUATERNION")
+            raise TimeoutError(f"SITL instance {self.instance}: {what} on udp {self.local_port} "
                                f"within {timeout_s:g} s (is PX4 running with SIH?)") from None
         assert self.latest is not None
         return self.latest
@@ -307,8 +314,8 @@ class SitlTruthLink:
         for msg in msgs:
             if msg.get_type() != "HIL_STATE_QUATERNION" or msg.get_srcSystem() != self.system_id:
                 continue
-            if self.origin is None:
-                self.origin = geo_origin(msg)
+            if self.origin is None and not self._at_rest(msg, now):
+                continue
             sample = truth_from_hil_state(msg, self.origin, now)
             if sample is None:
                 self.bad += 1
@@ -321,6 +328,18 @@ class SitlTruthLink:
                 self.record.row([time.time(), *sample.position_ned_m, *sample.velocity_ned_mps])
             self.samples += 1
             self._first.set()
+
+
+    def _at_rest(self, msg, now: float) -> bool:
+        """Fix the origin once the vehicle has been still for REST_S; True once it is fixed."""
+        still = abs(msg.vz) <= 1 and (self._rest is None or abs(msg.alt - self._rest[1]) <= 2)
+        if not still or self._rest is None:
+            self._rest = (now, msg.alt)
+            return False
+        if now - self._rest[0] < REST_S:
+            return False
+        self.origin = geo_origin(msg)
+        return True
 
 
 def _extrapolate(s: TruthSample, t_s: float, limit_s: float) -> TruthSample:
