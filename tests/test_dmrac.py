@@ -207,13 +207,51 @@ def test_output_never_non_finite_even_when_parameters_explode():
 
 
 def test_saturation_and_projection_guard():
+    """Projection: the gains stay in the Gamma^-1 ellipsoid about theta_ref, the bias in [u_min, u_max]."""
     cfg = AdaptiveConfig.second_order(gamma=5.0, guard="projection", theta_max=3.0,
                                       u_min_n=-2.0, u_max_n=2.0)
     law = LeaderFollowerLaw(cfg)
+    radius = []
     for _ in range(200):
         u = law.step([1.0, 0.0], [-1.0, 0.0], 0.5, DT)
         assert -2.0 <= u <= 2.0
-        assert law.gain_norm <= 3.0 + 1e-9
+        d = law.theta[:-1] - law.theta_ref[:-1]
+        radius.append(math.sqrt(float(d @ d) / 5.0))
+        assert radius[-1] <= 3.0 + 1e-9
+        assert -2.0 <= law.theta[-1] <= 2.0
+    assert radius[-1] == pytest.approx(3.0)  # it binds
+
+
+@given(st.lists(st.floats(-20.0, 20.0), min_size=4, max_size=4),
+       st.lists(st.floats(-1.0, 1.0), min_size=4, max_size=4))
+@settings(max_examples=200, deadline=None)
+def test_projection_never_moves_away_from_an_inside_theta_star(theta, frac):
+    """The projection is in the metric of Gamma^-1 (the Lyapunov function's): for any theta* inside
+    the set, the projected theta is no farther from it (Ioannou & Sun ch. 4.4.3)."""
+    gamma = {"default": 0.05, "k_x_az": 0.001}
+    cfg = AdaptiveConfig.second_order(gamma=gamma, guard="projection", theta_max=7.0, u_min_n=-4.0,
+                                      u_max_n=4.0)
+    law = LeaderFollowerLaw(cfg, theta0=[-3.2, -0.07, 3.3, 0.0])
+    g = law._gamma
+    # theta* inside: metric radius 7 |frac[3]| <= 7 along the direction frac[:3]; bias within +-4 N
+    u = np.array(frac[:3])
+    star = law.theta_ref.copy()
+    star[:3] += u * np.sqrt(g[:3]) / max(float(np.linalg.norm(u)), 1e-9) * 7.0 * abs(frac[3])
+    star[3] = 4.0 * frac[3]
+    th = np.array(theta, dtype=float)
+    dist = lambda v: float((v - star) @ ((v - star) / g))  # noqa: E731
+    assert dist(law._project(th.copy())) <= dist(th) + 1e-9
+
+
+def test_projection_leaves_the_static_matching_gains_free():
+    """theta* of a 20 % heavier follower lies inside the shipped ellipsoid (theta_max 7): not clipped."""
+    cfg = AdaptiveConfig.second_order(guard="projection", theta_max=7.0, u_min_n=-4.0, u_max_n=4.0)
+    nominal = leader_follower_matching_gains(cfg, A_NOM, B_NOM)
+    heavy = leader_follower_matching_gains(cfg, np.array([[0.0, 1.0], [-3.099 / 1.2, -14.03]]), B_NOM / 1.2,
+                                           d_n=0.2 * 0.4614 * 9.80665)
+    law = LeaderFollowerLaw(cfg, nominal)
+    np.testing.assert_allclose(law._project(heavy.copy()), heavy)
+    assert heavy[-1] == pytest.approx(-0.2 * 0.4614 * 9.80665)  # k_b* = -dm g: more thrust
 
 
 def test_saturation_freezes_adaptation_in_saturated_direction():
@@ -228,12 +266,42 @@ def test_saturation_freezes_adaptation_in_saturated_direction():
     assert law.theta[2] < 10.0
 
 
-def test_sigma_modification_leaks_to_zero_without_error():
+def test_sigma_modification_leaks_to_the_prior_without_error():
     cfg = AdaptiveConfig.second_order(gamma=1.0, guard="sigma", sigma=0.5)
     law = LeaderFollowerLaw(cfg, theta0=[1.0, 1.0, 1.0, 1.0])
+    law.theta = law.theta + 2.0
     for _ in range(500):
         law.step([0.0, 0.0], [0.0, 0.0], 0.0, DT)
-    assert law.gain_norm < 0.1
+    np.testing.assert_allclose(law.theta, [1.0, 1.0, 1.0, 1.0], atol=0.1)  # e^-5 of the offset left
+
+
+def test_e_modification_leaks_only_with_error():
+    cfg = AdaptiveConfig.second_order(gamma=1.0, guard="e_mod", e_mod=1.0)
+    law = LeaderFollowerLaw(cfg, theta0=[1.0, 1.0, 1.0, 1.0])
+    law.theta = law.theta + 2.0
+    for _ in range(100):
+        law.step([0.0, 0.0], [0.0, 0.0], 0.0, DT)
+    np.testing.assert_allclose(law.theta, [3.0, 3.0, 3.0, 3.0])  # no error: no leakage
+    law.step([0.01, 0.0], [0.0, 0.0], 0.0, DT)
+    assert np.all(law.theta[:2] < 3.0)
+
+
+def test_dead_zone_ignores_small_errors():
+    cfg = AdaptiveConfig.second_order(gamma=1.0, guard="dead_zone", dead_zone=1.0)
+    law = LeaderFollowerLaw(cfg, theta0=[1.0, 1.0, 1.0, 1.0])
+    pb = float((cfg.p @ cfg.b_m)[0])  # B_m^T P e = pb e_vz for e = [e_vz, 0]
+    law.step([0.5 / pb, 0.0], [0.0, 0.0], 0.0, DT)
+    np.testing.assert_array_equal(law.theta, [1.0, 1.0, 1.0, 1.0])
+    law.step([2.0 / pb, 0.0], [0.0, 0.0], 0.0, DT)
+    assert law.theta[-1] == pytest.approx(1.0 - DT * 1.0 * (2.0 - 1.0))  # width subtracted outside
+
+
+def test_reset_bias_moves_the_guards_prior_of_the_bias():
+    cfg = AdaptiveConfig.second_order(guard="sigma", sigma=1.0)
+    law = LeaderFollowerLaw(cfg, leader_follower_matching_gains(cfg, A_NOM, B_NOM))
+    law.reset_bias(-1.2, np.zeros(2), 0.0)
+    assert law.theta_ref[-1] == law.theta[-1] == pytest.approx(-1.2)
+    np.testing.assert_array_equal(law.theta_ref[:-1], leader_follower_matching_gains(cfg, A_NOM, B_NOM)[:-1])
 
 
 def test_reset_bias_bumpless():

@@ -36,15 +36,9 @@ import numpy as np
 
 from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg
 from swarmctl.config import SwarmConfig
-from swarmctl.control.dmrac import (
-    AdaptiveConfig,
-    FollowerFollowerLaw,
-    LeaderFollowerLaw,
-    ReferenceModel,
-    follower_follower_matching_gains,
-    leader_follower_matching_gains,
-)
+from swarmctl.control.dmrac import AdaptiveConfig, ReferenceModel
 from swarmctl.control.estimator import VerticalStateEstimator
+from swarmctl.control.followers import FOLLOWER_LAWS, make_follower_law, start_follower_law
 from swarmctl.control.horizontal import PositionHold, tilt_cosine
 from swarmctl.control.pid import PID, AltitudeCascade, PIDGains
 from swarmctl.control.reference import PRBS, SquareWave
@@ -135,8 +129,8 @@ def adaptive_config(cfg: SwarmConfig, u_min_n: float, u_max_n: float) -> Adaptiv
     d = cfg.control.dmrac
     gamma = {"default": d.gamma, "k_x_az": d.gamma_az, "k_21_az": d.gamma_az, "k_m2_az": d.gamma_az}
     return AdaptiveConfig(a_m=np.array(d.a_m), b_m=np.array(d.b_m), q=np.array(d.q), gamma=gamma,
-                          bias=d.bias, guard=d.drift_guard, sigma=d.sigma, theta_max=d.theta_max,
-                          u_min_n=max(d.u_min_n, u_min_n), u_max_n=min(d.u_max_n, u_max_n))
+                          bias=d.bias, guard=d.drift_guard, sigma=d.sigma, e_mod=d.e_mod, theta_max=d.theta_max,
+                          dead_zone=d.dead_zone, u_min_n=max(d.u_min_n, u_min_n), u_max_n=min(d.u_max_n, u_max_n))
 
 
 class Agent:
@@ -309,14 +303,9 @@ class Agent:
         lc = self.cfg.control.leader
         self.cascade = AltitudeCascade(PID(PIDGains(g.kp, g.ki, g.kd, g.tau_f_s), u_min=u_lo, u_max=u_hi),
                                        kz_per_s=lc.altitude_kp_1ps, vz_limit_mps=lc.vz_limit_mps)
-        if self.law_kind in ("eq6a", "eq10", "mrac"):
-            adaptive = adaptive_config(self.cfg, u_lo, u_hi)
-            a_nom, b_nom = nominal_companion_model(*self.cfg.nominal_model())
-            if self.law_kind in ("eq6a", "mrac"):
-                self.law = LeaderFollowerLaw(adaptive, theta0=leader_follower_matching_gains(adaptive, a_nom, b_nom))
-            else:
-                self.law = FollowerFollowerLaw(
-                    adaptive, theta0=follower_follower_matching_gains(adaptive, a_nom, b_nom, a_nom, b_nom))
+        if self.law_kind in FOLLOWER_LAWS:
+            self.law = make_follower_law(self.law_kind, adaptive_config(self.cfg, u_lo, u_hi), u_lo, u_hi,
+                                         nominal=nominal_companion_model(*self.cfg.nominal_model()))
         st = self.link.state
         if math.isfinite(st.battery_remaining) and st.battery_remaining < self.cfg.failsafe.battery_land_remaining:
             raise LinkError(f"{self.drone.id}: battery at {st.battery_remaining:.0%}, below "
@@ -544,13 +533,9 @@ class Agent:
         hovered) equals the hover control of the local PID: a bumpless switch that keeps the law's
         feed-forward on r / u_1 (the neighbour's first profile samples already carry its step). On a resume
         after a stale-neighbour hold the learned parameters are kept as they are."""
-        if not self._law_started:
-            x = self.estimator.state
-            if self.law_kind == "eq6a":
-                self.law.reset_bias(self.u_n, x, 0.0)
-            else:  # the neighbour's control while it hovered, not its first profile sample
-                u1 = self._nb_hover_u_n if self._nb_hover_u_n is not None else nb_msg.u_n
-                self.law.reset_bias(self.u_n, x, x, u1)
+        if not self._law_started:  # eq. 10: the neighbour's control while it hovered, not its first profile sample
+            u1 = self._nb_hover_u_n if self._nb_hover_u_n is not None else nb_msg.u_n
+            start_follower_law(self.law, self.u_n, self.estimator.state, u1)
             self._law_started = True
         self.set_mode("profile", why)
 

@@ -71,6 +71,49 @@ def _f(default=dataclasses.MISSING, unit: str = "", lo: float | None = None, hi:
 # --------------------------------------------------------------------------- dataclasses (schema)
 
 @dataclass(frozen=True)
+class TruthConfig:
+    """How a simulated vehicle differs from the nominal model (:class:`swarmctl.sim.truth.Truth`).
+
+    A named preset, any of whose figures can be replaced; a figure left out (null) is the preset's.
+
+    Attributes
+    ----------
+    preset : {'nominal', 'lab'}
+        'nominal': the plant is the identified model (only the hover thrust is still unknown to
+        the agent); 'lab': the paper's lab (PX4 SITL's measured motor lag, estimator lag and noise).
+    extra_delay_s : float or None
+        Input delay added to the identified 0.02 s [s].
+    motor_lag_s : float or None
+        Extra first-order lag on the thrust [s].
+    thrust_gain : float or None
+        True over nominal maximum thrust [1].
+    thrust_curve : float or None
+        k of the thrust curve (1 - k) u + k u^2 [1].
+    voltage_exponent : float or None
+        n of the available thrust (V / V_full)^n [1] (the agents compensate n = 2).
+    ground_effect_radius_m : float or None
+        Rotor radius of the ground-effect law [m] (0: none).
+    vz_noise_mps : float or None
+        White noise on the reported v_z [m/s].
+    vz_lag_s : float or None
+        First-order lag of the reported v_z [s].
+    mpc_thr_hover : float or None
+        MPC_THR_HOVER the vehicle reports [1] (never its true hover thrust).
+    """
+
+    preset: Literal["nominal", "lab"] = _f("nominal")
+    extra_delay_s: float | None = _f(None, "s", 0.0, 1.0)
+    motor_lag_s: float | None = _f(None, "s", 0.0, 1.0)
+    thrust_gain: float | None = _f(None, "1", 0.1, 10.0)
+    thrust_curve: float | None = _f(None, "1", 0.0, 0.9)
+    voltage_exponent: float | None = _f(None, "1", 0.0, 4.0)
+    ground_effect_radius_m: float | None = _f(None, "m", 0.0, 1.0)
+    vz_noise_mps: float | None = _f(None, "m/s", 0.0, 1.0)
+    vz_lag_s: float | None = _f(None, "s", 0.0, 1.0)
+    mpc_thr_hover: float | None = _f(None, "1", 0.05, 0.95)
+
+
+@dataclass(frozen=True)
 class SimDroneConfig:
     """Mock-vehicle properties of a drone (used with ``backend: mock``).
 
@@ -96,7 +139,10 @@ class SimDroneConfig:
         What the mock does when offboard is lost (PX4 COM_OBL_RC_ACT); ``land`` by default, so the
         vehicle of a killed agent lands instead of hovering armed.
     noise_vz_mps : float
-        Standard deviation of the velocity estimate noise [m/s].
+        Standard deviation of white noise on every velocity axis of the estimate [m/s] (on top of
+        the truth's v_z noise).
+    truth : TruthConfig
+        How the vehicle differs from the nominal model the controllers were designed on.
     """
 
     mass_kg: float | None = _f(None, "kg", 0.05, 20.0)
@@ -109,6 +155,7 @@ class SimDroneConfig:
     com_of_loss_t_s: float = _f(1.0, "s", 0.0, 60.0, lo_open=True)
     offboard_loss_action: Literal["hold", "land"] = _f("land")
     noise_vz_mps: float = _f(0.0, "m/s", 0.0, 1.0)
+    truth: TruthConfig = _f(TruthConfig())
 
 
 @dataclass(frozen=True)
@@ -214,12 +261,20 @@ class DmracConfig:
         sampled loop (see docs/control.md).
     bias : bool
         Adapt a constant term that learns the unknown hover-thrust offset (payload).
-    drift_guard : {'none', 'sigma', 'projection'}
-        Guard against parameter drift; 'none' reproduces the paper's laws.
+    drift_guard : {'none', 'sigma', 'e_mod', 'projection', 'dead_zone'}
+        Robust modification of the adaptive law against parameter drift (unmodelled delay, lag,
+        noise), about the nominal matching gains and the hover bias; 'none' reproduces the
+        paper's laws. The default, 'projection', was chosen by measurement (docs/control.md).
     sigma : float
         sigma-modification leakage [1/s] (drift_guard: sigma).
+    e_mod : float
+        e-modification gain [1] (drift_guard: e_mod).
     theta_max : float
-        Bound on the adaptive-parameter norm (drift_guard: projection).
+        Radius of the projection ellipsoid (theta - theta_0)^T Gamma^-1 (theta - theta_0) <= theta_max^2
+        on the feedback and feed-forward gains (drift_guard: projection); the bias is kept in
+        [u_min_n, u_max_n].
+    dead_zone : float
+        No adaptation while |B_m^T P e| is below this (drift_guard: dead_zone).
     u_min_n, u_max_n : float
         Saturation of the follower output dF_z [N] (NED: negative = more thrust).
     nominal_model : str
@@ -233,9 +288,11 @@ class DmracConfig:
     gamma: float = _f(0.05, "1", 0.0, 1000.0, lo_open=True)
     gamma_az: float = _f(0.001, "1", 0.0, 1000.0)
     bias: bool = _f(True)
-    drift_guard: Literal["none", "sigma", "projection"] = _f("none")
+    drift_guard: Literal["none", "sigma", "e_mod", "projection", "dead_zone"] = _f("projection")
     sigma: float = _f(0.0, "1/s", 0.0, 100.0)
-    theta_max: float = _f(50.0, "1", 0.0, 1e6, lo_open=True)
+    e_mod: float = _f(1.0, "1", 0.0, 100.0)
+    theta_max: float = _f(7.0, "1", 0.0, 1e6, lo_open=True)
+    dead_zone: float = _f(0.0, "1", 0.0, 1e3)
     u_min_n: float = _f(-4.0, "N", -100.0, 0.0)
     u_max_n: float = _f(4.0, "N", 0.0, 100.0)
     nominal_model: str = _f("")

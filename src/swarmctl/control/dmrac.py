@@ -20,7 +20,9 @@ form (control law and adaptive law share one regressor ``phi``):
   (the printed eq. 10 has ``k_21^T x1``; eq. 11a regresses on ``x2``: typo).
 
 Error dynamics.  Plant ``x_i' = A_i x_i + B_i (u_i + d_i)`` with ``B_i = lambda_i B_m``,
-``lambda_i > 0`` unknown and ``d_i`` an unknown constant input offset (payload weight).  With the
+``lambda_i > 0`` unknown and ``d_i`` an unknown constant input offset [N]: a payload ``dm`` adds
+its weight, ``d_i = +dm g`` (NED: ``dF_z = F_z + m_nom g`` and ``(m_nom + dm) v_z' = dF_z + dm g - c v_z``),
+so its ideal bias is ``k_b* = -dm g`` (more thrust).  With the
 matching conditions (Assumptions 2-3)::
 
     leader-follower:    A_1 + B_1 k_x*^T = A_m,   B_1 k_r* = B_m,   k_b* = -d_1
@@ -47,8 +49,24 @@ Additions that the paper does not print (all optional):
 
 * bias ``k_b`` (constant regressor): learns the hover-force offset of an unknown payload;
   with it disabled ``k_b`` stays at its initial value (a fixed offset, 0 by default);
-* drift guard: ``'none'`` (paper), ``'sigma'`` (``theta' += -sigma Gamma theta``) or
-  ``'projection'`` (``theta`` radially projected onto ``||theta|| <= theta_max`` after each step);
+* drift guard (robust modification of the adaptive law against unmodelled dynamics, delay and
+  noise; Ioannou & Sun, *Robust Adaptive Control*, 1996, ch. 8.5; Lavretsky & Wise, *Robust and
+  Adaptive Control*, 2013, ch. 11), each about the prior ``theta_ref`` (the initial parameters,
+  i.e. the nominal model's matching gains, and the bias set by the bumpless switch):
+
+  - ``'none'``: the paper's law;
+  - ``'sigma'``: sigma-modification, ``theta' += -sigma Gamma (theta - theta_ref)``
+    (Ioannou & Kokotovic 1983; Ioannou & Sun eq. 8.5.22 with a prior);
+  - ``'e_mod'``: e-modification, ``theta' += -mu |B_m^T P e| Gamma (theta - theta_ref)``
+    (Narendra & Annaswamy, IEEE TAC 32(2), 1987): the leakage vanishes with the error;
+  - ``'projection'``: after each step the feedback and feed-forward gains (not the bias) are
+    projected onto the ellipsoid ``(theta - theta_ref)^T Gamma^-1 (theta - theta_ref) <= theta_max^2``
+    -- the projection in the metric of the gradient law, so it never increases the Lyapunov
+    function's parameter term when ``theta*`` is inside (Ioannou & Sun ch. 4.4.3, 8.5.5) -- and
+    the bias onto the saturation range ``[u_min_n, u_max_n]`` (a payload it must learn is no
+    larger than the thrust can carry);
+  - ``'dead_zone'``: no adaptation while ``|B_m^T P e| <= dead_zone``, and the width is
+    subtracted outside (the continuous dead zone, Ioannou & Sun ch. 8.5.4);
 * output saturation ``[u_min_n, u_max_n]``; adaptation is frozen when the update would push the
   output further into saturation;
 * forward-Euler integration of the adaptive ODE with the sample time ``dt_s``.
@@ -74,7 +92,7 @@ __all__ = [
     "lyapunov_p",
 ]
 
-_GUARDS = ("none", "sigma", "projection")
+_GUARDS = ("none", "sigma", "e_mod", "projection", "dead_zone")
 _LF_NAMES = ("k_x_vz", "k_x_az", "k_r", "k_b")
 _FF_NAMES = ("k_21_vz", "k_21_az", "k_m2_vz", "k_m2_az", "k_r21", "k_b")
 _PARAM_NAMES = (*_LF_NAMES, *_FF_NAMES[:-1])
@@ -178,12 +196,17 @@ class AdaptiveConfig:
         both laws (e.g. ``{'default': 0.05, 'k_x_az': 0.001, 'k_21_az': 0.001, 'k_m2_az': 0.001}``).
     bias : bool
         Adapt the constant (bias) term ``k_b``.
-    guard : {'none', 'sigma', 'projection'}
-        Drift guard.
+    guard : {'none', 'sigma', 'e_mod', 'projection', 'dead_zone'}
+        Drift guard (module docstring), always about the prior ``theta_ref``.
     sigma : float
         sigma-modification leakage [1/s] (``guard='sigma'``).
+    e_mod : float
+        e-modification gain ``mu`` [1] (``guard='e_mod'``).
     theta_max : float
-        Norm bound for ``guard='projection'``.
+        Radius of the projection ellipsoid ``(theta - theta_ref)^T Gamma^-1 (theta - theta_ref) <=
+        theta_max^2`` on the non-bias parameters (``guard='projection'``).
+    dead_zone : float
+        Width of the dead zone on ``B_m^T P e`` (``guard='dead_zone'``).
     u_min_n, u_max_n : float
         Output saturation [N] of ``dF_z``.
     """
@@ -195,7 +218,9 @@ class AdaptiveConfig:
     bias: bool = True
     guard: str = "none"
     sigma: float = 0.1
+    e_mod: float = 0.1
     theta_max: float = 100.0
+    dead_zone: float = 0.0
     u_min_n: float = -math.inf
     u_max_n: float = math.inf
 
@@ -218,8 +243,8 @@ class AdaptiveConfig:
             raise ValueError(f"gamma must be finite and >= 0, got {self.gamma!r}")
         if not self.u_min_n < self.u_max_n:
             raise ValueError("need u_min_n < u_max_n")
-        if not (self.sigma >= 0.0 and self.theta_max > 0.0):
-            raise ValueError("need sigma >= 0 and theta_max > 0")
+        if not (self.sigma >= 0.0 and self.e_mod >= 0.0 and self.dead_zone >= 0.0 and self.theta_max > 0.0):
+            raise ValueError("need sigma, e_mod, dead_zone >= 0 and theta_max > 0")
 
     @classmethod
     def second_order(cls, wn_rps: float = 10.0, zeta: float = 0.8, **kwargs) -> AdaptiveConfig:
@@ -265,7 +290,8 @@ def leader_follower_matching_gains(config: AdaptiveConfig, a_plant, b_plant,
     b_plant : array_like, shape (2,)
         ``[0, b]``, ``b > 0``.
     d_n : float
-        Constant input offset [N] of the plant (``-payload_kg * g`` in ``dF_z`` units).
+        Constant input offset [N] of the plant in ``dF_z`` units: ``+payload_kg * g`` for a
+        payload (its weight pushes down, NED), so ``k_b* = -payload_kg * g``.
 
     Returns
     -------
@@ -313,6 +339,8 @@ class _AdaptiveLaw:
         if theta.shape != (n,) or not np.all(np.isfinite(theta)):
             raise ValueError(f"theta0 must be {n} finite values ({', '.join(self.names)})")
         self.theta = theta
+        self.theta_ref = theta.copy()
+        self._gamma_inv = np.where(gam > 0.0, 1.0 / np.where(gam > 0.0, gam, 1.0), 0.0)
         self.rejected_count = 0
         self.saturated = False
         self.last_output_n = 0.0
@@ -346,20 +374,33 @@ class _AdaptiveLaw:
         # du from the update is -dt s sum(gamma phi^2): sign -s
         frozen = (u_unsat >= cfg.u_max_n and s < 0.0) or (u_unsat <= cfg.u_min_n and s > 0.0)
         if not frozen:
+            guard = cfg.guard
+            if guard == "dead_zone":
+                s = math.copysign(max(0.0, abs(s) - cfg.dead_zone), s)
             dtheta = -self._gamma * phi * s
-            if cfg.guard == "sigma":
-                dtheta -= cfg.sigma * self._gamma * self.theta
+            if guard == "sigma":
+                dtheta -= cfg.sigma * self._gamma * (self.theta - self.theta_ref)
+            elif guard == "e_mod":
+                dtheta -= cfg.e_mod * abs(s) * self._gamma * (self.theta - self.theta_ref)
             theta = self.theta + dt_s * dtheta
-            if cfg.guard == "projection":
-                norm = float(np.linalg.norm(theta))
-                if norm > cfg.theta_max:
-                    theta *= cfg.theta_max / norm
+            if guard == "projection":
+                theta = self._project(theta)
             if math.isfinite(float(theta @ theta)):  # all finite (conservative on overflow)
                 self.theta = theta
         self.last_output_n = u
         self.last_error = e
         self._last_phi = phi
         return u
+
+    def _project(self, theta: np.ndarray) -> np.ndarray:
+        """``theta`` projected onto the guard's set: ellipsoid on the gains, range on the bias."""
+        cfg = self.config
+        d = theta[:-1] - self.theta_ref[:-1]
+        radius = math.sqrt(float(d @ (self._gamma_inv[:-1] * d)))
+        if radius > cfg.theta_max:
+            theta[:-1] = self.theta_ref[:-1] + d * (cfg.theta_max / radius)
+        theta[-1] = min(max(theta[-1], cfg.u_min_n), cfg.u_max_n)
+        return theta
 
     def _reject(self) -> float:
         self.rejected_count += 1
@@ -371,6 +412,7 @@ class _AdaptiveLaw:
             raise ValueError(f"u0_n must be finite, got {u0_n!r}")
         phi = self._last_phi if phi is None else phi
         self.theta[-1] = u0_n - float(self.theta[:-1] @ phi[:-1])
+        self.theta_ref[-1] = self.theta[-1]  # the guards' prior for the bias: the hover just left
         self.last_output_n = min(max(u0_n, self.config.u_min_n), self.config.u_max_n)
 
 
@@ -406,6 +448,8 @@ class LeaderFollowerLaw(_AdaptiveLaw):
     ----------
     theta : ndarray, shape (4,)
         Current parameters.
+    theta_ref : ndarray, shape (4,)
+        Prior of the drift guards: ``theta0``, with the bias replaced at each :meth:`reset_bias`.
     rejected_count : int
         ``step`` calls rejected because of non-finite input.
     saturated : bool
