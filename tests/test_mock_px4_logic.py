@@ -34,6 +34,7 @@ from swarmctl.sim.px4_params import (
     decode_param_value,
     encode_param_value,
 )
+from swarmctl.sim.truth import Truth
 from swarmctl.sim.vehicle import MockVehicle, VehicleOptions, true_hover_thrust
 
 DT = 0.004
@@ -85,11 +86,19 @@ def test_param_store_defaults_overrides_and_unknown():
     assert ps.name_at(ps.index("COM_OBL_RC_ACT")) == "COM_OBL_RC_ACT"
 
 
-def test_reported_hover_thrust_is_the_true_one():
+def test_reported_hover_thrust_is_nominal_not_the_true_one():
+    """Like a real PX4's parameter (SIH: 0.5 reported, 0.4904 true): MPC_THR_HOVER is the truth's
+    nominal value; a payload or a weaker motor set changes the true hover, not the report."""
+    heavy = VehicleOptions(plant=PlantParams(payload_kg=0.12), truth=Truth(thrust_gain=0.9, mpc_thr_hover=0.5))
+    assert MockVehicle(heavy).params["MPC_THR_HOVER"] == 0.5
+    true_heavy = true_hover_thrust(heavy.plant, heavy.battery, heavy.truth)
+    assert true_heavy > 0.5 * (0.4614 + 0.12) / 0.4614 / 0.9  # 0.700 without sag; 0.743 with it
     v = MockVehicle(VehicleOptions())
     hover = v.params["MPC_THR_HOVER"]
-    assert hover == pytest.approx(true_hover_thrust(PlantParams(), BatteryParams()))
-    # open-loop: that thrust at full battery holds altitude (|vz| small after settling)
+    assert hover == 0.5
+    hover = true_hover_thrust(PlantParams(), BatteryParams())
+    assert hover == pytest.approx(0.5219, abs=1e-3)  # the sag at hover
+    # open-loop: the true hover thrust at full battery holds altitude (|vz| small after settling)
     v.logic.ready_after_s = 0.0
     assert v.logic.arm(0.0).accepted
     v.logic.mode = FlightMode.OFFBOARD

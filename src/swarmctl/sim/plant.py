@@ -2,9 +2,14 @@
 
 Vertical dynamics (NED, z and v_z positive down)::
 
-    T_cmd(t)  = thrust_norm(t - delay) * max_thrust_n * (V / V_full)^2      motors + battery sag
-    F(s)      = (1 + s/z0) * f / (s + f) * T_cmd(s)                          thrust response
-    m v_z'    = m g - F cos(roll) cos(pitch) - c v_z                         Newton, linear drag
+    T_cmd(t)  = curve(thrust_norm(t - delay)) * max_thrust_n * (V / V_full)^n   motors + battery sag
+    F(s)      = (1 + s/z0) * f / (s + f) * 1 / (tau_m s + 1) * T_cmd(s)        thrust response
+    m v_z'    = m g - GE(h) F cos(roll) cos(pitch) - c v_z                      Newton, linear drag
+
+with ``curve(u) = (1 - k) u + k u^2``, ``GE(h) = 1 / (1 - (R / 4 h)^2)`` the ground effect at
+height ``h`` (Cheeseman & Bennett; ``R / 4 h`` capped at 0.5) and ``tau_m`` an extra motor lag.
+With the defaults (``k = 0``, ``n = 2``, ``R = 0``, ``tau_m = 0``) these reduce to the identified
+model; :class:`swarmctl.sim.truth.Truth` sets them to make the plant differ from it.
 
 with ``m = mass_kg + payload_kg``. The constants come from the identified transfer function
 (paper eq. for G_vz(s))::
@@ -63,6 +68,14 @@ class PlantParams:
         Total rotor disk area [m^2] (momentum theory, for the battery current).
     propulsion_efficiency : float
         Electrical-to-ideal-induced power efficiency (0..1].
+    motor_lag_s : float
+        Time constant ``tau_m`` of an extra first-order lag on the thrust [s]; 0 = none.
+    thrust_curve : float
+        ``k`` of the thrust curve ``(1 - k) u + k u^2`` in the normalized command ``u`` [1], < 1.
+    voltage_exponent : float
+        ``n``: available thrust scales as ``(V / V_full)^n`` [1].
+    ground_effect_radius_m : float
+        Rotor radius ``R`` of the ground-effect law [m]; 0 = no ground effect.
     """
 
     mass_kg: float = 0.4614
@@ -75,6 +88,10 @@ class PlantParams:
     attitude_tau_s: float = 0.08
     rotor_area_m2: float = 0.05
     propulsion_efficiency: float = 0.55
+    motor_lag_s: float = 0.0
+    thrust_curve: float = 0.0
+    voltage_exponent: float = 2.0
+    ground_effect_radius_m: float = 0.0
 
     def __post_init__(self) -> None:
         for name in ("mass_kg", "motor_tau_s", "lead_zero_rps", "max_thrust_n", "attitude_tau_s",
@@ -82,10 +99,32 @@ class PlantParams:
             value = getattr(self, name)
             if not (np.isfinite(value) and value > 0):
                 raise ValueError(f"PlantParams.{name} must be a finite number > 0, got {value!r}")
-        for name in ("payload_kg", "drag_n_per_mps", "delay_s"):
+        for name in ("payload_kg", "drag_n_per_mps", "delay_s", "motor_lag_s", "voltage_exponent",
+                     "ground_effect_radius_m"):
             value = getattr(self, name)
             if not (np.isfinite(value) and value >= 0):
                 raise ValueError(f"PlantParams.{name} must be a finite number >= 0, got {value!r}")
+        if not (math.isfinite(self.thrust_curve) and -1.0 <= self.thrust_curve < 1.0):
+            raise ValueError(f"PlantParams.thrust_curve must be in [-1, 1), got {self.thrust_curve!r}")
+
+    def thrust_fraction(self, thrust_norm: float) -> float:
+        """Fraction of the maximum thrust a normalized command ``thrust_norm`` [0..1] gives."""
+        k = self.thrust_curve
+        return (1.0 - k) * thrust_norm + k * thrust_norm * thrust_norm
+
+    def thrust_command_for(self, fraction: float) -> float:
+        """Inverse of :meth:`thrust_fraction`: the normalized command giving ``fraction`` of max thrust."""
+        k = self.thrust_curve
+        if abs(k) < 1e-12:
+            return fraction
+        return (-(1.0 - k) + math.sqrt((1.0 - k) ** 2 + 4.0 * k * fraction)) / (2.0 * k)
+
+    def ground_effect(self, height_m: float) -> float:
+        """Thrust multiplier at ``height_m`` [m] above the ground (Cheeseman & Bennett, capped)."""
+        if self.ground_effect_radius_m <= 0.0:
+            return 1.0
+        ratio = min(0.5, self.ground_effect_radius_m / (4.0 * max(height_m, 1e-6)))
+        return 1.0 / (1.0 - ratio * ratio)
 
     @property
     def total_mass_kg(self) -> float:
@@ -140,11 +179,11 @@ class PlantParams:
                        motor_tau_s=self.motor_tau_s * k[1], max_thrust_n=self.max_thrust_n * k[2])
 
 
-def thrust_scale(battery: Battery | None) -> float:
-    """Fraction of ``max_thrust_n`` the motors deliver at the battery's present voltage."""
+def thrust_scale(battery: Battery | None, exponent: float = 2.0) -> float:
+    """Fraction of ``max_thrust_n`` the motors deliver at the battery's present voltage, ``(V/V_full)^n``."""
     if battery is None:
         return 1.0
-    return (battery.voltage_v / battery.params.full_voltage_v) ** 2
+    return (battery.voltage_v / battery.params.full_voltage_v) ** exponent
 
 
 def motor_current_a(params: PlantParams, thrust_n: float, voltage_v: float) -> float:
@@ -195,6 +234,7 @@ class Plant:
         self.attitude_rad = np.zeros(3)
         self.thrust_n = 0.0
         self._lag_n = 0.0  # state w of f/(s+f)
+        self._motor_n = 0.0  # state of the extra motor lag 1/(tau_m s + 1)
         self._pending: deque[tuple[float, float]] = deque()  # (apply_at_s, thrust_cmd_n)
         self._delayed_cmd_n = 0.0
         self.on_ground = self.position_ned_m[2] >= 0.0
@@ -213,14 +253,18 @@ class Plant:
                 battery.voltage_v = (battery.open_circuit_voltage_v()
                                      - (current + battery.params.avionics_current_a)
                                      * battery.params.internal_resistance_ohm)
-        plant._lag_n = plant._delayed_cmd_n = plant.thrust_n = weight_n
+        plant._lag_n = plant._delayed_cmd_n = plant._motor_n = weight_n / params.ground_effect(abs(altitude_m))
+        plant.thrust_n = weight_n
         plant.on_ground = False
         return plant
 
     def hover_thrust_norm(self) -> float:
-        """Normalized thrust that holds the present total mass at the present voltage (inf: none can)."""
-        available_n = self.params.max_thrust_n * thrust_scale(self.battery)
-        return self.params.total_mass_kg * GRAVITY_MPS2 / available_n if available_n > 0 else math.inf
+        """Normalized thrust that holds the present total mass at the present voltage and height (inf: none can)."""
+        p = self.params
+        available_n = p.max_thrust_n * thrust_scale(self.battery, p.voltage_exponent) * p.ground_effect(
+            -self.position_ned_m[2])
+        fraction = p.total_mass_kg * GRAVITY_MPS2 / available_n if available_n > 0 else math.inf
+        return p.thrust_command_for(fraction) if fraction <= 1.0 else math.inf
 
     def step(self, dt_s: float, thrust_norm: float, roll_rad: float = 0.0, pitch_rad: float = 0.0,
              yaw_rad: float = 0.0, armed: bool = True) -> None:
@@ -253,17 +297,21 @@ class Plant:
     def _substep(self, h: float, thrust_norm: float, att_sp: np.ndarray, armed: bool) -> None:
         # scalar math on purpose: this runs 500 times per simulated second per vehicle
         p = self.params
-        cmd_n = thrust_norm * p.max_thrust_n * thrust_scale(self.battery)
+        cmd_n = p.thrust_fraction(thrust_norm) * p.max_thrust_n * thrust_scale(self.battery, p.voltage_exponent)
         self._pending.append((self.time_s + p.delay_s, cmd_n))
         while self._pending and self._pending[0][0] <= self.time_s + 1e-12:
             self._delayed_cmd_n = self._pending.popleft()[1]
         u = self._delayed_cmd_n if armed else 0.0
         if not armed:
-            self._lag_n = 0.0
+            self._lag_n = self._motor_n = 0.0
+        if p.motor_lag_s > 0.0:
+            self._motor_n = u = u + (self._motor_n - u) * math.exp(-h / p.motor_lag_s)
         f = 1.0 / p.motor_tau_s
         lag_new = u + (self._lag_n - u) * math.exp(-f * h)
         thrust_n = max(0.0, lag_new + (f / p.lead_zero_rps) * (u - lag_new))
         self._lag_n = lag_new
+        if p.ground_effect_radius_m > 0.0:
+            thrust_n *= p.ground_effect(-self.position_ned_m[2])
         self.thrust_n = thrust_n
 
         att = self.attitude_rad

@@ -1,12 +1,14 @@
 """What the mock reports as its state estimate (pure code; stands in for PX4's EKF2).
 
 Without mocap the estimate is the plant's true state plus optional white noise (PX4 with
-GPS/baro in SIH). When external vision arrives (VISION_POSITION_ESTIMATE or ODOMETRY from
-MAVSDK's mocap plugin) it becomes the position source: the reported position is the last
-mocap position propagated with the true velocity, so it follows the mocap frame exactly
-(an offset or a wrong axis convention in the client's mocap shows up, as on a real vehicle).
-If mocap stops for longer than ``mocap_timeout_s`` the estimator falls back to its
-internal source and says so (a STATUSTEXT and the SYS_STATUS vision-position health bit).
+GPS/baro in SIH); its ``v_z`` also lags the true one (EKF2's filtering and fusion delay) and
+carries its own noise (:class:`swarmctl.sim.truth.VzSensor`, set by the vehicle's truth).
+When external vision arrives (VISION_POSITION_ESTIMATE or ODOMETRY from MAVSDK's mocap
+plugin) it becomes the position source: the reported position is the last mocap position
+propagated with the true velocity, so it follows the mocap frame exactly (an offset or a
+wrong axis convention in the client's mocap shows up, as on a real vehicle). If mocap stops
+for longer than ``mocap_timeout_s`` the estimator falls back to its internal source and says
+so (a STATUSTEXT and the SYS_STATUS vision-position health bit).
 """
 
 from __future__ import annotations
@@ -14,6 +16,8 @@ from __future__ import annotations
 import math
 import random
 from dataclasses import dataclass
+
+from swarmctl.sim.truth import VzSensor
 
 #: SYS_STATUS sensor bit for vision position (MAV_SYS_STATUS_SENSOR_VISION_POSITION).
 SENSOR_VISION_POSITION = 0x80
@@ -35,6 +39,10 @@ class EstimatorOptions:
         Seed of the noise generator (None = nondeterministic).
     mocap_timeout_s : float
         Age of the last mocap sample after which it is no longer fused [s].
+    vz_lag_s : float
+        Time constant of the first-order lag of the reported ``v_z`` behind the true one [s].
+    vz_noise_mps : float
+        Standard deviation of white noise on the reported ``v_z`` only [m/s].
     """
 
     position_noise_m: float = 0.0
@@ -42,6 +50,8 @@ class EstimatorOptions:
     attitude_noise_rad: float = 0.0
     seed: int | None = None
     mocap_timeout_s: float = 0.5
+    vz_lag_s: float = 0.0
+    vz_noise_mps: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -88,6 +98,8 @@ class Estimator:
     def __init__(self, options: EstimatorOptions | None = None) -> None:
         self.options = options or EstimatorOptions()
         self._rng = random.Random(self.options.seed)
+        self._vz = VzSensor(self.options.vz_lag_s, self.options.vz_noise_mps, self.options.seed)
+        self._vz_t_s: float | None = None
         self.mocap_active = False
         self.mocap_ever = False
         self.mocap_samples = 0
@@ -144,6 +156,8 @@ class Estimator:
             pos = tp
             source = "internal"
         vel = [float(v) for v in truth_velocity_ned_mps]
+        vel[2] = self._vz.measure(vel[2], t_s - self._vz_t_s if self._vz_t_s is not None else 0.0)
+        self._vz_t_s = t_s
         att = [float(v) for v in truth_attitude_rad]
         gauss = self._rng.gauss
         if o.position_noise_m > 0:

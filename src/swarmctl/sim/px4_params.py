@@ -93,7 +93,7 @@ PX4_PARAMS: tuple[ParamSpec, ...] = (
               "Emergency battery threshold [0..1]", 0.03, 0.5),
     ParamSpec("BAT1_N_CELLS", PARAM_TYPE_INT32, 3, "Cells in series (read-only in the mock)"),
     ParamSpec("MPC_THR_HOVER", PARAM_TYPE_REAL32, 0.5,
-              "Hover thrust [0..1]; the mock reports its true value at full battery", 0.1, 0.8),
+              "Hover thrust [0..1]; a nominal value (the vehicle's truth), not its true hover", 0.1, 0.8),
     ParamSpec("MPC_LAND_SPEED", PARAM_TYPE_REAL32, 0.7, "Land descent speed [m/s]", 0.6, 3.0),
     ParamSpec("MPC_TKO_SPEED", PARAM_TYPE_REAL32, 1.5, "Takeoff climb speed [m/s]", 1.0, 5.0),
     ParamSpec("MPC_XY_VEL_MAX", PARAM_TYPE_REAL32, 12.0, "Max horizontal speed [m/s]", 0.0, 20.0),

@@ -9,7 +9,8 @@ The mock fleet:
 Each vehicle behaves like PX4 SITL instance i: its own system id, and it sends MAVLink to the
 UDP port of the drone's ``url`` (``udpin://0.0.0.0:14541`` -> 127.0.0.1:14541), where the
 agent's MAVSDK listens. Per-drone overrides (mass, payload, parameter spread, battery,
-COM_OF_LOSS_T, offboard-loss action, noise) come from each drone's ``sim:`` section.
+COM_OF_LOSS_T, offboard-loss action, noise, and the truth: how the vehicle differs from the
+nominal model) come from each drone's ``sim:`` section.
 With ``mocap.source: natnet`` a NatNet emulator in the same process streams every vehicle's
 true pose as its rigid body (:mod:`swarmctl.mocap.sim_truth`), standing in for Motive.
 Prints one line per vehicle and runs until Ctrl-C.
@@ -22,7 +23,7 @@ import asyncio
 import contextlib
 import signal
 import sys
-from dataclasses import replace
+from dataclasses import fields, replace
 
 import numpy as np
 
@@ -30,6 +31,7 @@ from swarmctl.config import DroneConfig, SwarmConfig, load_swarm
 from swarmctl.sim.battery import BatteryParams
 from swarmctl.sim.plant import PlantParams
 from swarmctl.sim.px4_estimator import EstimatorOptions
+from swarmctl.sim.truth import Truth, truth_preset
 from swarmctl.sim.vehicle import MockVehicle, VehicleOptions
 
 #: COM_OBL_RC_ACT values for the config's offboard_loss_action.
@@ -44,6 +46,12 @@ def plant_params(drone: DroneConfig) -> PlantParams:
     return params.with_spread(np.random.default_rng(s.seed), s.spread)
 
 
+def truth_of(drone: DroneConfig) -> Truth:
+    """The drone's :class:`Truth`: its ``sim.truth`` preset with the figures the config replaces."""
+    t = drone.sim.truth
+    return truth_preset(t.preset, **{f.name: getattr(t, f.name) for f in fields(t) if f.name != "preset"})
+
+
 def vehicle_options(cfg: SwarmConfig) -> list[VehicleOptions]:
     """One :class:`VehicleOptions` per drone of the config."""
     out = []
@@ -53,7 +61,7 @@ def vehicle_options(cfg: SwarmConfig) -> list[VehicleOptions]:
         s = d.sim
         out.append(VehicleOptions(
             system_id=d.system_id, client_host="127.0.0.1", client_port=d.udp_port,
-            plant=plant_params(d),
+            plant=plant_params(d), truth=truth_of(d),
             battery=BatteryParams(cells=s.battery_cells, capacity_ah=s.battery_capacity_ah),
             battery_soc=s.battery_soc,
             params={"COM_OF_LOSS_T": s.com_of_loss_t_s, "COM_OBL_RC_ACT": OFFBOARD_LOSS_ACTION[s.offboard_loss_action]},

@@ -38,7 +38,7 @@ import logging
 import math
 from collections import Counter
 from collections.abc import Callable, Mapping
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import ClassVar
 
 from pymavlink.dialects.v20 import common as mavlink
@@ -74,6 +74,7 @@ from swarmctl.sim.px4_modes import (
     StatusText,
 )
 from swarmctl.sim.px4_params import PX4_PARAMS, ParamStore, encode_param_value
+from swarmctl.sim.truth import Truth
 
 log = logging.getLogger(__name__)
 
@@ -163,14 +164,19 @@ class VehicleOptions:
     bind_port : int
         Local UDP port; 0 = ephemeral (the chosen one is in ``MockVehicle.local_address``).
     plant : PlantParams
-        Physical parameters of the airframe.
+        Physical parameters of the airframe (mass, payload, spread).
+    truth : Truth
+        How the vehicle differs from the nominal model: applied to ``plant`` (delay, motor lag,
+        thrust curve, battery, ground effect), to the reported ``v_z`` (lag, noise) and to the
+        reported ``MPC_THR_HOVER``.
     battery : BatteryParams or None
         Battery pack; None = ideal supply (never empties, ``remaining`` reported as 100 %).
     battery_soc : float
         Initial state of charge [0..1].
     params : mapping of str to number
         PX4 parameter overrides (e.g. ``{"COM_OF_LOSS_T": 0.5, "COM_OBL_RC_ACT": 4}``).
-        ``MPC_THR_HOVER`` defaults to the plant's true hover thrust at full battery.
+        ``MPC_THR_HOVER`` defaults to ``truth.mpc_thr_hover``: a nominal value, like a real
+        vehicle's parameter, that includes neither the payload nor the airframe's spread.
     estimator : EstimatorOptions
         Sensor noise (with seed) and mocap timeout.
     position_ned_m : tuple of 3 floats
@@ -197,6 +203,7 @@ class VehicleOptions:
     bind_host: str = "127.0.0.1"
     bind_port: int = 0
     plant: PlantParams = field(default_factory=PlantParams)
+    truth: Truth = field(default_factory=Truth)
     battery: BatteryParams | None = field(default_factory=BatteryParams)
     battery_soc: float = 1.0
     params: Mapping[str, float | int] = field(default_factory=dict)
@@ -281,10 +288,11 @@ class Counters:
     sent_by_type: Counter = field(default_factory=Counter)
 
 
-def true_hover_thrust(plant_params: PlantParams, battery_params: BatteryParams | None) -> float:
-    """Normalized hover thrust of an airframe at full battery (voltage sag at hover included)."""
+def true_hover_thrust(plant_params: PlantParams, battery_params: BatteryParams | None,
+                      truth: Truth | None = None) -> float:
+    """Normalized hover thrust of an airframe (under ``truth``) at full battery, sag at hover included."""
     battery = Battery(battery_params) if battery_params is not None else None
-    plant = Plant.hovering(plant_params, 1.0, battery)
+    plant = Plant.hovering((truth or Truth()).apply(plant_params), 1.0, battery)
     return float(plant.hover_thrust_norm())
 
 
@@ -369,17 +377,18 @@ class MockVehicle:
     def __init__(self, options: VehicleOptions) -> None:
         self.options = options
         overrides = dict(options.params)
-        overrides.setdefault("MPC_THR_HOVER", true_hover_thrust(options.plant, options.battery))
+        overrides.setdefault("MPC_THR_HOVER", options.truth.mpc_thr_hover)
         overrides.setdefault("MAV_SYS_ID", options.system_id)
         if options.battery is not None:
             overrides.setdefault("BAT1_N_CELLS", options.battery.cells)
         self.params = ParamStore(overrides)
         battery = (Battery(options.battery, soc=options.battery_soc)
                    if options.battery is not None else None)
-        self.plant = Plant(options.plant, battery, position_ned_m=options.position_ned_m)
+        self.plant = Plant(options.truth.apply(options.plant), battery, position_ned_m=options.position_ned_m)
         self.home_ned_m = tuple(float(v) for v in self.plant.position_ned_m)
         self.logic = FlightLogic(self.params, ready_after_s=options.ready_after_s)
-        self.estimator = Estimator(options.estimator)
+        self.estimator = Estimator(replace(options.estimator, vz_lag_s=options.truth.vz_lag_s,
+                                           vz_noise_mps=options.truth.vz_noise_mps))
         self.controller = PositionController()
         self.counters = Counters()
         self.last_estimate: Estimate | None = None
