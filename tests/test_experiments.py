@@ -1,32 +1,123 @@
-"""``swarmctl experiments``: the paper's experiments 2, 3, 5 on the fast simulator, as a subprocess."""
+"""``swarmctl experiment``: what each of the paper's experiments flies, its metrics, the report, the CLI."""
 
 from __future__ import annotations
 
 import json
 
-from swarm_configs import swarmctl
+import numpy as np
+import pytest
+
+from swarm_configs import swarm_config, swarmctl
+from swarmctl.config import load_swarm
+from swarmctl.experiment_backends import DroneTrace, Flight, fly_fast
+from swarmctl.experiments import (
+    PAYLOADS_KG,
+    drone_metrics,
+    first_failure_s,
+    flights,
+    override,
+    reference_response,
+)
 
 
-def test_experiments_json():
-    proc = swarmctl("experiments", "--json", "--duration", "16", timeout=120)
+@pytest.fixture(scope="module")
+def cfg():
+    return override(load_swarm("three_chain.yaml"), truth="lab")
+
+
+def test_what_each_experiment_flies(cfg):
+    (base,) = flights(1, cfg)
+    assert base.solo == {"pid": "pid", "mrac": "mrac"} and not base.endurance
+    assert flights(4, cfg)[0].endurance
+    (pair,) = flights(2, cfg)
+    assert [d.id for d in pair.cfg.drones] == ["leader", "f1"] and pair.cfg.edges == ["leader -> f1"]
+    e3 = flights(3, cfg)
+    assert [f.name for f in e3[:2]] == ["pid-20g", "mrac-20g"] and len(e3) == 2 * len(PAYLOADS_KG)
+    for kg, (pid, mrac) in zip(PAYLOADS_KG, zip(e3[::2], e3[1::2], strict=True), strict=True):
+        assert pid.cfg.drone("pid").sim.payload_kg == kg and pid.solo == {"pid": "pid"}
+        assert mrac.cfg.drone("leader").sim.payload_kg == 0.0 and mrac.cfg.drone("f1").sim.payload_kg == kg
+    (chain,) = flights(5, cfg)
+    assert [d.id for d in chain.cfg.drones] == ["leader", "f1", "f2"]
+    # every added drone copies the config's leader airframe and truth; seeds move noise and spread
+    assert all(d.sim.truth == cfg.leader.sim.truth for f in e3 for d in f.cfg.drones)
+    assert flights(5, cfg, seed=1)[0].cfg.drone("f1").sim.seed == cfg.drone("f1").sim.seed + 100
+
+
+def _trace(t, vz, r, nb=None, law="pid") -> DroneTrace:
+    n = len(t)
+    nan = np.full(n, np.nan)
+    return DroneTrace(law, t, r, vz, nan if nb is None else nb, np.full(n, 0.5), np.zeros(n), nan, nan, np.zeros(n))
+
+
+def test_metrics_on_a_known_response(cfg):
+    t = np.arange(0, 8, 0.02)
+    r = np.where(t < 1, 0.0, np.where(t < 4, -0.3, 0.3))
+    xm = reference_response(cfg, t, r)
+    tr = _trace(t, xm, r)
+    m = drone_metrics(tr, cfg)
+    assert m["rms_tracking_mps"] == pytest.approx(0.0, abs=1e-12) and not m["fails"]
+    assert m["steps"] == 2 and m["overshoot_pct"] < 2.0  # wn 10, zeta 0.8: 1.5 %
+    # a follower 0.1 s behind: lag found, sync error against its neighbour
+    lagged = np.interp(t - 0.1, t, xm)
+    f = drone_metrics(_trace(t, lagged, r, nb=xm, law="eq6a"), cfg, leader=tr)
+    assert f["lag_to_leader_s"] == pytest.approx(0.1, abs=0.021)
+    assert f["rms_sync_neighbour_mps"] == pytest.approx(f["rms_sync_leader_mps"])
+
+
+def test_failure_criterion():
+    t = np.arange(0, 10, 0.02)
+    err = np.where((t > 2) & (t < 4.5), 0.5, 0.0)  # 2.5 s above: not a failure
+    assert first_failure_s(t, err) is None
+    err = np.where(t > 5, -0.31, 0.0)  # held: fails 3 s later
+    assert first_failure_s(t, err) == pytest.approx(8.0, abs=0.05)
+
+
+def test_fast_backend_flies_the_lab_truth(cfg):
+    """The PID designed on the identified model overshoots in the paper's range (12-26 %) on the
+    lab truth (measured 22.4 % / 0.63 s with seed 0; 3.5 % on the nominal truth)."""
+    (pair,) = flights(2, cfg)
+    traces = fly_fast(pair)
+    lead = drone_metrics(traces["leader"], cfg)
+    f1 = drone_metrics(traces["f1"], cfg, traces["leader"])
+    assert 12.0 <= lead["overshoot_pct"] <= 26.0
+    assert f1["rms_sync_neighbour_mps"] < 0.04  # measured 0.020
+    nominal = drone_metrics(fly_fast(Flight("n", override(pair.cfg, truth="nominal")))["leader"], cfg)
+    assert nominal["overshoot_pct"] < 6.0  # measured 3.5 %: the design model cannot disagree
+
+
+def test_cli_experiment_2_writes_report_and_figures(tmp_path):
+    out = tmp_path / "rep"
+    proc = swarmctl("experiment", "2", "--duration", "8", "--out", str(out), "--json", timeout=180)
     assert proc.returncode == 0, proc.stderr
     res = json.loads(proc.stdout)
-    runs = res["experiment_3"]["runs"]
-    assert [r["payload_kg"] for r in runs] == [0.02, 0.06, 0.08, 0.1, 0.12]
-    for r in runs:
-        for law in ("pid", "dmrac"):
-            m = r[law]  # 16 s of a 4 s period: 7 reference steps after the first value
-            assert m["steps"] == 7 and m["settling_time_s"] is not None and m["overshoot_pct"] < 50
-    # more mass, slower PID: the loop gain falls as 1/m (the DMRAC adapts part of it away)
-    assert runs[-1]["pid"]["settling_time_s"] > runs[0]["pid"]["settling_time_s"]
-    chain = res["experiment_5"]
-    assert set(chain) == {"leader", "f1", "f2"}
-    for d in ("f1", "f2"):
-        assert chain[d]["rms_sync_neighbour_mps"] < 0.05
-        assert chain[d]["rms_sync_leader_mps"] < 0.1
+    row = res["2"]["stats"]["pair"]
+    assert row["f1"]["law"] == ["eq6a"] and row["leader"]["overshoot_pct"]["n"] == 1
+    md = (out / "report.md").read_text()
+    assert "## Table I" in md and "| 2 |" in md and "13.94" in md and "## The paper's claims" in md
+    assert (out / "exp2_communication.png").stat().st_size > 10_000
+    assert json.loads((out / "report.json").read_text())["table_1"]["2"]["pid_overshoot_pct"] > 0
 
 
-def test_experiments_table():
-    proc = swarmctl("experiments", "--duration", "8", timeout=120)
+def test_cli_all_with_seeds_in_parallel(tmp_path):
+    """Every experiment, two seeds, two processes; a small battery keeps Experiment 4 short."""
+    def small_battery(data):
+        data["drones"][0]["sim"]["battery_capacity_ah"] = 0.1
+        for d in data["drones"]:
+            d["sim"]["truth"] = {"preset": "lab"}
+
+    config = swarm_config(tmp_path, "three_chain.yaml", edit=small_battery)
+    out = tmp_path / "all"
+    proc = swarmctl("experiment", "all", "--graph", str(config), "--seeds", "2", "--processes", "2",
+                    "--duration", "8", "--out", str(out), "--json", timeout=600)
     assert proc.returncode == 0, proc.stderr
-    assert "| # | PID overshoot % | DMRAC overshoot % | PID Ts s | DMRAC Ts s |" in proc.stdout
+    res = json.loads(proc.stdout)
+    assert set(res) == {"1", "2", "3", "4", "5", "report"}
+    stats = res["5"]["stats"]["chain"]
+    assert stats["f2"]["overshoot_pct"]["n"] == 2 and stats["f2"]["overshoot_pct"]["std"] > 0  # seeds differ
+    battery = res["4"]["stats"]["battery"]
+    assert all("critical battery" in battery[d]["end"][0] for d in ("pid", "mrac"))
+    md = (out / "report.md").read_text()
+    assert " ± " in md  # mean ± spread over seeds
+    for name in ("exp1_baseline", "exp3_comparison", "exp3_120g", "exp4_battery_life", "exp4_force_voltage",
+                 "exp5_three_drones"):
+        assert (out / f"{name}.png").exists()

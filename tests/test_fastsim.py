@@ -9,8 +9,10 @@ from swarmctl.control.dmrac import AdaptiveConfig
 from swarmctl.control.pid import PIDGains
 from swarmctl.control.reference import Constant, SquareWave
 from swarmctl.control.tuning import design_pid
+from swarmctl.sim.battery import BatteryParams
 from swarmctl.sim.fastsim import ControllerParams, SimDrone, simulate
 from swarmctl.sim.plant import PAPER_VZ_DELAY_S, PAPER_VZ_DEN, PAPER_VZ_NUM, PlantParams
+from swarmctl.sim.truth import Truth
 
 _RES = design_pid(PAPER_VZ_NUM, PAPER_VZ_DEN, PAPER_VZ_DELAY_S)
 PID_GAINS = PIDGains(_RES.kp, _RES.ki, _RES.kd, _RES.tau_f)
@@ -35,10 +37,11 @@ def chain(spread: float = 0.2, seed: int = 3) -> list[SimDrone]:
 
 
 def test_hover_start_holds_without_takeoff():
+    """Nominal truth: the reported MPC_THR_HOVER (0.5) is the true hover thrust up to 4e-5."""
     res = simulate([SimDrone("L", "leader")], ctrl(), Constant(0.0), duration_s=5.0,
                    altitude_m=3.0)
-    assert np.max(np.abs(res.vz)) < 1e-6
-    assert res.z[0, -1] == pytest.approx(-3.0, abs=1e-6)
+    assert np.max(np.abs(res.vz)) < 1e-4  # measured 6.7e-5 m/s
+    assert res.z[0, -1] == pytest.approx(-3.0, abs=1e-3)
     assert res.thrust_norm[0, 0] == pytest.approx(0.5, abs=1e-3)
 
 
@@ -88,17 +91,56 @@ def test_communication_delay_degrades_but_stays_bounded():
     assert errs[1] < 0.3
 
 
-def test_bumpless_start_with_payload_holds_hover():
+def test_hover_phase_finds_the_payload_and_the_switch_is_bumpless():
+    """The thrust map knows neither payload: the PID's integrator finds each hover force while
+    hovering; the profile (hover at r = 0) then starts without a bump, eq. 10 included."""
     drones = [SimDrone("L", "leader", plant_params=PlantParams(payload_kg=0.05)),
-              SimDrone("F1", "follower", "L", PlantParams(payload_kg=0.1))]
-    res = simulate(drones, ctrl(bumpless=True), Constant(0.0), duration_s=3.0)
-    assert np.max(np.abs(res.vz)) < 1e-3
+              SimDrone("F1", "follower", "L", PlantParams(payload_kg=0.1)),
+              SimDrone("F2", "follower", "F1", PlantParams(payload_kg=0.02))]
+    res = simulate(drones, ctrl(), Constant(0.0), duration_s=5.0, hover_s=20.0, delay_ticks=1)
+    assert res.profile_start_s == pytest.approx(20.0)
+    early = res.t < 2.0  # the unknown payload makes each drone sink until its integrator catches up
+    assert np.max(res.vz[res.index("F1"), early]) > 0.01
+    for d, kg in (("L", 0.05), ("F1", 0.1), ("F2", 0.02)):
+        i = res.index(d)
+        start = int(np.argmax(res.in_profile[i]))
+        assert res.u[i, start - 1] == pytest.approx(-kg * 9.80665, rel=0.02)  # measured < 0.5 %
+        assert abs(res.u[i, start] - res.u[i, start - 1]) < 1e-3  # bumpless
+        assert np.max(np.abs(res.vz[i, start:])) < 2e-3
+
+
+def test_eq10_start_uses_the_neighbours_hover_control():
+    """F2's bias is set with F1's control *while it hovered* (as the agent does)."""
+    drones = [SimDrone("L", "leader"), SimDrone("F1", "follower", "L", PlantParams(payload_kg=0.1)),
+              SimDrone("F2", "follower", "F1")]
+    res = simulate(drones, ctrl(), SquareWave(0.5, 4.0), duration_s=1.0, hover_s=10.0, delay_ticks=1)
+    i1, i2 = res.index("F1"), res.index("F2")
+    s2 = int(np.argmax(res.in_profile[i2]))
+    u1_hover = res.u[i1, int(np.argmax(res.in_profile[i1])) - 1]
+    k_b = res.gains["F2"][s2 - 1, -1]  # before F2's first step: zero until its start
+    assert k_b == 0.0
+    theta = res.gains["F2"][s2]
+    # the bias solved at zero error, F2's hover control and F1's hover control (before adaptation moved it)
+    assert theta[4] * u1_hover + theta[-1] == pytest.approx(res.u[i2, s2 - 1], abs=0.02)
+
+
+def test_truth_reaches_plant_and_sensor_but_not_the_controllers():
+    """thrust gain -20 %: the thrust map still assumes the nominal one (the PID finds the hover);
+    the controllers see the lagged, noisy v_z."""
+    truth = Truth(thrust_gain=0.8, vz_noise_mps=0.02, vz_lag_s=0.02)
+    res = simulate([SimDrone("L", "leader", truth=truth, seed=4)], ctrl(), Constant(0.0), duration_s=1.0,
+                   hover_s=20.0)
+    assert res.thrust_norm[0, 0] == pytest.approx(0.5, abs=0.02)  # nominal hover (+ noise) at the start ...
+    assert res.thrust_norm[0, -1] == pytest.approx(0.5 / 0.8, rel=0.01)  # ... the true one found
+    noise = res.vz_measured[0, -50:] - res.vz[0, -50:]
+    assert 0.01 < float(np.std(noise)) < 0.03
 
 
 def test_battery_sag_is_compensated():
-    res = simulate(chain(spread=0.0), ctrl(), SquareWave(0.5, 4.0), duration_s=20.0,
-                   battery=True)
+    res = simulate(chain(spread=0.0), ctrl(), SquareWave(0.5, 4.0), duration_s=20.0, hover_s=5.0,
+                   battery=BatteryParams())
     assert np.all(np.isfinite(res.vz))
+    assert np.nanmax(res.battery_v) < BatteryParams().full_voltage_v  # it sags under load
     assert rms(res.sync_error_neighbour[res.index("F2"), -250:]) < 0.05
 
 

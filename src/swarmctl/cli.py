@@ -28,7 +28,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "excite": ("swarmctl.excite", "identification flight: altitude hold + PRBS on the vertical force"),
     "endurance": ("swarmctl.endurance", "battery-endurance experiment (paper Experiment 4)"),
     "mocap-emulate": ("swarmctl.mocap.emulate_cmd", "stream NatNet frames like OptiTrack Motive"),
-    "experiments": ("swarmctl.experiments", "the paper's experiments 2, 3 and 5 on the fast simulator"),
+    "experiment": ("swarmctl.experiments", "the paper's five experiments, their figures and Table I (fast or mock)"),
     "secure": ("swarmctl.security.secure_cmd", "make the swarm's keys, certificates, passwords, ACL; run its broker"),
 }
 

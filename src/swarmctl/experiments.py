@@ -1,147 +1,372 @@
-"""``swarmctl experiments``: the paper's experiments 2, 3 and 5 on the fast simulator.
+"""``swarmctl experiment 1|2|3|4|5|all``: the paper's five experiments, their figures and Table I.
 
-No network, no MAVLink: the same controller objects as the agents, stepped in simulated time
-with the shared plant model (:mod:`swarmctl.sim.fastsim`), the controller parameters of a
-swarm config and its square-wave profile. It prints a table in the shape of the paper's
-Table 1 (overshoot and settling time, PID against DMRAC) plus synchronization errors:
+What each experiment flies (:func:`flights`), with the config's controller parameters, profile and
+the airframe and truth (``sim:``) of its leader for the drones it adds:
 
-* Experiment 2 — a leader (PID) and a follower (DMRAC eq. 6a);
-* Experiment 3 — added mass 20, 60, 80, 100, 120 g: on a PID-flown drone (the leader alone)
-  against on a DMRAC follower of a nominal leader; both start from a bumpless hover;
-* Experiment 5 — the config's whole graph (the three-drone chain by default: eq. 10 for f2),
-  each drone with its ``sim:`` mass, payload and parameter spread.
+1. *Baseline controllers* -- a PID drone and an MRAC drone (eq. 6a against an on-board reference
+   model), homogeneous, each alone;
+2. *Communication* -- a leader (PID) and a follower (eq. 6a, hearing the leader);
+3. *MRAC-PID comparison* -- 20, 60, 80, 100, 120 g added: a PID drone carrying it alone, and a
+   follower carrying it behind a nominal leader;
+4. *Battery life* -- the PID drone and the MRAC drone of Experiment 1 fly the profile, repeated,
+   until critical battery or lost tracking;
+5. *Three-drone network* -- the config's own graph (the chain leader -> f1 -> f2: eq. 10 for f2).
 
-Messages between drones arrive one control tick late, as through the bus.
+A backend (:mod:`swarmctl.experiment_backends`: ``fast`` or ``mock``) flies each flight; every
+metric is computed here from the traces, the same way for every backend (:func:`drone_metrics`):
 
-Flights on the mock PX4 (``swarmctl fly``) and the battery experiment (``swarmctl endurance``)
-cover the rest; docs/results.md compares all of them with the paper.
+* overshoot [%] and settling time [s] as :func:`swarmctl.report.step_metrics` (mean over the
+  reference steps; settling band +-10 % of the step -- the paper does not state its band);
+* synchronization error: RMS of ``v_z`` minus the in-neighbour's ``v_z`` as received [m/s];
+* control variance: variance of the normalized thrust over the profile (the paper's "normalized
+  forces");
+* *fails*: ``|v_z - v_z,m|`` above :data:`FAIL_ERROR_MPS` for :data:`FAIL_TIME_S` without a break,
+  ``v_z,m`` the reference model's response to the reference (the endurance criterion of
+  ``swarmctl endurance``); time to failure is the profile time when that happens;
+* Experiment 4 also: time until the flight ended and why, energy, voltage fluctuation.
+
+Seeds change every drone's sensor noise and parameter spread; each metric is given as mean and
+standard deviation over seeds. Flights of the fast backend run in parallel on all cores.
+``all`` writes one report (``report.md``, ``report.json`` and the figures) beside the paper's
+published numbers, with the verdict on each of the paper's claims.
 """
 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import json
 import math
+import os
+import time
+from pathlib import Path
 
 import numpy as np
 
 from swarmctl.config import SwarmConfig, load_swarm
+from swarmctl.experiment_backends import BACKENDS, DroneTrace, Flight
 from swarmctl.report import _clean, step_metrics
 
 #: Experiment 3's added masses [kg].
 PAYLOADS_KG = (0.02, 0.06, 0.08, 0.10, 0.12)
+#: A drone *fails* when |v_z - v_z of the reference model| exceeds this [m/s] ...
+FAIL_ERROR_MPS = 0.3
+#: ... for this long without a break [s] (as ``swarmctl endurance``).
+FAIL_TIME_S = 3.0
+#: The experiments.
+EXPERIMENTS = (1, 2, 3, 4, 5)
+
+#: The paper's published numbers (Sec. "Comparative performance", Table I).
+PAPER = {
+    1: {"pid": {"overshoot_pct": 25.9, "settling_time_s": 0.53},
+        "mrac": {"overshoot_pct": 26.4, "settling_time_s": 0.72}},
+    2: {"pid": {"overshoot_pct": 13.94, "settling_time_s": 0.55},
+        "mrac": {"overshoot_pct": 6.37, "settling_time_s": 0.8}, "lag_s": 0.1},
+    3: {"pid": {"overshoot_pct": 12.13, "settling_time_s": 0.64},
+        "mrac": {"overshoot_pct": 6.85, "settling_time_s": 0.71}, "pid_fails_kg": 0.12},
+    4: {"pid_fails_s": 190.0, "pid": {"thrust_variance": 0.0020}, "mrac": {"thrust_variance": 0.0012}},
+    5: {"f2": {"overshoot_pct": 35.57, "settling_time_s": 2.12}},
+}
+
+#: Which drone of each experiment is its Table I "PID" and "MRAC" (flight, drone).
+TABLE_DRONES = {1: (("baseline", "pid"), ("baseline", "mrac")), 2: (("pair", "leader"), ("pair", "f1")),
+                4: (("battery", "pid"), ("battery", "mrac"))}
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
-    """Arguments of ``swarmctl experiments``."""
+    """Arguments of ``swarmctl experiment``."""
+    parser.add_argument("which", choices=[*map(str, EXPERIMENTS), "all"], help="experiment number, or all")
+    parser.add_argument("--backend", choices=sorted(BACKENDS), default="fast",
+                        help="fast: the fast simulator (simulated time); mock: agents, bus and MAVSDK against "
+                             "the mock PX4 fleet (real time)")
+    parser.add_argument("--seeds", type=int, default=1, metavar="N",
+                        help="repeat every flight with N seeds (sensor noise, parameter spread); mean and spread")
+    parser.add_argument("--out", default=None, metavar="DIR",
+                        help="report folder (default runs/experiment-<which>-<backend>-<time>/)")
     parser.add_argument("--graph", default="three_chain.yaml", metavar="FILE",
-                        help="swarm config: its drones (with their sim: mass, payload, spread), graph, controller "
-                             "parameters and profile (default three_chain.yaml)")
+                        help="swarm config: controller parameters, profile, the leader's airframe and truth "
+                             "(sim:) for the drones the experiments add, and Experiment 5's graph "
+                             "(default three_chain.yaml)")
+    parser.add_argument("--truth", default=None, metavar="PRESET",
+                        help="fly every drone with this truth preset instead of its sim.truth (nominal | lab)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
-                        help="profile length [s] (default: the config's)")
+                        help="profile length [s] (default: the config's; Experiment 4 repeats it)")
+    parser.add_argument("--processes", type=int, default=None, metavar="N",
+                        help="parallel flights of the fast backend (default: every core)")
     parser.add_argument("--json", action="store_true", help="print the results as one JSON object")
 
 
-def _controller(cfg: SwarmConfig):
-    from swarmctl.agent import adaptive_config
-    from swarmctl.control.pid import PIDGains
-    from swarmctl.sim.fastsim import ControllerParams
+# ---------------------------------------------------------------------------- what is flown
 
-    g = cfg.leader_gains()
-    t = cfg.control.thrust
-    return ControllerParams(pid=PIDGains(g.kp, g.ki, g.kd, g.tau_f_s),
-                            adaptive=adaptive_config(cfg, -math.inf, math.inf),
-                            bumpless=True, thrust_min=t.thrust_min, thrust_max=t.thrust_max)
+def _drone(template, drone_id: str, role: str, system_id: int, payload_kg: float, seed: int):
+    sim = dataclasses.replace(template.sim, payload_kg=payload_kg, seed=seed)
+    return dataclasses.replace(template, id=drone_id, role=role, system_id=system_id, mocap_body="",
+                               url=f"udpin://0.0.0.0:{14540 + system_id - 1}", sim=sim)
 
 
-def _metrics(res, drone: str) -> dict:
-    k = res.index(drone)
-    t, vz, r = res.t, res.vz[k], res.r
-    over, settle, steps = step_metrics(t, vz, r)
-    half = t >= t[0] + (t[-1] - t[0]) / 2
-    out = {"overshoot_pct": over, "settling_time_s": settle, "steps": steps,
-           "rms_tracking_mps": float(np.sqrt(np.mean((vz - r) ** 2))),
-           "thrust_variance": float(np.var(res.thrust_norm[k]))}
-    if drone != res.ids[0]:
-        e = res.sync_error_neighbour[k]
-        out["rms_sync_neighbour_mps"] = float(np.sqrt(np.mean(e ** 2)))
-        out["rms_sync_neighbour_second_half_mps"] = float(np.sqrt(np.mean(e[half] ** 2)))
-        out["rms_sync_leader_mps"] = float(np.sqrt(np.mean(res.sync_error_leader[k] ** 2)))
+def flights(number: int, cfg: SwarmConfig, seed: int = 0) -> list[Flight]:
+    """The flights of experiment ``number`` with ``seed`` (0: the config's own seeds).
+
+    Drones added by an experiment copy the config's leader (its ``sim:`` airframe, truth and
+    battery), with their payload and a seed of ``leader seed + 100 seed + k``.
+    """
+    lead = cfg.leader
+    base = lead.sim.seed + 100 * seed
+
+    def swarm(name, drones, edges, solo=None, endurance=False) -> Flight:
+        return Flight(name, dataclasses.replace(cfg, drones=drones, edges=edges, mocap=dataclasses.replace(
+            cfg.mocap, source="none")), solo=solo or {}, endurance=endurance)
+
+    if number in (1, 4):
+        pid, mrac = _drone(lead, "pid", "leader", 1, 0.0, base), _drone(lead, "mrac", "follower", 2, 0.0, base + 1)
+        name = "baseline" if number == 1 else "battery"
+        return [swarm(name, [pid, mrac], ["pid -> mrac"], {"pid": "pid", "mrac": "mrac"}, endurance=number == 4)]
+    if number == 2:
+        return [swarm("pair", [_drone(lead, "leader", "leader", 1, 0.0, base),
+                               _drone(lead, "f1", "follower", 2, 0.0, base + 1)], ["leader -> f1"])]
+    if number == 3:
+        out = []
+        for k, kg in enumerate(PAYLOADS_KG):
+            g = f"{kg * 1000:.0f}g"
+            out.append(swarm(f"pid-{g}", [_drone(lead, "pid", "leader", 1, kg, base + 10 * k)], [], {"pid": "pid"}))
+            out.append(swarm(f"mrac-{g}", [_drone(lead, "leader", "leader", 1, 0.0, base + 10 * k + 1),
+                                           _drone(lead, "f1", "follower", 2, kg, base + 10 * k + 2)], ["leader -> f1"]))
+        return out
+    if number == 5:
+        drones = [dataclasses.replace(d, sim=dataclasses.replace(d.sim, seed=d.sim.seed + 100 * seed))
+                  for d in cfg.drones]
+        return [swarm("chain", drones, list(cfg.edges))]
+    raise ValueError(f"no experiment {number!r}; the paper has {EXPERIMENTS}")
+
+
+# ---------------------------------------------------------------------------- metrics
+
+def reference_response(cfg: SwarmConfig, t_s: np.ndarray, r_mps: np.ndarray) -> np.ndarray:
+    """``v_z`` of the config's reference model (eq. 2) driven by ``r`` at the times ``t_s`` [m/s]."""
+    from swarmctl.control.dmrac import ReferenceModel
+
+    d = cfg.control.dmrac
+    ref = ReferenceModel(np.array(d.a_m), np.array(d.b_m))
+    x = np.zeros(2)
+    out = np.zeros(len(t_s))
+    for k in range(len(t_s)):
+        if k:
+            x = ref.step(x, r_mps[k - 1], max(float(t_s[k] - t_s[k - 1]), 1e-4))
+        out[k] = x[0]
     return out
 
 
-def run_experiments(cfg: SwarmConfig, duration_s: float | None = None) -> dict:
-    """Experiments 2, 3 and 5 on the fast simulator; plain-data results."""
-    from swarmctl.agent import make_reference
-    from swarmctl.graph import SwarmGraph
-    from swarmctl.sim.fastsim import SimDrone, simulate
-    from swarmctl.sim.plant import PlantParams
-    from swarmctl.sim.sim_cmd import plant_params
-
-    ctrl = _controller(cfg)
-    ref = make_reference(cfg)
-    duration = duration_s or cfg.profile.duration_s
-    sim = dict(loop_rate_hz=cfg.loop_rate_hz, duration_s=duration, altitude_m=cfg.profile.start_altitude_m,
-               delay_ticks=1)
-    nominal = PlantParams.from_model()
-
-    def with_payload(kg: float) -> PlantParams:
-        return PlantParams.from_model(payload_kg=kg)
-
-    graph = SwarmGraph.from_config(cfg)
-    swarm = [SimDrone(d.id, d.role, (graph.in_neighbours(d.id) or [None])[0], plant_params(d)) for d in cfg.drones]
-    exp2 = simulate([SimDrone("leader", "leader", None, nominal), SimDrone("f1", "follower", "leader", nominal)],
-                    ctrl, ref, **sim)
-    exp5 = simulate(swarm, ctrl, ref, **sim)
-    exp3 = []
-    for kg in PAYLOADS_KG:
-        pid = simulate([SimDrone("leader", "leader", None, with_payload(kg))], ctrl, ref, **sim)
-        mrac = simulate([SimDrone("leader", "leader", None, nominal),
-                         SimDrone("f1", "follower", "leader", with_payload(kg))], ctrl, ref, **sim)
-        exp3.append({"payload_kg": kg, "pid": _metrics(pid, "leader"), "dmrac": _metrics(mrac, "f1")})
-    mean = (lambda rows, law, key: float(np.nanmean([r[law][key] for r in rows])))  # noqa: E731
-    return _clean({
-        "config": cfg.path, "loop_rate_hz": cfg.loop_rate_hz, "duration_s": duration,
-        "profile": {"amplitude_mps": cfg.profile.amplitude_mps, "period_s": cfg.profile.period_s},
-        "experiment_2": {"leader": _metrics(exp2, "leader"), "f1": _metrics(exp2, "f1")},
-        "experiment_3": {"runs": exp3, "mean": {law: {k: mean(exp3, law, k) for k in
-                                                      ("overshoot_pct", "settling_time_s", "rms_tracking_mps")}
-                                                for law in ("pid", "dmrac")}},
-        "experiment_5": {d.id: _metrics(exp5, d.id) for d in cfg.drones},
-    })
+def first_failure_s(t_s: np.ndarray, error: np.ndarray, bound: float = FAIL_ERROR_MPS,
+                    hold_s: float = FAIL_TIME_S) -> float | None:
+    """Time [s] when ``|error|`` has stayed above ``bound`` for ``hold_s``, or None if it never did."""
+    since = None
+    for t, e in zip(t_s, np.abs(error), strict=True):
+        if e > bound:
+            since = t if since is None else since
+            if t - since >= hold_s:
+                return float(t)
+        else:
+            since = None
+    return None
 
 
-def table(res: dict) -> str:
-    """The results as the paper's Table 1 plus the detail rows."""
-    def f(v, fmt=".2f"):
-        return "-" if v is None else format(v, fmt)
+def lag_s(t_s: np.ndarray, y: np.ndarray, y_ahead: np.ndarray, max_lag_s: float = 0.5) -> float | None:
+    """Delay [s] of ``y`` behind ``y_ahead`` (both sampled at ``t_s``): the shift that best aligns them."""
+    ok = np.isfinite(y) & np.isfinite(y_ahead)
+    if ok.sum() < 10:
+        return None
+    dt = float(np.median(np.diff(t_s)))
+    a, b = y[ok] - np.mean(y[ok]), y_ahead[ok] - np.mean(y_ahead[ok])
+    shifts = range(0, max(1, round(max_lag_s / dt)) + 1)
+    err = [float(np.mean((a[k:] - b[:len(b) - k]) ** 2)) for k in shifts]
+    return float(int(np.argmin(err)) * dt)
 
-    e2, e3m, e5 = res["experiment_2"], res["experiment_3"]["mean"], res["experiment_5"]
-    lines = [f"Fast simulator, {res['config']}: ±{res['profile']['amplitude_mps']:g} m/s square wave, period "
-             f"{res['profile']['period_s']:g} s, {res['duration_s']:g} s at {res['loop_rate_hz']:g} Hz", "",
-             "| # | PID overshoot % | DMRAC overshoot % | PID Ts s | DMRAC Ts s |", "|---|---|---|---|---|",
-             f"| 2 | {f(e2['leader']['overshoot_pct'])} | {f(e2['f1']['overshoot_pct'])} | "
-             f"{f(e2['leader']['settling_time_s'])} | {f(e2['f1']['settling_time_s'])} |",
-             f"| 3 | {f(e3m['pid']['overshoot_pct'])} | {f(e3m['dmrac']['overshoot_pct'])} | "
-             f"{f(e3m['pid']['settling_time_s'])} | {f(e3m['dmrac']['settling_time_s'])} |", "",
-             "Experiment 3, per added mass (PID: the drone flies the PID itself; DMRAC: follower of a nominal leader):",
-             "| payload g | PID overshoot % | DMRAC overshoot % | PID Ts s | DMRAC Ts s | PID RMS err m/s | "
-             "DMRAC RMS err m/s |", "|---|---|---|---|---|---|---|"]
-    for row in res["experiment_3"]["runs"]:
-        p, m = row["pid"], row["dmrac"]
-        lines.append(f"| {row['payload_kg'] * 1000:.0f} | {f(p['overshoot_pct'])} | {f(m['overshoot_pct'])} | "
-                     f"{f(p['settling_time_s'])} | {f(m['settling_time_s'])} | {f(p['rms_tracking_mps'], '.3f')} | "
-                     f"{f(m['rms_tracking_mps'], '.3f')} |")
-    lines += ["", "Experiment 5, the config's graph:", "| drone | overshoot % | Ts s | RMS sync to in-neighbour m/s |",
-              "|---|---|---|---|"]
-    for d, m in e5.items():
-        lines.append(f"| {d} | {f(m['overshoot_pct'])} | {f(m['settling_time_s'])} | "
-                     f"{f(m.get('rms_sync_neighbour_mps'), '.4f')} |")
-    return "\n".join(lines)
 
+def drone_metrics(tr: DroneTrace, cfg: SwarmConfig, leader: DroneTrace | None = None) -> dict:
+    """Every metric of one drone's trace (module docstring for the definitions).
+
+    ``leader``: the swarm leader's trace, for a follower's RMS error to it and its lag behind it
+    (the shift of ``v_z`` that best matches the leader's, searched up to 0.5 s).
+    """
+    from swarmctl.endurance import voltage_fluctuation
+
+    t, vz, r = tr.t_s, tr.vz_mps, tr.r_mps
+    if len(t) < 3:
+        return {"law": tr.law, "error": "no profile in the log", "end": tr.end}
+    over, settle, steps = step_metrics(t, vz, r)
+    err = vz - reference_response(cfg, t, r)
+    fail_t = first_failure_s(t, err)
+    thrust = tr.thrust_norm
+    lim = cfg.control.thrust
+    power = np.where(np.isfinite(tr.battery_v * tr.battery_current_a), tr.battery_v * tr.battery_current_a, 0.0)
+    out = {
+        "law": tr.law, "end": tr.end, "profile_s": float(t[-1] - t[0]), "steps": steps,
+        "overshoot_pct": over, "settling_time_s": settle,
+        "rms_tracking_mps": float(np.sqrt(np.mean(err ** 2))),
+        "fails": fail_t is not None, "time_to_failure_s": fail_t,
+        "thrust_variance": float(np.var(thrust)), "thrust_mean": float(np.mean(thrust)),
+        "thrust_p5": float(np.percentile(thrust, 5)), "thrust_p95": float(np.percentile(thrust, 95)),
+        "saturated_fraction": float(np.mean((thrust >= lim.thrust_max - 1e-6) | (thrust <= lim.thrust_min + 1e-6))),
+        "energy_wh": float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)) / 3600.0),
+        "voltage_fluctuation_std_v": voltage_fluctuation(t, tr.battery_v)["std_v"],
+        "gain_norm_end": float(tr.gain_norm[-1]),
+    }
+    nb = np.isfinite(tr.nb_vz_mps)
+    if nb.any():
+        e = (vz - tr.nb_vz_mps)[nb]
+        half = len(e) // 2
+        out["rms_sync_neighbour_mps"] = float(np.sqrt(np.mean(e ** 2)))
+        out["rms_sync_first_half_mps"] = float(np.sqrt(np.mean(e[:half] ** 2)))
+        out["rms_sync_second_half_mps"] = float(np.sqrt(np.mean(e[half:] ** 2)))
+    if leader is not None and len(leader.t_s) > 2:
+        inside = (t >= leader.t_s[0]) & (t <= leader.t_s[-1])
+        lead_vz = np.where(inside, np.interp(t, leader.t_s, leader.vz_mps), np.nan)
+        e = (vz - lead_vz)[inside]
+        out["rms_sync_leader_mps"] = float(np.sqrt(np.mean(e ** 2))) if len(e) else None
+        out["lag_to_leader_s"] = lag_s(t, vz, lead_vz)
+    return out
+
+
+def _stats(values: list) -> dict:
+    """Mean, standard deviation and count of the finite numbers among ``values`` (booleans: fraction)."""
+    vals = [float(v) for v in values if v is not None and not (isinstance(v, float) and math.isnan(v))]
+    if not vals:
+        return {"mean": None, "std": None, "n": 0}
+    return {"mean": float(np.mean(vals)), "std": float(np.std(vals)), "n": len(vals)}
+
+
+def aggregate(per_seed: list[dict]) -> dict:
+    """``{flight: {drone: {metric: stats}}}`` over seeds from per-seed ``{flight: {drone: metrics}}``."""
+    out: dict = {}
+    for res in per_seed:
+        for fl, drones in res.items():
+            for d, m in drones.items():
+                slot = out.setdefault(fl, {}).setdefault(d, {})
+                for k, v in m.items():
+                    if isinstance(v, (int, float, bool)) or v is None or k in ("law", "end"):
+                        slot.setdefault(k, []).append(v)
+    for drones in out.values():
+        for d, m in drones.items():
+            drones[d] = {k: (v if k in ("law", "end") else _stats(v)) for k, v in m.items()}
+    return out
+
+
+# ---------------------------------------------------------------------------- running
+
+def _fly_job(job):
+    backend, flight, out_dir = job
+    return BACKENDS[backend](flight, out_dir)
+
+
+def run_experiments(numbers, cfg: SwarmConfig, backend: str = "fast", seeds: int = 1,
+                    out_dir: Path | None = None, processes: int | None = None) -> dict:
+    """Fly ``numbers`` with ``seeds`` seeds on ``backend``; per-seed metrics, statistics and traces.
+
+    Returns
+    -------
+    dict
+        ``{number: {"flights": [...], "per_seed": [{flight: {drone: metrics}}], "stats": ...}}``
+        and, under ``"_traces"``, the seed-0 traces ``{number: {flight: {drone: DroneTrace}}}``.
+    """
+    jobs, keys = [], []
+    for n in numbers:
+        for s in range(seeds):
+            for fl in flights(n, cfg, s):
+                where = Path(out_dir or ".") / "flights" / f"exp{n}" / f"seed{s}" / fl.name
+                jobs.append((backend, fl, where))
+                keys.append((n, s, fl))
+    t0 = time.perf_counter()
+    if backend == "fast" and len(jobs) > 1:
+        import multiprocessing
+
+        with multiprocessing.get_context("fork").Pool(processes or os.cpu_count()) as pool:
+            results = pool.map(_fly_job, jobs, chunksize=1)
+    else:
+        results = [_fly_job(j) for j in jobs]
+    wall_s = time.perf_counter() - t0
+    out: dict = {"_traces": {}, "_wall_s": wall_s, "_flights": len(jobs)}
+    for (n, s, fl), traces in zip(keys, results, strict=True):
+        e = out.setdefault(n, {"per_seed": [{} for _ in range(seeds)]})
+        lead = fl.cfg.leader.id
+        e["per_seed"][s][fl.name] = {
+            d: drone_metrics(tr, cfg, traces[lead] if d != lead and d not in fl.solo and lead not in fl.solo else None)
+            for d, tr in traces.items()}
+        if s == 0:
+            out["_traces"].setdefault(n, {})[fl.name] = traces
+    for n in numbers:
+        out[n]["stats"] = aggregate(out[n]["per_seed"])
+    return out
+
+
+def table_row(n: int, stats: dict) -> dict:
+    """Experiment ``n``'s Table I row: PID and MRAC overshoot, settling time, variance, failures."""
+    def pick(flight, drone, key):
+        return (stats.get(flight, {}).get(drone, {}).get(key) or {}).get("mean")
+
+    if n == 3:
+        def mean_over(prefix, drone, key):
+            vals = [pick(f"{prefix}-{kg * 1000:.0f}g", drone, key) for kg in PAYLOADS_KG]
+            vals = [v for v in vals if v is not None]
+            return float(np.mean(vals)) if vals else None
+        pid, mrac = ("pid", "pid"), ("mrac", "f1")
+        row = {f"{law}_{k}": mean_over(p, d, k) for law, (p, d) in (("pid", pid), ("mrac", mrac))
+               for k in ("overshoot_pct", "settling_time_s", "thrust_variance")}
+        row["mrac_sync_mps"] = mean_over("mrac", "f1", "rms_sync_neighbour_mps")
+        fails = {law: [f"{kg * 1000:.0f} g" for kg in PAYLOADS_KG
+                       if (pick(f"{p}-{kg * 1000:.0f}g", d, "fails") or 0) > 0]
+                 for law, (p, d) in (("pid", pid), ("mrac", mrac))}
+        row["pid_fails"], row["mrac_fails"] = ", ".join(fails["pid"]) or "none", ", ".join(fails["mrac"]) or "none"
+        return row
+    if n == 5:
+        lead, last = "leader", sorted(k for k in stats.get("chain", {}) if k != "leader")[-1]
+        pid, mrac = ("chain", lead), ("chain", last)
+    else:
+        pid, mrac = TABLE_DRONES[n]
+    row = {f"{law}_{k}": pick(*who, k) for law, who in (("pid", pid), ("mrac", mrac))
+           for k in ("overshoot_pct", "settling_time_s", "thrust_variance", "time_to_failure_s", "profile_s")}
+    row["mrac_sync_mps"] = pick(*mrac, "rms_sync_neighbour_mps")
+    for law, who in (("pid", pid), ("mrac", mrac)):
+        f = pick(*who, "fails")
+        row[f"{law}_fails"] = "-" if f is None else f"{f:.0%} of seeds"
+    return row
+
+
+# ---------------------------------------------------------------------------- CLI
 
 def run(args: argparse.Namespace) -> int:
-    """Run and print."""
-    res = run_experiments(load_swarm(args.graph), args.duration)
-    print(json.dumps(res) if args.json else table(res))
+    """Fly the experiments, write the report, print Table I (or JSON)."""
+    from swarmctl.experiment_report import write_report
+
+    cfg = load_swarm(args.graph)
+    if args.truth is not None or args.duration is not None:
+        cfg = override(cfg, truth=args.truth, duration_s=args.duration)
+    numbers = EXPERIMENTS if args.which == "all" else (int(args.which),)
+    if args.seeds < 1:
+        raise SystemExit("swarmctl experiment: --seeds must be >= 1")
+    stamp = time.strftime("%Y%m%d-%H%M%S")
+    out_dir = Path(args.out or f"runs/experiment-{args.which}-{args.backend}-{stamp}")
+    out_dir.mkdir(parents=True, exist_ok=True)
+    res = run_experiments(numbers, cfg, args.backend, args.seeds, out_dir, args.processes)
+    md = write_report(res, cfg, numbers, args.backend, args.seeds, out_dir)
+    if args.json:
+        print(json.dumps(_clean({str(n): res[n] for n in numbers} | {"report": str(out_dir / "report.md")})))
+    else:
+        print(md)
+        print(f"report: {out_dir / 'report.md'}")
     return 0
+
+
+def override(cfg: SwarmConfig, truth: str | None = None, duration_s: float | None = None) -> SwarmConfig:
+    """``cfg`` with every drone's truth preset replaced (its overrides dropped) and/or the profile length."""
+    from swarmctl.config import ConfigError, TruthConfig
+    from swarmctl.sim.truth import TRUTH_PRESETS
+
+    if truth is not None:
+        if truth not in TRUTH_PRESETS:
+            raise ConfigError([("--truth", f"unknown preset {truth!r}; known: {', '.join(TRUTH_PRESETS)}")], cfg.path)
+        cfg = dataclasses.replace(cfg, drones=[dataclasses.replace(d, sim=dataclasses.replace(
+            d.sim, truth=TruthConfig(preset=truth))) for d in cfg.drones])
+    if duration_s is not None:
+        cfg = dataclasses.replace(cfg, profile=dataclasses.replace(cfg.profile, duration_s=duration_s))
+    return cfg
+

@@ -1,0 +1,255 @@
+"""Where an experiment's drones fly: the seam between the paper's experiments and a simulator or PX4.
+
+A *backend* is a function ``fly(flight, out_dir) -> dict[str, DroneTrace]``: it flies the drones of
+one :class:`Flight` (a swarm config restricted to the flight's drones and edges, which of them fly
+alone, whether it is an endurance flight) and returns, per drone, what its log holds over the
+profile. :mod:`swarmctl.experiments` computes every metric from these traces, the same way for
+every backend:
+
+* :func:`fly_fast` -- the fast simulator (:mod:`swarmctl.sim.fastsim`), simulated time, pure;
+* :func:`fly_mock` -- real agents, MQTT bus and MAVSDK against the mock PX4 fleet, real time:
+  exactly ``swarmctl fly`` / ``swarmctl endurance`` on a config written for the flight.
+
+A PX4 SITL backend has the signature of :func:`fly_mock` (write the flight's config with
+``sim: false`` and the SITL URLs, fly it, read the logs with :func:`traces_from_logs`) and is added
+to :data:`BACKENDS`.
+
+Units: SI, NED (``v_z`` positive down), time from the leader's profile start [s].
+"""
+
+from __future__ import annotations
+
+import asyncio
+import dataclasses
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from swarmctl.config import SwarmConfig
+
+__all__ = ["BACKENDS", "DroneTrace", "Flight", "fly_fast", "fly_mock", "traces_from_logs"]
+
+#: Hover before the profile in the fast simulator [s]: the PID's integrator finds the hover force
+#: (its integral time kp/ki is 2 s), as in the agents' climb and ready phases.
+FAST_HOVER_S = 10.0
+
+
+@dataclass(frozen=True)
+class Flight:
+    """One flight of an experiment.
+
+    Attributes
+    ----------
+    name : str
+        Unique within the experiment, e.g. ``'pid-120g'`` (a folder name).
+    cfg : SwarmConfig
+        The swarm that flies: drones (with their ``sim:`` airframe and truth), edges, controller
+        parameters and profile.
+    solo : dict of str to str
+        Drones that fly alone, not as a swarm: id -> ``'pid'`` or ``'mrac'`` (eq. 6a against an
+        on-board reference model, the paper's Experiments 1 and 4).
+    endurance : bool
+        Repeat the profile until critical battery or lost tracking (Experiment 4).
+    max_duration_s : float
+        Cap of an endurance flight [s].
+    """
+
+    name: str
+    cfg: SwarmConfig
+    solo: dict = field(default_factory=dict)
+    endurance: bool = False
+    max_duration_s: float = 1800.0
+
+
+@dataclass(frozen=True)
+class DroneTrace:
+    """What one drone's log holds over the profile (the input of every metric).
+
+    Attributes
+    ----------
+    law : {'pid', 'mrac', 'eq6a', 'eq10'}
+        What it flew.
+    t_s : ndarray, shape (N,)
+        Time since the leader's profile start [s].
+    r_mps : ndarray, shape (N,)
+        Reference of the profile at ``t_s`` [m/s].
+    vz_mps : ndarray, shape (N,)
+        ``v_z`` the vehicle reported (its estimate, as logged) [m/s], NED.
+    nb_vz_mps : ndarray, shape (N,)
+        In-neighbour's ``v_z`` as the drone used it (nan when it hears nobody) [m/s].
+    thrust_norm : ndarray, shape (N,)
+        Normalized thrust sent [0..1].
+    u_n : ndarray, shape (N,)
+        Controller output ``dF_z`` [N].
+    battery_v, battery_current_a : ndarray, shape (N,)
+        Battery voltage [V] and current [A] (nan if unknown).
+    gain_norm : ndarray, shape (N,)
+        Norm of the adaptive parameters (0 for the PID).
+    end : str
+        How the flight ended (endurance: critical battery / tracking failed / cap).
+    """
+
+    law: str
+    t_s: np.ndarray
+    r_mps: np.ndarray
+    vz_mps: np.ndarray
+    nb_vz_mps: np.ndarray
+    thrust_norm: np.ndarray
+    u_n: np.ndarray
+    battery_v: np.ndarray
+    battery_current_a: np.ndarray
+    gain_norm: np.ndarray
+    end: str = ""
+
+
+def _law(flight: Flight, drone_id: str) -> str:
+    from swarmctl.graph import SwarmGraph
+
+    if drone_id in flight.solo:
+        return flight.solo[drone_id]
+    return SwarmGraph.from_config(flight.cfg).law(drone_id)
+
+
+# ---------------------------------------------------------------------------- fast simulator
+
+def fly_fast(flight: Flight, out_dir: Path | None = None) -> dict[str, DroneTrace]:
+    """Fly ``flight`` in the fast simulator (simulated time; ``out_dir`` unused).
+
+    Every drone starts hovering at the profile's start altitude for :data:`FAST_HOVER_S`, with a
+    battery (its ``sim:`` cells and capacity, full); messages arrive one control tick late.
+    Drones in ``flight.solo`` are simulated one at a time (they do not hear each other).
+    """
+    from swarmctl.agent import adaptive_config, make_reference
+    from swarmctl.control.pid import PIDGains
+    from swarmctl.graph import SwarmGraph
+    from swarmctl.sim.battery import BatteryParams
+    from swarmctl.sim.fastsim import ControllerParams, EnduranceEnd, SimDrone, simulate
+    from swarmctl.sim.sim_cmd import plant_params, truth_of
+
+    cfg = flight.cfg
+    g, t, lc = cfg.leader_gains(), cfg.control.thrust, cfg.control.leader
+    ctrl = ControllerParams(pid=PIDGains(g.kp, g.ki, g.kd, g.tau_f_s),
+                            adaptive=adaptive_config(cfg, -math.inf, math.inf),
+                            thrust_min=t.thrust_min, thrust_max=t.thrust_max, mass_nominal_kg=t.mass_nominal_kg,
+                            voltage_compensation=t.voltage_compensation, altitude_kp_1ps=lc.altitude_kp_1ps,
+                            vz_limit_mps=lc.vz_limit_mps)
+    graph = SwarmGraph.from_config(cfg)
+    sim = dict(loop_rate_hz=cfg.loop_rate_hz, altitude_m=cfg.profile.start_altitude_m, delay_ticks=1,
+               hover_s=FAST_HOVER_S, duration_s=flight.max_duration_s if flight.endurance else cfg.profile.duration_s,
+               endurance=EnduranceEnd() if flight.endurance else None)
+    reference = make_reference(cfg, endless=flight.endurance)
+
+    def sim_drone(d, role, hears, solo):
+        return SimDrone(d.id, role, hears, plant_params(d), truth_of(d), seed=d.sim.seed, solo_law=solo)
+
+    groups = [[sim_drone(cfg.drone(i), "leader", None, law)] for i, law in flight.solo.items()]
+    swarm = [d for d in cfg.drones if d.id not in flight.solo]
+    if swarm:
+        groups.append([sim_drone(d, d.role, (graph.in_neighbours(d.id) or [None])[0], None) for d in swarm])
+    out = {}
+    for group in groups:
+        s = cfg.drone(group[0].id).sim
+        res = simulate(group, ctrl, reference, battery=BatteryParams(cells=s.battery_cells,
+                                                                     capacity_ah=s.battery_capacity_ah), **sim)
+        t0 = res.profile_start_s
+        for d in group:
+            i = res.index(d.id)
+            m = res.in_profile[i]
+            nb = np.full(len(res.t), np.nan)  # the in-neighbour's v_z as received: one tick late
+            if d.neighbour_id is not None:
+                nb[1:] = res.vz_measured[res.index(d.neighbour_id)][:-1]
+            ended = res.ended.get(d.id)
+            out[d.id] = DroneTrace(
+                law=_law(flight, d.id), t_s=res.t[m] - t0, r_mps=np.array([reference.value(x) for x in res.t[m] - t0]),
+                vz_mps=res.vz_measured[i][m], nb_vz_mps=nb[m], thrust_norm=res.thrust_norm[i][m], u_n=res.u[i][m],
+                battery_v=res.battery_v[i][m], battery_current_a=res.battery_current_a[i][m],
+                gain_norm=res.gain_norm[i][m],
+                end=(ended[1] if ended else ("endurance cap reached" if flight.endurance else "profile done")))
+    return out
+
+
+# ---------------------------------------------------------------------------- mock PX4
+
+def flight_config_file(flight: Flight, path: Path) -> Path:
+    """Write ``flight.cfg`` as a swarm config YAML at ``path``, on free UDP ports, and return it.
+
+    The gains file is referenced by its absolute path, so the written config loads from anywhere.
+    """
+    import socket
+
+    import yaml
+
+    raw = dataclasses.asdict(flight.cfg)
+    raw.pop("path", None)
+    gains = raw["control"]["leader"]["gains"]
+    if isinstance(gains, str):
+        raw["control"]["leader"]["gains"] = str((Path(flight.cfg.path).parent / gains).resolve())
+    socks = []
+    for d in raw["drones"]:
+        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
+        s.bind(("127.0.0.1", 0))
+        socks.append(s)
+        d["url"] = f"udpin://0.0.0.0:{s.getsockname()[1]}"
+    for s in socks:
+        s.close()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    path.write_text(yaml.safe_dump(raw, sort_keys=False))
+    return path
+
+
+def fly_mock(flight: Flight, out_dir: Path) -> dict[str, DroneTrace]:
+    """Fly ``flight`` with real agents against the mock PX4 fleet (real time, embedded broker).
+
+    The flight's config is written to ``out_dir/config.yaml`` (``sim: true``) and flown as
+    ``swarmctl fly`` would (solo drones as ``swarmctl endurance`` flies them); the logs stay in
+    ``out_dir``.
+    """
+    from swarmctl.agent import Agent, EnduranceLimits
+    from swarmctl.config import load_swarm
+    from swarmctl.fly import check_ports_free, flight_environment, run_agents
+
+    out_dir = Path(out_dir)
+    cfg = load_swarm(flight_config_file(flight, out_dir / "config.yaml"))
+    check_ports_free(cfg)
+    limits = EnduranceLimits(max_duration_s=flight.max_duration_s) if flight.endurance else None
+
+    async def fly() -> dict:
+        async with flight_environment(cfg, out_dir) as url:
+            agents = [Agent(cfg, d.id, url, out_dir, solo=flight.solo.get(d.id), endurance=limits) for d in cfg.drones]
+            return await run_agents(agents, "swarmctl experiment")
+
+    results = asyncio.run(fly())
+    return traces_from_logs(flight, out_dir, {d: r.get("reason", "") for d, r in results.items()})
+
+
+def traces_from_logs(flight: Flight, run_dir: Path, ends: dict[str, str]) -> dict[str, DroneTrace]:
+    """:class:`DroneTrace` of every drone of ``flight`` from the agents' tick logs in ``run_dir``.
+
+    Time is measured from the start of the leader's profile (of the first solo drone's, when the
+    flight has no swarm leader).
+    """
+    from swarmctl.flight_log import read_log
+
+    cols = {d.id: read_log(Path(run_dir) / f"{d.id}.csv") for d in flight.cfg.drones}
+    prof = {d: np.asarray(c.get("mode", [])) == "profile" for d, c in cols.items()}
+    lead = flight.cfg.leader.id if flight.cfg.leader.id not in flight.solo else next(iter(flight.solo))
+
+    def col(d: str, name: str) -> np.ndarray:
+        return np.asarray(cols[d].get(name, []), dtype=float)[prof[d]]
+
+    starts = {d: (col(d, "t_s")[0] if prof[d].any() else math.nan) for d in cols}
+    out = {}
+    for d in cols:
+        t0 = starts[d] if d in flight.solo else starts[lead]
+        out[d] = DroneTrace(
+            law=_law(flight, d), t_s=col(d, "t_s") - t0, r_mps=col(d, "r_mps"), vz_mps=col(d, "vz_mps"),
+            nb_vz_mps=col(d, "nb_vz_mps"), thrust_norm=col(d, "thrust_norm"), u_n=col(d, "u_n"),
+            battery_v=col(d, "battery_v"), battery_current_a=col(d, "battery_current_a"),
+            gain_norm=col(d, "gain_norm"), end=ends.get(d, ""))
+    return out
+
+
+#: Backend name -> flying function (``--backend``).
+BACKENDS = {"fast": fly_fast, "mock": fly_mock}

@@ -1,0 +1,358 @@
+"""The report of ``swarmctl experiment``: Table I beside the paper's, per-experiment tables, the
+paper's figures, and a verdict on each of the paper's claims with the model's reason where it
+differs.
+
+Written to the report folder: ``report.md``, ``report.json`` (every metric, per seed and as
+statistics) and one PNG per figure of the paper (seed 0).
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from pathlib import Path
+
+import numpy as np
+
+from swarmctl.config import SwarmConfig
+from swarmctl.experiments import (
+    FAIL_ERROR_MPS,
+    FAIL_TIME_S,
+    PAPER,
+    PAYLOADS_KG,
+    reference_response,
+    table_row,
+)
+from swarmctl.report import SETTLING_BAND, _clean
+
+#: Why the model differs from the paper, by claim (shown when a claim is not reproduced).
+WHY_NOT = {
+    "pid_range": "the PID's overshoot is set by the phase the truth adds at the crossover (5.9 rad/s): "
+                 "motor lag, delay and estimator lag; the lab preset takes PX4 SITL's measured figures, "
+                 "not a fit",
+    "exp1_mrac_slower": "with the nominal matching gains the MRAC alone is a state feedback tuned to the "
+                        "reference model (wn 10 rad/s), as fast as the PID's closed loop",
+    "exp2_follower_lower": "the Lyapunov-consistent eq. 6a drives the follower to the leader's broadcast state "
+                           "(e = x1 - x_m), so a follower that synchronizes copies the leader's overshoot; the "
+                           "paper's follower overshot half as much, which its printed law (u1 = k_m x_m + k_r r, "
+                           "no own-state feedback, docs/control.md) or a slower, better damped reference model "
+                           "could give -- the paper states neither A_m nor its implementation",
+    "exp2_lag": "the follower lags by one bus tick and its own response; the paper's 0.1 s includes its "
+                "WiFi/ROS relay through a central server",
+    "exp3_mrac_lower": "the MRAC adapts back to the nominal matched closed loop (its overshoot with the lab's "
+                       "lag is the leader's), while the PID's loop gain falls as 1/m with a payload, which adds "
+                       "phase margin: in the model the loaded PID overshoots less, not more",
+    "exp3_pid_fails": "the PID's integrator finds the hover force of any payload the thrust can carry: at "
+                      "120 g the hover thrust is about 0.63 of the 0.9 limit, and the model has no mechanism "
+                      "(a motor near its limit, heating, a worn propeller) that makes the PID lose track",
+    "exp4_pid_first": "battery draw depends only on the thrust (momentum theory) and both controllers track "
+                      "the same reference with the same mean thrust, so both reach critical battery together; "
+                      "the model has no motor heating, ESC dynamics or current spikes",
+    "exp4_variance": "with the shipped reference model (wn 10 rad/s) the MRAC acts as fast as the PID; a slower "
+                     "reference model lowers its control variance several times, but then a follower lags "
+                     "its leader (docs/results.md)",
+    "exp4_voltage": "the voltage follows the current, and the current the thrust: equal thrust histories give "
+                    "equal fluctuations",
+    "exp5_f2_worse": "f2 hears f1 one tick late and f1 is already synchronized: the chain adds little error; "
+                     "the paper's 35.57 % / 2.12 s also include relay delays and rotor wash between drones "
+                     "that the model does not have",
+}
+
+
+def _pm(stats: dict | None, fmt: str = ".2f") -> str:
+    """``mean ± std`` (``mean`` alone for one seed, ``-`` when missing)."""
+    if not stats or stats.get("mean") is None:
+        return "-"
+    m, s, n = stats["mean"], stats["std"], stats["n"]
+    return f"{m:{fmt}}" if n < 2 else f"{m:{fmt}} ± {s:{fmt}}"
+
+
+def _f(v, fmt: str = ".2f") -> str:
+    return "-" if v is None or (isinstance(v, float) and not math.isfinite(v)) else format(v, fmt)
+
+
+def _get(stats: dict, flight: str, drone: str, key: str):
+    return (stats.get(flight, {}).get(drone, {}).get(key) or {}).get("mean")
+
+
+def claims(res: dict) -> list[dict]:
+    """Each of the paper's claims on the experiments run: what the paper says, what was measured, verdict."""
+    out = []
+
+    def add(key, exp, claim, paper, here, ok):
+        out.append({"key": key, "experiment": exp, "claim": claim, "paper": paper, "here": here,
+                    "reproduced": bool(ok), "why": "" if ok else WHY_NOT[key]})
+
+    rows = {n: table_row(n, res[n]["stats"]) for n in (1, 2, 3, 4, 5) if n in res}
+    pid_os = [rows[n]["pid_overshoot_pct"] for n in (1, 2, 3) if n in rows and rows[n]["pid_overshoot_pct"] is not None]
+    if pid_os:
+        add("pid_range", "1-3", "PID overshoot in the paper's range", "12.1-25.9 %",
+            ", ".join(f"{v:.1f} %" for v in pid_os), all(12.0 <= v <= 26.0 for v in pid_os))
+    if 1 in rows:
+        r = rows[1]
+        add("exp1_mrac_slower", 1, "MRAC alone overshoots more and settles later than the PID",
+            "26.4 % / 0.72 s vs 25.9 % / 0.53 s",
+            f"{_f(r['mrac_overshoot_pct'], '.1f')} % / {_f(r['mrac_settling_time_s'])} s vs "
+            f"{_f(r['pid_overshoot_pct'], '.1f')} % / {_f(r['pid_settling_time_s'])} s",
+            (r["mrac_settling_time_s"] or 0) > (r["pid_settling_time_s"] or math.inf)
+            and (r["mrac_overshoot_pct"] or 0) >= (r["pid_overshoot_pct"] or math.inf) - 2.0)
+    if 2 in res:
+        r, st = rows[2], res[2]["stats"]
+        add("exp2_follower_lower", 2, "the follower (eq. 6a) overshoots less than the leader (PID)",
+            "6.37 % vs 13.94 %", f"{_f(r['mrac_overshoot_pct'], '.1f')} % vs {_f(r['pid_overshoot_pct'], '.1f')} %",
+            (r["mrac_overshoot_pct"] or math.inf) < (r["pid_overshoot_pct"] or 0))
+        lag = _get(st, "pair", "f1", "lag_to_leader_s")
+        add("exp2_lag", 2, "the follower synchronizes, about 0.1 s behind the leader", "~0.1 s",
+            f"{_f(lag)} s behind, RMS error {_f(_get(st, 'pair', 'f1', 'rms_sync_leader_mps'), '.3f')} m/s",
+            lag is not None and 0.05 <= lag <= 0.2)
+    if 3 in res:
+        r, st = rows[3], res[3]["stats"]
+        add("exp3_mrac_lower", 3, "with added mass the MRAC overshoots less than the PID (mean of 20-120 g)",
+            "6.85 % vs 12.13 %", f"{_f(r['mrac_overshoot_pct'], '.1f')} % vs {_f(r['pid_overshoot_pct'], '.1f')} %",
+            (r["mrac_overshoot_pct"] or math.inf) < (r["pid_overshoot_pct"] or 0))
+        p120, m120 = _get(st, "pid-120g", "pid", "overshoot_pct"), _get(st, "mrac-120g", "f1", "overshoot_pct")
+        add("exp3_mrac_lower", 3, "... and at +120 g", "PID fails, MRAC tracks",
+            f"MRAC {_f(m120, '.1f')} % vs PID {_f(p120, '.1f')} %", (m120 or math.inf) < (p120 or 0))
+        add("exp3_pid_fails", 3, "the PID fails to track at 120 g, the MRAC tracks", "PID fails at 120 g",
+            f"PID fails at: {r['pid_fails']}; MRAC fails at: {r['mrac_fails']}",
+            "120 g" in r["pid_fails"] and "120 g" not in r["mrac_fails"])
+    if 4 in res:
+        r, st = rows[4], res[4]["stats"]
+        ends = {d: (st.get("battery", {}).get(d, {}).get("end") or ["?"])[0] for d in ("pid", "mrac")}
+        add("exp4_pid_first", 4, "on battery the PID fails first (~190 s) while the MRAC still tracks",
+            "PID fails at ~190 s",
+            f"PID: {ends['pid']} after {_f(r['pid_profile_s'], '.0f')} s; MRAC: {ends['mrac']} after "
+            f"{_f(r['mrac_profile_s'], '.0f')} s",
+            r["pid_time_to_failure_s"] is not None and (r["mrac_time_to_failure_s"] is None
+                                                        or r["mrac_time_to_failure_s"] > r["pid_time_to_failure_s"]))
+        add("exp4_variance", 4, "the MRAC's control action varies less", "0.0012 vs 0.0020",
+            f"{_f(r['mrac_thrust_variance'], '.4f')} vs {_f(r['pid_thrust_variance'], '.4f')}",
+            (r["mrac_thrust_variance"] or math.inf) < (r["pid_thrust_variance"] or 0))
+        vp, vm = (_get(st, "battery", d, "voltage_fluctuation_std_v") for d in ("pid", "mrac"))
+        ep, em = (_get(st, "battery", d, "energy_wh") for d in ("pid", "mrac"))
+        add("exp4_voltage", 4, "larger voltage fluctuations and more energy with the PID", "(plots)",
+            f"V fluctuation std {_f(vp, '.4f')} vs {_f(vm, '.4f')} V (PID vs MRAC); energy {_f(ep, '.3f')} vs "
+            f"{_f(em, '.3f')} Wh", vp is not None and vm is not None and vp > 1.1 * vm)
+    if 5 in res:
+        r, st = rows[5], res[5]["stats"]
+        f1 = _get(st, "chain", "f1", "overshoot_pct")
+        add("exp5_f2_worse", 5, "the follower two hops away synchronizes, with much more overshoot and settling",
+            "f2 35.57 % / 2.12 s",
+            f"f2 {_f(r['mrac_overshoot_pct'], '.1f')} % / {_f(r['mrac_settling_time_s'])} s (f1 {_f(f1, '.1f')} %), "
+            f"RMS to f1 {_f(r['mrac_sync_mps'], '.3f')} m/s",
+            (r["mrac_overshoot_pct"] or 0) > 1.3 * (f1 or math.inf))
+    return out
+
+
+# ---------------------------------------------------------------------------- figures
+
+def _plt():
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    return plt
+
+
+def _window(tr, t_end: float):
+    m = tr.t_s <= t_end
+    return tr.t_s[m], tr.vz_mps[m], tr.r_mps[m]
+
+
+def figures(res: dict, cfg: SwarmConfig, out_dir: Path) -> dict[int, list[str]]:
+    """The paper's figures from the seed-0 traces, as PNGs in ``out_dir``; file names per experiment."""
+    plt = _plt()
+    traces = res["_traces"]
+    made: dict[int, list[str]] = {}
+
+    def save(n, fig, name):
+        fig.tight_layout()
+        fig.savefig(out_dir / name, dpi=100)
+        plt.close(fig)
+        made.setdefault(n, []).append(name)
+
+    def vz_axes(ax, title):
+        ax.set_title(title, fontsize=9)
+        ax.set_xlabel("time [s]")
+        ax.set_ylabel("v_z [m/s] (NED)")
+        ax.grid(True, alpha=0.3)
+
+    if 1 in traces:  # Fig. baseline: (a) PID, (b) MRAC
+        fig, axes = plt.subplots(1, 2, figsize=(10, 3.5), sharey=True)
+        for ax, d, title in zip(axes, ("pid", "mrac"), ("(a) PID", "(b) MRAC (eq. 6a, on-board reference model)"),
+                                strict=True):
+            t, vz, r = _window(traces[1]["baseline"][d], 12.0)
+            ax.plot(t, r, "b-", lw=1, label="reference")
+            ax.plot(t, vz, "r-", lw=1, label=d.upper())
+            vz_axes(ax, f"Experiment 1 {title}")
+            ax.legend(fontsize=8)
+        save(1, fig, "exp1_baseline.png")
+    if 2 in traces:  # Fig. communication: leader (yellow), follower (red), reference (blue)
+        fig, ax = plt.subplots(figsize=(9, 3.5))
+        lead, f1 = traces[2]["pair"]["leader"], traces[2]["pair"]["f1"]
+        t, vz, r = _window(lead, 12.0)
+        ax.plot(t, r, "b-", lw=1, label="reference")
+        ax.plot(t, vz, color="orange", lw=1, label="leader (PID)")
+        t, vz, _ = _window(f1, 12.0)
+        ax.plot(t, vz, "r-", lw=1, label="follower (eq. 6a)")
+        vz_axes(ax, "Experiment 2: leader-follower communication")
+        ax.legend(fontsize=8)
+        save(2, fig, "exp2_communication.png")
+    if 3 in traces:  # Fig. comparison (a) v_z, (b) error; Fig. failure at 120 g
+        fig, (ax, ax_e) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+        colors = plt.cm.viridis(np.linspace(0, 0.9, len(PAYLOADS_KG)))
+        for kg, c in zip(PAYLOADS_KG, colors, strict=True):
+            g = f"{kg * 1000:.0f}g"
+            for fl, d, style in ((f"pid-{g}", "pid", "-"), (f"mrac-{g}", "f1", ":")):
+                tr = traces[3][fl][d]
+                t, vz, r = _window(tr, 12.0)
+                ax.plot(t, vz, style, color=c, lw=1, label=f"{'PID' if d == 'pid' else 'MRAC'} +{g}")
+                ax_e.plot(t, vz - reference_response(cfg, t, r), style, color=c, lw=0.8)
+        ax.plot(t, r, "k--", lw=0.8, label="reference")
+        vz_axes(ax, "Experiment 3 (a): PID (solid) and MRAC (dotted) with added mass")
+        ax.legend(fontsize=6, ncol=3)
+        ax_e.set_ylabel("v_z - reference model [m/s]")
+        ax_e.set_xlabel("time [s]")
+        ax_e.grid(True, alpha=0.3)
+        ax_e.set_title("(b) error measure", fontsize=9)
+        save(3, fig, "exp3_comparison.png")
+        fig, ax = plt.subplots(figsize=(9, 3.5))
+        for fl, d, label in (("pid-120g", "pid", "PID +120 g"), ("mrac-120g", "f1", "MRAC +120 g")):
+            t, vz, r = _window(traces[3][fl][d], 24.0)
+            ax.plot(t, vz, lw=1, label=label)
+        ax.plot(t, r, "k--", lw=0.8, label="reference")
+        vz_axes(ax, "Experiment 3: response to the square wave at +120 g")
+        ax.legend(fontsize=8)
+        save(3, fig, "exp3_120g.png")
+    if 4 in traces:  # Fig. battery life; Fig. force (top) and voltage (bottom)
+        bat = traces[4]["battery"]
+        fig, ax = plt.subplots(figsize=(10, 3.5))
+        for d, c in (("pid", "tab:blue"), ("mrac", "tab:red")):
+            ax.plot(bat[d].t_s, bat[d].vz_mps, color=c, lw=0.4, label=d.upper())
+        vz_axes(ax, "Experiment 4: battery life (until critical battery or lost tracking)")
+        ax.legend(fontsize=8)
+        save(4, fig, "exp4_battery_life.png")
+        fig, (ax_f, ax_v) = plt.subplots(2, 1, figsize=(10, 5.5))
+        for d, c in (("pid", "tab:blue"), ("mrac", "tab:red")):
+            ax_f.plot(bat[d].t_s, bat[d].thrust_norm, color=c, lw=0.4, label=d.upper())
+            m = bat[d].t_s <= 20.0
+            ax_v.plot(bat[d].t_s[m], bat[d].battery_v[m], color=c, lw=0.8, label=d.upper())
+        ax_f.set_ylabel("normalized force [0..1]")
+        ax_v.set_ylabel("battery voltage [V]")
+        ax_v.set_xlabel("time [s] (voltage: first 20 s)")
+        for a in (ax_f, ax_v):
+            a.grid(True, alpha=0.3)
+            a.legend(fontsize=8)
+        save(4, fig, "exp4_force_voltage.png")
+    if 5 in traces:  # Fig. three drones
+        fig, ax = plt.subplots(figsize=(9, 3.5))
+        chain = traces[5]["chain"]
+        t, _, r = _window(chain.get(cfg.leader.id, next(iter(chain.values()))), 12.0)
+        ax.plot(t, r, "k--", lw=0.8, label="reference")
+        for d, tr in chain.items():
+            t, vz, _ = _window(tr, 12.0)
+            ax.plot(t, vz, lw=1, label=f"{d} ({tr.law})")
+        vz_axes(ax, "Experiment 5: a follower that does not hear the leader")
+        ax.legend(fontsize=8)
+        save(5, fig, "exp5_three_drones.png")
+    return made
+
+
+# ---------------------------------------------------------------------------- markdown
+
+_COLS = (("overshoot %", "overshoot_pct", ".1f"), ("Ts s", "settling_time_s", ".2f"),
+         ("RMS sync to in-nb m/s", "rms_sync_neighbour_mps", ".3f"),
+         ("RMS to leader m/s", "rms_sync_leader_mps", ".3f"),
+         ("lag s", "lag_to_leader_s", ".2f"), ("var thrust", "thrust_variance", ".4f"),
+         ("thrust p5-p95", None, None), ("sat %", "saturated_fraction", ".1%"),
+         ("fails", "fails", ".0%"), ("t fail s", "time_to_failure_s", ".0f"), ("profile s", "profile_s", ".0f"))
+
+
+def _drone_table(stats: dict) -> list[str]:
+    lines = ["| flight | drone | law | " + " | ".join(c[0] for c in _COLS) + " | ended |",
+             "|" + "---|" * (len(_COLS) + 4)]
+    for fl, drones in stats.items():
+        for d, m in drones.items():
+            cells = []
+            for _, key, fmt in _COLS:
+                if key is None:
+                    cells.append(f"{_pm(m.get('thrust_p5'))}-{_pm(m.get('thrust_p95'))}")
+                elif key == "saturated_fraction":
+                    v = m.get(key) or {}
+                    cells.append("-" if v.get("mean") is None else f"{v['mean'] * 100:.1f}")
+                elif key == "fails":
+                    v = m.get(key) or {}
+                    cells.append("-" if v.get("mean") is None else f"{v['mean']:.0%}")
+                else:
+                    cells.append(_pm(m.get(key), fmt))
+            ends = sorted(set(m.get("end") or []))
+            law = (m.get("law") or ["?"])[0]
+            lines.append(f"| {fl} | {d} | {law} | " + " | ".join(cells) + f" | {'; '.join(ends)} |")
+    return lines
+
+
+def markdown(res: dict, cfg: SwarmConfig, numbers, backend: str, seeds: int, pictures: dict) -> str:
+    """The report as Markdown."""
+    from swarmctl.sim.sim_cmd import truth_of
+
+    p = cfg.profile
+    truths = sorted({f"{d.sim.truth.preset}" for d in cfg.drones})
+    lines = [f"# The paper's experiments on the `{backend}` backend", "",
+             f"Config `{cfg.path}` (controller parameters, profile, airframes); truth preset(s) {', '.join(truths)} "
+             f"({truth_of(cfg.leader)}); profile ±{p.amplitude_mps:g} m/s square wave, period {p.period_s:g} s, "
+             f"{p.duration_s:g} s at {cfg.loop_rate_hz:g} Hz from {p.start_altitude_m:g} m (Experiment 4: repeated); "
+             f"{seeds} seed(s), {res['_flights']} flights in {res['_wall_s']:.1f} s of wall time.", "",
+             f"Overshoot and settling time: mean over the reference steps, settling band ±{SETTLING_BAND:.0%} of the "
+             "step (the paper does not state its band), on the v_z each vehicle reports. Sync error: RMS of v_z "
+             "minus the in-neighbour's as received. Variance: of the normalized thrust over the profile. "
+             f"**Fails**: |v_z − v_z of the reference model| > {FAIL_ERROR_MPS:g} m/s for {FAIL_TIME_S:g} s "
+             "without a break. Values: mean ± standard deviation over seeds.", "",
+             "## Table I", "",
+             "| # | PID overshoot % | MRAC overshoot % | PID Ts s | MRAC Ts s | paper PID overshoot % | "
+             "paper MRAC overshoot % | paper PID Ts s | paper MRAC Ts s |", "|---|---|---|---|---|---|---|---|---|"]
+    rows = {n: table_row(n, res[n]["stats"]) for n in numbers}
+    for n in numbers:
+        r, pp = rows[n], PAPER[n]
+        pid, mrac = pp.get("pid", {}), pp.get("mrac", pp.get("f2", {}))
+        lines.append(f"| {n} | {_f(r['pid_overshoot_pct'], '.1f')} | {_f(r['mrac_overshoot_pct'], '.1f')} | "
+                     f"{_f(r['pid_settling_time_s'])} | {_f(r['mrac_settling_time_s'])} | "
+                     f"{_f(pid.get('overshoot_pct'))} | {_f(mrac.get('overshoot_pct'))} | "
+                     f"{_f(pid.get('settling_time_s'))} | {_f(mrac.get('settling_time_s'))} |")
+    lines += ["", "PID / MRAC drone of each row: 1 the PID drone / the MRAC drone alone; 2 leader / follower; "
+              "3 mean over the payloads of the PID drone / the follower carrying them; 4 as 1, on battery; "
+              "5 leader / the last follower of the chain (the paper reports only f2 for 5, and no Table I row "
+              "for 4 and 5).", "",
+              "| # | MRAC RMS sync m/s | PID var thrust | MRAC var thrust | PID fails | MRAC fails |",
+              "|---|---|---|---|---|---|"]
+    for n in numbers:
+        r = rows[n]
+        lines.append(f"| {n} | {_f(r['mrac_sync_mps'], '.3f')} | {_f(r['pid_thrust_variance'], '.4f')} | "
+                     f"{_f(r['mrac_thrust_variance'], '.4f')} | {r['pid_fails']} | {r['mrac_fails']} |")
+    titles = {1: "Baseline controllers (each alone, homogeneous)",
+              2: "Communication: leader (PID) and follower (eq. 6a)", 3: "MRAC-PID comparison with added mass",
+              4: "Battery life", 5: "Three-drone network"}
+    for n in numbers:
+        lines += ["", f"## Experiment {n}: {titles[n]}", "", *_drone_table(res[n]["stats"]), ""]
+        lines += [f"![{name}]({name})" for name in pictures.get(n, [])]
+    lines += ["", "## The paper's claims", "", "| exp. | claim | paper | here | reproduced | why not |",
+              "|---|---|---|---|---|---|"]
+    for c in claims(res):
+        lines.append(f"| {c['experiment']} | {c['claim']} | {c['paper']} | {c['here']} | "
+                     f"{'yes' if c['reproduced'] else 'no'} | {c['why']} |")
+    return "\n".join(lines) + "\n"
+
+
+def write_report(res: dict, cfg: SwarmConfig, numbers, backend: str, seeds: int, out_dir: Path) -> str:
+    """Write ``report.md``, ``report.json`` and the figures into ``out_dir``; return the Markdown."""
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    pictures = figures(res, cfg, out_dir)
+    md = markdown(res, cfg, numbers, backend, seeds, pictures)
+    (out_dir / "report.md").write_text(md)
+    data = {"backend": backend, "seeds": seeds, "config": cfg.path, "wall_s": res["_wall_s"],
+            "table_1": {str(n): table_row(n, res[n]["stats"]) for n in numbers}, "paper": PAPER,
+            "claims": claims(res), "experiments": {str(n): {k: res[n][k] for k in ("per_seed", "stats")}
+                                                   for n in numbers}}
+    (out_dir / "report.json").write_text(json.dumps(_clean(data), indent=1))
+    return md

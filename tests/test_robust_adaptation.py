@@ -1,0 +1,95 @@
+"""The shipped drift guard (projection, theta_max 7) in the fast simulator, in simulated time.
+
+Bounded over 30 simulated minutes on a follower with 60 ms of delay and a 50 ms motor lag that
+its nominal model does not have -- where the paper's unguarded law drifts -- and still
+converging on the static mismatches (mass +-20 %, thrust gain -20 %, +120 g). Thresholds are
+small multiples of the figures measured here (docs/control.md), written beside them.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+
+import numpy as np
+import pytest
+
+from swarmctl.agent import adaptive_config
+from swarmctl.config import load_swarm
+from swarmctl.control.pid import PIDGains
+from swarmctl.control.reference import SquareWave
+from swarmctl.sim.fastsim import ControllerParams, SimDrone, simulate
+from swarmctl.sim.plant import GRAVITY_MPS2, PlantParams
+from swarmctl.sim.truth import Truth
+
+WINDOW = 500  # 10 s at 50 Hz
+
+
+def controller(**dmrac) -> ControllerParams:
+    """The shipped three_chain.yaml controllers, with some DMRAC keys replaced."""
+    cfg = load_swarm("three_chain.yaml")
+    cfg = dataclasses.replace(cfg, control=dataclasses.replace(
+        cfg.control, dmrac=dataclasses.replace(cfg.control.dmrac, **dmrac)))
+    g = cfg.leader_gains()
+    return ControllerParams(PIDGains(g.kp, g.ki, g.kd, g.tau_f_s), adaptive_config(cfg, -math.inf, math.inf),
+                            thrust_max=cfg.control.thrust.thrust_max)
+
+
+def fly(ctrl: ControllerParams, follower: PlantParams, truth: Truth, duration_s: float):
+    drones = [SimDrone("L", "leader", seed=1), SimDrone("F1", "follower", "L", follower, truth, seed=2)]
+    res = simulate(drones, ctrl, SquareWave(-0.3, 4.0), duration_s=duration_s, delay_ticks=1, altitude_m=100.0)
+    i = res.index("F1")
+    e = res.sync_error_leader[i]
+    windows = [float(np.sqrt(np.mean(e[k:k + WINDOW] ** 2))) for k in range(0, len(e) - WINDOW + 1, WINDOW)]
+    saturated = float(np.mean((res.thrust_norm[i] >= ctrl.thrust_max - 1e-9) | (res.thrust_norm[i] <= 0.05 + 1e-9)))
+    return res, windows, saturated
+
+
+DELAY_LAG = Truth(extra_delay_s=0.06, motor_lag_s=0.05)
+
+
+def test_shipped_guard_is_bounded_for_30_minutes_with_delay_and_lag():
+    ctrl = controller()
+    assert ctrl.adaptive.guard == "projection" and ctrl.adaptive.theta_max == 7.0
+    res, windows, saturated = fly(ctrl, PlantParams(), DELAY_LAG, 1800.0)
+    assert res.t[-1] >= 1799.9  # simulated time
+    gains = res.gains["F1"]
+    assert np.all(np.isfinite(gains))
+    d = gains[:, :-1] - gains[0, :-1]
+    gamma = np.array([0.05, 0.001, 0.05])  # k_x_vz, k_x_az, k_r: the shipped gamma, gamma_az
+    assert float(np.max(np.sqrt(np.sum(d ** 2 / gamma, axis=1)))) <= 7.0 + 1e-6  # inside the ellipsoid
+    assert saturated == 0.0  # measured 0 (unguarded: 41 %)
+    assert max(windows) < 0.20  # measured 0.154 (the first 10 s); unguarded: 0.41
+    assert windows[-1] < 0.16  # measured 0.126; the frozen law gives 0.133, unguarded 0.40
+    assert max(windows[-30:]) - min(windows[-30:]) < 0.01  # settled: measured spread < 1e-3
+
+
+def test_the_papers_law_drifts_in_the_same_case():
+    """Without the guard the same follower drifts within 5 minutes: the test above tests something."""
+    res, windows, saturated = fly(controller(drift_guard="none"), PlantParams(), DELAY_LAG, 300.0)
+    assert windows[-1] > 2.0 * windows[0]  # measured 0.154 -> 0.37
+    assert saturated > 0.2  # measured 0.41 by 1800 s, already > 0.3 by 300 s
+    assert res.gains["F1"][-1, 2] > 1.5 * res.gains["F1"][0, 2]  # k_r: 3.34 -> > 7
+
+
+BASE = PlantParams.from_model()
+STATIC = {
+    "mass+20%": (dataclasses.replace(BASE, mass_kg=1.2 * BASE.mass_kg), Truth(), 0.2 * BASE.mass_kg),
+    "mass-20%": (dataclasses.replace(BASE, mass_kg=0.8 * BASE.mass_kg), Truth(), -0.2 * BASE.mass_kg),
+    "thrust gain -20%": (BASE, Truth(thrust_gain=0.8), 0.25 * BASE.mass_kg),
+    "+120 g": (dataclasses.replace(BASE, payload_kg=0.12), Truth(), 0.12),
+}
+
+
+@pytest.mark.parametrize("case", sorted(STATIC))
+def test_shipped_guard_still_converges_on_static_mismatch(case):
+    """Measured (first / last 10 s of 240 s): mass+20 % 0.076 -> 0.023, mass-20 % 0.072 -> 0.019,
+    thrust gain -20 % 0.093 -> 0.024, +120 g 0.097 -> 0.025 m/s; the frozen law stays at 0.27-0.35."""
+    plant, truth, extra_kg = STATIC[case]
+    res, windows, _ = fly(controller(), plant, truth, 240.0)
+    assert windows[-1] < 0.4 * windows[0]
+    assert windows[-1] < 0.035
+    # the bias learns k_b* = -d: the extra weight; thrust gain -20 %: 0.8 (u + d) with d = 0.25 m g
+    assert res.gains["F1"][-1, -1] == pytest.approx(-extra_kg * GRAVITY_MPS2, rel=0.03)  # measured within 1 %
+    _, frozen_windows, _ = fly(controller(gamma=1e-12, gamma_az=0.0), plant, truth, 60.0)
+    assert frozen_windows[-1] > 5.0 * windows[-1]
