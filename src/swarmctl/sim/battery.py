@@ -11,6 +11,7 @@ motors can deliver (voltage sag reduces available thrust).
 
 from __future__ import annotations
 
+import bisect
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -110,13 +111,19 @@ class Battery:
 
     def __post_init__(self) -> None:
         self.soc = float(np.clip(self.soc, 0.0, 1.0))
-        self._soc_pts = np.array([p[0] for p in self.params.ocv_curve])
-        self._v_pts = np.array([p[1] for p in self.params.ocv_curve])
+        self._soc_list = [float(p[0]) for p in self.params.ocv_curve]
+        self._v_list = [float(p[1]) for p in self.params.ocv_curve]
         self.voltage_v = self.open_circuit_voltage_v()
 
     def open_circuit_voltage_v(self) -> float:
-        """Resting pack voltage at the present state of charge [V]."""
-        return self.params.cells * float(np.interp(self.soc, self._soc_pts, self._v_pts))
+        """Resting pack voltage at the present state of charge [V] (linear in the OCV curve)."""
+        # scalar interpolation (bisect): called every plant substep, np.interp costs 10x more
+        socs, volts = self._soc_list, self._v_list
+        soc = min(max(self.soc, socs[0]), socs[-1])
+        k = min(max(bisect.bisect_right(socs, soc), 1), len(socs) - 1)
+        s0, s1 = socs[k - 1], socs[k]
+        v = volts[k] if s1 <= s0 else volts[k - 1] + (volts[k] - volts[k - 1]) * (soc - s0) / (s1 - s0)
+        return self.params.cells * v
 
     @property
     def remaining(self) -> float:

@@ -283,18 +283,18 @@ class Plant:
         """
         if dt_s <= 0:
             return
-        if not np.isfinite(thrust_norm):
+        if not math.isfinite(thrust_norm):
             thrust_norm = 0.0
         thrust_norm = min(max(thrust_norm, 0.0), 1.0) if armed else 0.0
-        setpoint = np.array([roll_rad, pitch_rad, yaw_rad], dtype=float)
-        if not np.all(np.isfinite(setpoint)):
-            setpoint = self.attitude_rad.copy()
-        n = max(1, int(np.ceil(dt_s / self.max_substep_s - 1e-9)))
+        setpoint = (float(roll_rad), float(pitch_rad), float(yaw_rad))
+        if not all(math.isfinite(v) for v in setpoint):
+            setpoint = tuple(float(v) for v in self.attitude_rad)
+        n = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
         h = dt_s / n
         for _ in range(n):
             self._substep(h, thrust_norm, setpoint, armed)
 
-    def _substep(self, h: float, thrust_norm: float, att_sp: np.ndarray, armed: bool) -> None:
+    def _substep(self, h: float, thrust_norm: float, att_sp: tuple[float, float, float], armed: bool) -> None:
         # scalar math on purpose: this runs 500 times per simulated second per vehicle
         p = self.params
         cmd_n = p.thrust_fraction(thrust_norm) * p.max_thrust_n * thrust_scale(self.battery, p.voltage_exponent)
