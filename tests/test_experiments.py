@@ -95,7 +95,7 @@ def test_cli_experiment_2_writes_report_and_figures(tmp_path):
     md = (out / "report.md").read_text()
     assert "## Table I" in md and "| 2 |" in md and "13.94" in md and "## The paper's claims" in md
     assert (out / "exp2_communication.png").stat().st_size > 10_000
-    assert json.loads((out / "report.json").read_text())["table_1"]["2"]["pid_overshoot_pct"] > 0
+    assert json.loads((out / "report.json").read_text())["table_1"]["2"]["pid_overshoot_pct"]["mean"] > 0
 
 
 def test_cli_all_with_seeds_in_parallel(tmp_path):
@@ -121,3 +121,18 @@ def test_cli_all_with_seeds_in_parallel(tmp_path):
     for name in ("exp1_baseline", "exp3_comparison", "exp3_120g", "exp4_battery_life", "exp4_force_voltage",
                  "exp5_three_drones"):
         assert (out / f"{name}.png").exists()
+
+
+@pytest.mark.slow
+def test_mock_backend_flies_experiment_2_through_the_real_stack(tmp_path):
+    """Agents, MQTT and MAVSDK against the mock PX4 fleet, real time (8 s of profile): the same traces."""
+    out = tmp_path / "mock"
+    proc = swarmctl("experiment", "2", "--backend", "mock", "--duration", "8", "--out", str(out), "--json",
+                    timeout=300)
+    assert proc.returncode == 0, proc.stderr
+    stats = json.loads(proc.stdout)["2"]["stats"]["pair"]
+    assert stats["f1"]["law"] == ["eq6a"]
+    assert stats["f1"]["steps"]["mean"] >= 3, stats["f1"]  # it flew the profile
+    assert stats["f1"]["rms_sync_neighbour_mps"]["mean"] < 0.3
+    assert (out / "flights" / "exp2" / "seed0" / "pair" / "f1.csv").exists()
+    assert "config.yaml" in {p.name for p in (out / "flights" / "exp2" / "seed0" / "pair").iterdir()}

@@ -208,7 +208,7 @@ def fly_mock(flight: Flight, out_dir: Path) -> dict[str, DroneTrace]:
     """
     from swarmctl.agent import Agent, EnduranceLimits
     from swarmctl.config import load_swarm
-    from swarmctl.fly import check_ports_free, flight_environment, run_agents
+    from swarmctl.fly import FlightSetupError, check_ports_free, flight_environment, run_agents
 
     out_dir = Path(out_dir)
     cfg = load_swarm(flight_config_file(flight, out_dir / "config.yaml"))
@@ -220,7 +220,11 @@ def fly_mock(flight: Flight, out_dir: Path) -> dict[str, DroneTrace]:
             agents = [Agent(cfg, d.id, url, out_dir, solo=flight.solo.get(d.id), endurance=limits) for d in cfg.drones]
             return await run_agents(agents, "swarmctl experiment")
 
-    results = asyncio.run(fly())
+    try:
+        results = asyncio.run(fly())
+    except FlightSetupError as err:  # nothing took off: every drone's trace is empty, with the reason
+        empty = np.zeros(0)
+        return {d.id: DroneTrace(_law(flight, d.id), *([empty] * 9), end=f"not flown: {err}") for d in cfg.drones}
     return traces_from_logs(flight, out_dir, {d: r.get("reason", "") for d, r in results.items()})
 
 

@@ -21,7 +21,7 @@ from swarmctl.experiments import (
     PAPER,
     PAYLOADS_KG,
     reference_response,
-    table_row,
+    table_stats,
 )
 from swarmctl.report import SETTLING_BAND, _clean
 
@@ -43,8 +43,9 @@ WHY_NOT = {
                        "lag is the leader's), while the PID's loop gain falls as 1/m with a payload, which adds "
                        "phase margin: in the model the loaded PID overshoots less, not more",
     "exp3_pid_fails": "the PID's integrator finds the hover force of any payload the thrust can carry: at "
-                      "120 g the hover thrust is about 0.63 of the 0.9 limit, and the model has no mechanism "
-                      "(a motor near its limit, heating, a worn propeller) that makes the PID lose track",
+                      "120 g the thrust stays under the 0.9 limit but at the steepest climbs (the sat % column), "
+                      "and the model has no mechanism (a motor near its limit, heating, a worn propeller) that "
+                      "makes the PID lose track",
     "exp4_pid_first": "battery draw depends only on the thrust (momentum theory) and both controllers track "
                       "the same reference with the same mean thrust, so both reach critical battery together; "
                       "the model has no motor heating, ESC dynamics or current spikes",
@@ -75,72 +76,91 @@ def _get(stats: dict, flight: str, drone: str, key: str):
     return (stats.get(flight, {}).get(drone, {}).get(key) or {}).get("mean")
 
 
+def _means(row: dict) -> dict:
+    """A :func:`table_stats` row with each statistic replaced by its mean."""
+    return {k: (v.get("mean") if isinstance(v, dict) else v) for k, v in row.items()}
+
+
+#: "Lower overshoot" means lower by more than this [percentage points] (the paper's margins: 5-7 points).
+LOWER_BY_PCT = 1.0
+
+
+def _lower(mrac_pct: float, pid_pct: float) -> bool:
+    return mrac_pct < pid_pct - LOWER_BY_PCT
+
+
 def claims(res: dict) -> list[dict]:
-    """Each of the paper's claims on the experiments run: what the paper says, what was measured, verdict."""
+    """Each of the paper's claims on the experiments run: what the paper says, what was measured, verdict.
+
+    ``reproduced`` is True or False, or None when a number it needs is missing (a flight that did
+    not fly its profile).
+    """
     out = []
 
-    def add(key, exp, claim, paper, here, ok):
+    def add(key, exp, claim, paper, here, need, test):
+        ok = None if any(v is None for v in need) else bool(test(*need))
+        why = {True: "", False: WHY_NOT[key], None: "no data: a flight did not fly its profile (see its table)"}[ok]
         out.append({"key": key, "experiment": exp, "claim": claim, "paper": paper, "here": here,
-                    "reproduced": bool(ok), "why": "" if ok else WHY_NOT[key]})
+                    "reproduced": ok, "why": why})
 
-    rows = {n: table_row(n, res[n]["stats"]) for n in (1, 2, 3, 4, 5) if n in res}
-    pid_os = [rows[n]["pid_overshoot_pct"] for n in (1, 2, 3) if n in rows and rows[n]["pid_overshoot_pct"] is not None]
+    rows = {n: _means(table_stats(n, res[n]["per_seed"])) for n in (1, 2, 3, 4, 5) if n in res}
+    pid_os = [rows[n]["pid_overshoot_pct"] for n in (1, 2, 3) if n in rows]
     if pid_os:
         add("pid_range", "1-3", "PID overshoot in the paper's range", "12.1-25.9 %",
-            ", ".join(f"{v:.1f} %" for v in pid_os), all(12.0 <= v <= 26.0 for v in pid_os))
+            ", ".join(f"{_f(v, '.1f')} %" for v in pid_os), pid_os, lambda *v: all(12.0 <= x <= 26.0 for x in v))
     if 1 in rows:
         r = rows[1]
+        need = [r["mrac_overshoot_pct"], r["mrac_settling_time_s"], r["pid_overshoot_pct"], r["pid_settling_time_s"]]
         add("exp1_mrac_slower", 1, "MRAC alone overshoots more and settles later than the PID",
             "26.4 % / 0.72 s vs 25.9 % / 0.53 s",
-            f"{_f(r['mrac_overshoot_pct'], '.1f')} % / {_f(r['mrac_settling_time_s'])} s vs "
-            f"{_f(r['pid_overshoot_pct'], '.1f')} % / {_f(r['pid_settling_time_s'])} s",
-            (r["mrac_settling_time_s"] or 0) > (r["pid_settling_time_s"] or math.inf)
-            and (r["mrac_overshoot_pct"] or 0) >= (r["pid_overshoot_pct"] or math.inf) - 2.0)
+            f"{_f(need[0], '.1f')} % / {_f(need[1])} s vs {_f(need[2], '.1f')} % / {_f(need[3])} s", need,
+            lambda mo, ms, po, ps: ms > ps and mo >= po - 2.0)
     if 2 in res:
         r, st = rows[2], res[2]["stats"]
-        add("exp2_follower_lower", 2, "the follower (eq. 6a) overshoots less than the leader (PID)",
-            "6.37 % vs 13.94 %", f"{_f(r['mrac_overshoot_pct'], '.1f')} % vs {_f(r['pid_overshoot_pct'], '.1f')} %",
-            (r["mrac_overshoot_pct"] or math.inf) < (r["pid_overshoot_pct"] or 0))
+        need = [r["mrac_overshoot_pct"], r["pid_overshoot_pct"]]
+        add("exp2_follower_lower", 2, "the follower (eq. 6a) overshoots less than the leader (PID; by > 1 point)",
+            "6.37 % vs 13.94 %", f"{_f(need[0], '.1f')} % vs {_f(need[1], '.1f')} %", need, _lower)
         lag = _get(st, "pair", "f1", "lag_to_leader_s")
         add("exp2_lag", 2, "the follower synchronizes, about 0.1 s behind the leader", "~0.1 s",
             f"{_f(lag)} s behind, RMS error {_f(_get(st, 'pair', 'f1', 'rms_sync_leader_mps'), '.3f')} m/s",
-            lag is not None and 0.05 <= lag <= 0.2)
+            [lag], lambda x: 0.05 <= x <= 0.2)
     if 3 in res:
         r, st = rows[3], res[3]["stats"]
-        add("exp3_mrac_lower", 3, "with added mass the MRAC overshoots less than the PID (mean of 20-120 g)",
-            "6.85 % vs 12.13 %", f"{_f(r['mrac_overshoot_pct'], '.1f')} % vs {_f(r['pid_overshoot_pct'], '.1f')} %",
-            (r["mrac_overshoot_pct"] or math.inf) < (r["pid_overshoot_pct"] or 0))
-        p120, m120 = _get(st, "pid-120g", "pid", "overshoot_pct"), _get(st, "mrac-120g", "f1", "overshoot_pct")
-        add("exp3_mrac_lower", 3, "... and at +120 g", "PID fails, MRAC tracks",
-            f"MRAC {_f(m120, '.1f')} % vs PID {_f(p120, '.1f')} %", (m120 or math.inf) < (p120 or 0))
+        need = [r["mrac_overshoot_pct"], r["pid_overshoot_pct"]]
+        add("exp3_mrac_lower", 3, "with added mass the MRAC overshoots less than the PID (by > 1 point; "
+            "mean of 20-120 g)",
+            "6.85 % vs 12.13 %", f"{_f(need[0], '.1f')} % vs {_f(need[1], '.1f')} %", need, _lower)
+        need = [_get(st, "mrac-120g", "f1", "overshoot_pct"), _get(st, "pid-120g", "pid", "overshoot_pct")]
+        add("exp3_mrac_lower", 3, "... and at +120 g", "PID fails (MRAC tracks)",
+            f"MRAC {_f(need[0], '.1f')} % vs PID {_f(need[1], '.1f')} %", need, _lower)
         add("exp3_pid_fails", 3, "the PID fails to track at 120 g, the MRAC tracks", "PID fails at 120 g",
-            f"PID fails at: {r['pid_fails']}; MRAC fails at: {r['mrac_fails']}",
-            "120 g" in r["pid_fails"] and "120 g" not in r["mrac_fails"])
+            f"PID fails at: {', '.join(r['pid_fails_at']) or 'none'}; MRAC fails at: "
+            f"{', '.join(r['mrac_fails_at']) or 'none'}", [r["pid_fails_at"], r["mrac_fails_at"]],
+            lambda p, m: "120 g" in p and "120 g" not in m)
     if 4 in res:
         r, st = rows[4], res[4]["stats"]
         ends = {d: (st.get("battery", {}).get(d, {}).get("end") or ["?"])[0] for d in ("pid", "mrac")}
         add("exp4_pid_first", 4, "on battery the PID fails first (~190 s) while the MRAC still tracks",
             "PID fails at ~190 s",
             f"PID: {ends['pid']} after {_f(r['pid_profile_s'], '.0f')} s; MRAC: {ends['mrac']} after "
-            f"{_f(r['mrac_profile_s'], '.0f')} s",
-            r["pid_time_to_failure_s"] is not None and (r["mrac_time_to_failure_s"] is None
-                                                        or r["mrac_time_to_failure_s"] > r["pid_time_to_failure_s"]))
+            f"{_f(r['mrac_profile_s'], '.0f')} s", [r["pid_profile_s"], r["mrac_profile_s"]],
+            lambda *_: (r["pid_fails"] or 0) > 0.5 and ((r["mrac_fails"] or 0) < 0.5 or (
+                r["mrac_time_to_failure_s"] or math.inf) > (r["pid_time_to_failure_s"] or 0)))
+        need = [r["mrac_thrust_variance"], r["pid_thrust_variance"]]
         add("exp4_variance", 4, "the MRAC's control action varies less", "0.0012 vs 0.0020",
-            f"{_f(r['mrac_thrust_variance'], '.4f')} vs {_f(r['pid_thrust_variance'], '.4f')}",
-            (r["mrac_thrust_variance"] or math.inf) < (r["pid_thrust_variance"] or 0))
+            f"{_f(need[0], '.4f')} vs {_f(need[1], '.4f')}", need, lambda m, p: m < p)
         vp, vm = (_get(st, "battery", d, "voltage_fluctuation_std_v") for d in ("pid", "mrac"))
         ep, em = (_get(st, "battery", d, "energy_wh") for d in ("pid", "mrac"))
         add("exp4_voltage", 4, "larger voltage fluctuations and more energy with the PID", "(plots)",
             f"V fluctuation std {_f(vp, '.4f')} vs {_f(vm, '.4f')} V (PID vs MRAC); energy {_f(ep, '.3f')} vs "
-            f"{_f(em, '.3f')} Wh", vp is not None and vm is not None and vp > 1.1 * vm)
+            f"{_f(em, '.3f')} Wh", [vp, vm, ep, em], lambda vp, vm, ep, em: vp > 1.1 * vm and ep > em)
     if 5 in res:
         r, st = rows[5], res[5]["stats"]
-        f1 = _get(st, "chain", "f1", "overshoot_pct")
+        need = [r["mrac_overshoot_pct"], _get(st, "chain", "f1", "overshoot_pct")]
         add("exp5_f2_worse", 5, "the follower two hops away synchronizes, with much more overshoot and settling",
             "f2 35.57 % / 2.12 s",
-            f"f2 {_f(r['mrac_overshoot_pct'], '.1f')} % / {_f(r['mrac_settling_time_s'])} s (f1 {_f(f1, '.1f')} %), "
-            f"RMS to f1 {_f(r['mrac_sync_mps'], '.3f')} m/s",
-            (r["mrac_overshoot_pct"] or 0) > 1.3 * (f1 or math.inf))
+            f"f2 {_f(need[0], '.1f')} % / {_f(r['mrac_settling_time_s'])} s (f1 {_f(need[1], '.1f')} %), "
+            f"RMS to f1 {_f(r['mrac_sync_mps'], '.3f')} m/s", need, lambda f2, f1: f2 > 1.3 * f1)
     return out
 
 
@@ -266,7 +286,8 @@ _COLS = (("overshoot %", "overshoot_pct", ".1f"), ("Ts s", "settling_time_s", ".
          ("RMS to leader m/s", "rms_sync_leader_mps", ".3f"),
          ("lag s", "lag_to_leader_s", ".2f"), ("var thrust", "thrust_variance", ".4f"),
          ("thrust p5-p95", None, None), ("sat %", "saturated_fraction", ".1%"),
-         ("fails", "fails", ".0%"), ("t fail s", "time_to_failure_s", ".0f"), ("profile s", "profile_s", ".0f"))
+         ("fails", "fails", ".0%"), ("t fail s", "time_to_failure_s", ".0f"), ("profile s", "profile_s", ".0f"),
+         ("max gap s", "max_tick_gap_s", ".2f"))
 
 
 def _drone_table(stats: dict) -> list[str]:
@@ -277,7 +298,8 @@ def _drone_table(stats: dict) -> list[str]:
             cells = []
             for _, key, fmt in _COLS:
                 if key is None:
-                    cells.append(f"{_pm(m.get('thrust_p5'))}-{_pm(m.get('thrust_p95'))}")
+                    lo, hi = ((m.get(k) or {}).get("mean") for k in ("thrust_p5", "thrust_p95"))
+                    cells.append(f"{_f(lo)}-{_f(hi)}")
                 elif key == "saturated_fraction":
                     v = m.get(key) or {}
                     cells.append("-" if v.get("mean") is None else f"{v['mean'] * 100:.1f}")
@@ -311,12 +333,12 @@ def markdown(res: dict, cfg: SwarmConfig, numbers, backend: str, seeds: int, pic
              "## Table I", "",
              "| # | PID overshoot % | MRAC overshoot % | PID Ts s | MRAC Ts s | paper PID overshoot % | "
              "paper MRAC overshoot % | paper PID Ts s | paper MRAC Ts s |", "|---|---|---|---|---|---|---|---|---|"]
-    rows = {n: table_row(n, res[n]["stats"]) for n in numbers}
+    rows = {n: table_stats(n, res[n]["per_seed"]) for n in numbers}
     for n in numbers:
         r, pp = rows[n], PAPER[n]
         pid, mrac = pp.get("pid", {}), pp.get("mrac", pp.get("f2", {}))
-        lines.append(f"| {n} | {_f(r['pid_overshoot_pct'], '.1f')} | {_f(r['mrac_overshoot_pct'], '.1f')} | "
-                     f"{_f(r['pid_settling_time_s'])} | {_f(r['mrac_settling_time_s'])} | "
+        lines.append(f"| {n} | {_pm(r['pid_overshoot_pct'], '.1f')} | {_pm(r['mrac_overshoot_pct'], '.1f')} | "
+                     f"{_pm(r['pid_settling_time_s'])} | {_pm(r['mrac_settling_time_s'])} | "
                      f"{_f(pid.get('overshoot_pct'))} | {_f(mrac.get('overshoot_pct'))} | "
                      f"{_f(pid.get('settling_time_s'))} | {_f(mrac.get('settling_time_s'))} |")
     lines += ["", "PID / MRAC drone of each row: 1 the PID drone / the MRAC drone alone; 2 leader / follower; "
@@ -325,10 +347,17 @@ def markdown(res: dict, cfg: SwarmConfig, numbers, backend: str, seeds: int, pic
               "for 4 and 5).", "",
               "| # | MRAC RMS sync m/s | PID var thrust | MRAC var thrust | PID fails | MRAC fails |",
               "|---|---|---|---|---|---|"]
+
+    def fails(r, law):
+        if f"{law}_fails_at" in r:
+            return "at " + ", ".join(r[f"{law}_fails_at"]) if r[f"{law}_fails_at"] else "never"
+        f = (r.get(f"{law}_fails") or {}).get("mean")
+        return "-" if f is None else f"{f:.0%} of seeds"
+
     for n in numbers:
         r = rows[n]
-        lines.append(f"| {n} | {_f(r['mrac_sync_mps'], '.3f')} | {_f(r['pid_thrust_variance'], '.4f')} | "
-                     f"{_f(r['mrac_thrust_variance'], '.4f')} | {r['pid_fails']} | {r['mrac_fails']} |")
+        lines.append(f"| {n} | {_pm(r['mrac_sync_mps'], '.3f')} | {_pm(r['pid_thrust_variance'], '.4f')} | "
+                     f"{_pm(r['mrac_thrust_variance'], '.4f')} | {fails(r, 'pid')} | {fails(r, 'mrac')} |")
     titles = {1: "Baseline controllers (each alone, homogeneous)",
               2: "Communication: leader (PID) and follower (eq. 6a)", 3: "MRAC-PID comparison with added mass",
               4: "Battery life", 5: "Three-drone network"}
@@ -339,7 +368,7 @@ def markdown(res: dict, cfg: SwarmConfig, numbers, backend: str, seeds: int, pic
               "|---|---|---|---|---|---|"]
     for c in claims(res):
         lines.append(f"| {c['experiment']} | {c['claim']} | {c['paper']} | {c['here']} | "
-                     f"{'yes' if c['reproduced'] else 'no'} | {c['why']} |")
+                     f"{ {True: 'yes', False: 'no', None: 'no data'}[c['reproduced']]} | {c['why']} |")
     return "\n".join(lines) + "\n"
 
 
@@ -351,7 +380,7 @@ def write_report(res: dict, cfg: SwarmConfig, numbers, backend: str, seeds: int,
     md = markdown(res, cfg, numbers, backend, seeds, pictures)
     (out_dir / "report.md").write_text(md)
     data = {"backend": backend, "seeds": seeds, "config": cfg.path, "wall_s": res["_wall_s"],
-            "table_1": {str(n): table_row(n, res[n]["stats"]) for n in numbers}, "paper": PAPER,
+            "table_1": {str(n): table_stats(n, res[n]["per_seed"]) for n in numbers}, "paper": PAPER,
             "claims": claims(res), "experiments": {str(n): {k: res[n][k] for k in ("per_seed", "stats")}
                                                    for n in numbers}}
     (out_dir / "report.json").write_text(json.dumps(_clean(data), indent=1))

@@ -23,7 +23,9 @@ metric is computed here from the traces, the same way for every backend (:func:`
 * *fails*: ``|v_z - v_z,m|`` above :data:`FAIL_ERROR_MPS` for :data:`FAIL_TIME_S` without a break,
   ``v_z,m`` the reference model's response to the reference (the endurance criterion of
   ``swarmctl endurance``); time to failure is the profile time when that happens;
-* Experiment 4 also: time until the flight ended and why, energy, voltage fluctuation.
+* Experiment 4 also: time until the flight ended and why, energy, voltage fluctuation;
+* the longest gap between two log rows [s] (the loop period in simulated time; on a real-time
+  backend it shows a starved agent: the last setpoint then holds for the whole gap).
 
 Seeds change every drone's sensor noise and parameter spread; each metric is given as mean and
 standard deviation over seeds. Flights of the fast backend run in parallel on all cores.
@@ -210,6 +212,7 @@ def drone_metrics(tr: DroneTrace, cfg: SwarmConfig, leader: DroneTrace | None = 
         "energy_wh": float(np.sum(0.5 * (power[1:] + power[:-1]) * np.diff(t)) / 3600.0),
         "voltage_fluctuation_std_v": voltage_fluctuation(t, tr.battery_v)["std_v"],
         "gain_norm_end": float(tr.gain_norm[-1]),
+        "max_tick_gap_s": float(np.max(np.diff(t))),
     }
     nb = np.isfinite(tr.nb_vz_mps)
     if nb.any():
@@ -298,37 +301,57 @@ def run_experiments(numbers, cfg: SwarmConfig, backend: str = "fast", seeds: int
     return out
 
 
-def table_row(n: int, stats: dict) -> dict:
-    """Experiment ``n``'s Table I row: PID and MRAC overshoot, settling time, variance, failures."""
+def _table_drones(n: int, metrics: dict) -> tuple[tuple[str, str], tuple[str, str]]:
+    """(flight, drone) of experiment ``n``'s Table I "PID" and "MRAC" (5: the deepest follower)."""
+    if n == 5:
+        followers = sorted(d for d in metrics.get("chain", {}) if d != "leader")
+        return ("chain", "leader"), ("chain", followers[-1] if followers else "leader")
+    return TABLE_DRONES[n]
+
+
+def table_row(n: int, metrics: dict) -> dict:
+    """Experiment ``n``'s Table I row from one seed's ``{flight: {drone: metrics}}``.
+
+    PID and MRAC overshoot, settling time, thrust variance, time to failure and profile length,
+    the MRAC drone's RMS sync error, and whether each fails (Experiment 3: averages over the
+    payloads, and the payloads at which each fails).
+    """
     def pick(flight, drone, key):
-        return (stats.get(flight, {}).get(drone, {}).get(key) or {}).get("mean")
+        return metrics.get(flight, {}).get(drone, {}).get(key)
 
     if n == 3:
-        def mean_over(prefix, drone, key):
+        def over_payloads(prefix, drone, key):
             vals = [pick(f"{prefix}-{kg * 1000:.0f}g", drone, key) for kg in PAYLOADS_KG]
             vals = [v for v in vals if v is not None]
             return float(np.mean(vals)) if vals else None
-        pid, mrac = ("pid", "pid"), ("mrac", "f1")
-        row = {f"{law}_{k}": mean_over(p, d, k) for law, (p, d) in (("pid", pid), ("mrac", mrac))
+        who = {"pid": ("pid", "pid"), "mrac": ("mrac", "f1")}
+        row = {f"{law}_{k}": over_payloads(p, d, k) for law, (p, d) in who.items()
                for k in ("overshoot_pct", "settling_time_s", "thrust_variance")}
-        row["mrac_sync_mps"] = mean_over("mrac", "f1", "rms_sync_neighbour_mps")
-        fails = {law: [f"{kg * 1000:.0f} g" for kg in PAYLOADS_KG
-                       if (pick(f"{p}-{kg * 1000:.0f}g", d, "fails") or 0) > 0]
-                 for law, (p, d) in (("pid", pid), ("mrac", mrac))}
-        row["pid_fails"], row["mrac_fails"] = ", ".join(fails["pid"]) or "none", ", ".join(fails["mrac"]) or "none"
+        row["mrac_sync_mps"] = over_payloads("mrac", "f1", "rms_sync_neighbour_mps")
+        for law, (p, d) in who.items():
+            row[f"{law}_fails_at"] = [f"{kg * 1000:.0f} g" for kg in PAYLOADS_KG
+                                      if pick(f"{p}-{kg * 1000:.0f}g", d, "fails")]
         return row
-    if n == 5:
-        lead, last = "leader", sorted(k for k in stats.get("chain", {}) if k != "leader")[-1]
-        pid, mrac = ("chain", lead), ("chain", last)
-    else:
-        pid, mrac = TABLE_DRONES[n]
+    pid, mrac = _table_drones(n, metrics)
     row = {f"{law}_{k}": pick(*who, k) for law, who in (("pid", pid), ("mrac", mrac))
-           for k in ("overshoot_pct", "settling_time_s", "thrust_variance", "time_to_failure_s", "profile_s")}
+           for k in ("overshoot_pct", "settling_time_s", "thrust_variance", "time_to_failure_s", "profile_s",
+                     "fails")}
     row["mrac_sync_mps"] = pick(*mrac, "rms_sync_neighbour_mps")
-    for law, who in (("pid", pid), ("mrac", mrac)):
-        f = pick(*who, "fails")
-        row[f"{law}_fails"] = "-" if f is None else f"{f:.0%} of seeds"
     return row
+
+
+def table_stats(n: int, per_seed: list[dict]) -> dict:
+    """Table I row of experiment ``n`` over seeds: numbers as ``{mean, std, n}`` (booleans: the
+    fraction of seeds), lists of payloads merged (those at which any seed failed)."""
+    rows = [table_row(n, m) for m in per_seed]
+    out = {}
+    for key in rows[0]:
+        vals = [r[key] for r in rows]
+        if isinstance(vals[0], list):
+            out[key] = [p for p in (f"{kg * 1000:.0f} g" for kg in PAYLOADS_KG) if any(p in v for v in vals)]
+        else:
+            out[key] = _stats(vals)
+    return out
 
 
 # ---------------------------------------------------------------------------- CLI
