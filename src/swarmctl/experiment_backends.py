@@ -11,8 +11,8 @@ every backend:
   exactly ``swarmctl fly`` / ``swarmctl endurance`` on a config written for the flight.
 
 A PX4 SITL backend has the signature of :func:`fly_mock` (write the flight's config with
-``sim: false`` and the SITL URLs, fly it, read the logs with :func:`traces_from_logs`) and is added
-to :data:`BACKENDS`.
+:func:`flight_config_file` for ``backend: sitl``, fly it, read the logs with :func:`traces_from_logs`)
+and is added to :data:`BACKENDS`.
 
 Units: SI, NED (``v_z`` positive down), time from the leader's profile start [s].
 """
@@ -124,6 +124,7 @@ def fly_fast(flight: Flight, out_dir: Path | None = None) -> dict[str, DroneTrac
     from swarmctl.agent import adaptive_config, make_reference
     from swarmctl.control.pid import PIDGains
     from swarmctl.graph import SwarmGraph
+    from swarmctl.model import nominal_companion_model
     from swarmctl.sim.battery import BatteryParams
     from swarmctl.sim.fastsim import ControllerParams, EnduranceEnd, SimDrone, simulate
     from swarmctl.sim.sim_cmd import plant_params, truth_of
@@ -132,6 +133,7 @@ def fly_fast(flight: Flight, out_dir: Path | None = None) -> dict[str, DroneTrac
     g, t, lc = cfg.leader_gains(), cfg.control.thrust, cfg.control.leader
     ctrl = ControllerParams(pid=PIDGains(g.kp, g.ki, g.kd, g.tau_f_s),
                             adaptive=adaptive_config(cfg, -math.inf, math.inf),
+                            nominal=nominal_companion_model(*cfg.nominal_model()),
                             thrust_min=t.thrust_min, thrust_max=t.thrust_max, mass_nominal_kg=t.mass_nominal_kg,
                             voltage_compensation=t.voltage_compensation, altitude_kp_1ps=lc.altitude_kp_1ps,
                             vz_limit_mps=lc.vz_limit_mps)
@@ -172,10 +174,12 @@ def fly_fast(flight: Flight, out_dir: Path | None = None) -> dict[str, DroneTrac
 
 # ---------------------------------------------------------------------------- mock PX4
 
-def flight_config_file(flight: Flight, path: Path) -> Path:
-    """Write ``flight.cfg`` as a swarm config YAML at ``path``, on free UDP ports, and return it.
+def flight_config_file(flight: Flight, path: Path, backend: str) -> Path:
+    """Write ``flight.cfg`` as a swarm config YAML at ``path`` for ``backend`` (the config's
+    ``backend:`` key), on free UDP ports, and return it.
 
-    The gains file is referenced by its absolute path, so the written config loads from anywhere.
+    The gains and nominal-model files are referenced by absolute paths, so the written config
+    loads from anywhere.
     """
     import socket
 
@@ -183,9 +187,13 @@ def flight_config_file(flight: Flight, path: Path) -> Path:
 
     raw = dataclasses.asdict(flight.cfg)
     raw.pop("path", None)
+    raw["backend"] = backend
+    base = Path(flight.cfg.path).parent
     gains = raw["control"]["leader"]["gains"]
     if isinstance(gains, str):
-        raw["control"]["leader"]["gains"] = str((Path(flight.cfg.path).parent / gains).resolve())
+        raw["control"]["leader"]["gains"] = str((base / gains).resolve())
+    if raw["control"]["dmrac"].get("nominal_model"):
+        raw["control"]["dmrac"]["nominal_model"] = str((base / raw["control"]["dmrac"]["nominal_model"]).resolve())
     socks = []
     for d in raw["drones"]:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
@@ -202,7 +210,7 @@ def flight_config_file(flight: Flight, path: Path) -> Path:
 def fly_mock(flight: Flight, out_dir: Path) -> dict[str, DroneTrace]:
     """Fly ``flight`` with real agents against the mock PX4 fleet (real time, embedded broker).
 
-    The flight's config is written to ``out_dir/config.yaml`` (``sim: true``) and flown as
+    The flight's config is written to ``out_dir/config.yaml`` (``backend: mock``) and flown as
     ``swarmctl fly`` would (solo drones as ``swarmctl endurance`` flies them); the logs stay in
     ``out_dir``.
     """
@@ -211,7 +219,7 @@ def fly_mock(flight: Flight, out_dir: Path) -> dict[str, DroneTrace]:
     from swarmctl.fly import FlightSetupError, check_ports_free, flight_environment, run_agents
 
     out_dir = Path(out_dir)
-    cfg = load_swarm(flight_config_file(flight, out_dir / "config.yaml"))
+    cfg = load_swarm(flight_config_file(flight, out_dir / "config.yaml", "mock"))
     check_ports_free(cfg)
     limits = EnduranceLimits(max_duration_s=flight.max_duration_s) if flight.endurance else None
 

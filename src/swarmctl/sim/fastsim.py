@@ -95,6 +95,9 @@ class ControllerParams:
         Cutoff of the ``a_z`` filtered derivative [Hz].
     theta0 : {'nominal', 'zeros'}
         Followers' initial parameters: matching gains of the nominal model, or zeros.
+    nominal : (ndarray, ndarray) or None
+        Companion form ``(A, B)`` of the followers' nominal airframe (the config's
+        ``control.dmrac.nominal_model``); None: the paper's identified model.
     thrust_min, thrust_max : float
         Normalized thrust limits; the controllers' ``dF_z`` limits follow from them.
     mass_nominal_kg : float
@@ -111,6 +114,7 @@ class ControllerParams:
     adaptive: AdaptiveConfig
     estimator_cutoff_hz: float = 5.0
     theta0: str = "nominal"
+    nominal: tuple | None = None
     thrust_min: float = 0.05
     thrust_max: float = 0.95
     mass_nominal_kg: float = 0.4614
@@ -245,7 +249,8 @@ class _Agent:
         u_lo, u_hi = self.thrust_map.dfz_limits(v0)
         self.cascade = AltitudeCascade(PID(ctrl.pid, u_min=u_lo, u_max=u_hi), kz_per_s=ctrl.altitude_kp_1ps,
                                        vz_limit_mps=ctrl.vz_limit_mps)
-        self.law = make_follower_law(kind, ctrl.adaptive, u_lo, u_hi, ctrl.theta0) if kind != "pid" else None
+        self.law = (make_follower_law(kind, ctrl.adaptive, u_lo, u_hi, nominal=ctrl.nominal, theta0=ctrl.theta0)
+                    if kind != "pid" else None)
         self.ref_model: ReferenceModel | None = ctrl.adaptive.reference_model if drone.neighbour_id is None else None
         self.x_m = np.zeros(2)
         self.z_hold_m = -abs(altitude_m)
