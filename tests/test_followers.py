@@ -1,0 +1,60 @@
+"""control.followers: the one builder and bumpless start of the DMRAC laws (agent and fast simulator)."""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from swarmctl.control.dmrac import (
+    AdaptiveConfig,
+    FollowerFollowerLaw,
+    LeaderFollowerLaw,
+    follower_follower_matching_gains,
+    leader_follower_matching_gains,
+)
+from swarmctl.control.followers import make_follower_law, start_follower_law
+from swarmctl.control.thrust import ThrustMap
+from swarmctl.model import nominal_companion_model
+
+CFG = AdaptiveConfig.second_order(u_min_n=-4.0, u_max_n=4.0)
+
+
+def test_saturation_is_the_thrust_maps_not_infinity():
+    """The configured +-4 N meets the thrust map's reach (0.05..0.9 of 9.05 N): the law saturates,
+    and freezes its adaptation, where the thrust really saturates."""
+    lo, hi = ThrustMap(0.4614, 0.5, 0.05, 0.9).dfz_limits()
+    assert lo == pytest.approx(-3.62, abs=0.01) and hi == pytest.approx(4.07, abs=0.01)
+    law = make_follower_law("eq6a", CFG, lo, hi)
+    assert (law.config.u_min_n, law.config.u_max_n) == (pytest.approx(lo), 4.0)
+    law.reset_bias(-10.0, np.zeros(2), 0.0)
+    assert law.step(np.zeros(2), np.zeros(2), 0.0, 0.02) == pytest.approx(lo)
+    with pytest.raises(ValueError, match="finite"):
+        make_follower_law("eq6a", AdaptiveConfig.second_order(), -np.inf, np.inf)
+
+
+def test_kinds_and_nominal_gains():
+    a, b = nominal_companion_model()
+    lf = make_follower_law("eq6a", CFG, -4.0, 4.0)
+    assert isinstance(lf, LeaderFollowerLaw) and isinstance(make_follower_law("mrac", CFG, -4, 4), LeaderFollowerLaw)
+    np.testing.assert_allclose(lf.theta, leader_follower_matching_gains(CFG, a, b))
+    ff = make_follower_law("eq10", CFG, -4.0, 4.0)
+    assert isinstance(ff, FollowerFollowerLaw)
+    np.testing.assert_allclose(ff.theta, follower_follower_matching_gains(CFG, a, b, a, b))
+    other = nominal_companion_model((0.0, 20.0), (1.0, 21.0, 1.0))  # e.g. a SIH-like airframe
+    np.testing.assert_allclose(make_follower_law("eq6a", CFG, -4, 4, nominal=other).theta,
+                               leader_follower_matching_gains(CFG, *other))
+    assert np.all(make_follower_law("eq6a", CFG, -4, 4, theta0="zeros").theta == 0.0)
+    with pytest.raises(ValueError, match="kind"):
+        make_follower_law("pid", CFG, -4, 4)
+
+
+def test_bumpless_start_eq6a_and_eq10():
+    x = np.array([0.01, -0.02])
+    lf = make_follower_law("eq6a", CFG, -4.0, 4.0)
+    start_follower_law(lf, -0.9, x)
+    assert lf.theta @ lf.regressor(x, 0.0) == pytest.approx(-0.9)  # at reference 0: the hover left
+    ff = make_follower_law("eq10", CFG, -4.0, 4.0)
+    start_follower_law(ff, -0.7, x, u1_hover_n=-1.1)
+    assert ff.theta @ ff.regressor(x, x, -1.1) == pytest.approx(-0.7)  # zero error, neighbour's hover u
+    with pytest.raises(ValueError, match="u1_hover_n"):
+        start_follower_law(ff, -0.7, x)
