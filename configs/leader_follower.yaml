@@ -16,7 +16,7 @@ drones:                       # (required)
       spread: 0.0             # relative random spread of drag, thrust lag, max thrust [1]
       seed: 1                 # seed of spread and sensor noise [1]
       truth:                    # how the vehicle differs from the nominal model the controllers were designed on
-        preset: lab             # nominal (plant = identified model) | lab (paper's lab: PX4 SITL's measured motor lag, estimator lag, noise)
+        preset: nominal         # nominal (plant = identified model; hover thrust still unknown) | lab (the paper's lab, see paper_lab.yaml)
       battery_capacity_ah: 0.85  # battery capacity [A h]
       com_of_loss_t_s: 1.0    # PX4 COM_OF_LOSS_T offboard setpoint timeout [s]
   - id: f1                    # drone id [A-Za-z0-9_-] (required)
@@ -29,7 +29,7 @@ drones:                       # (required)
       spread: 0.05            # [1]
       seed: 2                 # [1]
       truth:                    # vehicle vs nominal model
-        preset: lab             # nominal | lab
+        preset: nominal         # nominal | lab
 
 edges:                        # communication graph "from -> to": to listens to from (required)
   - leader -> f1

@@ -22,7 +22,7 @@ from swarmctl.experiments import (
 
 @pytest.fixture(scope="module")
 def cfg():
-    return override(load_swarm("three_chain.yaml"), truth="lab")
+    return load_swarm("paper_lab.yaml")
 
 
 def test_what_each_experiment_flies(cfg):

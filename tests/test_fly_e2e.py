@@ -8,10 +8,7 @@ in-neighbour is a transient of the order of step size x delay / rise time. An RM
 follower that tracks every step; one that does not move (error ~ the reference itself) has RMS
 ~0.33 m/s, one that lags a whole half-period far more. The second half must also be no worse than
 the first (the adaptive law must not drift), up to 5 % or, for errors at the noise floor
-(0.06 m/s, a fifth of the amplitude: the bus-delay transient plus the estimate noise and lag of
-the shipped configs' lab truth for a follower that already tracks -- 0.02 m/s in the fast
-simulator, 0.03-0.05 m/s through the bus on a loaded 2-core machine), that floor. Drift itself
-is tested over 30 simulated minutes in tests/test_robust_adaptation.py.
+(0.03 m/s, a tenth of the amplitude: the bus-delay transient of a follower that already tracks), that floor.
 """
 
 from __future__ import annotations
@@ -34,7 +31,7 @@ SYNC_RMS_LIMIT_MPS = 0.15
 #: Largest altitude difference [m] between a follower and the leader at the end of the profile.
 ALTITUDE_SPREAD_M = 0.25
 #: Below this RMS [m/s] the error is the bus-delay transient and estimate noise: no trend to judge.
-SYNC_NOISE_FLOOR_MPS = 0.06
+SYNC_NOISE_FLOOR_MPS = 0.03
 RUN_FILES = ["summary.json", "summary.md", "vz.png", "sync_error.png", "thrust.png", "gains.png", "config.yaml"]
 
 pytestmark = pytest.mark.slow

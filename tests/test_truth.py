@@ -19,6 +19,11 @@ def test_config_presets_are_the_simulators_presets():
     assert TRUTH_PRESETS["nominal"] == Truth()
 
 
+def test_paper_lab_config_flies_the_lab_truth_the_others_the_nominal():
+    assert {d.sim.truth.preset for d in load_swarm("paper_lab.yaml").drones} == {"lab"}
+    assert {d.sim.truth.preset for d in load_swarm("three_chain.yaml").drones} == {"nominal"}
+
+
 def test_lab_preset_uses_the_px4_measured_figures():
     lab = TRUTH_PRESETS["lab"]
     assert lab.motor_lag_s == 0.05  # SIH_T_TAU, notes/px4-sih.md

@@ -85,10 +85,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="repeat every flight with N seeds (sensor noise, parameter spread); mean and spread")
     parser.add_argument("--out", default=None, metavar="DIR",
                         help="report folder (default runs/experiment-<which>-<backend>-<time>/)")
-    parser.add_argument("--graph", default="three_chain.yaml", metavar="FILE",
+    parser.add_argument("--graph", default="paper_lab.yaml", metavar="FILE",
                         help="swarm config: controller parameters, profile, the leader's airframe and truth "
                              "(sim:) for the drones the experiments add, and Experiment 5's graph "
-                             "(default three_chain.yaml)")
+                             "(default paper_lab.yaml: the chain on the lab truth)")
     parser.add_argument("--truth", default=None, metavar="PRESET",
                         help="fly every drone with this truth preset instead of its sim.truth (nominal | lab)")
     parser.add_argument("--duration", type=float, default=None, metavar="S",
