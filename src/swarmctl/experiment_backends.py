@@ -126,7 +126,7 @@ def fly_fast(flight: Flight, out_dir: Path | None = None) -> dict[str, DroneTrac
     from swarmctl.graph import SwarmGraph
     from swarmctl.model import nominal_companion_model
     from swarmctl.sim.battery import BatteryParams
-    from swarmctl.sim.fastsim import ControllerParams, EnduranceEnd, SimDrone, simulate
+    from swarmctl.sim.fastsim import ControllerParams, SimDrone, simulate
     from swarmctl.sim.sim_cmd import plant_params, truth_of
 
     cfg = flight.cfg
@@ -140,7 +140,7 @@ def fly_fast(flight: Flight, out_dir: Path | None = None) -> dict[str, DroneTrac
     graph = SwarmGraph.from_config(cfg)
     sim = dict(loop_rate_hz=cfg.loop_rate_hz, altitude_m=cfg.profile.start_altitude_m, delay_ticks=1,
                hover_s=FAST_HOVER_S, duration_s=flight.max_duration_s if flight.endurance else cfg.profile.duration_s,
-               endurance=EnduranceEnd() if flight.endurance else None)
+               endurance=_endurance_end() if flight.endurance else None)
     reference = make_reference(cfg, endless=flight.endurance)
 
     def sim_drone(d, role, hears, solo):
@@ -170,6 +170,15 @@ def fly_fast(flight: Flight, out_dir: Path | None = None) -> dict[str, DroneTrac
                 gain_norm=res.gain_norm[i][m],
                 end=(ended[1] if ended else ("endurance cap reached" if flight.endurance else "profile done")))
     return out
+
+
+def _endurance_end():
+    """The end of an endurance flight in the fast simulator: ``swarmctl endurance``'s defaults."""
+    from swarmctl.agent import EnduranceLimits
+    from swarmctl.sim.fastsim import EnduranceEnd
+
+    lim = EnduranceLimits()
+    return EnduranceEnd(lim.critical_remaining, lim.tracking_error_mps, lim.tracking_time_s)
 
 
 # ---------------------------------------------------------------------------- mock PX4

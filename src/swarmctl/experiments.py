@@ -45,6 +45,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarmctl.agent import EnduranceLimits
 from swarmctl.config import SwarmConfig, load_swarm
 from swarmctl.experiment_backends import BACKENDS, DroneTrace, Flight
 from swarmctl.report import _clean, step_metrics
@@ -52,9 +53,9 @@ from swarmctl.report import _clean, step_metrics
 #: Experiment 3's added masses [kg].
 PAYLOADS_KG = (0.02, 0.06, 0.08, 0.10, 0.12)
 #: A drone *fails* when |v_z - v_z of the reference model| exceeds this [m/s] ...
-FAIL_ERROR_MPS = 0.3
-#: ... for this long without a break [s] (as ``swarmctl endurance``).
-FAIL_TIME_S = 3.0
+FAIL_ERROR_MPS = EnduranceLimits().tracking_error_mps
+#: ... for this long without a break [s] (``swarmctl endurance``'s criterion).
+FAIL_TIME_S = EnduranceLimits().tracking_time_s
 #: The experiments.
 EXPERIMENTS = (1, 2, 3, 4, 5)
 

@@ -125,7 +125,8 @@ class ControllerParams:
 
 @dataclass(frozen=True)
 class EnduranceEnd:
-    """When a solo drone's endurance flight ends (paper Experiment 4), as ``swarmctl endurance``.
+    """When a solo drone's endurance flight ends (paper Experiment 4): the criteria of
+    :class:`swarmctl.agent.EnduranceLimits` (``swarmctl endurance``), without importing the agent.
 
     Attributes
     ----------

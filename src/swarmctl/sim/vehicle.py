@@ -410,7 +410,7 @@ class MockVehicle:
         self._offboard_att = AttitudeThrust(0.0)
         self._offboard_rates = (0.0, 0.0, 0.0)
         self._offboard_traj = TrajectorySetpoint()
-        self._limits = ControllerLimits.from_params(self.params)
+        self._limits = self._controller_limits()
         self._prev_att = (0.0, 0.0, 0.0)
         self._rates_rps = (0.0, 0.0, 0.0)
         self._last_cmd = AttitudeThrust(0.0)
@@ -516,7 +516,7 @@ class MockVehicle:
         if logic.mode_epoch != self._last_mode_epoch:
             self._last_mode_epoch = logic.mode_epoch
             self._hold_ned_m = est.position_ned_m
-            self._limits = ControllerLimits.from_params(self.params)
+            self._limits = self._controller_limits()
             if not logic.armed:
                 self.controller.reset()
         cmd = self._command(dt_s, est)
@@ -544,6 +544,16 @@ class MockVehicle:
             self._send_status(text)
         if t >= self._next_due_s:
             self._send_due_streams(t)
+
+    def _controller_limits(self) -> ControllerLimits:
+        """The internal position controller's limits from the parameters, with the hover thrust of
+        PX4's hover-thrust estimator (``MPC_USE_HTE``, on by default), which learns the true hover
+        in flight: the vehicle's own modes fly on it while ``MPC_THR_HOVER`` stays nominal."""
+        limits = ControllerLimits.from_params(self.params)
+        true_hover = self.plant.hover_thrust_norm()
+        if not math.isfinite(true_hover):
+            return limits
+        return replace(limits, hover_thrust_norm=min(max(true_hover, 0.1), 0.9))
 
     def _estimate(self) -> Estimate:
         p = self.plant
@@ -1124,5 +1134,5 @@ class MockVehicle:
                 self._send_status(StatusText(SEVERITY_WARNING, f"param set {name} refused"))
                 self._send(self._param_value(name))
             return
-        self._limits = ControllerLimits.from_params(self.params)
+        self._limits = self._controller_limits()
         self._send(self._param_value(name))
