@@ -91,3 +91,9 @@ failsafe:                     # failsafe thresholds
   max_abs_vz_mps: 3.0         # |v_z| above this is a tracking failure: hold [m/s]
   battery_land_remaining: 0.10  # land below this remaining charge [0..1]
   connect_timeout_s: 30.0     # time allowed to connect and become healthy [s]
+
+security:                     # who may talk on the bus (docs/security.md)
+  message_auth: true          # MAC/signature, epoch, seq, timestamp on every message; forged/replayed/stale dropped [true|false]
+  secrets: ""                 # keys folder (swarmctl secure init), relative to this file; "" = ~/.swarmctl/swarms/<swarm>
+  freshness_s: 3.0            # messages whose timestamp is off the receiver's clock by more are stale [s]
+  tls: false                  # the secure bus: TLS + client certificates + passwords + ACL on mosquitto [true|false]

@@ -55,9 +55,11 @@ control:                      # controller parameters
     gamma: 0.05               # adaptation gain gamma of every parameter but those on a_z [1]
     gamma_az: 0.001           # adaptation gain of the parameters on a_z (a noisy derivative) [1]
     bias: true                # learn the hover-thrust offset (payload) [true|false]
-    drift_guard: none         # none | sigma | projection (none reproduces the paper)
-    sigma: 0.0                # sigma-modification leakage [1/s]
-    theta_max: 50.0           # projection bound on the parameter norm [1]
+    drift_guard: projection   # none (the paper) | sigma | e_mod | projection | dead_zone; projection chosen by measurement, docs/control.md
+    sigma: 0.0                # sigma-modification leakage [1/s] (drift_guard: sigma)
+    e_mod: 1.0                # e-modification gain [1] (drift_guard: e_mod)
+    theta_max: 7.0            # projection radius, metric Gamma^-1, about the nominal gains [1] (drift_guard: projection)
+    dead_zone: 0.0            # dead zone on B_m^T P e [1] (drift_guard: dead_zone)
     u_min_n: -4.0             # lower saturation of dF_z [N] (NED: negative = more thrust)
     u_max_n: 4.0              # upper saturation of dF_z [N]
   thrust:                     # dF_z [N] -> normalized PX4 thrust
