@@ -15,6 +15,8 @@ drones:                       # (required)
       payload_kg: 0.0         # added mass the controllers are not told about [kg]
       spread: 0.0             # relative random spread of drag, thrust lag, max thrust [1]
       seed: 1                 # seed of spread and sensor noise [1]
+      truth:                    # how the vehicle differs from the nominal model the controllers were designed on
+        preset: nominal         # nominal (plant = identified model; hover thrust still unknown) | lab (the paper's lab, see paper_lab.yaml)
       battery_capacity_ah: 0.85  # battery capacity [A h]
       com_of_loss_t_s: 1.0    # PX4 COM_OF_LOSS_T offboard setpoint timeout [s]
   - id: f1                    # drone id [A-Za-z0-9_-] (required)
@@ -26,6 +28,8 @@ drones:                       # (required)
       payload_kg: 0.0         # [kg]
       spread: 0.05            # [1]
       seed: 2                 # [1]
+      truth:                    # vehicle vs nominal model
+        preset: nominal         # nominal | lab
   - id: f2                    # drone id [A-Za-z0-9_-] (required)
     role: follower            # leader (PID) | follower (DMRAC) (required)
     url: udpin://0.0.0.0:14542  # MAVSDK URL the agent listens on; the vehicle sends here
@@ -35,6 +39,8 @@ drones:                       # (required)
       payload_kg: 0.0         # [kg]
       spread: 0.05            # [1]
       seed: 3                 # [1]
+      truth:                    # vehicle vs nominal model
+        preset: nominal         # nominal | lab
   - id: f3                    # drone id [A-Za-z0-9_-] (required)
     role: follower            # leader (PID) | follower (DMRAC) (required)
     url: udpin://0.0.0.0:14543  # MAVSDK URL the agent listens on; the vehicle sends here
@@ -44,6 +50,8 @@ drones:                       # (required)
       payload_kg: 0.06        # [kg]
       spread: 0.05            # [1]
       seed: 4                 # [1]
+      truth:                    # vehicle vs nominal model
+        preset: nominal         # nominal | lab
 
 edges:                        # communication graph "from -> to": to listens to from (required)
   - leader -> f1
@@ -62,9 +70,11 @@ control:                      # controller parameters
     gamma: 0.05               # adaptation gain gamma of every parameter but those on a_z [1]
     gamma_az: 0.001           # adaptation gain of the parameters on a_z (a noisy derivative) [1]
     bias: true                # learn the hover-thrust offset (payload) [true|false]
-    drift_guard: none         # none | sigma | projection (none reproduces the paper)
-    sigma: 0.0                # sigma-modification leakage [1/s]
-    theta_max: 50.0           # projection bound on the parameter norm [1]
+    drift_guard: projection   # none (the paper) | sigma | e_mod | projection | dead_zone; projection chosen by measurement, docs/control.md
+    sigma: 0.0                # sigma-modification leakage [1/s] (drift_guard: sigma)
+    e_mod: 1.0                # e-modification gain [1] (drift_guard: e_mod)
+    theta_max: 7.0            # projection radius, metric Gamma^-1, about the nominal gains [1] (drift_guard: projection)
+    dead_zone: 0.0            # dead zone on B_m^T P e [1] (drift_guard: dead_zone)
     u_min_n: -4.0             # lower saturation of dF_z [N] (NED: negative = more thrust)
     u_max_n: 4.0              # upper saturation of dF_z [N]
   thrust:                     # dF_z [N] -> normalized PX4 thrust
