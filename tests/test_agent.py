@@ -137,7 +137,7 @@ async def test_pilot_takeover_releases_the_vehicle_and_is_not_fought(tmp_path, m
     lead = [(e["new"], e["reason"]) for e in read_events(run_dir / "leader.events.jsonl") if e["event"] == "mode"]
     names = [m for m, _ in lead]
     assert "released" in names and "land" not in names, lead  # it never commanded a landing
-    assert "PX4 left offboard on its own (now HOLD for" in lead[names.index("released")][1]
+    assert "PX4 left offboard on its own (now HOLD, no OFFBOARD report for" in lead[names.index("released")][1]
     assert names[-1] == "landed" and "under PX4's control" in lead[-1][1]
     fol = [(e["new"], e["reason"]) for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "mode"]
     assert ("land", "in-neighbour leader is released") in fol
@@ -146,8 +146,8 @@ async def test_pilot_takeover_releases_the_vehicle_and_is_not_fought(tmp_path, m
 async def test_a_forged_heartbeat_does_not_release_the_vehicle_and_a_released_one_still_lands(
         tmp_path, mosquitto_broker):
     """Issue 12: one spoofed HEARTBEAT (POSCTL, the leader's system id) put its agent in `released` for
-    good. Now it must persist past a heartbeat period; and once PX4 really took over, the operator's
-    land (Ctrl-C) still lands the vehicle."""
+    good. Now a flood of them does not release it while the vehicle itself still reports OFFBOARD; and
+    once PX4 really took over, the operator's land (Ctrl-C) still lands the vehicle."""
     from pymavlink import mavutil
 
     def edit(data):
@@ -164,12 +164,15 @@ async def test_a_forged_heartbeat_does_not_release_the_vehicle_and_a_released_on
     try:
         tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
         await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
-        for _ in range(3):  # three forged heartbeats, each undone by the vehicle's own within a second
+        # a flood: 20 forged heartbeats a second for 4 s (the vehicle's own come at 1 Hz)
+        seen = set()
+        for _ in range(80):
             spoof.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4,
                                      posctl, 3 << 16, mavutil.mavlink.MAV_STATE_ACTIVE)  # main mode 3: POSCTL
-            await wait_for(lambda: leader.link.state.flight_mode == "POSCTL", 2, "forgery seen", (leader, f1))
-            await wait_for(lambda: leader.link.state.flight_mode == "OFFBOARD", 2, "real heartbeat", (leader, f1))
-        assert leader.mode == "profile" and f1.mode == "profile"  # the forgeries reached it and changed nothing
+            await asyncio.sleep(0.05)
+            seen.add(leader.link.state.flight_mode)
+        assert "POSCTL" in seen, seen  # the forgeries reached the agent's telemetry
+        assert leader.mode == "profile" and f1.mode == "profile"  # and changed nothing
         gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0)  # real HOLD
         await wait_for(lambda: leader.mode == "released", 10, "leader released")
         leader.request_stop()  # Ctrl-C

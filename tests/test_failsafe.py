@@ -46,21 +46,22 @@ def test_low_altitude_only_matters_during_the_profile():
 
 
 def test_leaving_offboard_releases_the_vehicle_to_px4_once_confirmed():
-    hold = replace(HEALTHY, flight_mode="HOLD")
-    assert released_reason(HEALTHY, None, 10.0) is None
-    assert released_reason(replace(HEALTHY, flight_mode="UNKNOWN"), 5.0, 10.0) is None
-    why = released_reason(hold, 10.0 - RELEASE_CONFIRM_S, 10.0)
-    assert "PX4 left offboard on its own (now HOLD for 1.5 s)" in why and "pilot" in why
+    hold = replace(HEALTHY, flight_mode="HOLD", offboard_seen_s=10.0 - RELEASE_CONFIRM_S)
+    assert released_reason(replace(HEALTHY, offboard_seen_s=10.0), 10.0) is None
+    assert released_reason(replace(HEALTHY, flight_mode="UNKNOWN"), 10.0) is None
+    why = released_reason(hold, 10.0)
+    assert "PX4 left offboard on its own (now HOLD, no OFFBOARD report for 1.5 s)" in why and "pilot" in why
     assert reason(hold) is None  # not a landing: PX4 decides
 
 
-def test_one_heartbeat_of_another_mode_does_not_release_the_vehicle():
-    """A forged HEARTBEAT (any client may send one with the vehicle's system id) flips the mode for
-    less than a heartbeat period: just below the confirmation time nothing happens."""
-    posctl = replace(HEALTHY, flight_mode="POSCTL")
-    assert released_reason(posctl, 10.0, 10.0) is None
-    assert released_reason(posctl, 10.0, 10.0 + RELEASE_CONFIRM_S - 1e-3) is None
-    assert released_reason(posctl, 10.0, 10.0 + RELEASE_CONFIRM_S) is not None
+def test_forged_heartbeats_do_not_release_a_vehicle_that_still_reports_offboard():
+    """A forged HEARTBEAT (any client may send one with the vehicle's system id) sets the mode until the
+    vehicle's own next one; a flood of them keeps it set almost all the time. What counts is how long
+    ago the vehicle last reported OFFBOARD."""
+    posctl = replace(HEALTHY, flight_mode="POSCTL", offboard_seen_s=10.0)
+    assert released_reason(posctl, 10.0) is None
+    assert released_reason(posctl, 10.0 + RELEASE_CONFIRM_S - 1e-3) is None
+    assert released_reason(posctl, 10.0 + RELEASE_CONFIRM_S) is not None
     assert RELEASE_CONFIRM_S > 1.0  # PX4's HEARTBEAT period: its own next heartbeat decides
 
 

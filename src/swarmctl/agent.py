@@ -216,7 +216,6 @@ class Agent:
         self._last_pv_t = 0.0
         self._ready_since: float | None = None
         self._stale_since: float | None = None
-        self._not_offboard_since: float | None = None  # first tick PX4 reported a mode other than OFFBOARD
         self._law_started = False
         self._nb_hover_u_n: float | None = None  # in-neighbour's control while it hovered (ready) [N]
         self._pending_cmd: CommandAction | None = None
@@ -549,12 +548,7 @@ class Agent:
             return
         if self.mocap is not None and self._check_mocap(now):
             return
-        if st.flight_mode in ("OFFBOARD", "UNKNOWN"):
-            self._not_offboard_since = None
-        elif self._not_offboard_since is None:
-            self._not_offboard_since = now
-        released = released_reason(st, self._not_offboard_since, now) if self.ticks > 2 * self.cfg.loop_rate_hz \
-            else None  # 2 s grace
+        released = released_reason(st, now) if self.ticks > 2 * self.cfg.loop_rate_hz else None  # 2 s grace
         reason = land_reason(st, now, fs, in_profile=self.mode in ("profile", "excite"),
                              check_battery=self.endurance is None)
         if released is not None:

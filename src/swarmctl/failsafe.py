@@ -21,8 +21,7 @@ from swarmctl.link.drone_link import VehicleState
 RELEASE_CONFIRM_S = 1.5
 
 
-def released_reason(state: VehicleState, not_offboard_since_s: float | None, now_s: float,
-                    confirm_s: float = RELEASE_CONFIRM_S) -> str | None:
+def released_reason(state: VehicleState, now_s: float, confirm_s: float = RELEASE_CONFIRM_S) -> str | None:
     """Why PX4 is no longer taking the agent's setpoints, or None while it is in OFFBOARD.
 
     PX4 leaves offboard on its own for a reason: the pilot switched modes from the RC or the
@@ -30,17 +29,18 @@ def released_reason(state: VehicleState, not_offboard_since_s: float | None, now
     agent must then not fight it with commands of its own: it stops commanding and watches.
 
     The flight mode comes from HEARTBEATs only (1 Hz), and MAVSDK merges every HEARTBEAT that
-    carries the vehicle's system id, whoever sent it: one forged HEARTBEAT would otherwise release
-    the drone for good. A mode other than OFFBOARD therefore counts only once it has been
-    reported continuously for ``confirm_s`` [s] (longer than one heartbeat period, so the
-    vehicle's own next HEARTBEAT has confirmed it); ``not_offboard_since_s`` is when it was first
-    seen [s] (None while in OFFBOARD).
+    carries the vehicle's system id, whoever sent it: one forged HEARTBEAT — or a flood of them —
+    would otherwise release the drone for good. A mode other than OFFBOARD therefore counts only
+    when no report of OFFBOARD arrived for ``confirm_s`` [s] (``state.offboard_seen_s``, stamped at
+    every report, not sampled by the tick): longer than one heartbeat period, so a vehicle still in
+    offboard keeps the drone whatever an attacker sends.
     """
-    if state.flight_mode in ("OFFBOARD", "UNKNOWN") or not_offboard_since_s is None:
+    if state.flight_mode in ("OFFBOARD", "UNKNOWN"):
         return None
-    if now_s - not_offboard_since_s < confirm_s:
+    quiet_s = now_s - state.offboard_seen_s
+    if quiet_s < confirm_s:
         return None
-    return (f"PX4 left offboard on its own (now {state.flight_mode} for {now_s - not_offboard_since_s:.1f} s): "
+    return (f"PX4 left offboard on its own (now {state.flight_mode}, no OFFBOARD report for {quiet_s:.1f} s): "
             "control left to PX4 and the pilot")
 
 

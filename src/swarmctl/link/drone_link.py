@@ -82,6 +82,10 @@ class VehicleState:
         Battery current [A] (nan until known).
     flight_mode : str
         PX4 flight mode as MAVSDK names it (OFFBOARD, HOLD, LAND, ...).
+    offboard_seen_s : float
+        Receive time (``time.monotonic``) of the latest report of OFFBOARD [s]; 0 = never. Every
+        HEARTBEAT with the vehicle's system id lands in ``flight_mode``, forged ones too; the
+        vehicle's own keep reporting OFFBOARD at 1 Hz while it is in offboard.
     armed : bool
         Motors armed.
     landed_state : str
@@ -111,6 +115,7 @@ class VehicleState:
     battery_remaining: float = math.nan
     battery_current_a: float = math.nan
     flight_mode: str = "UNKNOWN"
+    offboard_seen_s: float = 0.0
     armed: bool = False
     landed_state: str = "UNKNOWN"
     healthy: bool = False
@@ -218,7 +223,7 @@ class DroneLink:
             (tel.subscribe_position_velocity_ned, pv),
             (tel.subscribe_attitude_euler, att),
             (tel.subscribe_battery, bat),
-            (tel.subscribe_flight_mode, lambda m: self._set(flight_mode=getattr(m, "name", str(m)))),
+            (tel.subscribe_flight_mode, self._flight_mode),
             (tel.subscribe_armed, lambda m: self._set(armed=bool(m))),
             (tel.subscribe_landed_state, lambda m: self._set(landed_state=getattr(m, "name", str(m)))),
             (tel.subscribe_health, self._health),
@@ -230,6 +235,13 @@ class DroneLink:
 
     def _set(self, **kw) -> None:
         self.state = replace(self.state, **kw)
+
+    def _flight_mode(self, m) -> None:
+        mode = getattr(m, "name", str(m))
+        if mode == "OFFBOARD":
+            self._set(flight_mode=mode, offboard_seen_s=time.monotonic())
+        else:
+            self._set(flight_mode=mode)
 
     def _health(self, m) -> None:
         checks = {"gyro calibration": m.is_gyrometer_calibration_ok,
