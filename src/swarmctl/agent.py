@@ -59,6 +59,9 @@ from swarmctl.security.join import member_bus
 
 log = logging.getLogger(__name__)
 
+#: Stopping commands, least to most severe: a pending command is replaced only by one at least as severe.
+_SEVERITY = (CommandAction.HOLD, CommandAction.LAND, CommandAction.ABORT, CommandAction.KILL)
+
 #: Agent modes in which the agent sends offboard setpoints.
 FLYING_MODES = ("climb", "ready", "profile", "excite", "hold")
 
@@ -227,6 +230,9 @@ class Agent:
         self._nb_hover_u_n: float | None = None  # in-neighbour's control while it hovered (ready) [N]
         self._pending_cmd: CommandAction | None = None
         self._pending_why = ""
+        self._resume_why: str | None = None  # a resume command waiting for the next tick (its sender)
+        self._held_from: tuple[str, float] | None = None  # commanded hold: (mode it interrupted, monotonic start)
+        self._px4_seen = ("", "")  # (PX4 mode, STATUSTEXT) last put in the retained status
         self._stop = asyncio.Event()
         self.law = None
         self.cascade: AltitudeCascade | None = None
@@ -244,20 +250,25 @@ class Agent:
         self.bus.update_status(mode=mode, reason=reason, **self._vehicle_status())
 
     def _vehicle_status(self) -> dict:
-        """Armed flag and battery for the retained status (the bus publishes bad values as null)."""
+        """Armed flag, battery, PX4 mode and latest STATUSTEXT for the retained status (the bus
+        publishes bad values as null)."""
         st = self.link.state
-        return {"armed": st.armed, "battery_v": st.battery_v, "battery_pct": st.battery_remaining * 100.0}
+        return {"armed": st.armed, "battery_v": st.battery_v, "battery_pct": st.battery_remaining * 100.0,
+                "px4_mode": st.flight_mode, "statustext": st.last_status_text}
 
     def request_stop(self, action: CommandAction = CommandAction.LAND, why: str = "Ctrl-C") -> None:
         """Ask the agent to land (or hold, or kill) at its next tick (Ctrl-C, ground command)."""
-        if self._pending_cmd is None or action in (CommandAction.KILL, CommandAction.ABORT):
+        if self._pending_cmd is None or _SEVERITY.index(action) >= _SEVERITY.index(self._pending_cmd):
             self._pending_cmd = action
             self._pending_why = why
         self._stop.set()
 
     def _on_command(self, cmd) -> None:
-        self.flog.event("command", action=str(cmd.action), sender=cmd.sender)
-        self.request_stop(cmd.action, f"from {cmd.sender}")
+        self.flog.event("command", action=str(cmd.action), sender=cmd.sender, target=cmd.target)
+        if cmd.action is CommandAction.RESUME:
+            self._resume_why = f"from {cmd.sender}"
+        else:
+            self.request_stop(cmd.action, f"from {cmd.sender}")
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -415,7 +426,7 @@ class Agent:
             self._maybe_ready(now, st)
         elif self.mode == "hold":
             self.u_n = self.cascade.step_velocity(0.0, x[0], dt)
-            vz_ref = 0.0
+            vz_ref = self.r_mps = 0.0  # broadcast r = 0: a follower's feed-forward must not track a frozen step
         elif self.mode == "excite":  # identification: altitude hold + excitation on the force
             t = now - self.profile_t0
             if t >= self.excitation.duration_s:
@@ -451,7 +462,9 @@ class Agent:
         self.thrust = thrust if math.isfinite(thrust) else self.thrust_map.to_thrust_norm(0.0, v_now)
         gain_norm = self.law.gain_norm if self.law is not None else 0.0
         self._publish_state(st, x, gain_norm)
-        if self.ticks % max(1, round(self.cfg.loop_rate_hz)) == 0:  # the retained status, once a second
+        px4_seen = (st.flight_mode, st.last_status_text)
+        if self.ticks % max(1, round(self.cfg.loop_rate_hz)) == 0 or px4_seen != self._px4_seen:
+            self._px4_seen = px4_seen  # the retained status: once a second, and at once on PX4 news
             self.bus.update_status(**self._vehicle_status())
         gains = ";".join(f"{v:.5g}" for v in self.law.gains.values()) if self.law is not None else ""
         self.flog.row([
@@ -558,8 +571,16 @@ class Agent:
         if self._pending_cmd is not None:
             cmd, self._pending_cmd = self._pending_cmd, None
             mode = {CommandAction.KILL: "kill", CommandAction.HOLD: "hold"}.get(cmd, "land")
+            if mode == "hold" and self.mode in FLYING_MODES:
+                if self._held_from is None:  # a failsafe hold only ever interrupts the profile
+                    self._held_from = ("profile" if self.mode == "hold" else self.mode, now)
+                if self.mode == "profile":  # bumpless: the v_z PID takes over from the law's output
+                    self.cascade.inner.reset(self.u_n, 0.0, self.estimator.state[0])
             self.set_mode(mode, f"{cmd.value} command ({self._pending_why})")
             return
+        if self._resume_why is not None:
+            why, self._resume_why = self._resume_why, None
+            self._resume(now, nb_msg, nb_age, f"resume command ({why})")
         if self.mode not in FLYING_MODES:
             return
         if self.mocap is not None and self._check_mocap(now):
@@ -611,8 +632,33 @@ class Agent:
                 self.set_mode("hold", f"in-neighbour {self.neighbour} {why}: holding v_z = 0")
         else:
             self._stale_since = None
-            if self.mode == "hold" and self.reason.startswith("in-neighbour") and nb_msg.mode == "profile":
+            if self.mode == "hold" and self._held_from is None and self.reason.startswith("in-neighbour") \
+                    and nb_msg.mode == "profile":
                 self._enter_law(nb_msg, f"in-neighbour {self.neighbour} fresh again")
+
+    def _resume(self, now: float, nb_msg, nb_age: float, why: str) -> None:
+        """A ``resume`` command ends a *commanded* hold (a failsafe hold is not the operator's to end):
+        a hold that interrupted the climb climbs again to the start altitude; the leader (or a solo
+        drone) continues its profile where it paused (its clock is shifted by the hold); a follower
+        re-enters its law, keeping what it learned, if its in-neighbour is fresh (else it stays)."""
+        if self.mode != "hold" or self._held_from is None:
+            self.flog.event("refused", action="resume", reason=f"no commanded hold (mode {self.mode})")
+            return
+        before, since = self._held_from
+        if before not in ("climb", "ready") and self.neighbour is not None:
+            if nb_msg is None or nb_age > self.cfg.failsafe.neighbour_stale_s:
+                self.flog.event("refused", action="resume", reason=f"in-neighbour {self.neighbour} is silent")
+                return
+            self._held_from = None
+            self._enter_law(nb_msg, why)
+            return
+        self._held_from = None
+        if before in ("climb", "ready"):
+            self._ready_since = None
+            self.set_mode("climb", why)
+        else:
+            self.profile_t0 += now - since
+            self.set_mode(before, why)
 
     # ------------------------------------------------------------------ ending
 

@@ -31,6 +31,7 @@ import dataclasses
 import inspect
 import logging
 import random
+import re
 import socket
 import ssl
 import time
@@ -43,6 +44,7 @@ import msgspec
 from swarmctl.bus.auth import AuthError, MessageAuth, ReplayGuard, Sealer, open_envelope
 from swarmctl.bus.schema import (
     SCHEMA_VERSION,
+    STATUSTEXT_MAX,
     CommandMsg,
     DecodeError,
     StateMsg,
@@ -196,6 +198,7 @@ _COUNTER_NAMES = tuple(f.name for f in dataclasses.fields(BusCounters))
 
 
 _REASON_MAX = 160
+_PX4_MODE_RE = re.compile(r"^[A-Za-z0-9_.-]{1,24}$")
 _STATUS_RANGES = {"battery_v": (0.0, 100.0), "battery_pct": (0.0, 100.0)}
 
 
@@ -221,6 +224,12 @@ def _sanitized_status_changes(changes: dict[str, object]) -> dict[str, object]:
             out[name] = float(value) if ok else None
     if "armed" in out:
         out["armed"] = bool(out["armed"])
+    if out.get("px4_mode") is not None:  # a vehicle's value: never raise, publish null if unusable
+        mode = str(out["px4_mode"])
+        out["px4_mode"] = mode if _PX4_MODE_RE.match(mode) else None
+    if "statustext" in out:
+        text = "".join(c if " " <= c <= "~" else "?" for c in str(out["statustext"] or "")).strip()
+        out["statustext"] = text[:STATUSTEXT_MAX] or None
     return out
 
 
@@ -389,6 +398,7 @@ class PeerBus:
         self._status_dirty = False
         self._seen_nonces: collections.deque[int] = collections.deque(maxlen=256)
         self._counts = dict.fromkeys(_COUNTER_NAMES, 0)
+        self._drops: collections.Counter[tuple[str | None, str]] = collections.Counter()  # (topic drone, kind)
         self._wake = asyncio.Event()
         self._connected_evt = asyncio.Event()
         self._closing = asyncio.Event()
@@ -507,18 +517,20 @@ class PeerBus:
         """Change fields of this drone's retained status and publish it (QoS 1) in the background.
 
         Accepts the :class:`StatusMsg` fields ``mode``, ``armed``, ``reason``, ``battery_v``,
-        ``battery_pct``, ``role``. ``t_s`` is stamped with the wall clock; ``online`` is managed by
-        the bus.
+        ``battery_pct``, ``role``, ``px4_mode``, ``statustext``. ``t_s`` is stamped with the wall
+        clock; ``online`` is managed by the bus.
 
         A reason longer than 160 characters is truncated; a non-finite or out-of-range battery
-        value is published as ``None`` (failsafe paths must not raise on sensor values).
+        value is published as ``None`` (failsafe paths must not raise on sensor values); so are a
+        PX4 mode that is not a label and an empty STATUSTEXT (non-printable characters become
+        ``?``, the text is cut at :data:`~swarmctl.bus.schema.STATUSTEXT_MAX`).
 
         Raises
         ------
         ValueError
             Unknown field, or a label the schema rejects (mode/role: 1–24 ``[A-Za-z0-9_.-]``).
         """
-        bad = set(changes) - {"mode", "armed", "reason", "battery_v", "battery_pct", "role"}
+        bad = set(changes) - {"mode", "armed", "reason", "battery_v", "battery_pct", "role", "px4_mode", "statustext"}
         if bad:
             raise ValueError(f"cannot set status field(s) {sorted(bad)}")
         changes = _sanitized_status_changes(changes)
@@ -557,6 +569,15 @@ class PeerBus:
         """A frozen snapshot of the counters."""
         return BusCounters(**self._counts)
 
+    def drops_of(self, drone: str | None) -> dict[str, int]:
+        """Payloads dropped on the topics of ``drone`` (``None``: the command topic), by reason.
+
+        Keys ``forged``, ``replayed``, ``stale``, ``malformed``; they add up (over every drone and
+        the command topic) to the matching ``dropped_*`` counters. A forged message is counted
+        under the drone whose topic it was published on, not under its (unknown) author.
+        """
+        return {kind: self._drops[drone, kind] for kind in ("forged", "replayed", "stale", "malformed")}
+
     @property
     def outbound_pending(self) -> int:
         """State messages waiting in the outbound queue."""
@@ -574,10 +595,11 @@ class PeerBus:
             return
         if route[0] == "own":
             return
+        kind, drone = route
         if not isinstance(payload, bytes | bytearray):
             counts["dropped_malformed"] += 1
+            self._drops[drone, "malformed"] += 1
             return
-        kind, drone = route
         if self.auth is not None:
             try:
                 env = open_envelope(self.auth.keys, topic, payload)
@@ -585,6 +607,7 @@ class PeerBus:
                 guard.check(topic, env, self.wall_clock())
             except AuthError as exc:
                 counts[f"dropped_{exc.kind}"] += 1
+                self._drops[drone, exc.kind] += 1
                 _log.debug("%s: dropped %s on %s: %s", self.drone, exc.kind, topic, exc)
                 return
             payload = env.body
@@ -596,10 +619,9 @@ class PeerBus:
             else:
                 self._on_command(decode_command(payload))
         except DecodeError as exc:
-            if exc.kind == "forged":
-                counts["dropped_forged"] += 1
-            else:
-                counts["dropped_malformed"] += 1
+            kind = "forged" if exc.kind == "forged" else "malformed"
+            counts[f"dropped_{kind}"] += 1
+            self._drops[drone, kind] += 1
             _log.debug("%s: dropped %s on %s: %s", self.drone, exc.kind, topic, exc)
 
     def _discovered_route(self, topic: str) -> tuple[str, str | None] | None:

@@ -31,6 +31,7 @@ import msgspec
 __all__ = [
     "MAX_PAYLOAD_B",
     "SCHEMA_VERSION",
+    "STATUSTEXT_MAX",
     "CommandAction",
     "CommandMsg",
     "DecodeError",
@@ -53,6 +54,9 @@ SCHEMA_VERSION: Final[int] = 1
 MAX_PAYLOAD_B: Final[int] = 512
 """Largest payload accepted by the decoders [bytes]; a StateMsg is ~80–120 bytes."""
 
+STATUSTEXT_MAX: Final[int] = 100
+"""Longest ``StatusMsg.statustext`` [characters] (PX4 sends at most 50 per STATUSTEXT chunk)."""
+
 ID_PATTERN: Final[str] = r"^[A-Za-z0-9_-]{1,32}$"
 """Swarm and drone ids: MQTT-safe (no ``/``, ``+``, ``#``, spaces), 1–32 characters."""
 
@@ -63,6 +67,7 @@ _ID_RE = re.compile(ID_PATTERN)
 Id = Annotated[str, msgspec.Meta(pattern=ID_PATTERN)]
 Label = Annotated[str, msgspec.Meta(pattern=r"^[A-Za-z0-9_.-]{1,24}$")]
 Reason = Annotated[str, msgspec.Meta(max_length=160)]
+StatusText = Annotated[str, msgspec.Meta(max_length=STATUSTEXT_MAX)]
 Seq = Annotated[int, msgspec.Meta(ge=0, le=2**63 - 1)]
 Time_s = Annotated[float, msgspec.Meta(ge=0.0, le=1.0e11)]
 Vel_mps = Annotated[float, msgspec.Meta(ge=-100.0, le=100.0)]
@@ -169,6 +174,12 @@ class StatusMsg(msgspec.Struct, array_like=True, frozen=True, gc=False):
         Battery voltage [V].
     battery_pct : float or None
         Remaining battery [%], 0..100.
+    px4_mode : str or None
+        PX4 flight mode as MAVSDK names it (``OFFBOARD``, ``HOLD``, ``LAND``, ...), ``None`` if
+        not reported (agents before this field, ground stations).
+    statustext : str or None
+        The latest STATUSTEXT the vehicle sent (printable ASCII, at most
+        :data:`STATUSTEXT_MAX` characters), ``None`` if none yet.
     """
 
     v: int
@@ -181,11 +192,16 @@ class StatusMsg(msgspec.Struct, array_like=True, frozen=True, gc=False):
     t_s: Time_s
     battery_v: Volt_v | None = None
     battery_pct: Pct | None = None
+    px4_mode: Label | None = None
+    statustext: StatusText | None = None
 
 
 class CommandAction(enum.StrEnum):
-    """Ground-station commands, most to least benign: hold < land < abort < kill."""
+    """Ground-station commands: ``resume`` ends a commanded hold; then most to least benign:
+    hold < land < abort < kill. A decoder of an older schema drops ``resume`` as malformed (the
+    drone stays in its hold: fail safe)."""
 
+    RESUME = "resume"
     HOLD = "hold"
     LAND = "land"
     ABORT = "abort"
