@@ -25,6 +25,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fly": ("swarmctl.fly", "fly a swarm: agents, broker and (backend mock or sitl) the simulated vehicles"),
     "agent": ("swarmctl.agent_cmd", "run one drone's agent alone (as on a companion computer)"),
     "monitor": ("swarmctl.monitor", "live ground-station view of a swarm on a broker"),
+    "bus": ("swarmctl.bus.dump_cmd", "read the bus: `bus dump` prints every message decoded, as JSON lines"),
     "excite": ("swarmctl.excite", "identification flight: altitude hold + PRBS on the vertical force"),
     "endurance": ("swarmctl.endurance", "battery-endurance experiment (paper Experiment 4)"),
     "mocap-emulate": ("swarmctl.mocap.emulate_cmd", "stream NatNet frames like OptiTrack Motive"),
