@@ -34,6 +34,7 @@ __all__ = [
     "DONE_MODES",
     "FAILSAFE_MODES",
     "DroneRow",
+    "DropCounts",
     "MonitorLimits",
     "MonitorWarning",
     "Snapshot",
@@ -73,6 +74,10 @@ class MonitorLimits:
         Exact matches needed before an inferred edge is reported [-].
     infer_tolerance_mps : float
         Largest |v_z(candidate) - (v_z - sync_err)| counted as a match [m/s] (float rounding).
+    loss_window_s : float
+        Window of the recent bus-loss figure :attr:`DroneRow.loss_recent_pct` [s].
+    loss_warn_pct : float
+        Warn when the recent loss of a drone's states is above this [%].
     """
 
     stale_s: float = 1.0
@@ -83,6 +88,32 @@ class MonitorLimits:
     infer_window: int = 8
     infer_min_votes: int = 5
     infer_tolerance_mps: float = 1e-9
+    loss_window_s: float = 5.0
+    loss_warn_pct: float = 5.0
+
+
+@dataclasses.dataclass(frozen=True)
+class DropCounts:
+    """Payloads this ground station dropped on one drone's topics, by reason (``PeerBus.drops_of``).
+
+    A forged message is counted under the drone whose topic it came on, not under its author.
+
+    Attributes
+    ----------
+    forged : int
+        No valid tag (unsealed, another key, tampered), or sender != topic.
+    replayed : int
+        Already-seen sequence numbers or an earlier epoch (QoS 1 redeliveries count here too).
+    stale : int
+        Sealed outside the freshness window (a skewed clock; a retained status sealed long ago).
+    malformed : int
+        Authentic but not a valid schema message.
+    """
+
+    forged: int = 0
+    replayed: int = 0
+    stale: int = 0
+    malformed: int = 0
 
 
 @dataclasses.dataclass(frozen=True)
@@ -131,6 +162,24 @@ class DroneRow:
         Frobenius norm of the adaptive gains [-].
     reason : str
         Last failsafe / transition / shutdown reason of the status, ``""`` if none.
+    px4_mode : str or None
+        PX4 flight mode of the latest status (``OFFBOARD``, ``HOLD``, ``LAND``, ...).
+    statustext : str or None
+        Latest PX4 STATUSTEXT of the latest status.
+    statustext_age_s : float or None
+        Time since that text first appeared in a status, monitor clock [s] (an upper bound on
+        how long ago PX4 said it, to within the status period).
+    states_received : int
+        States accepted from this drone [-].
+    states_lost : int
+        States missing between accepted ones: gaps in their ``seq`` [-] (a restarted agent
+        starts a new numbering, which counts no gap). What this monitor lost, whoever lost it
+        (sender queue, broker, this process).
+    loss_recent_pct : float or None
+        Lost / (received + lost) over the last :attr:`MonitorLimits.loss_window_s` [%];
+        ``None`` without a state in that window.
+    drops : DropCounts
+        Payloads dropped on this drone's topics by this monitor's bus.
     """
 
     drone: str
@@ -151,6 +200,13 @@ class DroneRow:
     battery_pct: float | None
     gain_norm: float | None
     reason: str
+    px4_mode: str | None = None
+    statustext: str | None = None
+    statustext_age_s: float | None = None
+    states_received: int = 0
+    states_lost: int = 0
+    loss_recent_pct: float | None = None
+    drops: DropCounts = DropCounts()
 
 
 @dataclasses.dataclass(frozen=True)
@@ -162,7 +218,8 @@ class MonitorWarning:
     drone : str
         Drone concerned.
     kind : str
-        ``"stale"``, ``"offline"``, ``"battery"`` or ``"mode"`` (failsafe, hold, land, kill).
+        ``"stale"``, ``"offline"``, ``"battery"``, ``"mode"`` (failsafe, hold, land, kill),
+        ``"loss"`` (recent bus loss) or ``"forged"`` (forged payloads on the drone's topics).
     severity : str
         ``"error"`` (offline unexpectedly, failed, kill) or ``"warning"``.
     text : str
@@ -225,8 +282,8 @@ class Snapshot:
 class _Track:
     """Everything received from one drone (mutable, internal)."""
 
-    __slots__ = ("history", "last_hist_s", "recent_vz", "state", "state_recv_s", "status", "status_recv_s",
-                 "votes")
+    __slots__ = ("drops", "history", "last_hist_s", "last_seq", "lost", "received", "recent_seq", "recent_vz",
+                 "state", "state_recv_s", "status", "status_recv_s", "text_since_s", "votes")
 
     def __init__(self, limits: MonitorLimits) -> None:
         self.state: StateMsg | None = None
@@ -237,6 +294,12 @@ class _Track:
         self.last_hist_s = -math.inf
         self.recent_vz: collections.deque[float] = collections.deque(maxlen=limits.infer_window)
         self.votes: collections.Counter[str] = collections.Counter()
+        self.last_seq: int | None = None
+        self.received = 0
+        self.lost = 0
+        self.recent_seq: collections.deque[tuple[float, int]] = collections.deque()  # (receive time, gap before it)
+        self.text_since_s = -math.inf
+        self.drops = DropCounts()
 
 
 class SwarmView:
@@ -290,6 +353,14 @@ class SwarmView:
         track = self._track(msg.sender)
         track.state = msg
         track.state_recv_s = now_s
+        gap = msg.seq - track.last_seq - 1 if track.last_seq is not None and msg.seq > track.last_seq else 0
+        track.last_seq = msg.seq
+        track.received += 1
+        track.lost += gap
+        recent = track.recent_seq
+        recent.append((now_s, gap))
+        while recent[0][0] < now_s - self.limits.loss_window_s:
+            recent.popleft()
         vz = msg.x[0]
         if now_s - track.last_hist_s >= self.limits.history_period_s:
             track.history.append((now_s, vz))
@@ -307,9 +378,18 @@ class SwarmView:
         if msg.role == GROUND_ROLE and msg.sender not in self._roles:
             return False
         track = self._track(msg.sender)
+        if msg.statustext != (track.status.statustext if track.status is not None else None):
+            track.text_since_s = now_s
         track.status = msg
         track.status_recv_s = now_s
         return True
+
+    def ingest_drops(self, drone: str, drops: DropCounts) -> None:
+        """The bus's drop counts on ``drone``'s topics (cumulative); ignored for a drone never heard
+        (a forged topic name must not make a row)."""
+        track = self._tracks.get(drone)
+        if track is not None:
+            track.drops = drops
 
     def _vote(self, drone: str, implied_vz_mps: float) -> None:
         tol = self.limits.infer_tolerance_mps
@@ -383,7 +463,21 @@ class SwarmView:
             battery_pct=status.battery_pct if status is not None else None,
             gain_norm=st.gain_norm if st is not None else None,
             reason=status.reason if status is not None else "",
+            px4_mode=status.px4_mode if status is not None else None,
+            statustext=status.statustext if status is not None else None,
+            statustext_age_s=now_s - track.text_since_s if status is not None and status.statustext else None,
+            states_received=track.received,
+            states_lost=track.lost,
+            loss_recent_pct=self._recent_loss_pct(track, now_s),
+            drops=track.drops,
         )
+
+    def _recent_loss_pct(self, track: _Track, now_s: float) -> float | None:
+        since = now_s - self.limits.loss_window_s
+        gaps = [gap for t, gap in track.recent_seq if t >= since]
+        if not gaps:
+            return None
+        return 100.0 * sum(gaps) / (len(gaps) + sum(gaps))
 
     def warnings_for(self, row: DroneRow) -> list[MonitorWarning]:
         """The warnings one row deserves (see :class:`MonitorWarning` for the kinds)."""
@@ -406,6 +500,12 @@ class SwarmView:
         elif lim.low_battery_v is not None and row.battery_v is not None and row.battery_v < lim.low_battery_v:
             out.append(MonitorWarning(d, "battery", "warning",
                                       f"{d} low battery: {row.battery_v:.2f} V < {lim.low_battery_v:g} V"))
+        if row.loss_recent_pct is not None and row.loss_recent_pct > lim.loss_warn_pct:
+            out.append(MonitorWarning(d, "loss", "warning", f"{d} bus loss {row.loss_recent_pct:.0f} % of its "
+                                      f"states over {lim.loss_window_s:g} s"))
+        if row.drops.forged:
+            out.append(MonitorWarning(d, "forged", "warning",
+                                      f"{d}: {row.drops.forged} forged messages on its topics (dropped)"))
         return out
 
     def snapshot(self, now_s: float) -> Snapshot:
