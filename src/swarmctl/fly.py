@@ -16,6 +16,7 @@ import contextlib
 import json
 import logging
 import math
+import shlex
 import shutil
 import signal
 import subprocess
@@ -274,9 +275,11 @@ async def flight_environment(cfg: SwarmConfig, run_dir: Path, broker: str | None
     from swarmctl.security.join import prepare, secure_broker
 
     url = broker or cfg.broker
+    kind = "external"
     prepare(cfg)  # the swarm's keys (and TLS files) when missing
     async with contextlib.AsyncExitStack() as stack:
         if not url:
+            kind = "started here, 127.0.0.1 only"
             if cfg.security.tls:  # the secure bus: TLS, per-drone passwords, the ACL
                 b = secure_broker(cfg)
                 await b.astart()
@@ -294,6 +297,7 @@ async def flight_environment(cfg: SwarmConfig, run_dir: Path, broker: str | None
                 await b.start()
                 stack.push_async_callback(b.stop)
             url = b.url
+        print_broker(cfg, url, kind)
         if cfg.backend == "mock" or (cfg.backend == "sitl" and (cfg.sitl.start or cfg.mocap.source == "natnet")):
             fleet = SimFleetProcess(cfg, run_dir / f"{cfg.backend}_fleet.log",
                                     workdir=run_dir / "px4" if cfg.backend == "sitl" else None)
@@ -301,6 +305,18 @@ async def flight_environment(cfg: SwarmConfig, run_dir: Path, broker: str | None
             stack.callback(fleet.stop)
         (run_dir / "broker.txt").write_text(redact_url(url) + "\n")
         yield url
+
+
+def print_broker(cfg: SwarmConfig, url: str, kind: str) -> None:
+    """One line on stderr at the start of every flight: the broker (redacted) and how to watch it."""
+    from swarmctl.bus.peer_bus import parse_broker_url, redact_url
+
+    shown = redact_url(url)
+    if parse_broker_url(url).tls or shown != url:  # TLS or credentials: the monitor takes them from the config
+        watch = f"swarmctl monitor --graph {shlex.quote(str(cfg.path))}"
+    else:
+        watch = f"swarmctl monitor --broker {shown} --swarm {cfg.swarm}"
+    print(f"swarmctl: broker {shown} ({kind}); watch: {watch}", file=sys.stderr, flush=True)
 
 
 async def run_agents(agents: list, name: str, progress=None) -> dict:
