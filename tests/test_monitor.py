@@ -353,6 +353,7 @@ async def test_app_shows_a_killed_agent_offline(tmp_path, mosquitto_broker):
 
 def test_once_json_during_a_flight(tmp_path, mosquitto_broker):
     cfg = _cfg(tmp_path)
+    prepare(load_swarm(cfg))  # the ground keys exist before the first snapshot (else fly races to make them)
     with flight(cfg, mosquitto_broker.url, tmp_path / "runs") as fly:
         deadline = time.monotonic() + 60
         while True:

@@ -736,11 +736,8 @@ class MonitorApp(App[int]):
         for link in self.links:
             await link.close()
 
-    def on_resize(self) -> None:
-        """Narrow or short terminal: the compact layout."""
-        self._set_compact()
-
     def _set_compact(self) -> None:
+        """Narrow or short terminal: the compact layout (checked at every refresh, so a resize is followed)."""
         self.screen.set_class(self.size.width < WIDE_SIZE[0] or self.size.height < WIDE_SIZE[1], "-compact")
 
     def on_data_table_row_highlighted(self, event: DataTable.RowHighlighted) -> None:
@@ -779,13 +776,16 @@ class MonitorApp(App[int]):
                 "title", "waiting", "detail", "plot", "graph", "warnings"))
         except NoMatches:  # the main screen is not the active one (modal on top) or is being torn down
             return
+        self._set_compact()
         title.update(_title_text(self.links, self.snapshots))
         if not any(s.has_data for s in self.snapshots.values()):
             connected = "" if all(link.bus.connected for link in self.links) else " (not connected to the broker yet)"
             waiting.update(self.waiting_text() + connected)
             return
-        waiting.display = False
-        table.display = detail.display = True
+        if not table.display:  # the first data: show the table, and give it the keys (up/down select a drone)
+            waiting.display = False
+            table.display = detail.display = True
+            table.focus()
         rows = self._rows()
         multi = len(self.links) > 1
         columns = layout_columns(self.size.width, max(5, *(len(r.drone) for _, r in rows)),
