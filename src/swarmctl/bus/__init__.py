@@ -1,6 +1,7 @@
 """swarmctl.bus — the MQTT peer bus: wire schema, the PeerBus adapter and the brokers we start.
 
-See docs/bus.md. aiomqtt is imported only by :mod:`swarmctl.bus.peer_bus`; amqtt only inside
+See docs/bus.md. aiomqtt is imported only by :mod:`swarmctl.bus.peer_bus` and :mod:`swarmctl.bus.tap`
+(the read-only listener of ``bus dump`` and the monitor's swarm picker); amqtt only inside
 :meth:`swarmctl.bus.broker.EmbeddedBroker.start`.
 """
 

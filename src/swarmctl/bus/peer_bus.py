@@ -1,4 +1,4 @@
-"""PeerBus: one drone's MQTT edge — the only module that imports aiomqtt.
+"""PeerBus: one drone's MQTT edge — with :mod:`swarmctl.bus.tap`, the only module that imports aiomqtt.
 
 The control tick never waits on the network: :meth:`PeerBus.publish_state` appends to a bounded
 outbound deque (drop-oldest) drained by a background task, and :meth:`PeerBus.latest` reads a
