@@ -11,12 +11,11 @@ from pathlib import Path
 import pytest
 import yaml
 
-from swarmctl.config import load_gains
+from swarmctl.config import SHIPPED_CONFIGS, SHIPPED_MODELS, load_gains, load_swarm
 from swarmctl.tune import add_arguments, run
 
-ROOT = Path(__file__).resolve().parents[1]
-MODEL = ROOT / "configs" / "models" / "paper_vz.yaml"
-SHIPPED_GAINS = ROOT / "configs" / "models" / "paper_vz_gains.yaml"
+MODEL = SHIPPED_MODELS / "paper_vz.yaml"
+SHIPPED_GAINS = SHIPPED_MODELS / "paper_vz_gains.yaml"
 
 
 def tune(*args: str, cwd: Path) -> subprocess.CompletedProcess:
@@ -53,12 +52,37 @@ def test_shipped_gains_file_is_up_to_date(tmp_path):
         assert shipped[k] == pytest.approx(summary[k], rel=1e-12), k
 
 
-def test_default_output_in_current_directory_and_text_report(tmp_path):
-    p = tune("--model", str(MODEL), cwd=tmp_path)
+def test_shipped_model_by_bare_name_writes_models_folder_here_and_text_report(tmp_path):
+    """A shipped model is never overwritten: its gains go to ./models/, where a config in this
+    folder naming models/paper_vz_gains.yaml looks before the shipped gains."""
+    before = SHIPPED_GAINS.read_bytes()
+    p = tune("--model", "paper_vz.yaml", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
-    assert (tmp_path / "paper_vz_gains.yaml").exists()
+    written = tmp_path / "models" / "paper_vz_gains.yaml"
+    assert written.exists() and f"wrote       {written}" in p.stdout
+    assert SHIPPED_GAINS.read_bytes() == before
     assert "kp = 2.87305" in p.stdout
     assert "crossover 5.869 rad/s" in p.stdout
+    config = tmp_path / "three_chain.yaml"
+    config.write_text((SHIPPED_CONFIGS / "three_chain.yaml").read_text())
+    assert load_swarm(config).find_file("models/paper_vz_gains.yaml", "k") == written
+
+
+def test_default_output_beside_the_model_and_config_flag(tmp_path):
+    """`tune` writes where the config will look: beside a user's model, or the file --config names."""
+    model = tmp_path / "lab" / "models" / "quad.yaml"
+    model.parent.mkdir(parents=True)
+    model.write_text(MODEL.read_text().replace("name: paper_vz", "name: quad"))
+    p = tune("--model", str(model), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert (model.parent / "quad_gains.yaml").exists()
+    config = tmp_path / "lab" / "swarm.yaml"
+    config.write_text((SHIPPED_CONFIGS / "three_chain.yaml").read_text().replace(
+        "gains: models/paper_vz_gains.yaml", "gains: tuned/leader.yaml"))
+    p = tune("--model", str(model), "--config", str(config), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert (tmp_path / "lab" / "tuned" / "leader.yaml").exists()
+    assert load_swarm(config).leader_gains().kp == pytest.approx(2.87305, abs=1e-4)
 
 
 def test_missing_file_exit_2(tmp_path):

@@ -18,6 +18,7 @@ from swarmctl.security.store import SecretsError
 
 #: sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    "init": ("swarmctl.init_cmd", "write a self-contained starting config (and its models) to edit"),
     "check": ("swarmctl.check_cmd", "validate a swarm config and print its communication graph"),
     "identify": ("swarmctl.identify_cmd", "identify the vertical-velocity model from an excitation flight log"),
     "tune": ("swarmctl.tune", "loop-shaping PID design for the leader from an identified model"),

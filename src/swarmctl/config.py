@@ -29,8 +29,13 @@ from typing import Any, Literal
 
 import yaml
 
-#: Folder of the configs shipped with swarmctl (``configs/`` at the top of the checkout).
-SHIPPED_CONFIGS = Path(__file__).resolve().parents[2] / "configs"
+#: Folder of the configs shipped with swarmctl, inside the package (``src/swarmctl/configs``; in a
+#: checkout ``configs/`` at the top is a symlink to it), so a wheel, pipx or an editable install has them.
+SHIPPED_CONFIGS = Path(__file__).resolve().parent / "configs"
+
+#: Folder of the shipped models and gains (``swarmctl tune`` files), the fallback of every model or
+#: gains path a config names.
+SHIPPED_MODELS = SHIPPED_CONFIGS / "models"
 
 _ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 _CONTROL_RE = re.compile(r"[\x00-\x1f\x7f]")
@@ -182,7 +187,8 @@ class LeaderControlConfig:
     Attributes
     ----------
     gains : str or PidGains
-        Path of a gains YAML written by ``swarmctl tune`` (relative to the config file), or inline gains.
+        Path of a gains YAML written by ``swarmctl tune`` (found as :meth:`SwarmConfig.find_file`
+        says: next to the config first, then among the shipped models), or inline gains.
     altitude_kp_1ps : float
         Altitude loop gain [1/s] (v_z reference per metre of altitude error).
     vz_limit_mps : float
@@ -192,6 +198,22 @@ class LeaderControlConfig:
     gains: str | PidGains = _f("models/paper_vz_gains.yaml")
     altitude_kp_1ps: float = _f(1.5, "1/s", 0.0, 20.0, lo_open=True)
     vz_limit_mps: float = _f(1.0, "m/s", 0.0, 5.0, lo_open=True)
+
+
+@dataclass(frozen=True)
+class TransferFunction:
+    """A continuous transfer function F_z [N] -> v_z [m/s] (NED), coefficients highest power first.
+
+    Attributes
+    ----------
+    num : list of float
+        Numerator coefficients.
+    den : list of float
+        Denominator coefficients (second order for a nominal model: three of them).
+    """
+
+    num: list = _f(unit="1")
+    den: list = _f(unit="1")
 
 
 @dataclass(frozen=True)
@@ -222,9 +244,10 @@ class DmracConfig:
         Bound on the adaptive-parameter norm (drift_guard: projection).
     u_min_n, u_max_n : float
         Saturation of the follower output dF_z [N] (NED: negative = more thrust).
-    nominal_model : str
-        Model YAML (``swarmctl tune`` format, relative to the config file) of the airframe the
-        followers' initial gains are matched to; "" = the paper's identified G_vz.
+    nominal_model : str or TransferFunction
+        The airframe the followers' initial gains are matched to: a model YAML (``swarmctl tune``
+        format; found as :meth:`SwarmConfig.find_file` says), or inline ``{num, den}``; "" = the
+        paper's identified G_vz.
     """
 
     a_m: list = _f([[0.0, 1.0], [-100.0, -16.0]], "[[-, 1/s], [1/s^2, 1/s]]")
@@ -238,7 +261,7 @@ class DmracConfig:
     theta_max: float = _f(50.0, "1", 0.0, 1e6, lo_open=True)
     u_min_n: float = _f(-4.0, "N", -100.0, 0.0)
     u_max_n: float = _f(4.0, "N", 0.0, 100.0)
-    nominal_model: str = _f("")
+    nominal_model: str | TransferFunction = _f("")
 
 
 @dataclass(frozen=True)
@@ -612,6 +635,31 @@ class SwarmConfig:
         """The leader drone."""
         return next(d for d in self.drones if d.role == "leader")
 
+    def find_file(self, name: str, key: str, what: str = "file") -> Path:
+        """The file a config key names: an absolute path as it is; a relative one next to the config
+        first, then among the shipped models (:data:`SHIPPED_CONFIGS` ``/ name``, then
+        :data:`SHIPPED_MODELS` ``/ name``), so a shipped config copied anywhere still finds its
+        model and gains (``models/paper_vz_gains.yaml`` and ``paper_vz_gains.yaml`` both name the
+        shipped gains).
+
+        Raises
+        ------
+        ConfigError
+            No candidate exists; the message names the key and every place looked at.
+        """
+        p = Path(name)
+        base = Path(self.path).parent if self.path else Path.cwd()
+        candidates = [p] if p.is_absolute() else [base / p, SHIPPED_CONFIGS / p, SHIPPED_MODELS / p]
+        for c in candidates:
+            if c.is_file():
+                return c
+        if p.is_absolute():
+            why = f"{what} {name!r} not found"
+        else:
+            why = f"{what} {name!r} not found next to the config ({candidates[0]}) nor among the shipped models"
+        raise ConfigError([(key, f"{why} (write it with `swarmctl tune`)")],
+                          path=self.path or "<config>")
+
     def nominal_model(self) -> tuple[tuple[float, ...], tuple[float, ...]]:
         """``(num, den)`` of the followers' nominal airframe (``control.dmrac.nominal_model``, else
         the paper's G_vz), F_z [N] -> v_z [m/s]; the DMRAC laws start at its matching gains.
@@ -619,34 +667,66 @@ class SwarmConfig:
         Raises
         ------
         ConfigError
-            The model file is missing, malformed, or not of second order (the companion form of
-            ``x = [v_z, a_z]`` needs two poles).
+            The model file is missing or malformed, a coefficient is not a finite number, or the
+            model is not of second order (the companion form of ``x = [v_z, a_z]`` needs two poles).
         """
         from swarmctl.model import PAPER_VZ_DEN, PAPER_VZ_NUM
 
-        name = self.control.dmrac.nominal_model
-        if not name:
-            return PAPER_VZ_NUM, PAPER_VZ_DEN
-        from swarmctl.tune import ModelFileError, load_model
-
-        base = Path(self.path).parent if self.path else Path.cwd()
+        spec = self.control.dmrac.nominal_model
         key = "control.dmrac.nominal_model"
-        try:
-            model = load_model(base / name)
-        except ModelFileError as err:
-            raise ConfigError([(key, str(err))], path=self.path) from None
-        if len(model["den"]) != 3 or len(model["num"]) > 2:
+        if not spec:
+            return PAPER_VZ_NUM, PAPER_VZ_DEN
+        if isinstance(spec, TransferFunction):
+            name = "inline model"
+            num, den = spec.num, spec.den
+            for part, coeffs in (("num", num), ("den", den)):
+                if not coeffs or not all(_is_number(c) and math.isfinite(c) for c in coeffs):
+                    raise ConfigError([(f"{key}.{part}", f"expected a non-empty list of finite numbers (highest "
+                                                         f"power first), got {_short(coeffs)}")], path=self.path)
+        else:
+            from swarmctl.tune import ModelFileError, load_model
+
+            name = spec
+            try:
+                model = load_model(self.find_file(spec, key, "model file"))
+            except ModelFileError as err:
+                raise ConfigError([(key, str(err))], path=self.path) from None
+            num, den = model["num"], model["den"]
+        if len(den) != 3 or len(num) > 2:
             raise ConfigError([(key, f"{name}: expected a second-order model (den has 3 coefficients), got "
-                                     f"num {model['num']}, den {model['den']}")], path=self.path)
-        return tuple(model["num"]), tuple(model["den"])
+                                     f"num {list(num)}, den {list(den)}")], path=self.path)
+        return tuple(float(c) for c in num), tuple(float(c) for c in den)
 
     def leader_gains(self) -> PidGains:
-        """The leader's PID gains, reading the gains file if the config references one."""
+        """The leader's PID gains, reading the gains file (:meth:`find_file`) if the config names one."""
         g = self.control.leader.gains
         if isinstance(g, PidGains):
             return g
-        base = Path(self.path).parent if self.path else Path.cwd()
-        return load_gains(base / g, key="control.leader.gains", config_path=self.path)
+        key = "control.leader.gains"
+        return load_gains(self.find_file(g, key, "gains file"), key=key, config_path=self.path)
+
+
+def resolved_config(cfg: SwarmConfig) -> dict:
+    """``cfg`` as a plain mapping that loads to the same flight from any folder: every default
+    explicit, the leader's gains and the followers' nominal model inlined (read from the files the
+    config names), a relative ``security.secrets`` made absolute.
+
+    Raises
+    ------
+    ConfigError
+        A gains or model file the config names cannot be read.
+    """
+    raw = dataclasses.asdict(cfg)
+    raw.pop("path")
+    raw["control"]["leader"]["gains"] = dataclasses.asdict(cfg.leader_gains())
+    if cfg.control.dmrac.nominal_model:
+        num, den = cfg.nominal_model()
+        raw["control"]["dmrac"]["nominal_model"] = {"num": list(num), "den": list(den)}
+    secrets = cfg.security.secrets
+    if secrets and not Path(secrets).expanduser().is_absolute():
+        base = Path(cfg.path).parent if cfg.path else Path.cwd()
+        raw["security"]["secrets"] = str((base / Path(secrets).expanduser()).resolve())
+    return raw
 
 
 def parse_edge(edge: str) -> tuple[str, str]:
@@ -976,19 +1056,30 @@ def _check_mocap(loader: _Loader, mocap: MocapConfig, drones: list[DroneConfig])
 def resolve_config_path(name: str | Path) -> Path:
     """A config path as given, or a bare name looked up among the shipped configs.
 
-    ``three_chain.yaml`` that is not a file in the current folder is found in ``configs/``.
+    ``three_chain.yaml`` (or ``three_chain``) that is not a file in the current folder is found in
+    :data:`SHIPPED_CONFIGS`, inside the installed package.
     """
+    return _resolve_shipped(name, SHIPPED_CONFIGS, "shipped configs")
+
+
+def resolve_model_path(name: str | Path) -> Path:
+    """A model or gains path as given, or a bare name (``paper_vz.yaml``, ``paper_vz``) looked up
+    among the shipped models (:data:`SHIPPED_MODELS`)."""
+    return _resolve_shipped(name, SHIPPED_MODELS, "shipped models")
+
+
+def _resolve_shipped(name: str | Path, folder: Path, what: str) -> Path:
     if "\x00" in str(name):
         raise ConfigError([("", "expected a file name, got one with a NUL byte")], path=repr(str(name)))
     p = Path(name)
     if p.exists():
         return p
     if p.parent == Path("."):
-        for candidate in (SHIPPED_CONFIGS / p.name, SHIPPED_CONFIGS / f"{p.name}.yaml"):
+        for candidate in (folder / p.name, folder / f"{p.name}.yaml"):
             if candidate.exists():
                 return candidate
-    shipped = ", ".join(sorted(x.name for x in SHIPPED_CONFIGS.glob("*.yaml"))) if SHIPPED_CONFIGS.exists() else ""
-    raise ConfigError([("", f"no such file (shipped configs: {shipped})")], path=name)
+    shipped = ", ".join(sorted(x.name for x in folder.glob("*.yaml"))) if folder.exists() else ""
+    raise ConfigError([("", f"no such file ({what}: {shipped})")], path=name)
 
 
 def load_swarm(path: str | Path, check_graph: bool = True) -> SwarmConfig:

@@ -57,9 +57,16 @@ class ModelFileError(Exception):
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``swarmctl tune``."""
     parser.add_argument("--model", required=True, metavar="FILE",
-                        help="model YAML: num, den, delay_s and design hyper-parameters")
-    parser.add_argument("--out", metavar="GAINS.yaml", default=None,
-                        help="gains file to write (default: ./<model name>_gains.yaml)")
+                        help="model YAML: num, den, delay_s and design hyper-parameters (a bare name such as "
+                        "paper_vz.yaml is looked up among the shipped models)")
+    target = parser.add_mutually_exclusive_group()
+    target.add_argument("--out", metavar="GAINS.yaml", default=None,
+                        help="gains file to write (default: <model name>_gains.yaml beside the model; for a "
+                        "shipped model ./models/<model name>_gains.yaml, which a config in this folder finds "
+                        "before the shipped gains)")
+    target.add_argument("--config", metavar="FILE", default=None,
+                        help="write the gains where this swarm config's control.leader.gains looks (relative "
+                        "to the config)")
     parser.add_argument("--no-write", action="store_true", help="do not write a gains file")
     parser.add_argument("--plot", metavar="PNG", default=None,
                         help="save a Bode plot (full vs reduced model, open loop)")
@@ -284,11 +291,43 @@ def bode_plot(model: dict, res: TuningResult, png: str | Path) -> None:
     plt.close(fig)
 
 
+def gains_target(model_path: Path, model_name: str, out: str | None, config: str | None) -> Path:
+    """Where ``swarmctl tune`` writes the gains: ``out``; else the file ``config``'s
+    ``control.leader.gains`` names (relative to that config); else ``<model name>_gains.yaml``
+    beside the model, or for a shipped model ``./models/<model name>_gains.yaml`` (a config in the
+    current folder finds it before the shipped gains, :meth:`SwarmConfig.find_file`).
+
+    Raises
+    ------
+    ConfigError
+        ``config`` cannot be read, or holds inline gains (nothing to write to).
+    """
+    from swarmctl.config import SHIPPED_CONFIGS, ConfigError, read_yaml
+
+    if out:
+        return Path(out)
+    if config:
+        raw = read_yaml(Path(config))
+        gains = (((raw or {}).get("control") or {}).get("leader") or {}).get("gains",
+                                                                           "models/paper_vz_gains.yaml")
+        if not isinstance(gains, str):
+            raise ConfigError([("control.leader.gains", "holds inline gains: give --out, or name a gains file "
+                                                        "here")], path=config)
+        p = Path(gains).expanduser()
+        return p if p.is_absolute() else Path(config).parent / p
+    if model_path.resolve().is_relative_to(SHIPPED_CONFIGS.resolve()):
+        return Path.cwd() / "models" / f"{model_name}_gains.yaml"
+    return model_path.parent / f"{model_name}_gains.yaml"
+
+
 def run(args: argparse.Namespace) -> int:
     """Execute ``swarmctl tune``; 0 on success, 2 on a model/file error."""
+    from swarmctl.config import ConfigError, resolve_model_path
+
     try:
+        args.model = str(resolve_model_path(args.model))
         model = load_model(args.model)
-    except ModelFileError as err:
+    except (ConfigError, ModelFileError) as err:
         print(f"swarmctl tune: {err}", file=sys.stderr)
         return 2
     if args.method:
@@ -313,8 +352,12 @@ def run(args: argparse.Namespace) -> int:
         return 2
     out = None
     if not args.no_write:
-        out = Path(args.out) if args.out else Path.cwd() / f"{model['name']}_gains.yaml"
         sha = hashlib.sha256(Path(args.model).read_bytes()).hexdigest()
+        try:
+            out = gains_target(Path(args.model), model["name"], args.out, args.config)
+        except ConfigError as err:
+            print(f"swarmctl tune: {err}", file=sys.stderr)
+            return 2
         try:
             out.parent.mkdir(parents=True, exist_ok=True)
             out.write_text(gains_yaml(summary, args.model, sha))

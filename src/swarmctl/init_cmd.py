@@ -1,0 +1,53 @@
+"""``swarmctl init [DIR]``: a self-contained starting config to edit.
+
+Copies a shipped config (``three_chain.yaml`` unless ``--from`` names another) into ``DIR``
+(default: the current folder) together with the shipped models and gains it may name, in
+``DIR/models/``. The copy names its model and gains relative to itself, so ``swarmctl tune
+--model DIR/models/paper_vz.yaml`` rewrites exactly the gains the config flies with, and the
+folder can be moved anywhere. Nothing is overwritten: an existing file stops the command (exit 2)
+before anything is written.
+"""
+
+from __future__ import annotations
+
+import argparse
+import shutil
+import sys
+from pathlib import Path
+
+from swarmctl.config import SHIPPED_CONFIGS, SHIPPED_MODELS, load_swarm, resolve_config_path
+
+
+def add_arguments(parser: argparse.ArgumentParser) -> None:
+    """Arguments of ``swarmctl init``."""
+    parser.add_argument("dir", nargs="?", default=".", metavar="DIR", help="folder to write into (default .)")
+    parser.add_argument("--from", dest="source", default="three_chain.yaml", metavar="NAME",
+                        help="shipped config to start from (default three_chain.yaml; "
+                        f"choices: {', '.join(sorted(p.name for p in SHIPPED_CONFIGS.glob('*.yaml')))})")
+
+
+def planned_copies(source: Path, dest: Path) -> list[tuple[Path, Path]]:
+    """(from, to) pairs: the config into ``dest``, every shipped model into ``dest/models``."""
+    pairs = [(source, dest / source.name)]
+    pairs += [(m, dest / "models" / m.name) for m in sorted(SHIPPED_MODELS.glob("*.yaml"))]
+    return pairs
+
+
+def run(args: argparse.Namespace) -> int:
+    """Write the starting config; 0 on success, 2 when a file exists or the source is unknown."""
+    source = resolve_config_path(args.source)
+    dest = Path(args.dir)
+    pairs = planned_copies(source, dest)
+    taken = [str(to) for _, to in pairs if to.exists()]
+    if taken:
+        print(f"swarmctl init: {', '.join(taken)} already exist(s): nothing written (choose another DIR)",
+              file=sys.stderr)
+        return 2
+    (dest / "models").mkdir(parents=True, exist_ok=True)
+    for src, to in pairs:
+        shutil.copyfile(src, to)
+    load_swarm(dest / source.name)  # the copy resolves on its own (its models are beside it)
+    print(f"wrote {dest / source.name} and {len(pairs) - 1} models in {dest / 'models'}\n"
+          f"  fly it:     swarmctl fly --graph {dest / source.name}\n"
+          f"  re-tune it: swarmctl tune --model {dest / 'models' / 'paper_vz.yaml'} --config {dest / source.name}")
+    return 0
