@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
+import dataclasses
 import logging
 import math
 import time
@@ -62,12 +63,38 @@ log = logging.getLogger(__name__)
 #: Agent modes in which the agent sends offboard setpoints.
 FLYING_MODES = ("climb", "ready", "profile", "excite", "hold")
 
+#: Period of the watch (status, state and a log row) while PX4 lands or flies the vehicle [s].
+DESCENT_PERIOD_S = 0.1
+
+#: Columns of every tick log; a drone flying an adaptive law appends one column per adaptive
+#: parameter (:func:`log_columns`). Rows go on at 10 Hz while PX4 lands the vehicle (mode ``land``,
+#: ``released``), until the ``landed`` row after touchdown and disarm; the agent commands nothing
+#: then, so its control columns are empty.
 LOG_COLUMNS = [
     "t_s", "mode", "z_m", "vz_mps", "az_mps2", "r_mps", "vz_ref_mps", "nb_vz_mps", "nb_az_mps2", "nb_u_n",
-    "nb_age_s", "sync_err_mps", "u_n", "thrust_norm", "gain_norm", "gains", "battery_v", "battery_remaining",
+    "nb_age_s", "sync_err_mps", "u_n", "thrust_norm", "gain_norm", "battery_v", "battery_remaining",
     "battery_current_a", "px4_mode", "armed", "tick_dt_s", "xm_vz_mps", "mocap_age_s",
     "north_m", "east_m", "roll_sp_deg", "pitch_sp_deg", "exc_n",
 ]
+
+#: Prefix of the adaptive-parameter columns, e.g. ``theta_k_x_vz`` (docs/control.md names them).
+GAIN_COLUMN_PREFIX = "theta_"
+
+
+def gain_names(law_kind: str) -> tuple[str, ...]:
+    """Adaptive parameters of a law (``eq6a`` and ``mrac``: :class:`LeaderFollowerLaw`, ``eq10``:
+    :class:`FollowerFollowerLaw`; the PID laws have none)."""
+    if law_kind in ("eq6a", "mrac"):
+        return LeaderFollowerLaw.names
+    if law_kind == "eq10":
+        return FollowerFollowerLaw.names
+    return ()
+
+
+def log_columns(law_kind: str) -> list[str]:
+    """The tick-log header of a drone flying ``law_kind``: :data:`LOG_COLUMNS`, then one
+    ``theta_<name>`` column per adaptive parameter."""
+    return [*LOG_COLUMNS, *(GAIN_COLUMN_PREFIX + n for n in gain_names(law_kind))]
 
 
 @dataclass(frozen=True)
@@ -164,12 +191,21 @@ class Agent:
         without arming (mode ``checked``).
     excitation : object with ``value(t_s) -> float`` and ``duration_s``, optional
         ``solo='excite'``: the force [N] (NED dF_z) added to the altitude hold.
+    wait_for_go : bool
+        The common start: once healthy, wait disarmed in mode ``standby`` for a ``go`` (a
+        ground-station command on the bus, or :meth:`go` in-process) instead of arming at once;
+        any other command or Ctrl-C while waiting ends the agent without arming.
+    go_timeout_s : float or None
+        Longest wait for the go [s] (None: no limit); then the agent fails without arming.
     """
 
     def __init__(self, cfg: SwarmConfig, drone_id: str, broker_url: str, run_dir: Path,
                  solo: str | None = None, endurance: EnduranceLimits | None = None, dry_run: bool = False,
-                 excitation=None) -> None:
+                 excitation=None, wait_for_go: bool = False, go_timeout_s: float | None = None) -> None:
         self.cfg = cfg
+        self.wait_for_go = wait_for_go
+        self.go_timeout_s = go_timeout_s
+        self._go = asyncio.Event()
         self.drone = cfg.drone(drone_id)
         self.graph = SwarmGraph.from_config(cfg)
         self.solo = solo
@@ -189,7 +225,8 @@ class Agent:
         watch = self.followers if self.is_leader else ([self.neighbour] if self.neighbour else [])
         self.bus = member_bus(cfg, broker_url, drone_id, watch, role=self.drone.role)  # keys/TLS of cfg.security
         self.link = DroneLink(drone_id, self.drone.url, self.drone.system_id)
-        self.flog = FlightLog(Path(run_dir) / f"{drone_id}.csv", LOG_COLUMNS)
+        self.flog = FlightLog(Path(run_dir) / f"{drone_id}.csv", log_columns(self.law_kind))
+        self._n_gains = len(gain_names(self.law_kind))
         self.mocap = None  # DroneMocap when mocap.source is natnet (poses to PX4; z, v_z to the tick)
         if cfg.mocap.source == "natnet":
             from swarmctl.mocap.bridge import DroneMocap
@@ -255,9 +292,21 @@ class Agent:
             self._pending_why = why
         self._stop.set()
 
+    def go(self, why: str = "in-process") -> None:
+        """The common start: an agent waiting in ``standby`` arms and flies; ignored (and logged) in
+        any other mode, so a late or repeated go changes nothing."""
+        if self.mode != "standby" or self._go.is_set():
+            self.flog.event("go", ignored=f"in mode {self.mode}", note=why)
+            return
+        self.flog.event("go", note=why)
+        self._go.set()
+
     def _on_command(self, cmd) -> None:
         self.flog.event("command", action=str(cmd.action), sender=cmd.sender)
-        self.request_stop(cmd.action, f"from {cmd.sender}")
+        if cmd.action is CommandAction.GO:
+            self.go(f"from {cmd.sender}")
+        else:
+            self.request_stop(cmd.action, f"from {cmd.sender}")
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -294,6 +343,7 @@ class Agent:
                             z_m=first.z_m, forward_rate_hz=m.forward_rate_hz, use_for_control=m.use_for_control)
         self.set_mode("preflight", "waiting for PX4 to be armable with a valid local position")
         await self.link.wait_healthy(fs.connect_timeout_s)
+        await self._record_autopilot_version()
         await self.link.set_rates(position_hz=max(50.0, self.cfg.loop_rate_hz), battery_hz=10.0)
         tc = self.cfg.control.thrust
         hover = tc.hover_thrust
@@ -327,6 +377,9 @@ class Agent:
             self.set_mode("checked", f"dry run: connected, healthy, PX4 parameters as required, hover thrust "
                           f"{hover:.3f}, battery {st.battery_v:.2f} V; not arming")
             return
+        if self.wait_for_go:
+            await self._standby(f"healthy, MPC_THR_HOVER={hover:.3f}, battery {st.battery_v:.2f} V")
+        st = self.link.state
         self.set_mode("arm", f"healthy, MPC_THR_HOVER={hover:.3f}, battery {st.battery_v:.2f} V")
         self.z_hold_m = -self.cfg.profile.start_altitude_m
         self.yaw_hold_deg = self.link.state.yaw_deg if math.isfinite(self.link.state.yaw_deg) else 0.0
@@ -337,6 +390,55 @@ class Agent:
         await self.link.start_offboard(self.thrust_map.thrust_min, yaw_deg=self.yaw_hold_deg)
         await self.link.arm(timeout_s=fs.connect_timeout_s)
         self.set_mode("climb", f"offboard: climbing to {self.cfg.profile.start_altitude_m:g} m")
+
+    async def _standby(self, why: str) -> None:
+        """Healthy and disarmed: wait for the go (the retained status says ``standby`` and is
+        refreshed every second), then check health and battery again.
+
+        Raises
+        ------
+        LinkError
+            A stop (command, Ctrl-C) or ``go_timeout_s`` came first, or the vehicle is no longer fit
+            to fly when the go comes; nothing was armed.
+        """
+        self.set_mode("standby", f"{why}: waiting for the go")
+        deadline = math.inf if self.go_timeout_s is None else time.monotonic() + self.go_timeout_s
+        while not self._go.is_set():
+            if self._stop.is_set():
+                raise LinkError(f"{self.drone.id}: stop requested before takeoff "
+                                f"({self._pending_cmd.value if self._pending_cmd else 'stop'} {self._pending_why})")
+            if time.monotonic() > deadline:
+                raise LinkError(f"{self.drone.id}: no go within {self.go_timeout_s:g} s: not arming")
+            self.bus.update_status(**self._vehicle_status())
+            with contextlib.suppress(TimeoutError):
+                await asyncio.wait_for(self._go.wait(), 1.0)
+        await self.link.wait_healthy(self.cfg.failsafe.connect_timeout_s)
+        st = self.link.state
+        if math.isfinite(st.battery_remaining) and st.battery_remaining < self.cfg.failsafe.battery_land_remaining:
+            raise LinkError(f"{self.drone.id}: battery at {st.battery_remaining:.0%}, below "
+                            f"failsafe.battery_land_remaining: not arming")
+
+    async def _record_autopilot_version(self) -> None:
+        """The vehicle's software (AUTOPILOT_VERSION) into the event log, for the run's record."""
+        try:
+            version = await self.link.read_version()
+        except LinkError as err:
+            self.flog.event("autopilot", error=str(err))
+            return
+        self.flog.event("autopilot", **dataclasses.asdict(version))
+
+    async def _download_ulog(self) -> None:
+        """After touchdown: the vehicle's newest PX4 log into ``<run>/px4/<drone>.ulg`` (``ulog.download``),
+        bounded by ``ulog.timeout_s``; the outcome goes to the event log, never into the flight's result."""
+        dest = self.flog.path.parent / "px4" / f"{self.drone.id}.ulg"
+        dest.parent.mkdir(parents=True, exist_ok=True)
+        t0 = time.monotonic()
+        try:
+            got = await self.link.download_latest_log(str(dest), self.cfg.ulog.timeout_s)
+        except LinkError as err:
+            self.flog.event("ulog", error=str(err))
+            return
+        self.flog.event("ulog", **dataclasses.asdict(got), seconds=round(time.monotonic() - t0, 1))
 
     async def _check_px4_params(self) -> None:
         """Set (policy ``set``, not in a dry run) and verify the config's ``px4_params``; log the
@@ -453,16 +555,35 @@ class Agent:
         self._publish_state(st, x, gain_norm)
         if self.ticks % max(1, round(self.cfg.loop_rate_hz)) == 0:  # the retained status, once a second
             self.bus.update_status(**self._vehicle_status())
-        gains = ";".join(f"{v:.5g}" for v in self.law.gains.values()) if self.law is not None else ""
         self.flog.row([
             time.time(), self.mode, st.z_m, st.vz_mps, float(x[1]), self.r_mps, vz_ref,
             nb_msg.x[0] if nb_msg else math.nan, nb_msg.x[1] if nb_msg else math.nan,
             nb_msg.u_n if nb_msg else math.nan, nb_age if nb_msg else math.nan, self.sync_err_mps,
-            float(self.u_n), float(self.thrust), float(gain_norm), gains, st.battery_v, st.battery_remaining,
+            float(self.u_n), float(self.thrust), float(gain_norm), st.battery_v, st.battery_remaining,
             st.battery_current_a, st.flight_mode, int(st.armed), tick_dt_s,
             float(self.x_m[0]) if self.profile_t0 is not None and self.neighbour is None else math.nan,
             self.mocap.age_s(now) if self.mocap is not None else math.nan,
-            st.north_m, st.east_m, self.roll_deg, self.pitch_deg, self.exc_n,
+            st.north_m, st.east_m, self.roll_deg, self.pitch_deg, self.exc_n, *self._gain_values(),
+        ])
+
+    def _gain_values(self) -> list[float]:
+        """The adaptive parameters, in the order of the ``theta_*`` columns (nan before the law exists)."""
+        if self.law is None:
+            return [math.nan] * self._n_gains
+        return [float(v) for v in self.law.theta]
+
+    def _log_descent_row(self, dt_s: float) -> None:
+        """One tick-log row while PX4 flies the vehicle down (``land``, ``released``) and the final
+        ``landed`` one: the vehicle's telemetry; the agent commands nothing, so u, thrust, the
+        reference and the neighbour columns are empty."""
+        st = self.link.state
+        nan = math.nan
+        self.flog.row([
+            time.time(), self.mode, st.z_m, st.vz_mps, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan,
+            float(self.law.gain_norm) if self.law is not None else nan, st.battery_v, st.battery_remaining,
+            st.battery_current_a, st.flight_mode, int(st.armed), dt_s, nan,
+            self.mocap.age_s(time.monotonic()) if self.mocap is not None else nan,
+            st.north_m, st.east_m, nan, nan, nan, *self._gain_values(),
         ])
 
     def _hold_position(self, st, dt_s: float) -> None:
@@ -625,11 +746,14 @@ class Agent:
         while time.monotonic() < deadline:
             st = self.link.state
             self._publish_descent()
+            self._log_descent_row(DESCENT_PERIOD_S)
             if st.landed_state == "ON_GROUND" and not st.armed:
                 self.set_mode("landed", f"on ground and disarmed ({self.reason})")
+                self._log_descent_row(DESCENT_PERIOD_S)
                 return
-            await asyncio.sleep(0.1)
+            await asyncio.sleep(DESCENT_PERIOD_S)
         self.set_mode("failed", f"not landed {timeout_s:g} s after the land command")
+        self._log_descent_row(DESCENT_PERIOD_S)
 
     async def _watch_released(self, timeout_s: float = 600.0) -> None:
         """PX4 (or the pilot) has the vehicle: send nothing, wait until it is down and disarmed.
@@ -642,8 +766,10 @@ class Agent:
         while time.monotonic() < deadline:
             st = self.link.state
             self._publish_descent()
+            self._log_descent_row(DESCENT_PERIOD_S)
             if st.landed_state == "ON_GROUND" and not st.armed:
                 self.set_mode("landed", f"on ground and disarmed under PX4's control ({self.reason})")
+                self._log_descent_row(DESCENT_PERIOD_S)
                 return
             if self._pending_cmd is CommandAction.KILL:
                 self.set_mode("kill", f"kill command ({self._pending_why})")
@@ -657,7 +783,7 @@ class Agent:
                     self.flog.event("command", action="land", note=why)
                 except LinkError as err:
                     self.flog.event("error", message=f"{why}: {err}")
-            await asyncio.sleep(0.1)
+            await asyncio.sleep(DESCENT_PERIOD_S)
         self.set_mode("failed", f"still flying {timeout_s:g} s after PX4 took over")
 
     async def _finish(self) -> None:
@@ -671,6 +797,8 @@ class Agent:
                 self.set_mode("land", self.reason or "agent stopping")
             await self._land()
         self.bus.update_status(mode=self.mode, reason=self.reason, **self._vehicle_status())
+        if self.cfg.ulog.download and self.ticks and self.mode == "landed":
+            await self._download_ulog()
         await asyncio.sleep(0.1)
         if self.mocap is not None:
             await self.mocap.close()

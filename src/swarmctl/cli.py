@@ -25,10 +25,12 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "sim": ("swarmctl.sim.sim_cmd", "run the simulated vehicles of a swarm config (mock PX4 or PX4 SITL)"),
     "fly": ("swarmctl.fly", "fly a swarm: agents, broker and (backend mock or sitl) the simulated vehicles"),
     "agent": ("swarmctl.agent_cmd", "run one drone's agent alone (as on a companion computer)"),
+    "go": ("swarmctl.go", "the common start: send the go once every agent is in standby"),
     "monitor": ("swarmctl.monitor", "live ground-station view of a swarm on a broker"),
     "excite": ("swarmctl.excite", "identification flight: altitude hold + PRBS on the vertical force"),
     "endurance": ("swarmctl.endurance", "battery-endurance experiment (paper Experiment 4)"),
     "mocap-emulate": ("swarmctl.mocap.emulate_cmd", "stream NatNet frames like OptiTrack Motive"),
+    "report": ("swarmctl.report_cmd", "rebuild a run folder's summary and figures; write its self-contained HTML"),
     "experiments": ("swarmctl.experiments", "the paper's experiments 2, 3 and 5 on the fast simulator"),
     "secure": ("swarmctl.security.secure_cmd", "make the swarm's keys, certificates, passwords, ACL; run its broker"),
 }

@@ -527,6 +527,28 @@ class SitlConfig:
 
 
 @dataclass(frozen=True)
+class UlogConfig:
+    """Each vehicle's own PX4 flight log (ULog) in the run folder.
+
+    PX4 SITL's logs are in ``<run>/px4/inst<i>/log/`` already; a real vehicle keeps its log on
+    its SD card, which the agent can fetch over MAVLink after touchdown and disarm.
+
+    Attributes
+    ----------
+    download : bool
+        After landing, fetch the vehicle's newest log (MAVSDK's LogFiles plugin) into
+        ``<run>/px4/<drone>.ulg``. Off by default: over a 57600-baud telemetry radio a log takes
+        minutes; over Wi-Fi or a companion computer's UART seconds.
+    timeout_s : float
+        Give up (and delete the partial file) after this long [s]; the flight's result and exit
+        status do not depend on the download.
+    """
+
+    download: bool = _f(False)
+    timeout_s: float = _f(120.0, "s", 1.0, 3600.0)
+
+
+@dataclass(frozen=True)
 class SecurityConfig:
     """Who may talk on the bus (docs/security.md).
 
@@ -592,6 +614,8 @@ class SwarmConfig:
         Set the parameters, or only verify them (a lab that tunes its vehicles by hand).
     security : SecurityConfig
         Message authentication and the secure bus.
+    ulog : UlogConfig
+        Downloading each vehicle's PX4 flight log into the run folder after landing.
     path : str
         The file it was loaded from (not a YAML key).
     """
@@ -610,6 +634,7 @@ class SwarmConfig:
     px4_params: dict = _f({})
     px4_param_policy: Literal["set", "verify"] = _f("set")
     security: SecurityConfig = _f(SecurityConfig())
+    ulog: UlogConfig = _f(UlogConfig())
     path: str = field(default="", metadata={"internal": True})
 
     @property

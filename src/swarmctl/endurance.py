@@ -31,6 +31,10 @@ from swarmctl.flight_log import read_log
 #: Moving-average window for the voltage-fluctuation statistics [s].
 FLUCTUATION_WINDOW_S = 5.0
 
+#: How an endurance flight ends as the experiment means it to (the landing reasons the agent
+#: writes, :meth:`swarmctl.agent.Agent._check_endurance`); any other landing is a failsafe.
+END_REASONS = ("critical battery", "tracking failed", "endurance cap")
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``swarmctl endurance``."""
@@ -63,7 +67,8 @@ def chosen_drones(cfg: SwarmConfig, controller: str) -> dict[str, str]:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Fly the endurance experiment; exit 0 when every drone landed."""
+    """Fly the endurance experiment; the exit status of :mod:`swarmctl.outcome` (0: every drone
+    flew until its end condition — critical battery, tracking failure, the cap — and landed)."""
     from swarmctl.agent import EnduranceLimits
     from swarmctl.fly import run_and_report
 
@@ -127,6 +132,15 @@ def voltage_fluctuation(t_s: np.ndarray, v: np.ndarray, window_s: float = FLUCTU
             "max_step_v": float(np.max(np.abs(np.diff(v))))}
 
 
+def landing_reason(run_dir: Path, drone_id: str) -> str:
+    """Why the drone's agent first switched to ``land`` (its event log), "" if it never did."""
+    from swarmctl.flight_log import read_events
+
+    path = Path(run_dir) / f"{drone_id}.events.jsonl"
+    events = read_events(path) if path.exists() else []
+    return next((e.get("reason", "") for e in events if e.get("event") == "mode" and e.get("new") == "land"), "")
+
+
 def summarize(run_dir: Path, cfg: SwarmConfig, drones: dict[str, str], results: dict) -> dict:
     """Per-drone endurance metrics from the logs; writes summary.json, summary.md, voltage_force.png."""
     out = {}
@@ -137,7 +151,9 @@ def summarize(run_dir: Path, cfg: SwarmConfig, drones: dict[str, str], results: 
         res = results.get(d, {})
         entry = {"controller": "PID" if law == "pid" else "DMRAC (eq. 6a, on-board reference model)",
                  "mode": res.get("mode", "unknown"), "reason": res.get("reason", ""),
-                 "landed": bool(res.get("landed", False))}
+                 "landed": bool(res.get("landed", False)), "crashed": bool(res.get("crashed", False)),
+                 "took_off": bool(cols.get("t_s")),
+                 "completed": landing_reason(run_dir, d).startswith(END_REASONS)}
         if cols.get("t_s"):
             t = np.asarray(cols["t_s"])
             mode = np.asarray(cols["mode"])
@@ -185,12 +201,17 @@ def _markdown(summary: dict) -> str:
 
 
 def _plot(run_dir: Path, logs: dict, drones: dict) -> None:
+    """``voltage_force.{png,svg,pdf}``: normalized force and battery voltage of each drone (the
+    figure conventions of :mod:`swarmctl.run_plots`)."""
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, (ax_f, ax_v) = plt.subplots(2, 1, figsize=(9, 6), sharex=True)
+    from swarmctl.run_plots import FORMATS, PNG_DPI, WIDTH_IN
+
+    fig, (ax_f, ax_v) = plt.subplots(2, 1, figsize=(WIDTH_IN, 5.0), sharex=True, layout="constrained")
+    fig.suptitle(f"{Path(run_dir).name}: endurance, force and battery voltage", fontsize=10)
     t0 = min((c["t_s"][0] for c in logs.values() if c.get("t_s")), default=0.0)
     for d, cols in logs.items():
         if not cols.get("t_s"):
@@ -198,13 +219,13 @@ def _plot(run_dir: Path, logs: dict, drones: dict) -> None:
         t = np.asarray(cols["t_s"]) - t0
         label = f"{d} ({'PID' if drones[d] == 'pid' else 'DMRAC'})"
         ax_f.plot(t, cols["thrust_norm"], lw=0.8, label=label)
-        ax_v.plot(t, cols["battery_v"], lw=0.8, label=label)
+        ax_v.plot(t, cols["battery_v"], lw=0.8)
     ax_f.set_ylabel("normalized force [0..1]")
     ax_v.set_ylabel("battery voltage [V]")
     ax_v.set_xlabel("time [s]")
     for ax in (ax_f, ax_v):
         ax.grid(True, alpha=0.3)
-        ax.legend(fontsize=8)
-    fig.tight_layout()
-    fig.savefig(run_dir / "voltage_force.png", dpi=100)
+    fig.legend(loc="outside lower center", ncols=max(1, len(logs)), frameon=False, fontsize=8)
+    for fmt in FORMATS:
+        fig.savefig(run_dir / f"voltage_force.{fmt}", dpi=PNG_DPI if fmt == "png" else None)
     plt.close(fig)

@@ -36,6 +36,9 @@ from swarmctl.ident.excitation import prbs_band_rps, prbs_clock_period_s
 #: Default excitation amplitude as a fraction of the nominal hover force ``m_nom g``.
 DEFAULT_AMPLITUDE_FRACTION = 0.12
 
+#: The excitation counts as flown when it lasted at least this fraction of ``--duration``.
+COMPLETE_FRACTION = 0.95
+
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``swarmctl excite``."""
@@ -82,7 +85,8 @@ def design_prbs(cfg: SwarmConfig, duration_s: float, amplitude_n: float | None, 
 
 
 def run(args: argparse.Namespace) -> int:
-    """Fly the excitation; exit 0 when the drone flew it and landed, 2 on bad input."""
+    """Fly the excitation; the exit status of :mod:`swarmctl.outcome` (0: flew it whole and landed;
+    2 also on bad input)."""
     from swarmctl.fly import confirm_real_vehicles, run_and_report
 
     cfg = load_swarm(args.graph)
@@ -132,7 +136,8 @@ def summarize(run_dir: Path, cfg: SwarmConfig, drone_id: str, prbs: PRBS, result
     mode = np.asarray(cols.get("mode", []))
     sel = mode == "excite"
     entry = {"mode": res.get("mode", "unknown"), "reason": res.get("reason", ""),
-             "landed": bool(res.get("landed", False)), "excite_samples": int(sel.sum())}
+             "landed": bool(res.get("landed", False)), "crashed": bool(res.get("crashed", False)),
+             "took_off": bool(cols.get("t_s")), "excite_samples": int(sel.sum())}
     if sel.sum() > 1:
         t = np.asarray(cols["t_s"])[sel]
         vz = np.asarray(cols["vz_mps"])[sel]
@@ -142,14 +147,14 @@ def summarize(run_dir: Path, cfg: SwarmConfig, drone_id: str, prbs: PRBS, result
                       "vz_std_mps": float(np.nanstd(vz)), "u_std_n": float(np.nanstd(u)),
                       "altitude_range_m": [float(np.nanmin(alt)), float(np.nanmax(alt))],
                       "thrust_mean": float(np.nanmean(np.asarray(cols["thrust_norm"])[sel]))})
+    entry["completed"] = entry.get("excite_duration_s", 0.0) >= COMPLETE_FRACTION * prbs.duration_s
     summary = _clean({"swarm": cfg.swarm, "experiment": "excite", "drone": drone_id,
                       "excitation": {"kind": "prbs", "amplitude_n": prbs.amplitude,
                                      "clock_period_s": prbs.clock_period_s, "duration_s": prbs.duration_s,
                                      "seed": prbs.seed,
                                      "band_edge_rps": prbs_band_rps(prbs.clock_period_s)},
                       "drones": {drone_id: entry}, "log": str(run_dir / f"{drone_id}.csv"),
-                      "all_landed": entry["landed"] and entry["mode"] == "landed"
-                      and entry.get("excite_duration_s", 0.0) >= 0.95 * prbs.duration_s})
+                      "all_landed": entry["landed"] and entry["mode"] == "landed"})
     (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
     (run_dir / "summary.md").write_text(_markdown(summary))
     return summary

@@ -16,7 +16,6 @@ import contextlib
 import json
 import logging
 import math
-import shutil
 import signal
 import subprocess
 import sys
@@ -26,12 +25,6 @@ from pathlib import Path
 from swarmctl.config import ConfigError, SwarmConfig, load_swarm
 
 log = logging.getLogger("swarmctl.fly")
-
-#: Tolerance of "flew its whole profile" [s]: the leader's profile lasted the configured duration
-#: minus this, and every follower was still in its profile this close to the leader's end (a
-#: follower may enter late, while its chain reaches it, but must not leave early).
-PROFILE_SLACK_S = 1.0
-
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``swarmctl fly``."""
@@ -53,8 +46,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 
 def run(args: argparse.Namespace) -> int:
-    """Entry point of ``swarmctl fly``: exit 0 when every drone flew its whole profile and landed,
-    1 otherwise, 2 when nothing could take off."""
+    """Entry point of ``swarmctl fly``; the exit status of :mod:`swarmctl.outcome` (0 every drone
+    flew its whole profile and landed, 1 an agent crashed, 2 nothing took off, 3 landed early,
+    4 a vehicle not known to be down)."""
     cfg = load_swarm(args.graph)
     check_broker_arg(args.broker)
     if not confirm_real_vehicles("swarmctl fly", cfg, yes=args.yes, dry_run=args.dry_run):
@@ -108,27 +102,40 @@ def check_broker_arg(url: str | None, *, from_argv: bool = True) -> None:
 def run_and_report(name: str, cfg: SwarmConfig, runs: Path, as_json: bool, flight) -> int:
     """Check the ports, make the run folder, run ``flight(run_dir)`` (a coroutine), print the summary.
 
-    Returns the exit status: 0 when every drone landed (``all_landed``) and, where the summary
-    says so, flew its whole profile (``all_flew_profile``); 1 otherwise; 2 when the flight could
-    not be set up (nothing took off).
+    Returns the exit status of :mod:`swarmctl.outcome` from the summary's per-drone entries
+    (``took_off``, ``mode``, ``landed``, ``completed``, ``crashed``); 2 when the flight could not
+    be set up (nothing took off). The status and its meaning go into ``summary.json`` and
+    ``run.json`` too.
     """
+    from swarmctl.outcome import ExitCode, summary_exit_code
+    from swarmctl.run_record import finish_record
+
     try:
         check_ports_free(cfg, listen_s=0.3 if starts_vehicles(cfg) else 0.0)
         run_dir = new_run_dir(runs, cfg)
         summary = asyncio.run(flight(run_dir))
     except FlightSetupError as err:
         print(f"{name}: {err}", file=sys.stderr)
-        return 2
+        return ExitCode.SETUP
+    code = summary_exit_code(summary)
+    summary["exit_code"], summary["exit"] = int(code), code.meaning
+    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
+    finish_record(run_dir, cfg, code)
     if as_json:
         print(json.dumps(summary))
     else:
         print((run_dir / "summary.md").read_text())
         print(f"run folder: {run_dir}")
-    return 0 if summary.get("all_landed") and summary.get("all_flew_profile", True) else 1
+    if code != ExitCode.OK:
+        print(f"{name}: exit {int(code)}: {code.meaning}", file=sys.stderr)
+    return int(code)
 
 
 def new_run_dir(parent: Path, cfg: SwarmConfig) -> Path:
-    """A fresh ``<parent>/<YYYYmmdd-HHMMSS>-<swarm>/`` (suffixed if it exists) with a copy of the config."""
+    """A fresh ``<parent>/<YYYYmmdd-HHMMSS>-<swarm>/`` (suffixed if it exists) holding the resolved
+    config and the run's record (:func:`swarmctl.run_record.start_record`)."""
+    from swarmctl.run_record import start_record
+
     stamp = time.strftime("%Y%m%d-%H%M%S")
     run_dir = parent / f"{stamp}-{cfg.swarm}"
     n = 1
@@ -136,7 +143,7 @@ def new_run_dir(parent: Path, cfg: SwarmConfig) -> Path:
         n += 1
         run_dir = parent / f"{stamp}-{cfg.swarm}-{n}"
     run_dir.mkdir(parents=True)
-    shutil.copy(cfg.path, run_dir / "config.yaml")
+    start_record(run_dir, cfg)
     return run_dir
 
 
@@ -303,7 +310,26 @@ async def flight_environment(cfg: SwarmConfig, run_dir: Path, broker: str | None
         yield url
 
 
-async def run_agents(agents: list, name: str, progress=None) -> dict:
+async def common_start(agents: list) -> None:
+    """The in-process common start: once every agent (``wait_for_go``) is in ``standby``, go for
+    all; when one ends before (it failed its preflight), every other one is stopped before it arms."""
+    from swarmctl.go import ENDED_MODES
+
+    while True:
+        modes = {a.drone.id: a.mode for a in agents}
+        if all(m == "standby" for m in modes.values()):
+            for a in agents:
+                a.go("every drone in standby")
+            return
+        ended = [f"{d} is {m}" for d, m in modes.items() if m in ENDED_MODES]
+        if ended:
+            for a in agents:
+                a.request_stop(why=f"no common start: {', '.join(ended)}")
+            return
+        await asyncio.sleep(0.05)
+
+
+async def run_agents(agents: list, name: str, progress=None, starter=None) -> dict:
     """Run agents in this event loop until each has ended; Ctrl-C lands them all.
 
     Parameters
@@ -313,6 +339,8 @@ async def run_agents(agents: list, name: str, progress=None) -> dict:
         Command name for the Ctrl-C message.
     progress : coroutine or None
         Progress printer, cancelled at the end.
+    starter : coroutine or None
+        What starts agents waiting for a go (:func:`common_start`), cancelled at the end.
 
     Returns
     -------
@@ -328,19 +356,20 @@ async def run_agents(agents: list, name: str, progress=None) -> dict:
 
     with contextlib.suppress(NotImplementedError, RuntimeError):
         loop.add_signal_handler(signal.SIGINT, on_sigint)
-    printer = asyncio.create_task(progress) if progress is not None else None
+    helpers = [asyncio.create_task(c) for c in (progress, starter) if c is not None]
     try:
         done = await asyncio.gather(*(a.run() for a in agents), return_exceptions=True)
     finally:
-        if printer:
-            printer.cancel()
+        for task in helpers:
+            task.cancel()
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.remove_signal_handler(signal.SIGINT)
     results = {}
     for a, res in zip(agents, done, strict=True):
         if isinstance(res, BaseException):
             log.error("%s: agent crashed: %r", a.drone.id, res)
-            results[a.drone.id] = {"mode": "failed", "reason": f"agent crashed: {res!r}", "landed": False}
+            results[a.drone.id] = {"mode": "failed", "reason": f"agent crashed: {res!r}", "landed": False,
+                                   "crashed": True}
         else:
             results[a.drone.id] = {"mode": res.mode, "reason": res.reason, "landed": res.landed, "ticks": res.ticks}
     return results
@@ -350,51 +379,17 @@ async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, 
                     progress: bool = True, dry_run: bool = False) -> dict:
     """Fly ``cfg`` and return the summary (also written to ``run_dir``)."""
     from swarmctl.agent import Agent
-    from swarmctl.report import summarize
+    from swarmctl.report import flight_summary
 
     check_ports_free(cfg, listen_s=0.3 if starts_vehicles(cfg) else 0.0)
     async with flight_environment(cfg, run_dir, broker, mosquitto=distributed) as url:
         if distributed:
             results = await _fly_distributed(cfg, url, run_dir, progress, dry_run)
         else:
-            agents = [Agent(cfg, d.id, url, run_dir, dry_run=dry_run) for d in cfg.drones]
+            agents = [Agent(cfg, d.id, url, run_dir, dry_run=dry_run, wait_for_go=not dry_run) for d in cfg.drones]
             view = _progress(cfg, lambda: {a.drone.id: _agent_view(a) for a in agents}) if progress else None
-            results = await run_agents(agents, "swarmctl fly", view)
-    summary = summarize(run_dir, cfg, results)
-    for name, flew in flew_whole_profile(run_dir, cfg).items():
-        summary["drones"][name]["flew_profile"] = flew
-    # a drone that failed before takeoff is on the ground and disarmed, but it did not land
-    summary["all_landed"] = len(results) == len(cfg.drones) and all(
-        r.get("landed") and r.get("mode") == "landed" for r in results.values())
-    summary["all_flew_profile"] = all(e["flew_profile"] for e in summary["drones"].values())
-    if dry_run:  # nothing flies: every drone must have been checked
-        summary["dry_run"] = True
-        summary["all_landed"] = len(results) == len(cfg.drones) and all(
-            r.get("landed") and r.get("mode") == "checked" for r in results.values())
-        summary["all_flew_profile"] = summary["all_landed"]
-    (run_dir / "summary.json").write_text(json.dumps(summary, indent=2))
-    return summary
-
-
-def flew_whole_profile(run_dir: Path, cfg: SwarmConfig) -> dict[str, bool]:
-    """Per drone: did it fly the whole profile? From the tick logs (``mode`` and ``t_s`` columns).
-
-    The leader must have been in ``profile`` for ``profile.duration_s`` (less
-    :data:`PROFILE_SLACK_S`); a follower must have still been in ``profile`` within
-    :data:`PROFILE_SLACK_S` of the leader's last profile tick.
-    """
-    from swarmctl.flight_log import read_log
-
-    spans: dict[str, tuple[float, float] | None] = {}
-    for d in cfg.drones:
-        path = run_dir / f"{d.id}.csv"
-        cols = read_log(path) if path.exists() else {}
-        t = [float(ts) for ts, m in zip(cols.get("t_s", []), cols.get("mode", []), strict=True) if m == "profile"]
-        spans[d.id] = (t[0], t[-1]) if t else None
-    lead = spans.get(cfg.leader.id)
-    if lead is None or lead[1] - lead[0] < cfg.profile.duration_s - PROFILE_SLACK_S:
-        return dict.fromkeys(spans, False)
-    return {name: span is not None and span[1] >= lead[1] - PROFILE_SLACK_S for name, span in spans.items()}
+            results = await run_agents(agents, "swarmctl fly", view, None if dry_run else common_start(agents))
+    return flight_summary(run_dir, cfg, results, dry_run=dry_run)
 
 
 def _agent_view(a) -> dict:
@@ -418,7 +413,7 @@ async def _progress(cfg: SwarmConfig, view, period_s: float = 1.0) -> None:
 
 async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: bool, dry_run: bool = False) -> dict:
     procs = {}
-    extra = ["--dry-run"] if dry_run else ["--yes"]  # fly already had the confirmation
+    extra = ["--dry-run"] if dry_run else []  # the agents wait for the go: fly had the confirmation
     for d in cfg.drones:  # the URL goes through stdin: it may hold a password, and argv is world-readable
         procs[d.id] = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "swarmctl.cli", "agent", "--graph", cfg.path, "--id", d.id, "--broker", "-",
@@ -437,17 +432,17 @@ async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: 
 
     with contextlib.suppress(NotImplementedError, RuntimeError):
         loop.add_signal_handler(signal.SIGINT, on_sigint)
-    printer = None
-    if progress:
-        watcher = _GroundWatch(cfg, url)
-        await watcher.start()
-        printer = asyncio.create_task(_progress(cfg, watcher.view))
+    watcher = _GroundWatch(cfg, url)  # the ground station: the go, and the progress line
+    await watcher.start()
+    helpers = [asyncio.create_task(_progress(cfg, watcher.view))] if progress else []
+    if not dry_run:
+        helpers.append(asyncio.create_task(_distributed_go(cfg, watcher, procs)))
     try:
         outs = await asyncio.gather(*(p.communicate() for p in procs.values()))
     finally:
-        if printer:
-            printer.cancel()
-            await watcher.close()
+        for task in helpers:
+            task.cancel()
+        await watcher.close()
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.remove_signal_handler(signal.SIGINT)
     results = {}
@@ -456,19 +451,38 @@ async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: 
             results[name] = json.loads(out.decode().strip().splitlines()[-1])
         except (ValueError, IndexError):
             results[name] = {"mode": "failed", "reason": f"agent process exited {p.returncode}; see "
-                             f"{run_dir / (name + '.agent.log')}", "landed": False}
+                             f"{run_dir / (name + '.agent.log')}", "landed": False, "crashed": True}
     return results
 
 
+async def _distributed_go(cfg: SwarmConfig, watcher: _GroundWatch, procs: dict) -> None:
+    """The ground station's go (:func:`swarmctl.go.go_when_ready`) to the agent processes; a
+    refusal (land sent, nothing armed) is logged with its reason."""
+    from swarmctl.go import go_when_ready
+
+    def gone() -> str | None:
+        ended = [f"{name}: agent process exited {p.returncode}" for name, p in procs.items()
+                 if p.returncode is not None]
+        return "; ".join(ended) or None
+
+    if not await watcher.bus.wait_connected(cfg.failsafe.connect_timeout_s):
+        log.warning("no go: the ground station cannot reach the broker %s", watcher.bus.address)
+        return
+    result = await go_when_ready(watcher.bus, [d.id for d in cfg.drones], 3 * cfg.failsafe.connect_timeout_s + 30.0,
+                                 gone=gone)
+    if not result.sent:
+        log.warning("no go: %s; land sent, nothing armed", result.reason)
+
+
 class _GroundWatch:
-    """Progress view from the bus (what a ground station sees), for the distributed mode."""
+    """The ground station of the distributed mode: the go, and the progress view from the bus."""
 
     def __init__(self, cfg: SwarmConfig, url: str) -> None:
         from swarmctl.security.join import member_bus
         from swarmctl.security.store import GROUND
 
         self.cfg = cfg
-        self.bus = member_bus(cfg, url, "fly-progress", [d.id for d in cfg.drones], member=GROUND, role="ground")
+        self.bus = member_bus(cfg, url, "fly-ground", [d.id for d in cfg.drones], member=GROUND, role="ground")
 
     async def start(self) -> None:
         await self.bus.start()

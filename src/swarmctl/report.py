@@ -27,6 +27,11 @@ from swarmctl.flight_log import read_log
 
 SETTLING_BAND = 0.10
 
+#: Tolerance of "flew its whole profile" [s]: the leader's profile lasted the configured duration
+#: minus this, and every follower was still in its profile this close to the leader's end (a
+#: follower may enter late, while its chain reaches it, but must not leave early).
+PROFILE_SLACK_S = 1.0
+
 
 def _arr(cols: dict, name: str) -> np.ndarray:
     return np.asarray(cols.get(name, []), dtype=float)
@@ -104,7 +109,8 @@ def summarize(run_dir: Path, cfg, results: dict | None = None) -> dict:
         entry: dict = {"role": d.role, "hears": graph.in_neighbours(d.id), "law": graph.law(d.id)}
         if results and d.id in results:
             entry.update(results[d.id])
-        if not cols or not cols.get("t_s"):
+        entry["took_off"] = bool(cols and cols.get("t_s"))  # tick rows are written only once armed
+        if not entry["took_off"]:
             entry["error"] = "no log rows"
             drones[d.id] = entry
             continue
@@ -116,7 +122,7 @@ def summarize(run_dir: Path, cfg, results: dict | None = None) -> dict:
         bat = _arr(cols, "battery_v")
         entry.update({
             "profile_s": float(t[-1] - t[0]) if len(t) > 1 else 0.0,
-            "ticks": len(cols["t_s"]),
+            "log_rows": len(cols["t_s"]),
             "overshoot_pct": over, "settling_time_s": settle, "steps": steps,
             "thrust_variance": float(np.var(thrust)) if len(thrust) else math.nan,
             "u_variance_n2": float(np.var(u)) if len(u) else math.nan,
@@ -145,6 +151,8 @@ def summarize(run_dir: Path, cfg, results: dict | None = None) -> dict:
         summary["ground_truth"] = assess_run(run_dir, cfg)
     (run_dir / "summary.json").write_text(json.dumps(_clean(summary), indent=2))
     (run_dir / "summary.md").write_text(markdown(summary))
+    from swarmctl.run_plots import plot_run
+
     plot_run(run_dir, cfg, logs)
     return _clean(summary)
 
@@ -196,37 +204,43 @@ def markdown(summary: dict) -> str:
     return "\n".join([*lines, "", "## How each drone ended", *reasons, *truth, ""])
 
 
-def plot_run(run_dir: Path, cfg, logs: dict) -> None:
-    """v_z with reference, synchronization errors, thrust and adaptive gains, as PNGs."""
-    import matplotlib
 
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
+def flew_whole_profile(run_dir: Path, cfg) -> dict[str, bool]:
+    """Per drone: did it fly the whole profile? From the tick logs (``mode`` and ``t_s`` columns).
 
-    t0 = min((c["t_s"][0] for c in logs.values() if c.get("t_s")), default=0.0)
+    The leader must have been in ``profile`` for ``profile.duration_s`` (less
+    :data:`PROFILE_SLACK_S`); a follower must have still been in ``profile`` within
+    :data:`PROFILE_SLACK_S` of the leader's last profile tick.
+    """
+    spans: dict[str, tuple[float, float] | None] = {}
+    for d in cfg.drones:
+        path = Path(run_dir) / f"{d.id}.csv"
+        cols = read_log(path) if path.exists() else {}
+        t = [float(ts) for ts, m in zip(cols.get("t_s", []), cols.get("mode", []), strict=True) if m == "profile"]
+        spans[d.id] = (t[0], t[-1]) if t else None
+    lead = spans.get(cfg.leader.id)
+    if lead is None or lead[1] - lead[0] < cfg.profile.duration_s - PROFILE_SLACK_S:
+        return dict.fromkeys(spans, False)
+    return {name: span is not None and span[1] >= lead[1] - PROFILE_SLACK_S for name, span in spans.items()}
 
-    def series(cols, name):
-        return np.asarray(cols["t_s"]) - t0, _arr(cols, name)
 
-    panels = [("vz.png", "v_z [m/s] (NED, + down)", "vz_mps", True),
-              ("sync_error.png", "v_z - in-neighbour v_z [m/s]", "sync_err_mps", False),
-              ("thrust.png", "normalized thrust [0..1]", "thrust_norm", False),
-              ("gains.png", "adaptive-parameter norm", "gain_norm", False)]
-    for fname, ylabel, col, with_ref in panels:
-        fig, ax = plt.subplots(figsize=(9, 4))
-        for d in cfg.drones:
-            cols = logs.get(d.id)
-            if not cols or not cols.get("t_s") or (col in ("sync_err_mps", "gain_norm") and d.role == "leader"):
-                continue
-            t, y = series(cols, col)
-            ax.plot(t, y, lw=1, label=d.id)
-            if with_ref and d.role == "leader":
-                _, r = series(cols, "r_mps")
-                ax.plot(t, r, "k--", lw=0.8, label="reference")
-        ax.set_xlabel("time [s]")
-        ax.set_ylabel(ylabel)
-        ax.grid(True, alpha=0.3)
-        ax.legend(loc="upper right", fontsize=8)
-        fig.tight_layout()
-        fig.savefig(Path(run_dir) / fname, dpi=100)
-        plt.close(fig)
+def flight_summary(run_dir: Path, cfg, results: dict, dry_run: bool = False) -> dict:
+    """The summary of a ``swarmctl fly`` run (:func:`summarize`, then per drone ``flew_profile`` =
+    ``completed``, and ``all_landed`` / ``all_flew_profile``), written to ``summary.json``.
+
+    A drone that failed before takeoff is on the ground and disarmed, but it did not land: it
+    counts against ``all_landed``. In a dry run nothing flies and every drone must be ``checked``.
+    """
+    summary = summarize(run_dir, cfg, results)
+    for name, flew in flew_whole_profile(run_dir, cfg).items():
+        summary["drones"][name]["flew_profile"] = summary["drones"][name]["completed"] = flew
+    summary["all_landed"] = len(results) == len(cfg.drones) and all(
+        r.get("landed") and r.get("mode") == "landed" for r in results.values())
+    summary["all_flew_profile"] = all(e["flew_profile"] for e in summary["drones"].values())
+    if dry_run:
+        summary["dry_run"] = True
+        summary["all_landed"] = len(results) == len(cfg.drones) and all(
+            r.get("landed") and r.get("mode") == "checked" for r in results.values())
+        summary["all_flew_profile"] = summary["all_landed"]
+    (Path(run_dir) / "summary.json").write_text(json.dumps(summary, indent=2))
+    return summary

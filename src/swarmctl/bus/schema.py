@@ -184,8 +184,10 @@ class StatusMsg(msgspec.Struct, array_like=True, frozen=True, gc=False):
 
 
 class CommandAction(enum.StrEnum):
-    """Ground-station commands, most to least benign: hold < land < abort < kill."""
+    """Ground-station commands: ``go`` (the common start: agents waiting healthy and disarmed in
+    ``standby`` arm and fly), then the stops, most to least benign: hold < land < abort < kill."""
 
+    GO = "go"
     HOLD = "hold"
     LAND = "land"
     ABORT = "abort"

@@ -24,6 +24,8 @@ from dataclasses import dataclass, replace
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
 from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.info import InfoAsync
+from mavsdk.asyncio.plugins.log_files import LogFilesAsync
 from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.mocap import MocapAsync
 from mavsdk.asyncio.plugins.offboard import OffboardAsync
@@ -54,6 +56,56 @@ def route_mavsdk_logs() -> None:
 
 class LinkError(RuntimeError):
     """A vehicle could not be reached or refused a command; the message names drone, URL and sysid."""
+
+
+@dataclass(frozen=True)
+class AutopilotVersion:
+    """The vehicle's software, from its AUTOPILOT_VERSION (MAVSDK's Info plugin).
+
+    Attributes
+    ----------
+    flight_sw : str
+        Flight software version ``major.minor.patch`` (PX4's, e.g. ``1.16.0``).
+    flight_sw_type : str
+        Release type as MAVSDK names it (RELEASE, RC, BETA, ALPHA, DEV, UNKNOWN).
+    flight_sw_git_hash : str
+        Git hash of the flight software build ("" when the vehicle sends none).
+    vendor_sw : str
+        Vendor version ``major.minor.patch``.
+    os_sw : str
+        Operating system version ``major.minor.patch`` (NuttX on a flight controller).
+    os_sw_git_hash : str
+        Git hash of the operating system build.
+    """
+
+    flight_sw: str
+    flight_sw_type: str
+    flight_sw_git_hash: str
+    vendor_sw: str
+    os_sw: str
+    os_sw_git_hash: str
+
+
+@dataclass(frozen=True)
+class DownloadedLog:
+    """A flight log fetched from the vehicle (MAVSDK's LogFiles plugin).
+
+    Attributes
+    ----------
+    path : str
+        Where it was written.
+    size_bytes : int
+        Its size as the vehicle listed it.
+    entry_id : int
+        The vehicle's log id.
+    date : str
+        The vehicle's UTC time stamp of the log (ISO 8601; 1970 when it had no clock).
+    """
+
+    path: str
+    size_bytes: int
+    entry_id: int
+    date: str
 
 
 @dataclass(frozen=True)
@@ -150,6 +202,7 @@ class DroneLink:
         self.param: ParamAsync | None = None
         self.mocap: MocapAsync | None = None
         self.mavlink_direct: MavlinkDirectAsync | None = None  # raw messages MAVSDK has no call for (ODOMETRY)
+        self.info: InfoAsync | None = None  # AUTOPILOT_VERSION
         self.setpoints_sent = 0
         self._param_types: dict[str, str] = {}  # parameter name -> "int" | "float", learned on read
 
@@ -194,6 +247,7 @@ class DroneLink:
         self.param = ParamAsync(self._system)
         self.mocap = MocapAsync(self._system)
         self.mavlink_direct = MavlinkDirectAsync(self._system)
+        self.info = InfoAsync(self._system)
         self._start_drains()
         log.info("%s: connected", self._where())
 
@@ -263,6 +317,56 @@ class DroneLink:
         if self._mavsdk is not None:
             self._mavsdk.destroy()
             self._mavsdk = None
+
+    # ------------------------------------------------------------------ software and logs
+
+    async def read_version(self, timeout_s: float = 5.0) -> AutopilotVersion:
+        """The vehicle's AUTOPILOT_VERSION; LinkError when it sends none within ``timeout_s``."""
+        try:
+            v = await asyncio.wait_for(self.info.get_version(), timeout_s)
+        except Exception as err:
+            raise LinkError(f"{self._where()}: no AUTOPILOT_VERSION within {timeout_s:g} s: "
+                            f"{err or type(err).__name__}") from None
+        kind = getattr(v.flight_sw_version_type, "name", str(v.flight_sw_version_type))
+        return AutopilotVersion(
+            flight_sw=f"{v.flight_sw_major}.{v.flight_sw_minor}.{v.flight_sw_patch}", flight_sw_type=kind,
+            flight_sw_git_hash=v.flight_sw_git_hash,
+            vendor_sw=f"{v.flight_sw_vendor_major}.{v.flight_sw_vendor_minor}.{v.flight_sw_vendor_patch}",
+            os_sw=f"{v.os_sw_major}.{v.os_sw_minor}.{v.os_sw_patch}", os_sw_git_hash=v.os_sw_git_hash)
+
+    async def download_latest_log(self, path: str, timeout_s: float) -> DownloadedLog:
+        """Fetch the vehicle's newest flight log (PX4 closes it at disarm) into ``path``.
+
+        Bounded by ``timeout_s`` for the listing and the download together; on a timeout the
+        download is cancelled (MAVSDK deletes the partial file).
+
+        Raises
+        ------
+        LinkError
+            The vehicle lists no log, refuses, or the time ran out.
+        """
+        plugin = LogFilesAsync(self._system)
+        deadline = time.monotonic() + timeout_s
+
+        async def fetch() -> DownloadedLog:
+            entries = await plugin.get_entries()
+            if not entries:
+                raise LinkError(f"{self._where()}: the vehicle lists no flight log")
+            newest = max(entries, key=lambda e: e.id)
+            async for _result, _progress in plugin.download_log_file(newest, path):
+                pass
+            return DownloadedLog(path, int(newest.size_bytes), int(newest.id), str(newest.date))
+
+        try:
+            return await asyncio.wait_for(fetch(), max(0.0, deadline - time.monotonic()))
+        except LinkError:
+            raise
+        except TimeoutError:
+            with contextlib.suppress(Exception):
+                await plugin.cancel_download_log_file()
+            raise LinkError(f"{self._where()}: flight log not downloaded within {timeout_s:g} s") from None
+        except Exception as err:
+            raise LinkError(f"{self._where()}: flight log download failed: {err or type(err).__name__}") from None
 
     # ------------------------------------------------------------------ preflight
 
