@@ -140,7 +140,7 @@ def test_ctrl_c_lands_every_drone(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 1, err[-3000:]  # landed, but the profile was cut short
+    assert proc.returncode == 3, err[-3000:]  # landed, but the profile was cut short (outcome.FAILSAFE)
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["all_landed"] and not summary["all_flew_profile"]
     run_dir = only_run_dir(runs)

@@ -76,7 +76,7 @@ def test_three_chain_flies_on_mocap(tmp_path):
 def test_dropout_of_one_body_warns_then_lands_that_drone(tmp_path):
     """f2's rigid body goes untracked for good 10 s into the stream (the swarm is flying by then)."""
     summary, _ = fly_json(mocap_config(tmp_path, duration_s=12.0, dropouts=["f2:10:1e9"]), tmp_path / "runs",
-                          returncode=1)  # f2 landed before the end of the profile
+                          returncode=3)  # f2 landed before the end of the profile (FAILSAFE)
     run_dir = only_run_dir(tmp_path / "runs")
     assert summary["all_landed"] is True and summary["all_flew_profile"] is False
     assert not summary["drones"]["f2"]["flew_profile"] and summary["drones"]["leader"]["flew_profile"]

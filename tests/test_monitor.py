@@ -308,7 +308,7 @@ async def test_app_rows_then_l_lands_every_vehicle(tmp_path, mosquitto_broker):
             out, _ = fly.communicate(timeout=10)
             await pilot.pause(0.5)
             assert {cell(app, d, "mode") for d in DRONES} <= {"land", "landed"}
-    assert fly.returncode == 1, fly_log(fly)  # every drone landed, before the end of its profile
+    assert fly.returncode == 3, fly_log(fly)  # every drone landed, before the end of its profile
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["all_landed"] is True
     run_dir = only_run_dir(runs)

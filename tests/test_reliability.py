@@ -60,7 +60,7 @@ def test_default_offboard_loss_action_is_land(tmp_path):
 def test_killed_leader_agent_its_follower_acts_on_the_last_will(tmp_path):
     """``kill -9`` of the leader's agent in ``--distributed``: f1 holds on the will at once (its
     reason says offline, not stale: neighbour_stale_s is 5 s here), lands after neighbour_lost_s;
-    f2 follows f1 down; fly exits 1 (not every drone flew its profile)."""
+    f2 follows f1 down; fly exits 4: the leader's vehicle is not known to be down (its agent died)."""
 
     def edit(data):
         data["profile"]["duration_s"] = 60.0
@@ -90,7 +90,7 @@ def test_killed_leader_agent_its_follower_acts_on_the_last_will(tmp_path):
     finally:
         if proc.poll() is None:
             proc.kill()
-    assert proc.returncode == 1, err[-3000:]
+    assert proc.returncode == 4, err[-3000:]  # outcome.NOT_LANDED
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["drones"]["leader"]["mode"] == "failed"
     run_dir = next(runs.iterdir())
@@ -112,7 +112,7 @@ def test_fly_with_an_unreachable_broker_fails(tmp_path):
     cfg = swarm_config(tmp_path, edit=edit)
     proc = swarmctl("fly", "--graph", str(cfg), "--runs", str(tmp_path / "runs"), "--json", "--quiet",
                     "--broker", f"mqtt://127.0.0.1:{free_tcp_port()}", timeout=180)
-    assert proc.returncode == 1, proc.stderr[-2000:]
+    assert proc.returncode == 2, proc.stderr[-2000:]  # outcome.SETUP: nothing took off
     summary = json.loads(proc.stdout.strip().splitlines()[-1])
     assert summary["all_landed"] is False and summary["all_flew_profile"] is False
     assert {d["mode"] for d in summary["drones"].values()} == {"failed"}
