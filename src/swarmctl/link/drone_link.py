@@ -54,6 +54,10 @@ def route_mavsdk_logs() -> None:
     _routed = True
 
 
+#: A vehicle's newest flight log must keep its size this long before it is fetched [s].
+LOG_SETTLE_S = 1.0
+
+
 class LinkError(RuntimeError):
     """A vehicle could not be reached or refused a command; the message names drone, URL and sysid."""
 
@@ -337,8 +341,9 @@ class DroneLink:
     async def download_latest_log(self, path: str, timeout_s: float) -> DownloadedLog:
         """Fetch the vehicle's newest flight log (PX4 closes it at disarm) into ``path``.
 
-        Bounded by ``timeout_s`` for the listing and the download together; on a timeout the
-        download is cancelled (MAVSDK deletes the partial file).
+        The log is listed until its size stays the same for :data:`LOG_SETTLE_S`, then fetched;
+        all of it is bounded by ``timeout_s``; on a timeout the download is cancelled (MAVSDK
+        deletes the partial file).
 
         Raises
         ------
@@ -348,11 +353,22 @@ class DroneLink:
         plugin = LogFilesAsync(self._system)
         deadline = time.monotonic() + timeout_s
 
-        async def fetch() -> DownloadedLog:
+        async def newest_entry():
             entries = await plugin.get_entries()
             if not entries:
                 raise LinkError(f"{self._where()}: the vehicle lists no flight log")
-            newest = max(entries, key=lambda e: e.id)
+            return max(entries, key=lambda e: e.id)
+
+        async def fetch() -> DownloadedLog:
+            # PX4's logger still writes its last buffers after disarm: list again until the newest
+            # log stops growing (measured on SITL: listed at once, 0.26 s of the flight's end was cut)
+            newest = await newest_entry()
+            while True:
+                await asyncio.sleep(LOG_SETTLE_S)
+                again = await newest_entry()
+                if again.id == newest.id and again.size_bytes == newest.size_bytes:
+                    break
+                newest = again
             async for _result, _progress in plugin.download_log_file(newest, path):
                 pass
             return DownloadedLog(path, int(newest.size_bytes), int(newest.id), str(newest.date))
