@@ -118,6 +118,8 @@ def test_docs_link_no_file_outside_the_project():
         for target in re.findall(r"\]\(([^)#\s]+)", text):
             if "://" not in target and not (doc.parent / target).exists():
                 bad.append(f"{doc.name}: link {target}")
+        for name in re.findall(r"(?<![\w.])(/(?:work|home|root)/[^\s`)]+)", text):
+            bad.append(f"{doc.name}: names {name}, a path on one machine")
         for name in re.findall(r"`(notes/[^`\s]+)`", text):
             bad.append(f"{doc.name}: names {name}, which is not in the project")
         for name in re.findall(r"(?<![\w/.-])((?:docs|configs|sitl|scripts|bench|tests|src)/[\w./*-]*[\w*])", text):

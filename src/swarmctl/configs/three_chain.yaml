@@ -86,3 +86,7 @@ security:                     # who may talk on the bus (docs/security.md)
   secrets: ""                 # keys folder (swarmctl secure init), relative to this file; "" = ~/.swarmctl/swarms/<swarm>
   freshness_s: 3.0            # messages whose timestamp is off the receiver's clock by more are stale [s]
   tls: false                  # the secure bus: TLS + client certificates + passwords + ACL on mosquitto [true|false]
+
+ulog:                         # each vehicle's own PX4 flight log (ULog) in the run folder (docs/real-drones.md)
+  download: false             # after landing, fetch it over MAVLink into runs/<run>/px4/<drone>.ulg [true|false]
+  timeout_s: 120.0            # give up the download after this long [s]
