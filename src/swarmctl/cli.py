@@ -18,18 +18,21 @@ from swarmctl.security.store import SecretsError
 
 #: sub-command -> (module, one-line help)
 COMMANDS: dict[str, tuple[str, str]] = {
+    "init": ("swarmctl.init_cmd", "write a self-contained starting config (and its models) to edit"),
     "check": ("swarmctl.check_cmd", "validate a swarm config and print its communication graph"),
     "identify": ("swarmctl.identify_cmd", "identify the vertical-velocity model from an excitation flight log"),
     "tune": ("swarmctl.tune", "loop-shaping PID design for the leader from an identified model"),
     "sim": ("swarmctl.sim.sim_cmd", "run the simulated vehicles of a swarm config (mock PX4 or PX4 SITL)"),
     "fly": ("swarmctl.fly", "fly a swarm: agents, broker and (backend mock or sitl) the simulated vehicles"),
     "agent": ("swarmctl.agent_cmd", "run one drone's agent alone (as on a companion computer)"),
+    "go": ("swarmctl.go", "the common start: send the go once every agent is in standby"),
     "monitor": ("swarmctl.monitor", "live ground-station view of a swarm on a broker"),
     "bus": ("swarmctl.bus.dump_cmd", "read the bus: `bus dump` prints every message decoded, as JSON lines"),
     "excite": ("swarmctl.excite", "identification flight: altitude hold + PRBS on the vertical force"),
     "endurance": ("swarmctl.endurance", "battery-endurance experiment (paper Experiment 4)"),
     "mocap-emulate": ("swarmctl.mocap.emulate_cmd", "stream NatNet frames like OptiTrack Motive"),
     "experiment": ("swarmctl.experiments", "the paper's five experiments, their figures and Table I (fast or mock)"),
+    "report": ("swarmctl.report_cmd", "rebuild a run folder's summary and figures; write its self-contained HTML"),
     "secure": ("swarmctl.security.secure_cmd", "make the swarm's keys, certificates, passwords, ACL; run its broker"),
 }
 

@@ -197,10 +197,12 @@ class StatusMsg(msgspec.Struct, array_like=True, frozen=True, gc=False):
 
 
 class CommandAction(enum.StrEnum):
-    """Ground-station commands: ``resume`` ends a commanded hold; then most to least benign:
-    hold < land < abort < kill. A decoder of an older schema drops ``resume`` as malformed (the
-    drone stays in its hold: fail safe)."""
+    """Ground-station commands: ``go`` (the common start: agents waiting healthy and disarmed in
+    ``standby`` arm and fly), ``resume`` (ends a commanded hold), then the stops, most to least
+    benign: hold < land < abort < kill. A decoder of an older schema drops ``go`` and ``resume`` as
+    malformed (the drone stays in standby or in its hold: fail safe)."""
 
+    GO = "go"
     RESUME = "resume"
     HOLD = "hold"
     LAND = "land"
