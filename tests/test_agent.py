@@ -233,3 +233,25 @@ async def test_follower_lands_when_neighbour_stays_silent(tmp_path, mosquitto_br
     names = [m for m, _ in modes]
     assert names.index("hold") < names.index("land")  # first hold, then land
     assert "in-neighbour leader silent for" in modes[names.index("land")][1]
+
+
+async def test_a_climb_that_does_not_settle_lands(tmp_path, mosquitto_broker):
+    """On SITL, a height estimate without a reference kept the leader 'climbing' for 100 s at
+    1.2 m (v_z estimate -0.4 m/s, thrust creeping to its limit). A climb that has not settled at the
+    start altitude within failsafe.climb_timeout_s lands, and says why."""
+    def edit(data):
+        data["failsafe"]["climb_timeout_s"] = 1.0  # the mock's climb to 1.5 m and 1 s settle take ~4 s
+
+    stack = contextlib.AsyncExitStack()
+    _cfg, _vehicles, leader, _f1, run_dir = await stack.enter_async_context(
+        leader_and_follower(tmp_path, mosquitto_broker.url, edit))
+    try:
+        result = await asyncio.wait_for(leader.run(), 60)
+    finally:
+        await stack.aclose()
+    assert result.landed, result
+    modes = [(e["new"], e["reason"]) for e in read_events(run_dir / "leader.events.jsonl") if e["event"] == "mode"]
+    names = [m for m, _ in modes]
+    assert "ready" not in names, modes
+    assert names[names.index("climb") + 1] == "land", modes
+    assert "failsafe.climb_timeout_s = 1 s" in modes[names.index("land")][1], modes

@@ -232,6 +232,7 @@ class Agent:
         self.dt_s = 1.0 / cfg.loop_rate_hz
         self.mode = "init"
         self.reason = ""
+        self._mode_since = time.monotonic()  # when the current mode began [s, monotonic]
         self.ticks = 0
         self.seq = 0
         self.u_n = 0.0
@@ -277,6 +278,7 @@ class Agent:
         log.info("%s: %s -> %s (%s)", self.drone.id, self.mode, mode, reason)
         self.flog.event("mode", drone=self.drone.id, old=self.mode, new=mode, reason=reason)
         self.mode, self.reason = mode, reason
+        self._mode_since = time.monotonic()
         self.bus.update_status(mode=mode, reason=reason, **self._vehicle_status())
 
     def _vehicle_status(self) -> dict:
@@ -696,6 +698,10 @@ class Agent:
             self.set_mode("released", released)
         elif reason is not None:
             self.set_mode("land", reason)
+        elif self.mode == "climb" and now - self._mode_since > fs.climb_timeout_s:
+            self.set_mode("land", f"climb did not settle at {self.cfg.profile.start_altitude_m:g} m within "
+                          f"failsafe.climb_timeout_s = {fs.climb_timeout_s:g} s (at {-st.z_m:.2f} m, "
+                          f"v_z {st.vz_mps:+.2f} m/s, thrust {self.thrust:.2f})")
         elif self.neighbour is not None and self.mode in ("ready", "profile", "hold"):
             self._check_neighbour(now, nb_msg, nb_age, fs)
 

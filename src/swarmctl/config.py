@@ -436,6 +436,9 @@ class FailsafeConfig:
         Land when the remaining charge falls below this fraction.
     connect_timeout_s : float
         Time allowed to connect and become healthy [s].
+    climb_timeout_s : float
+        A drone still climbing this long after takeoff (not settled within 0.15 m and 0.15 m/s of
+        the start altitude: a wrong hover thrust, a height estimate without a reference) lands [s].
     """
 
     neighbour_stale_s: float = _f(0.5, "s", 0.0, 60.0, lo_open=True)
@@ -446,6 +449,7 @@ class FailsafeConfig:
     max_abs_vz_mps: float = _f(3.0, "m/s", 0.0, 20.0, lo_open=True)
     battery_land_remaining: float = _f(0.10, "1", 0.0, 1.0)
     connect_timeout_s: float = _f(30.0, "s", 0.0, 600.0, lo_open=True)
+    climb_timeout_s: float = _f(30.0, "s", 0.0, 600.0, lo_open=True)
 
 
 @dataclass(frozen=True)

@@ -8,11 +8,10 @@ every backend:
 
 * :func:`fly_fast` -- the fast simulator (:mod:`swarmctl.sim.fastsim`), simulated time, pure;
 * :func:`fly_mock` -- real agents, MQTT bus and MAVSDK against the mock PX4 fleet, real time:
-  exactly ``swarmctl fly`` / ``swarmctl endurance`` on a config written for the flight.
-
-A PX4 SITL backend has the signature of :func:`fly_mock` (write the flight's config with
-:func:`flight_config_file` for ``backend: sitl``, fly it, read the logs with :func:`traces_from_logs`)
-and is added to :data:`BACKENDS`.
+  exactly ``swarmctl fly`` / ``swarmctl endurance`` on a config written for the flight;
+* :func:`fly_sitl` -- the same agents against PX4 SITL instances (the config must be a ``backend:
+  sitl`` one, e.g. ``three_chain_sitl.yaml``: its drones keep their instance ports), through a
+  mosquitto started for the flight.
 
 Units: SI, NED (``v_z`` positive down), time from the leader's profile start [s].
 """
@@ -29,7 +28,7 @@ import numpy as np
 
 from swarmctl.config import SwarmConfig
 
-__all__ = ["BACKENDS", "DroneTrace", "Flight", "fly_fast", "fly_mock", "traces_from_logs"]
+__all__ = ["BACKENDS", "DroneTrace", "Flight", "fly_fast", "fly_mock", "fly_sitl", "traces_from_logs"]
 
 #: Hover before the profile in the fast simulator [s]: the PID's integrator finds the hover force
 #: (its integral time kp/ki is 2 s), as in the agents' climb and ready phases.
@@ -185,7 +184,8 @@ def _endurance_end():
 
 def flight_config_file(flight: Flight, path: Path, backend: str) -> Path:
     """Write ``flight.cfg`` as a swarm config YAML at ``path`` for ``backend`` (the config's
-    ``backend:`` key), on free UDP ports, and return it.
+    ``backend:`` key) and return it: for ``mock`` on free UDP ports; for ``sitl`` the drones keep
+    their ports (PX4 instance ``i`` sends to 14540 + i) and the emulated Motive gets a free port.
 
     The gains and nominal-model files are referenced by absolute paths, so the written config
     loads from anywhere.
@@ -204,11 +204,18 @@ def flight_config_file(flight: Flight, path: Path, backend: str) -> Path:
     if raw["control"]["dmrac"].get("nominal_model"):
         raw["control"]["dmrac"]["nominal_model"] = str((base / raw["control"]["dmrac"]["nominal_model"]).resolve())
     socks = []
-    for d in raw["drones"]:
+
+    def free_port() -> int:
         s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
         s.bind(("127.0.0.1", 0))
         socks.append(s)
-        d["url"] = f"udpin://0.0.0.0:{s.getsockname()[1]}"
+        return s.getsockname()[1]
+
+    if backend == "sitl":
+        raw["mocap"]["command_port"] = free_port()
+    else:
+        for d in raw["drones"]:
+            d["url"] = f"udpin://0.0.0.0:{free_port()}"
     for s in socks:
         s.close()
     path.parent.mkdir(parents=True, exist_ok=True)
@@ -223,21 +230,33 @@ def fly_mock(flight: Flight, out_dir: Path) -> dict[str, DroneTrace]:
     ``swarmctl fly`` would (solo drones as ``swarmctl endurance`` flies them); the logs stay in
     ``out_dir``.
     """
+    return _fly_agents(flight, out_dir, "mock")
+
+
+def fly_sitl(flight: Flight, out_dir: Path) -> dict[str, DroneTrace]:
+    """Fly ``flight`` on PX4 SITL (SIH): one instance per drone, started from the PX4 build the
+    config or ``$SWARMCTL_PX4_DIR`` names, the agents on its ground truth through the emulated
+    Motive, a mosquitto broker started for the flight (the embedded broker lags under load).
+    The PX4 instances' folders and ULogs stay in ``out_dir/px4``."""
+    return _fly_agents(flight, out_dir, "sitl")
+
+
+def _fly_agents(flight: Flight, out_dir: Path, backend: str) -> dict[str, DroneTrace]:
     from swarmctl.agent import Agent, EnduranceLimits
     from swarmctl.config import load_swarm
-    from swarmctl.fly import FlightSetupError, check_ports_free, flight_environment, run_agents
+    from swarmctl.fly import FlightSetupError, check_ports_free, flight_environment, run_agents, starts_vehicles
 
     out_dir = Path(out_dir)
-    cfg = load_swarm(flight_config_file(flight, out_dir / "config.yaml", "mock"))
-    check_ports_free(cfg)
+    cfg = load_swarm(flight_config_file(flight, out_dir / "config.yaml", backend))
     limits = EnduranceLimits(max_duration_s=flight.max_duration_s) if flight.endurance else None
 
     async def fly() -> dict:
-        async with flight_environment(cfg, out_dir) as url:
+        async with flight_environment(cfg, out_dir, mosquitto=backend == "sitl") as url:
             agents = [Agent(cfg, d.id, url, out_dir, solo=flight.solo.get(d.id), endurance=limits) for d in cfg.drones]
             return await run_agents(agents, "swarmctl experiment")
 
     try:
+        check_ports_free(cfg, listen_s=0.3 if starts_vehicles(cfg) else 0.0)
         results = asyncio.run(fly())
     except FlightSetupError as err:  # nothing took off: every drone's trace is empty, with the reason
         empty = np.zeros(0)
@@ -273,4 +292,4 @@ def traces_from_logs(flight: Flight, run_dir: Path, ends: dict[str, str]) -> dic
 
 
 #: Backend name -> flying function (``--backend``).
-BACKENDS = {"fast": fly_fast, "mock": fly_mock}
+BACKENDS = {"fast": fly_fast, "mock": fly_mock, "sitl": fly_sitl}

@@ -319,10 +319,14 @@ def markdown(res: dict, cfg: SwarmConfig, numbers, backend: str, seeds: int, pic
     from swarmctl.sim.sim_cmd import truth_of
 
     p = cfg.profile
-    truths = sorted({f"{d.sim.truth.preset}" for d in cfg.drones})
+    if backend == "sitl":  # the vehicles are PX4's SIH, not the mock: no truth preset applies
+        plant = "plant: PX4 SITL (SIH airframe), its own physics"
+    else:
+        truths = sorted({f"{d.sim.truth.preset}" for d in cfg.drones})
+        plant = f"truth preset(s) {', '.join(truths)} ({truth_of(cfg.leader)})"
     lines = [f"# The paper's experiments on the `{backend}` backend", "",
-             f"Config `{cfg.path}` (controller parameters, profile, airframes); truth preset(s) {', '.join(truths)} "
-             f"({truth_of(cfg.leader)}); profile ±{p.amplitude_mps:g} m/s square wave, period {p.period_s:g} s, "
+             f"Config `{cfg.path}` (controller parameters, profile, airframes); {plant}; "
+             f"profile ±{p.amplitude_mps:g} m/s square wave, period {p.period_s:g} s, "
              f"{p.duration_s:g} s at {cfg.loop_rate_hz:g} Hz from {p.start_altitude_m:g} m (Experiment 4: repeated); "
              f"{seeds} seed(s), {res['_flights']} flights in {res['_wall_s']:.1f} s of wall time.", "",
              f"Overshoot and settling time: mean over the reference steps, settling band ±{SETTLING_BAND:.0%} of the "

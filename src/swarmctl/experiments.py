@@ -12,7 +12,7 @@ the airframe and truth (``sim:``) of its leader for the drones it adds:
    until critical battery or lost tracking;
 5. *Three-drone network* -- the config's own graph (the chain leader -> f1 -> f2: eq. 10 for f2).
 
-A backend (:mod:`swarmctl.experiment_backends`: ``fast`` or ``mock``) flies each flight; every
+A backend (:mod:`swarmctl.experiment_backends`: ``fast``, ``mock`` or ``sitl``) flies each flight; every
 metric is computed here from the traces, the same way for every backend (:func:`drone_metrics`):
 
 * overshoot [%] and settling time [s] as :func:`swarmctl.report.step_metrics` (mean over the
@@ -116,9 +116,13 @@ def flights(number: int, cfg: SwarmConfig, seed: int = 0) -> list[Flight]:
     lead = cfg.leader
     base = lead.sim.seed + 100 * seed
 
+    # The mock flies without motion capture; on SITL the config's mocap is the vehicles' ground
+    # truth (its EKF2 parameters fuse it: without it PX4's height estimate has no reference).
+    mocap = cfg.mocap if cfg.backend == "sitl" else dataclasses.replace(cfg.mocap, source="none")
+
     def swarm(name, drones, edges, solo=None, endurance=False) -> Flight:
-        return Flight(name, dataclasses.replace(cfg, drones=drones, edges=edges, mocap=dataclasses.replace(
-            cfg.mocap, source="none")), solo=solo or {}, endurance=endurance)
+        return Flight(name, dataclasses.replace(cfg, drones=drones, edges=edges, mocap=mocap),
+                      solo=solo or {}, endurance=endurance)
 
     if number in (1, 4):
         pid, mrac = _drone(lead, "pid", "leader", 1, 0.0, base), _drone(lead, "mrac", "follower", 2, 0.0, base + 1)

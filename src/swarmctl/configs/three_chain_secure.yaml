@@ -85,6 +85,7 @@ failsafe:                     # failsafe thresholds
   max_abs_vz_mps: 3.0         # |v_z| above this is a tracking failure: hold [m/s]
   battery_land_remaining: 0.10  # land below this remaining charge [0..1]
   connect_timeout_s: 30.0     # time allowed to connect and become healthy [s]
+  climb_timeout_s: 30.0       # still climbing this long after takeoff (not settled at the start altitude): land [s]
 
 security:                     # who may talk on the bus (docs/security.md)
   message_auth: true          # MAC/signature, epoch, seq, timestamp on every message; forged/replayed/stale dropped [true|false]
