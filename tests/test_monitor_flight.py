@@ -33,6 +33,7 @@ from swarmctl.config import load_swarm
 from swarmctl.flight_log import read_events
 from swarmctl.monitor import MonitorApp, SwarmLink
 from swarmctl.monitor_view import SwarmView
+from swarmctl.outcome import ExitCode
 from swarmctl.security.join import bus_kwargs, prepare
 from swarmctl.security.store import GROUND
 from test_monitor import flight, fly_log, only_run_dir
@@ -112,7 +113,7 @@ async def test_at_80x24_a_per_drone_land_lands_only_that_drone(tmp_path, mosquit
             await pilot.press("l")
             await until(pilot, lambda: fly.poll() is not None, 60, "fly to exit after the land command", fly)
             out, _ = fly.communicate(timeout=10)
-    assert fly.returncode == 1, fly_log(fly)  # every drone landed, before the end of its profile
+    assert fly.returncode == ExitCode.FAILSAFE, fly_log(fly)  # every drone landed, before the end of its profile
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["all_landed"] is True
     run_dir = only_run_dir(runs)
