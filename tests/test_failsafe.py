@@ -9,7 +9,7 @@ import pytest
 
 from swarmctl.config import FailsafeConfig
 from swarmctl.failsafe import RELEASE_CONFIRM_S, land_reason, released_reason
-from swarmctl.link.drone_link import VehicleState
+from swarmctl.vehicle_state import VehicleState
 
 LIMITS = FailsafeConfig()
 NOW = 100.0

@@ -49,6 +49,7 @@ from swarmctl.flight_log import FlightLog
 from swarmctl.graph import SwarmGraph
 from swarmctl.link.drone_link import DroneLink, LinkError
 from swarmctl.model import nominal_companion_model
+from swarmctl.modes import FLYING_MODES, AgentMode
 from swarmctl.preflight import FAILSAFE_PARAMS, param_mismatches, same_param_value, unlisted_failsafe_params
 from swarmctl.security.join import member_bus
 
@@ -57,8 +58,9 @@ log = logging.getLogger(__name__)
 #: Stopping commands, least to most severe: a pending command is replaced only by one at least as severe.
 _SEVERITY = (CommandAction.HOLD, CommandAction.LAND, CommandAction.ABORT, CommandAction.KILL)
 
-#: Agent modes in which the agent sends offboard setpoints.
-FLYING_MODES = ("climb", "ready", "profile", "excite", "hold")
+#: In-neighbour modes that end a follower's flight: it lands.
+NEIGHBOUR_DOWN_MODES = frozenset({AgentMode.LAND, AgentMode.LANDED, AgentMode.FAILED, AgentMode.KILL,
+                                  AgentMode.KILLED, AgentMode.RELEASED})
 
 #: Period of the watch (status, state and a log row) while PX4 lands or flies the vehicle [s].
 DESCENT_PERIOD_S = 0.1
@@ -194,11 +196,22 @@ class Agent:
         any other command or Ctrl-C while waiting ends the agent without arming.
     go_timeout_s : float or None
         Longest wait for the go [s] (None: no limit); then the agent fails without arming.
+    link : DroneLink-like, optional
+        The vehicle (default: a :class:`DroneLink` to the drone's ``url``). Anything with its
+        ``state`` (a :class:`~swarmctl.vehicle_state.VehicleState`) and its coroutines flies: the
+        tick's tests give a fake.
+    bus : PeerBus-like, optional
+        The swarm's bus (default: this drone's member :class:`~swarmctl.bus.peer_bus.PeerBus` on
+        ``broker_url``); the tick's tests give a fake.
+    clock : callable, optional
+        The monotonic clock [s] that stamps mode changes (default ``time.monotonic``, the clock of
+        the tick's ``now``); the tick's tests give their simulated time.
     """
 
     def __init__(self, cfg: SwarmConfig, drone_id: str, broker_url: str, run_dir: Path,
                  solo: str | None = None, endurance: EnduranceLimits | None = None, dry_run: bool = False,
-                 excitation=None, wait_for_go: bool = False, go_timeout_s: float | None = None) -> None:
+                 excitation=None, wait_for_go: bool = False, go_timeout_s: float | None = None,
+                 link=None, bus=None, clock=time.monotonic) -> None:
         self.cfg = cfg
         self.wait_for_go = wait_for_go
         self.go_timeout_s = go_timeout_s
@@ -220,8 +233,9 @@ class Agent:
             self.law_kind = self.graph.law(drone_id)
             self.followers = [d.id for d in cfg.drones if d.role == "follower"] if self.is_leader else []
         watch = self.followers if self.is_leader else ([self.neighbour] if self.neighbour else [])
-        self.bus = member_bus(cfg, broker_url, drone_id, watch, role=self.drone.role)  # keys/TLS of cfg.security
-        self.link = DroneLink(drone_id, self.drone.url, self.drone.system_id)
+        # keys/TLS of cfg.security
+        self.bus = bus if bus is not None else member_bus(cfg, broker_url, drone_id, watch, role=self.drone.role)
+        self.link = link if link is not None else DroneLink(drone_id, self.drone.url, self.drone.system_id)
         self.flog = FlightLog(Path(run_dir) / f"{drone_id}.csv", log_columns(self.law_kind))
         self._n_gains = len(gain_names(self.law_kind))
         self.mocap = None  # DroneMocap when mocap.source is natnet (poses to PX4; z, v_z to the tick)
@@ -230,9 +244,10 @@ class Agent:
 
             self.mocap = DroneMocap(cfg.mocap, drone_id, self.drone.rigid_body)
         self.dt_s = 1.0 / cfg.loop_rate_hz
-        self.mode = "init"
+        self.mode = AgentMode.INIT
         self.reason = ""
-        self._mode_since = time.monotonic()  # when the current mode began [s, monotonic]
+        self._clock = clock
+        self._mode_since = clock()  # when the current mode began [s, monotonic]
         self.ticks = 0
         self.seq = 0
         self.u_n = 0.0
@@ -271,14 +286,15 @@ class Agent:
 
     # ------------------------------------------------------------------ transitions
 
-    def set_mode(self, mode: str, reason: str) -> None:
+    def set_mode(self, mode: AgentMode, reason: str) -> None:
         """Change mode, log why, and tell the bus."""
+        mode = AgentMode(mode)
         if mode == self.mode:
             return
         log.info("%s: %s -> %s (%s)", self.drone.id, self.mode, mode, reason)
         self.flog.event("mode", drone=self.drone.id, old=self.mode, new=mode, reason=reason)
         self.mode, self.reason = mode, reason
-        self._mode_since = time.monotonic()
+        self._mode_since = self._clock()
         self.bus.update_status(mode=mode, reason=reason, **self._vehicle_status())
 
     def _vehicle_status(self) -> dict:
@@ -298,7 +314,7 @@ class Agent:
     def go(self, why: str = "in-process") -> None:
         """The common start: an agent waiting in ``standby`` arms and flies; ignored (and logged) in
         any other mode, so a late or repeated go changes nothing."""
-        if self.mode != "standby" or self._go.is_set():
+        if self.mode != AgentMode.STANDBY or self._go.is_set():
             self.flog.event("go", ignored=f"in mode {self.mode}", note=why)
             return
         self.flog.event("go", note=why)
@@ -321,10 +337,10 @@ class Agent:
         await self.bus.start()
         try:
             await self._preflight()
-            if self.mode != "checked":
+            if self.mode != AgentMode.CHECKED:
                 await self._fly()
         except LinkError as err:
-            self.set_mode("failed", str(err))
+            self.set_mode(AgentMode.FAILED, str(err))
         except asyncio.CancelledError:
             self.reason = "cancelled"
             raise
@@ -336,7 +352,7 @@ class Agent:
 
     async def _preflight(self) -> None:
         fs = self.cfg.failsafe
-        self.set_mode("connect", f"connecting to {self.drone.url} (system id {self.drone.system_id})")
+        self.set_mode(AgentMode.CONNECT, f"connecting to {self.drone.url} (system id {self.drone.system_id})")
         await self.link.connect(fs.connect_timeout_s)
         if not await self.bus.wait_connected(fs.connect_timeout_s):
             raise LinkError(f"{self.drone.id}: MQTT broker {self.bus.address} not reachable")
@@ -346,7 +362,7 @@ class Agent:
             first = await self.mocap.start(self.link, fs.connect_timeout_s)
             self.flog.event("mocap", what="started", body=self.drone.rigid_body, server=f"{m.server}:{m.command_port}",
                             z_m=first.z_m, forward_rate_hz=m.forward_rate_hz, use_for_control=m.use_for_control)
-        self.set_mode("preflight", "waiting for PX4 to be armable with a valid local position")
+        self.set_mode(AgentMode.PREFLIGHT, "waiting for PX4 to be armable with a valid local position")
         await self.link.wait_healthy(fs.connect_timeout_s)
         await self._record_autopilot_version()
         await self.link.set_rates(position_hz=max(50.0, self.cfg.loop_rate_hz), battery_hz=10.0)
@@ -374,13 +390,13 @@ class Agent:
         if self._stop.is_set():
             raise LinkError(f"{self.drone.id}: stop requested before takeoff")
         if self.dry_run:
-            self.set_mode("checked", f"dry run: connected, healthy, PX4 parameters as required, hover thrust "
+            self.set_mode(AgentMode.CHECKED, f"dry run: connected, healthy, PX4 parameters as required, hover thrust "
                           f"{hover:.3f}, battery {st.battery_v:.2f} V; not arming")
             return
         if self.wait_for_go:
             await self._standby(f"healthy, MPC_THR_HOVER={hover:.3f}, battery {st.battery_v:.2f} V")
         st = self.link.state
-        self.set_mode("arm", f"healthy, MPC_THR_HOVER={hover:.3f}, battery {st.battery_v:.2f} V")
+        self.set_mode(AgentMode.ARM, f"healthy, MPC_THR_HOVER={hover:.3f}, battery {st.battery_v:.2f} V")
         self.z_hold_m = -self.cfg.profile.start_altitude_m
         self.yaw_hold_deg = self.link.state.yaw_deg if math.isfinite(self.link.state.yaw_deg) else 0.0
         if self.hold_ne_m is None:  # hold where it takes off
@@ -389,7 +405,7 @@ class Agent:
         # and its default Hold needs a global position that an indoor, mocap-positioned vehicle lacks.
         await self.link.start_offboard(self.thrust_map.thrust_min, yaw_deg=self.yaw_hold_deg)
         await self.link.arm(timeout_s=fs.connect_timeout_s)
-        self.set_mode("climb", f"offboard: climbing to {self.cfg.profile.start_altitude_m:g} m")
+        self.set_mode(AgentMode.CLIMB, f"offboard: climbing to {self.cfg.profile.start_altitude_m:g} m")
 
     async def _standby(self, why: str) -> None:
         """Healthy and disarmed: wait for the go (the retained status says ``standby`` and is
@@ -401,7 +417,7 @@ class Agent:
             A stop (command, Ctrl-C) or ``go_timeout_s`` came first, or the vehicle is no longer fit
             to fly when the go comes; nothing was armed.
         """
-        self.set_mode("standby", f"{why}: waiting for the go")
+        self.set_mode(AgentMode.STANDBY, f"{why}: waiting for the go")
         deadline = math.inf if self.go_timeout_s is None else time.monotonic() + self.go_timeout_s
         while not self._go.is_set():
             if self._stop.is_set():
@@ -483,9 +499,9 @@ class Agent:
                 next_t = time.monotonic()
                 delay = 0.0
             await asyncio.sleep(max(0.0, delay))
-        if self.mode == "land":
+        if self.mode == AgentMode.LAND:
             await self._land()
-        elif self.mode == "released":
+        elif self.mode == AgentMode.RELEASED:
             await self._watch_released()
 
     # ------------------------------------------------------------------ the tick
@@ -505,30 +521,30 @@ class Agent:
         x = self.estimator.state
         nb = self.bus.latest(self.neighbour) if self.neighbour else None
         nb_msg, nb_age = (nb if nb is not None else (None, math.inf))
-        if nb_msg is not None and nb_msg.mode == "ready":
+        if nb_msg is not None and nb_msg.mode == AgentMode.READY:
             self._nb_hover_u_n = nb_msg.u_n
 
         self._check_failsafes(now, st, fs, nb_msg, nb_age)
         dt = self.dt_s
         vz_ref = math.nan
-        if self.mode == "climb" or self.mode == "ready":
+        if self.mode == AgentMode.CLIMB or self.mode == AgentMode.READY:
             self.u_n = self.cascade.step_altitude(self.z_hold_m, st.z_m, x[0], dt)
             vz_ref = self.cascade.last_vz_ref_mps
             self._maybe_ready(now, st)
-        elif self.mode == "hold":
+        elif self.mode == AgentMode.HOLD:
             self.u_n = self.cascade.step_velocity(0.0, x[0], dt)
             vz_ref = self.r_mps = 0.0  # broadcast r = 0: a follower's feed-forward must not track a frozen step
-        elif self.mode == "excite":  # identification: altitude hold + excitation on the force
+        elif self.mode == AgentMode.EXCITE:  # identification: altitude hold + excitation on the force
             t = now - self.profile_t0
             if t >= self.excitation.duration_s:
-                self.set_mode("land", f"excitation done after {t:.1f} s")
+                self.set_mode(AgentMode.LAND, f"excitation done after {t:.1f} s")
             self.exc_n = self.excitation.value(t)
             self.u_n = self.cascade.step_altitude(self.z_hold_m, st.z_m, x[0], dt) + self.exc_n
             vz_ref = self.cascade.last_vz_ref_mps
-        elif self.mode == "profile" and self.neighbour is None:  # the leader, or a solo drone
+        elif self.mode == AgentMode.PROFILE and self.neighbour is None:  # the leader, or a solo drone
             t = now - self.profile_t0
             if self.endurance is None and t >= self.cfg.profile.duration_s:
-                self.set_mode("land", f"profile done after {t:.1f} s")
+                self.set_mode(AgentMode.LAND, f"profile done after {t:.1f} s")
             self.r_mps = self.reference.value(t)
             self.x_m = self.ref_model.step(self.x_m, self.r_mps, dt)
             if self.law_kind == "mrac":
@@ -538,7 +554,7 @@ class Agent:
             vz_ref = self.r_mps
             if self.endurance is not None:
                 self._check_endurance(now, t, x, st)
-        elif self.mode == "profile":
+        elif self.mode == AgentMode.PROFILE:
             self.r_mps = nb_msg.r_mps
             if self.law_kind == "eq6a":
                 self.u_n = self.law.step(x, np.array(nb_msg.x), nb_msg.r_mps, dt)
@@ -602,14 +618,14 @@ class Agent:
     def _check_endurance(self, now: float, t: float, x, st) -> None:
         lim = self.endurance
         if math.isfinite(st.battery_remaining) and st.battery_remaining <= lim.critical_remaining:
-            self.set_mode("land", f"critical battery: {st.battery_remaining:.1%} <= {lim.critical_remaining:.0%} "
-                          f"after {t:.1f} s at {st.battery_v:.2f} V")
+            self.set_mode(AgentMode.LAND, f"critical battery: {st.battery_remaining:.1%} <= "
+                          f"{lim.critical_remaining:.0%} after {t:.1f} s at {st.battery_v:.2f} V")
         elif t > lim.max_duration_s:
-            self.set_mode("land", f"endurance cap of {lim.max_duration_s:g} s reached")
+            self.set_mode(AgentMode.LAND, f"endurance cap of {lim.max_duration_s:g} s reached")
         elif abs(x[0] - self.x_m[0]) > lim.tracking_error_mps:
             self._track_bad_since = self._track_bad_since or now
             if now - self._track_bad_since > lim.tracking_time_s:
-                self.set_mode("land", f"tracking failed: |v_z error| > {lim.tracking_error_mps:g} m/s for "
+                self.set_mode(AgentMode.LAND, f"tracking failed: |v_z error| > {lim.tracking_error_mps:g} m/s for "
                               f"{lim.tracking_time_s:g} s after {t:.1f} s")
         else:
             self._track_bad_since = None
@@ -635,30 +651,30 @@ class Agent:
 
     def _maybe_ready(self, now: float, st) -> None:
         near = abs(st.z_m - self.z_hold_m) < 0.15 and abs(st.vz_mps) < 0.15
-        if self.mode == "climb":
+        if self.mode == AgentMode.CLIMB:
             self._ready_since = (self._ready_since or now) if near else None
             if self._ready_since is not None and now - self._ready_since > 1.0:
-                self.set_mode("ready", f"at {-st.z_m:.2f} m, waiting for the profile")
+                self.set_mode(AgentMode.READY, f"at {-st.z_m:.2f} m, waiting for the profile")
             return
         if self.solo == "excite":
             self.profile_t0 = now
-            self.set_mode("excite", f"injecting the excitation on F_z for {self.excitation.duration_s:g} s")
+            self.set_mode(AgentMode.EXCITE, f"injecting the excitation on F_z for {self.excitation.duration_s:g} s")
         elif self.solo is not None:
             self.profile_t0 = now
             self.x_m = self.estimator.state.copy()
             if self.law_kind == "mrac":  # bumpless: the law starts from the hover force of the PID
                 self.law.reset_bias(self.u_n, self.estimator.state, 0.0)
-            self.set_mode("profile", f"flying alone ({self.solo})")
+            self.set_mode(AgentMode.PROFILE, f"flying alone ({self.solo})")
         elif self.is_leader:
             modes = {f: (s.mode if (s := self.bus.status_of(f)) else "unknown") for f in self.followers}
             waited = now - self._ready_since
-            if all(m in ("ready", "profile", "hold") for m in modes.values()) or waited > 30.0:
+            if all(m in (AgentMode.READY, AgentMode.PROFILE, AgentMode.HOLD) for m in modes.values()) or waited > 30.0:
                 why = "all followers ready" if waited <= 30.0 else f"followers not ready after 30 s: {modes}"
                 self.profile_t0 = now
-                self.set_mode("profile", why)
+                self.set_mode(AgentMode.PROFILE, why)
         else:
             nb = self.bus.latest(self.neighbour)
-            if nb is not None and nb[0].mode == "profile" and nb[1] < self.cfg.failsafe.neighbour_stale_s:
+            if nb is not None and nb[0].mode == AgentMode.PROFILE and nb[1] < self.cfg.failsafe.neighbour_stale_s:
                 self._enter_law(nb[0], "in-neighbour started the profile")
 
     def _enter_law(self, nb_msg, why: str) -> None:
@@ -671,16 +687,16 @@ class Agent:
             u1 = self._nb_hover_u_n if self._nb_hover_u_n is not None else nb_msg.u_n
             start_follower_law(self.law, self.u_n, self.estimator.state, u1)
             self._law_started = True
-        self.set_mode("profile", why)
+        self.set_mode(AgentMode.PROFILE, why)
 
     def _check_failsafes(self, now: float, st, fs, nb_msg, nb_age: float) -> None:
         if self._pending_cmd is not None:
             cmd, self._pending_cmd = self._pending_cmd, None
-            mode = {CommandAction.KILL: "kill", CommandAction.HOLD: "hold"}.get(cmd, "land")
-            if mode == "hold" and self.mode in FLYING_MODES:
+            mode = {CommandAction.KILL: AgentMode.KILL, CommandAction.HOLD: AgentMode.HOLD}.get(cmd, AgentMode.LAND)
+            if mode == AgentMode.HOLD and self.mode in FLYING_MODES:
                 if self._held_from is None:  # a failsafe hold only ever interrupts the profile
-                    self._held_from = ("profile" if self.mode == "hold" else self.mode, now)
-                if self.mode == "profile":  # bumpless: the v_z PID takes over from the law's output
+                    self._held_from = (AgentMode.PROFILE if self.mode == AgentMode.HOLD else self.mode, now)
+                if self.mode == AgentMode.PROFILE:  # bumpless: the v_z PID takes over from the law's output
                     self.cascade.inner.reset(self.u_n, 0.0, self.estimator.state[0])
             self.set_mode(mode, f"{cmd.value} command ({self._pending_why})")
             return
@@ -692,17 +708,17 @@ class Agent:
         if self.mocap is not None and self._check_mocap(now):
             return
         released = released_reason(st, now) if self.ticks > 2 * self.cfg.loop_rate_hz else None  # 2 s grace
-        reason = land_reason(st, now, fs, in_profile=self.mode in ("profile", "excite"),
+        reason = land_reason(st, now, fs, in_profile=self.mode in (AgentMode.PROFILE, AgentMode.EXCITE),
                              check_battery=self.endurance is None)
         if released is not None:
-            self.set_mode("released", released)
+            self.set_mode(AgentMode.RELEASED, released)
         elif reason is not None:
-            self.set_mode("land", reason)
-        elif self.mode == "climb" and now - self._mode_since > fs.climb_timeout_s:
-            self.set_mode("land", f"climb did not settle at {self.cfg.profile.start_altitude_m:g} m within "
+            self.set_mode(AgentMode.LAND, reason)
+        elif self.mode == AgentMode.CLIMB and now - self._mode_since > fs.climb_timeout_s:
+            self.set_mode(AgentMode.LAND, f"climb did not settle at {self.cfg.profile.start_altitude_m:g} m within "
                           f"failsafe.climb_timeout_s = {fs.climb_timeout_s:g} s (at {-st.z_m:.2f} m, "
                           f"v_z {st.vz_mps:+.2f} m/s, thrust {self.thrust:.2f})")
-        elif self.neighbour is not None and self.mode in ("ready", "profile", "hold"):
+        elif self.neighbour is not None and self.mode in (AgentMode.READY, AgentMode.PROFILE, AgentMode.HOLD):
             self._check_neighbour(now, nb_msg, nb_age, fs)
 
     def _check_mocap(self, now: float) -> bool:
@@ -712,7 +728,7 @@ class Agent:
             self.flog.event("mocap", what=ev.kind, body=self.drone.rigid_body, age_s=round(ev.age_s, 3),
                             dropouts=ev.dropouts, message=why)
             if ev.kind == "lost":
-                self.set_mode("land", why)
+                self.set_mode(AgentMode.LAND, why)
                 return True
             log.warning("%s: %s", self.drone.id, why)
         return False
@@ -724,21 +740,22 @@ class Agent:
         is stale from the first check on."""
         status = self.bus.status_of(self.neighbour)
         offline = status is not None and not status.online
-        if nb_msg is not None and nb_msg.mode in ("land", "landed", "failed", "kill", "killed", "released"):
-            self.set_mode("land", f"in-neighbour {self.neighbour} is {nb_msg.mode}")
+        if nb_msg is not None and nb_msg.mode in NEIGHBOUR_DOWN_MODES:
+            self.set_mode(AgentMode.LAND, f"in-neighbour {self.neighbour} is {nb_msg.mode}")
         elif offline or nb_age > fs.neighbour_stale_s:
             self._stale_since = self._stale_since or now
             if now - self._stale_since > fs.neighbour_lost_s:
-                self.set_mode("land", f"in-neighbour {self.neighbour} silent for {now - self._stale_since:.1f} s")
-            elif self.mode == "profile":
+                self.set_mode(AgentMode.LAND,
+                              f"in-neighbour {self.neighbour} silent for {now - self._stale_since:.1f} s")
+            elif self.mode == AgentMode.PROFILE:
                 self.cascade.inner.reset(self.u_n, 0.0, self.estimator.state[0])
                 why = (f"offline ({status.reason})" if offline else
                        f"stale ({nb_age:.2f} s > {fs.neighbour_stale_s:g} s)")
-                self.set_mode("hold", f"in-neighbour {self.neighbour} {why}: holding v_z = 0")
+                self.set_mode(AgentMode.HOLD, f"in-neighbour {self.neighbour} {why}: holding v_z = 0")
         else:
             self._stale_since = None
-            if self.mode == "hold" and self._held_from is None and self.reason.startswith("in-neighbour") \
-                    and nb_msg.mode == "profile":
+            if self.mode == AgentMode.HOLD and self._held_from is None and self.reason.startswith("in-neighbour") \
+                    and nb_msg.mode == AgentMode.PROFILE:
                 self._enter_law(nb_msg, f"in-neighbour {self.neighbour} fresh again")
 
     def _resume(self, now: float, nb_msg, nb_age: float, why: str) -> None:
@@ -746,11 +763,11 @@ class Agent:
         a hold that interrupted the climb climbs again to the start altitude; the leader (or a solo
         drone) continues its profile where it paused (its clock is shifted by the hold); a follower
         re-enters its law, keeping what it learned, if its in-neighbour is fresh (else it stays)."""
-        if self.mode != "hold" or self._held_from is None:
+        if self.mode != AgentMode.HOLD or self._held_from is None:
             self.flog.event("refused", action="resume", reason=f"no commanded hold (mode {self.mode})")
             return
         before, since = self._held_from
-        if before not in ("climb", "ready") and self.neighbour is not None:
+        if before not in (AgentMode.CLIMB, AgentMode.READY) and self.neighbour is not None:
             if nb_msg is None or nb_age > self.cfg.failsafe.neighbour_stale_s:
                 self.flog.event("refused", action="resume", reason=f"in-neighbour {self.neighbour} is silent")
                 return
@@ -758,9 +775,9 @@ class Agent:
             self._enter_law(nb_msg, why)
             return
         self._held_from = None
-        if before in ("climb", "ready"):
+        if before in (AgentMode.CLIMB, AgentMode.READY):
             self._ready_since = None
-            self.set_mode("climb", why)
+            self.set_mode(AgentMode.CLIMB, why)
         else:
             self.profile_t0 += now - since
             self.set_mode(before, why)
@@ -778,11 +795,11 @@ class Agent:
             self._publish_descent()
             self._log_descent_row(DESCENT_PERIOD_S)
             if st.landed_state == "ON_GROUND" and not st.armed:
-                self.set_mode("landed", f"on ground and disarmed ({self.reason})")
+                self.set_mode(AgentMode.LANDED, f"on ground and disarmed ({self.reason})")
                 self._log_descent_row(DESCENT_PERIOD_S)
                 return
             await asyncio.sleep(DESCENT_PERIOD_S)
-        self.set_mode("failed", f"not landed {timeout_s:g} s after the land command")
+        self.set_mode(AgentMode.FAILED, f"not landed {timeout_s:g} s after the land command")
         self._log_descent_row(DESCENT_PERIOD_S)
 
     async def _watch_released(self, timeout_s: float = 600.0) -> None:
@@ -798,11 +815,11 @@ class Agent:
             self._publish_descent()
             self._log_descent_row(DESCENT_PERIOD_S)
             if st.landed_state == "ON_GROUND" and not st.armed:
-                self.set_mode("landed", f"on ground and disarmed under PX4's control ({self.reason})")
+                self.set_mode(AgentMode.LANDED, f"on ground and disarmed under PX4's control ({self.reason})")
                 self._log_descent_row(DESCENT_PERIOD_S)
                 return
             if self._pending_cmd is CommandAction.KILL:
-                self.set_mode("kill", f"kill command ({self._pending_why})")
+                self.set_mode(AgentMode.KILL, f"kill command ({self._pending_why})")
                 return
             if self._pending_cmd is not None and not landing:
                 why = f"{self._pending_cmd.value} command ({self._pending_why}) while released"
@@ -814,20 +831,20 @@ class Agent:
                 except LinkError as err:
                     self.flog.event("error", message=f"{why}: {err}")
             await asyncio.sleep(DESCENT_PERIOD_S)
-        self.set_mode("failed", f"still flying {timeout_s:g} s after PX4 took over")
+        self.set_mode(AgentMode.FAILED, f"still flying {timeout_s:g} s after PX4 took over")
 
     async def _finish(self) -> None:
-        if self.mode == "kill":
+        if self.mode == AgentMode.KILL:
             with contextlib.suppress(LinkError):
                 await self.link.kill()
-            self.set_mode("killed", "motors cut by kill command")
-        elif self.mode in FLYING_MODES or self.mode == "land" or (
-                self.link.state.armed and self.mode not in ("killed", "released")):
-            if self.mode != "land":
-                self.set_mode("land", self.reason or "agent stopping")
+            self.set_mode(AgentMode.KILLED, "motors cut by kill command")
+        elif self.mode in FLYING_MODES or self.mode == AgentMode.LAND or (
+                self.link.state.armed and self.mode not in (AgentMode.KILLED, AgentMode.RELEASED)):
+            if self.mode != AgentMode.LAND:
+                self.set_mode(AgentMode.LAND, self.reason or "agent stopping")
             await self._land()
         self.bus.update_status(mode=self.mode, reason=self.reason, **self._vehicle_status())
-        if self.cfg.ulog.download and self.ticks and self.mode == "landed":
+        if self.cfg.ulog.download and self.ticks and self.mode == AgentMode.LANDED:
             await self._download_ulog()
         await asyncio.sleep(0.1)
         if self.mocap is not None:

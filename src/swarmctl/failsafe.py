@@ -14,7 +14,7 @@ from __future__ import annotations
 import math
 
 from swarmctl.config import FailsafeConfig
-from swarmctl.link.drone_link import VehicleState
+from swarmctl.vehicle_state import VehicleState
 
 #: How long a flight mode other than OFFBOARD must be reported before the agent lets go [s]:
 #: more than one HEARTBEAT period (1 s), so one forged HEARTBEAT cannot release a drone.

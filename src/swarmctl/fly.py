@@ -329,7 +329,7 @@ def print_broker(cfg: SwarmConfig, url: str, kind: str) -> None:
 async def common_start(agents: list) -> None:
     """The in-process common start: once every agent (``wait_for_go``) is in ``standby``, go for
     all; when one ends before (it failed its preflight), every other one is stopped before it arms."""
-    from swarmctl.go import ENDED_MODES
+    from swarmctl.modes import ENDED_MODES
 
     while True:
         modes = {a.drone.id: a.mode for a in agents}

@@ -25,9 +25,7 @@ from collections.abc import Awaitable, Callable
 from dataclasses import dataclass
 
 from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, CommandMsg
-
-#: Modes in which an agent will never reach standby any more.
-ENDED_MODES = ("failed", "checked", "landed", "killed")
+from swarmctl.modes import ENDED_MODES  # an agent in one of them never reaches standby any more
 
 #: How often the go is repeated while a drone is still in standby [s].
 REPEAT_S = 1.0

@@ -268,10 +268,6 @@ class PeerBus:
     url : str
         Broker URL, ``mqtt://[user:pass@]host[:port]`` (``mqtts://`` uses ``tls_context`` or the
         system default CA store).
-    auth : MessageAuth or None
-        Seal and verify every message (see the module docstring); ``None``: plain payloads.
-    username, password : str or None
-        Broker credentials; override those of the URL.
     swarm : str
         Swarm id (topic prefix ``swarm/<swarm>/``).
     drone : str
@@ -281,6 +277,10 @@ class PeerBus:
         In-neighbour drone ids; only their state/status topics are subscribed.
     role : str
         ``"leader"``, ``"follower"`` or ``"ground"``, published in the status.
+    auth : MessageAuth or None
+        Seal and verify every message (see the module docstring); ``None``: plain payloads.
+    username, password : str or None
+        Broker credentials; override those of the URL.
     on_state : callable or None
         ``on_state(neighbour, msg)`` called synchronously for every *accepted* state message
         (logging, monitors, latency benches). Must be fast; exceptions are logged and ignored.

@@ -99,6 +99,11 @@ class PID:
     k_aw_per_s : float or None
         Back-calculation gain [1/s]; default ``ki / kp`` (tracking time = integral time).
 
+    Attributes
+    ----------
+    state : PIDState
+        Integrator, filtered derivative, previous signal and output (plain data; ``reset`` sets it).
+
     Notes
     -----
     One step with error ``e_k`` and sample time ``h`` (backward Euler)::
@@ -219,6 +224,11 @@ class AltitudeCascade:
         Outer proportional gain [1/s]: ``vz_ref = kz (z_ref - z)``.
     vz_limit_mps : float
         Symmetric clip on ``vz_ref`` [m/s].
+
+    Attributes
+    ----------
+    last_vz_ref_mps : float
+        The velocity reference of the latest altitude step [m/s] (logged as ``vz_ref_mps``).
 
     Notes
     -----

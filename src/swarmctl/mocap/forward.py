@@ -116,10 +116,12 @@ def odometry_message(position_ned_m: Sequence[float], quaternion_wxyz: Sequence[
 
     Parameters
     ----------
-    position_ned_m, velocity_ned_mps : sequence of 3 floats
-        North, east, down [m] and their rates [m/s].
+    position_ned_m : sequence of 3 floats
+        North, east, down [m].
     quaternion_wxyz : sequence of 4 floats
         Attitude of body FRD in NED, w first.
+    velocity_ned_mps : sequence of 3 floats
+        Velocity north, east, down [m/s].
     stamp_usec : int
         Sample time [us].
     covariance : sequence of 21 floats

@@ -269,6 +269,8 @@ class Counters:
         Times the simulated clock gave up catching up with the wall clock.
     by_type : collections.Counter
         Received message count per MAVLink message name.
+    sent_by_type : collections.Counter
+        Sent message count per MAVLink message name.
     commands : collections.Counter
         Received COMMAND_LONG / COMMAND_INT per command id.
     """

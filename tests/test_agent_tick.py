@@ -1,0 +1,244 @@
+"""swarmctl.agent's tick in simulated time: the real :class:`Agent`, given a fake link and bus.
+
+The link's vehicle is the mock's own plant (:class:`swarmctl.sim.plant.Plant`, ideal supply, no
+estimator noise) stepped by the test with the agent's thrust; the bus is a dictionary of the
+in-neighbours' latest states. The agent's preflight runs against the fakes (instant), then the
+test calls ``Agent._tick(now, dt)`` at the loop rate on a simulated clock, so every failsafe time
+is checked to the tick and the whole file runs in about a second.
+"""
+
+from __future__ import annotations
+
+import asyncio
+import math
+from dataclasses import replace
+
+import pytest
+
+from swarm_configs import swarm_config
+from swarmctl.agent import Agent
+from swarmctl.bus.schema import SCHEMA_VERSION, StateMsg, StatusMsg
+from swarmctl.config import load_swarm
+from swarmctl.link.drone_link import LinkError
+from swarmctl.modes import AgentMode
+from swarmctl.sim.plant import GRAVITY_MPS2, Plant
+from swarmctl.sim.sim_cmd import plant_params
+from swarmctl.vehicle_state import VehicleState
+
+
+class Clock:
+    """Simulated monotonic time [s]."""
+
+    def __init__(self) -> None:
+        self.t_s = 100.0
+
+    def __call__(self) -> float:
+        return self.t_s
+
+
+class FakeLink:
+    """A vehicle on the mock's plant, as :class:`DroneLink` presents it: ``state`` and coroutines."""
+
+    def __init__(self, plant: Plant, clock: Clock, hover_thrust: float) -> None:
+        self.plant, self.clock, self.hover_thrust = plant, clock, hover_thrust
+        self.telemetry = True  # False: the telemetry stops (pv_time_s frozen)
+        self.flight_mode = "HOLD"
+        self.armed = False
+        self.commands: list[str] = []
+        self.state = VehicleState()
+        self.sample()
+
+    def sample(self) -> None:
+        """Refresh ``state`` from the plant, as the telemetry streams would."""
+        p, v = self.plant.position_ned_m, self.plant.velocity_ned_mps
+        now = self.clock()
+        pv = now if self.telemetry else self.state.pv_time_s
+        z, vz = (float(p[2]), float(v[2])) if self.telemetry else (self.state.z_m, self.state.vz_mps)
+        self.state = VehicleState(
+            pv_time_s=pv, z_m=z, vz_mps=vz, north_m=float(p[0]), east_m=float(p[1]), vn_mps=float(v[0]),
+            ve_mps=float(v[1]), roll_deg=0.0, pitch_deg=0.0, yaw_deg=0.0, battery_v=16.0, battery_remaining=0.9,
+            battery_current_a=10.0, flight_mode=self.flight_mode,
+            offboard_seen_s=now if self.flight_mode == "OFFBOARD" else self.state.offboard_seen_s,
+            armed=self.armed, landed_state="ON_GROUND" if self.plant.on_ground else "IN_AIR", healthy=True,
+            health="")
+
+    async def connect(self, timeout_s: float) -> None:
+        return None
+
+    async def wait_healthy(self, timeout_s: float) -> None:
+        return None
+
+    async def read_version(self):
+        raise LinkError("fake vehicle: no AUTOPILOT_VERSION")
+
+    async def set_rates(self, position_hz: float, battery_hz: float) -> None:
+        return None
+
+    async def read_param(self, name: str) -> float:
+        raise LinkError(f"fake vehicle: no parameter {name}")
+
+    async def read_param_float(self, name: str) -> float:
+        assert name == "MPC_THR_HOVER"
+        return self.hover_thrust
+
+    async def start_offboard(self, thrust: float, yaw_deg: float = 0.0) -> None:
+        self.flight_mode = "OFFBOARD"
+        self.sample()
+
+    async def arm(self, timeout_s: float = 0.0) -> None:
+        self.armed = True
+        self.sample()
+
+
+class FakeBus:
+    """The in-neighbours' latest states and statuses; what the agent publishes is kept."""
+
+    def __init__(self, clock: Clock) -> None:
+        self.clock = clock
+        self.states: dict[str, tuple[StateMsg, float]] = {}  # neighbour -> (message, received at)
+        self.statuses: dict[str, StatusMsg] = {}
+        self.published: list[StateMsg] = []
+        self.status: dict = {}
+        self.address = "fake"
+
+    async def wait_connected(self, timeout_s: float | None = None) -> bool:
+        return True
+
+    def latest(self, neighbour: str):
+        got = self.states.get(neighbour)
+        return None if got is None else (got[0], self.clock() - got[1])
+
+    def status_of(self, neighbour: str):
+        return self.statuses.get(neighbour)
+
+    def publish_state(self, msg: StateMsg) -> None:
+        self.published.append(msg)
+
+    def update_status(self, **changes) -> None:
+        self.status.update(changes)
+
+    def receive(self, sender: str, mode: str, vz_mps: float = 0.0, r_mps: float = 0.0, u_n: float = 0.0) -> None:
+        msg = StateMsg(SCHEMA_VERSION, sender, len(self.published) + 1, self.clock(), (vz_mps, 0.0), -1.5, u_n,
+                       r_mps, mode)
+        self.states[sender] = (msg, self.clock())
+
+
+def make_agent(tmp_path, drone_id: str, edit=None, lift_to_weight: float | None = None):
+    """The real agent of ``drone_id`` (leader_follower.yaml), its fake link on the drone's mock plant
+    (its maximum thrust ``lift_to_weight`` x its weight when given), its fake bus and the clock;
+    preflight already run (mode ``climb``)."""
+    cfg = load_swarm(swarm_config(tmp_path, "leader_follower.yaml", edit=edit))
+    params = plant_params(cfg.drone(drone_id))
+    if lift_to_weight is not None:
+        params = replace(params, max_thrust_n=lift_to_weight * params.total_mass_kg * GRAVITY_MPS2)
+    clock = Clock()
+    link = FakeLink(Plant(params), clock, hover_thrust=cfg.drone(drone_id).sim.truth.mpc_thr_hover or 0.5)
+    bus = FakeBus(clock)
+    agent = Agent(cfg, drone_id, "mqtt://fake", tmp_path / "run", link=link, bus=bus, clock=clock)
+    asyncio.run(agent._preflight())
+    assert agent.mode == AgentMode.CLIMB, (agent.mode, agent.reason)
+    return agent, link, bus, clock
+
+
+def fly(agent: Agent, link: FakeLink, clock: Clock, seconds: float, each_tick=None) -> list[tuple[float, str]]:
+    """Tick the agent for ``seconds`` of simulated time (or until it leaves the flying modes),
+    stepping the plant with its thrust; the mode changes as (time since start [s], mode)."""
+    dt = agent.dt_s
+    t0 = clock.t_s
+    changes = []
+    for _ in range(round(seconds / dt)):
+        before = agent.mode
+        if each_tick is not None:
+            each_tick(clock.t_s - t0)
+        agent._tick(clock.t_s, dt)
+        if agent.mode != before:
+            changes.append((round(clock.t_s - t0, 6), str(agent.mode)))
+        if agent.mode not in (AgentMode.CLIMB, AgentMode.READY, AgentMode.PROFILE, AgentMode.HOLD):
+            break
+        link.plant.step(dt, agent.thrust, math.radians(agent.roll_deg), math.radians(agent.pitch_deg))
+        clock.t_s += dt
+        link.sample()
+    return changes
+
+
+def test_the_leader_climbs_flies_the_profile_and_lands(tmp_path):
+    agent, link, bus, clock = make_agent(tmp_path, "leader")
+    bus.statuses["f1"] = StatusMsg(SCHEMA_VERSION, "f1", True, "follower", "ready", True, "", clock())
+    changes = fly(agent, link, clock, 60.0)
+    modes = [m for _, m in changes]
+    assert modes == ["ready", "profile", "land"], changes
+    t_profile = dict((m, t) for t, m in changes)["profile"]
+    assert t_profile < 10.0, changes  # the climb to 1.5 m settles and holds 1 s
+    t_land = dict((m, t) for t, m in changes)["land"]
+    assert t_land - t_profile == pytest.approx(agent.cfg.profile.duration_s, abs=1.5 * agent.dt_s)
+    assert "profile done" in agent.reason
+    # it flew the reference: the broadcast r took both signs, the vehicle followed it
+    rs = {m.r_mps for m in bus.published if m.mode == "profile"}
+    assert min(rs) < 0 < max(rs)
+    assert abs(link.plant.position_ned_m[2] + agent.cfg.profile.start_altitude_m) < 0.6
+
+
+def test_a_climb_that_does_not_settle_lands_at_the_timeout(tmp_path):
+    """A vehicle that can barely lift itself (max thrust 1.03 x its weight) climbs too slowly to
+    settle: the climb timeout lands it, at the tick the timeout passes."""
+    def edit(data):
+        data["failsafe"]["climb_timeout_s"] = 5.0
+
+    agent, link, _bus, clock = make_agent(tmp_path, "leader", edit, lift_to_weight=1.03)
+    changes = fly(agent, link, clock, 10.0)
+    assert [m for _, m in changes] == ["land"], changes
+    assert changes[0][0] == pytest.approx(5.0, abs=1.5 * agent.dt_s)
+    assert "failsafe.climb_timeout_s = 5 s" in agent.reason
+
+
+def test_lost_telemetry_lands_after_the_timeout(tmp_path):
+    agent, link, _bus, clock = make_agent(tmp_path, "leader")
+    fs = agent.cfg.failsafe
+
+    def stop_at_3s(t_s):
+        link.telemetry = t_s < 3.0
+
+    changes = fly(agent, link, clock, 10.0, stop_at_3s)
+    assert changes[-1][1] == "land", changes
+    assert changes[-1][0] == pytest.approx(3.0 + fs.telemetry_timeout_s, abs=2.5 * agent.dt_s)
+    assert "telemetry" in agent.reason
+
+
+def test_a_follower_holds_on_a_stale_neighbour_resumes_and_lands_when_it_stays_silent(tmp_path):
+    def edit(data):
+        data["failsafe"]["neighbour_stale_s"] = 0.5
+        data["failsafe"]["neighbour_lost_s"] = 2.0
+
+    agent, link, bus, clock = make_agent(tmp_path, "f1", edit)
+    timeline = {"silent": [(12.0, 13.0), (16.0, 100.0)]}  # the leader is silent in these windows
+
+    def leader(t_s):
+        if any(a <= t_s < b for a, b in timeline["silent"]):
+            return
+        mode = "ready" if t_s < 8.0 else "profile"
+        r = 0.0 if t_s < 8.0 else (-0.3 if (t_s - 8.0) % 4.0 < 2.0 else 0.3)
+        bus.receive("leader", mode, vz_mps=r, r_mps=r, u_n=0.0)
+
+    changes = fly(agent, link, clock, 40.0, leader)
+    modes = [m for _, m in changes]
+    assert modes == ["ready", "profile", "hold", "profile", "hold", "land"], changes
+    at = [t for t, _ in changes]
+    assert at[1] == pytest.approx(8.0, abs=1.5 * agent.dt_s)  # the leader's first profile message
+    assert at[2] == pytest.approx(12.0 + 0.5, abs=2.5 * agent.dt_s)  # stale after neighbour_stale_s
+    assert at[3] == pytest.approx(13.0, abs=1.5 * agent.dt_s)  # fresh again: the law resumes
+    assert at[5] == pytest.approx(16.0 + 0.5 + 2.0, abs=2.5 * agent.dt_s)  # stale, then lost
+    assert "silent for" in agent.reason
+
+
+def test_a_fast_descent_is_a_tracking_failure(tmp_path):
+    """|v_z| rule in both directions; the dangerous one is a fast *descent* (+v_z in NED)."""
+    agent, link, bus, clock = make_agent(tmp_path, "leader")
+    bus.statuses["f1"] = StatusMsg(SCHEMA_VERSION, "f1", True, "follower", "ready", True, "", clock())
+    changes = fly(agent, link, clock, 20.0)
+    assert changes[-1][1] == "profile", changes
+    limit = agent.cfg.failsafe.max_abs_vz_mps
+    link.plant.velocity_ned_mps[2] = limit + 0.5  # falling
+    link.sample()
+    agent._tick(clock.t_s, agent.dt_s)
+    assert agent.mode in (AgentMode.HOLD, AgentMode.LAND), agent.mode
+    assert "v_z" in agent.reason or "vz" in agent.reason, agent.reason
