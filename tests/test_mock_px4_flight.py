@@ -11,6 +11,7 @@ import contextlib
 
 import pytest
 from mavsdk.asyncio.plugins.action import ActionAsync
+from mavsdk.asyncio.plugins.mavlink_direct import MavlinkDirectAsync
 from mavsdk.asyncio.plugins.mocap import (
     AngleBody,
     AngularVelocityBody,
@@ -27,6 +28,7 @@ from mavsdk.asyncio.plugins.param import ParamAsync, ParamError
 from mavsdk.asyncio.plugins.telemetry import FlightMode, TelemetryAsync, TelemetryError
 
 from mock_px4_support import free_udp_port, mavsdk_client, sim_sleep, system_by_id, wait_until
+from swarmctl.mocap.forward import odometry_message, pose_covariance
 from swarmctl.sim.px4_estimator import SENSOR_VISION_POSITION
 from swarmctl.sim.vehicle import MockVehicle, VehicleOptions
 
@@ -197,7 +199,8 @@ async def test_mocap_becomes_position_source_and_its_loss_is_reported():
             assert not v._sensor_bits()[2] & SENSOR_VISION_POSITION
             await wait_until(lambda: any("Vision position fusion stopped" in t for t in texts),
                              "STATUSTEXT about vision loss")
-            # ODOMETRY (MAVSDK set_odometry, frame MOCAP_NED) is a mocap source as well
+            # ODOMETRY from MAVSDK's set_odometry carries estimator_type MOCAP, which PX4 v1.16's
+            # EKF2 ignores (measured on SITL): the mock ignores it too, and counts it
             samples = v.estimator.mocap_samples
             for _ in range(10):
                 await mocap.set_odometry(Odometry(
@@ -206,8 +209,15 @@ async def test_mocap_becomes_position_source_and_its_loss_is_reported():
                     AngularVelocityBody(0.0, 0.0, 0.0), Covariance([float("nan")]),
                     Covariance([float("nan")])))
                 await asyncio.sleep(0.02)
-            await wait_until(lambda: v.estimator.mocap_samples >= samples + 10, "odometry in")
-            assert v.counters.rx_invalid == 0
+            await wait_until(lambda: v.counters.rx_odometry_unfused >= 10, "MOCAP odometry counted")
+            assert v.estimator.mocap_samples == samples and v.counters.rx_invalid == 0
+            # ODOMETRY with estimator_type VISION, as swarmctl forwards it (MavlinkDirect), is fused
+            direct = MavlinkDirectAsync(system)
+            for _ in range(10):
+                await direct.send_message(odometry_message(
+                    (0.0, -2.0, 0.0), (1.0, 0.0, 0.0, 0.0), (0.0, 0.0, 0.0), 0, pose_covariance(0.01, 0.01), 0.1, 0))
+                await asyncio.sleep(0.02)
+            await wait_until(lambda: v.estimator.mocap_samples >= samples + 10, "VISION odometry in")
             await wait_until(lambda: abs(v.last_estimate.position_ned_m[1] + 2.0) < 1e-6
                              or v.last_estimate.source == "internal", "odometry fused")
         finally:

@@ -145,6 +145,9 @@ _ATT_IGNORE_ROLL_RATE, _ATT_IGNORE_PITCH_RATE, _ATT_IGNORE_YAW_RATE = 1, 2, 4
 _ATT_IGNORE_THRUST, _ATT_IGNORE_ATTITUDE = 64, 128
 
 _MOCAP_ODOMETRY_FRAMES = frozenset({1, 14, 16, 18, 20})  # LOCAL_NED, MOCAP_NED, VISION_NED…
+#: ODOMETRY estimator types PX4 v1.16's mavlink receiver hands to EKF2 as vision (UNKNOWN,
+#: VISION, VIO); MOCAP goes to a topic EKF2 does not fuse.
+_FUSED_ODOMETRY_ESTIMATORS = frozenset({0, 2, 3})
 
 
 @dataclass(frozen=True)
@@ -259,6 +262,10 @@ class Counters:
         Messages addressed to another system or component (ignored).
     rx_invalid : int
         Handled messages with unusable content (NaN quaternion, unknown frame, …).
+    rx_odometry_unfused : int
+        ODOMETRY that PX4 v1.16's EKF2 does not fuse: ``estimator_type`` other than VISION, VIO or
+        UNKNOWN (MAVSDK's ``Mocap.set_odometry`` sends MOCAP, which PX4 routes to a topic EKF2
+        ignores, silently); the vehicle ignores it too.
     handler_errors : int
         Exceptions caught inside message handlers.
     tx_messages : int
@@ -281,6 +288,7 @@ class Counters:
     rx_unknown: int = 0
     rx_wrong_target: int = 0
     rx_invalid: int = 0
+    rx_odometry_unfused: int = 0
     handler_errors: int = 0
     tx_messages: int = 0
     tx_errors: int = 0
@@ -1092,6 +1100,9 @@ class MockVehicle:
             return
         if msg.frame_id not in _MOCAP_ODOMETRY_FRAMES:
             self.counters.rx_invalid += 1
+            return
+        if msg.estimator_type not in _FUSED_ODOMETRY_ESTIMATORS:  # as PX4 v1.16 (SITL-measured)
+            self.counters.rx_odometry_unfused += 1
             return
         self._mocap((msg.x, msg.y, msg.z))
 
