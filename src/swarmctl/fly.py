@@ -416,15 +416,27 @@ def _agent_view(a) -> dict:
 
 async def _progress(cfg: SwarmConfig, view, period_s: float = 1.0) -> None:
     t0 = time.monotonic()
-    while True:
-        await asyncio.sleep(period_s)
-        parts = []
-        for name, v in view().items():
-            def f(x, fmt):
-                return format(x, fmt) if isinstance(x, float) and math.isfinite(x) else "-"
-            parts.append(f"{name}:{v['mode']} alt {f(v['alt_m'], '.2f')} vz {f(v['vz_mps'], '+.2f')}"
-                         + (f" e {f(v['sync_err_mps'], '+.2f')}" if v.get("sync_err_mps") is not None else ""))
-        print(f"\r[{time.monotonic() - t0:6.1f} s] " + " | ".join(parts), end="   ", file=sys.stderr, flush=True)
+    try:
+        while True:
+            await _progress_line(t0, view, period_s)
+    finally:  # cancelled at the end of the flight: end the rewritten line
+        if sys.stderr.isatty():
+            print(file=sys.stderr, flush=True)
+
+
+async def _progress_line(t0: float, view, period_s: float) -> None:
+    await asyncio.sleep(period_s)
+    parts = []
+    for name, v in view().items():
+        def f(x, fmt):
+            return format(x, fmt) if isinstance(x, float) and math.isfinite(x) else "-"
+        parts.append(f"{name}:{v['mode']} alt {f(v['alt_m'], '.2f')} vz {f(v['vz_mps'], '+.2f')}"
+                     + (f" e {f(v['sync_err_mps'], '+.2f')}" if v.get("sync_err_mps") is not None else ""))
+    line = f"[{time.monotonic() - t0:6.1f} s] " + " | ".join(parts)
+    if sys.stderr.isatty():  # one line rewritten in place on a terminal, one line per second in a log
+        print("\r" + line, end="   ", file=sys.stderr, flush=True)
+    else:
+        print(line, file=sys.stderr, flush=True)
 
 
 async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: bool, dry_run: bool = False) -> dict:
