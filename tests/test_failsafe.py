@@ -71,3 +71,93 @@ def test_endurance_mode_skips_the_general_battery_limit():
 
 def test_unknown_battery_is_not_a_failure():
     assert reason(replace(HEALTHY, battery_remaining=math.nan)) is None
+
+
+# ----------------------------------------------------------------------------- boundaries, both directions
+#
+# Each rule at its threshold (still flying: every limit is inclusive) and one hair past it (lands), on both
+# sides where the rule has two (NED: +v_z is a descent, -z is up). The limits are set away from their
+# defaults, so a rule that reads the wrong field or a hard-coded number fails too.
+
+EPS = 1e-6
+ODD = replace(LIMITS, telemetry_timeout_s=0.7, min_altitude_m=0.8, max_altitude_m=4.0, max_abs_vz_mps=1.25,
+              battery_land_remaining=0.25)
+
+
+def odd_reason(state, **kw):
+    return land_reason(state, NOW, ODD, **{"in_profile": True, **kw})
+
+
+@pytest.mark.parametrize(("change", "words"), [
+    ({"pv_time_s": NOW - 0.7 - 1e-4}, "own telemetry 0.7 s old (> 0.7 s)"),
+    ({"z_m": -4.0 - EPS}, "altitude 4.00 m above failsafe.max_altitude_m (4 m)"),
+    ({"z_m": -0.8 + EPS}, "altitude 0.80 m below failsafe.min_altitude_m (0.8 m)"),
+    ({"vz_mps": 1.25 + EPS}, "|v_z| 1.25 m/s above failsafe.max_abs_vz_mps (1.25 m/s)"),  # fast descent
+    ({"vz_mps": -1.25 - EPS}, "|v_z| 1.25 m/s above failsafe.max_abs_vz_mps (1.25 m/s)"),  # fast climb
+    ({"battery_remaining": 0.25 - EPS}, "battery 25% below failsafe.battery_land_remaining (25%)"),
+])
+def test_just_past_each_limit_lands(change, words):
+    assert odd_reason(replace(HEALTHY, **change)) == words
+
+
+@pytest.mark.parametrize("change", [
+    {"pv_time_s": NOW - 0.5},  # 0.5 s is exact in binary: age == 0.5 <= 0.7
+    {"pv_time_s": NOW},  # fresh
+    {"pv_time_s": NOW + 0.5},  # stamped ahead of now (clock granularity): fresh, not NaN
+    {"z_m": -4.0},  # at the ceiling
+    {"z_m": -0.8},  # at the floor
+    {"vz_mps": 1.25},  # descending at the limit
+    {"vz_mps": -1.25},  # climbing at the limit
+    {"vz_mps": 0.0},
+    {"battery_remaining": 0.25},  # at the threshold
+])
+def test_at_each_limit_flies_on(change):
+    assert odd_reason(replace(HEALTHY, **change)) is None
+
+
+def test_telemetry_age_exactly_at_the_timeout_flies_on():
+    limits = replace(LIMITS, telemetry_timeout_s=0.5)
+    assert land_reason(replace(HEALTHY, pv_time_s=NOW - 0.5), NOW, limits, in_profile=True) is None
+    assert land_reason(replace(HEALTHY, pv_time_s=NOW - 0.5 - 1e-9), NOW, limits, in_profile=True) is not None
+    assert land_reason(replace(HEALTHY, pv_time_s=math.nan), NOW, limits, in_profile=True) is not None  # NaN age
+
+
+def test_a_fast_descent_lands_like_a_fast_climb():
+    """+v_z is down in NED: the dangerous direction (a drone falling) must land as surely as a climb."""
+    for vz in (3.0 + 1e-6, 5.0, 19.0):
+        assert "above failsafe.max_abs_vz_mps" in reason(replace(HEALTHY, vz_mps=vz)), vz
+        assert "above failsafe.max_abs_vz_mps" in reason(replace(HEALTHY, vz_mps=-vz)), -vz
+    assert reason(replace(HEALTHY, vz_mps=3.0)) is None and reason(replace(HEALTHY, vz_mps=-3.0)) is None
+
+
+def test_the_ceiling_applies_outside_the_profile_too():
+    """Only the floor waits for the profile (the climb starts on the ground); too high is too high."""
+    assert "above failsafe.max_altitude_m" in odd_reason(replace(HEALTHY, z_m=-4.0 - EPS), in_profile=False)
+    assert odd_reason(replace(HEALTHY, z_m=-0.8 + EPS), in_profile=False) is None
+    assert odd_reason(replace(HEALTHY, z_m=0.0), in_profile=False) is None  # on the ground, climbing
+
+
+def test_the_first_failure_in_order_is_the_reason():
+    """Old telemetry is reported before the (stale) values it carries; non-finite before the envelope."""
+    bad = replace(HEALTHY, pv_time_s=NOW - 5.0, z_m=-50.0, vz_mps=9.0, battery_remaining=0.0)
+    assert reason(bad).startswith("own telemetry")
+    assert reason(replace(bad, pv_time_s=NOW, z_m=math.nan)).startswith("non-finite")
+    assert reason(replace(bad, pv_time_s=NOW)).startswith("altitude 50.00 m above")
+    assert reason(replace(bad, pv_time_s=NOW, z_m=-1.5)).startswith("|v_z| 9.00")
+    assert reason(replace(bad, pv_time_s=NOW, z_m=-1.5, vz_mps=0.0)).startswith("battery 0%")
+
+
+@pytest.mark.parametrize("confirm_s", [RELEASE_CONFIRM_S, 0.25, 4.0])
+def test_release_exactly_at_the_confirmation_time_not_before(confirm_s):
+    posctl = replace(HEALTHY, flight_mode="POSCTL", offboard_seen_s=50.0)
+    assert released_reason(posctl, 50.0 + confirm_s - 1e-6, confirm_s) is None
+    why = released_reason(posctl, 50.0 + confirm_s, confirm_s)
+    assert why is not None and "now POSCTL" in why and f"for {confirm_s:.1f} s" in why
+    assert released_reason(posctl, 50.0 + confirm_s + 100.0, confirm_s) is not None
+
+
+def test_unknown_mode_never_releases_however_long_the_silence():
+    unknown = replace(HEALTHY, flight_mode="UNKNOWN", offboard_seen_s=0.0)
+    assert released_reason(unknown, 1e6) is None
+    assert released_reason(replace(unknown, flight_mode="OFFBOARD"), 1e6) is None
+    assert released_reason(replace(unknown, flight_mode="LAND"), 1e6) is not None
