@@ -119,3 +119,58 @@ def test_bad_params_are_rejected():
 
 def test_weight_constant():
     assert pytest.approx(9.80665) == GRAVITY_MPS2
+
+
+# ------------------------------------------------------------------ the input delay, to the substep
+
+SUBSTEP_S = 0.002
+
+
+def first_response_substep(delay_s: float, substep_s: float = SUBSTEP_S, tick_s: float | None = None) -> int:
+    """Substeps from a thrust step to the first substep whose thrust differs from hover.
+
+    With ``tick_s`` the command is held for whole control ticks (``Plant.step(tick_s)``, as the mock
+    and the fast simulator drive it) and thrust is sampled after each tick instead."""
+    params = PlantParams.from_model(delay_s=delay_s)
+    plant = Plant.hovering(params, 5.0, max_substep_s=substep_s)
+    hover = plant.hover_thrust_norm()
+    dt = tick_s or substep_s
+    for _ in range(round(0.1 / dt)):  # settle the delay line on the hover command
+        plant.step(dt, hover)
+    steady = plant.thrust_n
+    for k in range(1, 1000):
+        plant.step(dt, hover + 0.1)
+        if abs(plant.thrust_n - steady) > 1e-9 * steady:
+            return k
+    raise AssertionError("no response")
+
+
+@pytest.mark.parametrize(("delay_s", "substeps"), [
+    (0.0, 1),  # no delay: the substep that receives the command responds
+    (0.002, 2),
+    (0.020, 11),  # the paper's 20 ms: the command lands 10 substeps later, seen at the end of the 11th
+    (0.021, 12),  # 1 ms more is one substep more (it rounds up to the next substep boundary)
+    (0.022, 12),
+    (0.0221, 13),
+])
+def test_the_delay_is_exact_to_the_substep(delay_s, substeps):
+    assert first_response_substep(delay_s) == substeps
+
+
+def test_a_millisecond_of_delay_shifts_the_velocity_by_exactly_a_millisecond():
+    """20 vs 21 ms (the identified delay one substep late) at 1 ms steps: the 21 ms trace is the 20 ms one
+    one sample later, to rounding; not a tolerance on the step response, which a 1 ms error passes."""
+    _, vz20 = step_response(PlantParams.from_model(delay_s=0.020), 0.2, t_end_s=0.3)
+    _, vz21 = step_response(PlantParams.from_model(delay_s=0.021), 0.2, t_end_s=0.3)
+    _, vz22 = step_response(PlantParams.from_model(delay_s=0.022), 0.2, t_end_s=0.3)
+    assert np.array_equal(vz20[:20], vz21[:20]) and not np.any(vz20[:20])  # nothing before the delay
+    assert vz20[20] != 0.0 and vz21[20] == 0.0
+    assert np.allclose(vz21[1:], vz20[:-1], rtol=0.0, atol=1e-12)
+    assert np.allclose(vz22[2:], vz20[:-2], rtol=0.0, atol=1e-12)
+    assert not np.allclose(vz21[1:], vz22[1:], rtol=0.0, atol=1e-6)
+
+
+def test_the_delay_holds_at_the_control_tick_rate():
+    # 50 Hz ticks of 20 ms (10 substeps each): a 20 ms delay answers in the second tick, 21 ms too
+    # (it lands inside it); 40 ms in the third, 41 ms in the third as well, 0 in the first
+    assert [first_response_substep(d, tick_s=0.02) for d in (0.0, 0.020, 0.021, 0.040, 0.041)] == [1, 2, 2, 3, 3]
