@@ -2,13 +2,20 @@
 
 from __future__ import annotations
 
+import dataclasses
+import itertools
+import math
+
 import numpy as np
 import pytest
 
+from swarmctl.agent import adaptive_config
+from swarmctl.config import load_swarm
 from swarmctl.control.dmrac import AdaptiveConfig
 from swarmctl.control.pid import PIDGains
 from swarmctl.control.reference import Constant, SquareWave
 from swarmctl.control.tuning import design_pid
+from swarmctl.report import step_metrics
 from swarmctl.sim.battery import BatteryParams
 from swarmctl.sim.fastsim import ControllerParams, SimDrone, simulate
 from swarmctl.sim.plant import PAPER_VZ_DELAY_S, PAPER_VZ_DEN, PAPER_VZ_NUM, PlantParams
@@ -154,3 +161,59 @@ def test_invalid_graphs_rejected():
     with pytest.raises(ValueError, match="cycle"):
         simulate([SimDrone("L", "leader"), SimDrone("A", "follower", "B"),
                   SimDrone("B", "follower", "A")], ctrl(), Constant(0.0), duration_s=1.0)
+
+
+# ------------------------------------------------------------------ thresholds tied to what is achieved
+#
+# The shipped controllers (three_chain.yaml: the leader's gains file, the DMRAC section) on the fast
+# simulator, flight-like: a 5 s hover in which the PID finds the hover force, then the +-0.3 m/s square
+# wave of period 4 s, one tick of bus delay. Deterministic (simulated time, seeded noise), so the
+# figures measured here are reproducible to the last digit on one platform; each limit is written
+# beside the figure it is a margin over (docs/testing.md).
+
+def shipped_controller(**dmrac):
+    cfg = load_swarm("three_chain.yaml")
+    cfg = dataclasses.replace(cfg, control=dataclasses.replace(
+        cfg.control, dmrac=dataclasses.replace(cfg.control.dmrac, **dmrac)))
+    g = cfg.leader_gains()
+    return ControllerParams(PIDGains(g.kp, g.ki, g.kd, g.tau_f_s), adaptive_config(cfg, -math.inf, math.inf),
+                            thrust_max=cfg.control.thrust.thrust_max)
+
+
+def heavy_follower_flight(ctrl: ControllerParams, duration_s: float = 120.0):
+    """Leader on the identified model, follower 30 % heavier (0.6 kg) than the model its law assumes."""
+    heavy = dataclasses.replace(PlantParams.from_model(), mass_kg=0.6)
+    drones = [SimDrone("L", "leader", seed=1), SimDrone("F1", "follower", "L", heavy, seed=2)]
+    res = simulate(drones, ctrl, SquareWave(-0.3, 4.0), duration_s=duration_s, delay_ticks=1, altitude_m=100.0,
+                   hover_s=5.0)
+    i = res.index("F1")
+    e = res.sync_error_neighbour[i][res.in_profile[i]]
+    windows = [rms(e[k:k + 1000]) for k in range(0, len(e) - 999, 1000)]  # 20 s = 5 periods each
+    lead = res.index("L")
+    p = res.in_profile[lead]
+    return windows, step_metrics(res.t[p], res.vz[lead][p], res.r[p])
+
+
+def test_adaptation_beats_the_frozen_law_on_a_heavier_follower():
+    """Measured (20 s windows, m/s): adaptive 0.0413 0.0380 0.0346 0.0323 0.0308; the same law frozen
+    (gamma 1e-12, gamma_az 0: theta never moves from its nominal start) 0.0466 then 0.0475 throughout.
+    Fails if the update is switched off (dtheta = 0: adaptive == frozen), has the wrong sign, or
+    stops learning (last window not below the first)."""
+    adaptive, _ = heavy_follower_flight(shipped_controller())
+    frozen, _ = heavy_follower_flight(shipped_controller(gamma=1e-12, gamma_az=0.0))
+    assert frozen[-1] > 0.045  # measured 0.0475: the mismatch is real
+    assert adaptive[-1] < 0.036  # measured 0.0308 (x 1.17)
+    assert adaptive[-1] < 0.75 * frozen[-1]  # measured 0.65
+    assert adaptive[-1] < 0.85 * adaptive[0]  # measured 0.75: it keeps learning
+    assert all(b <= a + 1e-4 for a, b in itertools.pairwise(adaptive))  # monotone, measured
+
+
+def test_leader_step_response_is_the_shipped_tuning():
+    """The leader's v_z loop (the shipped gains on the identified model) over 29 steps of 0.6 m/s:
+    overshoot 3.52 %, settling 0.28 s (14 ticks) measured. A 20 % error in kp moves the settling time to
+    0.36 s (x 0.8) or 0.24 s (x 1.2); in ki the overshoot to 2.39 % or 4.72 %; in all three gains
+    to 3.25 % / 0.36 s or 4.64 % / 0.24 s."""
+    _, (overshoot, settling, steps) = heavy_follower_flight(shipped_controller(), duration_s=60.0)
+    assert steps == 29
+    assert overshoot == pytest.approx(3.52, abs=0.5)
+    assert settling == pytest.approx(0.28, abs=0.01)
