@@ -152,7 +152,8 @@ def test_release_exactly_at_the_confirmation_time_not_before(confirm_s):
     posctl = replace(HEALTHY, flight_mode="POSCTL", offboard_seen_s=50.0)
     assert released_reason(posctl, 50.0 + confirm_s - 1e-6, confirm_s) is None
     why = released_reason(posctl, 50.0 + confirm_s, confirm_s)
-    assert why is not None and "now POSCTL" in why and f"for {confirm_s:.1f} s" in why
+    assert why == (f"PX4 left offboard on its own (now POSCTL, no OFFBOARD report for {confirm_s:.1f} s): "
+                   "control left to PX4 and the pilot")  # the operator reads who has the vehicle
     assert released_reason(posctl, 50.0 + confirm_s + 100.0, confirm_s) is not None
 
 

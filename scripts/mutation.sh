@@ -1,0 +1,100 @@
+#!/usr/bin/env bash
+# Mutation testing of the pure core with mutmut 3, outside the default suite (docs/testing.md).
+#
+#   bash scripts/mutation.sh                 # every module below
+#   bash scripts/mutation.sh failsafe report # some of them
+#   JOBS=2 MUTATION_DIR=/tmp/mut bash scripts/mutation.sh
+#
+# Each module is mutated alone, in its own scratch copy of src/ and tests/ (under $MUTATION_DIR,
+# default .mutation/, git-ignored), against only its own fast tests; mutmut runs per mutant only the
+# tests that reach the mutated function. Prints killed / survived / no tests / timeout per module and
+# the score killed / (all run), and writes $MUTATION_DIR/scores.md and each module's survivors to
+# $MUTATION_DIR/<module>/survived.txt (inspect one with `cd $MUTATION_DIR/<module> && mutmut show NAME`).
+set -euo pipefail
+cd "$(dirname "$0")/.."
+ROOT=$PWD
+OUT=${MUTATION_DIR:-$ROOT/.mutation}
+JOBS=${JOBS:-$(nproc)}
+command -v mutmut >/dev/null || pip install -q -e '.[mutation]'
+
+# name | source file | its fast tests | mutant-name globs (empty: the whole file) | pytest -k (empty: all)
+# Tests that run the CLI in a subprocess are left out (-k): the subprocess imports the unmutated package.
+NOCLI="not cli and not exits_2"
+MODULES=(
+  "failsafe|src/swarmctl/failsafe.py|tests/test_failsafe.py||"
+  "report|src/swarmctl/report.py|tests/test_report.py|swarmctl.report.x_step_metrics* swarmctl.report.x__rms* swarmctl.report.x__halves* swarmctl.report.x_flew_whole_profile*|"
+  "graph|src/swarmctl/graph.py|tests/test_config.py||$NOCLI"
+  "config|src/swarmctl/config.py|tests/test_config.py tests/test_config_bounds.py|swarmctl.config.xǁ_Loaderǁvalue* swarmctl.config.x__check_swarm*|$NOCLI"
+  "bus_schema|src/swarmctl/bus/schema.py|tests/test_bus_schema.py||"
+  "peer_bus_seq|src/swarmctl/bus/peer_bus.py|tests/test_peer_bus_seq.py|swarmctl.bus.peer_bus.xǁPeerBusǁ_on_state* swarmctl.bus.peer_bus.xǁPeerBusǁ_on_status*|"
+  "auth_replay|src/swarmctl/bus/auth.py|tests/test_peer_bus_seq.py tests/test_bus_auth.py|swarmctl.bus.auth.xǁReplayGuardǁ*|"
+  "plant|src/swarmctl/sim/plant.py|tests/test_plant.py||"
+  "mocap_frames|src/swarmctl/mocap/frames.py|tests/test_mocap_frames.py||"
+  "natnet|src/swarmctl/mocap/natnet.py|tests/test_natnet.py||"
+  "dmrac|src/swarmctl/control/dmrac.py|tests/test_dmrac.py||"
+  "estimator|src/swarmctl/control/estimator.py|tests/test_estimator.py||"
+  "followers|src/swarmctl/control/followers.py|tests/test_followers.py||"
+  "horizontal|src/swarmctl/control/horizontal.py|tests/test_horizontal.py||"
+  "pid|src/swarmctl/control/pid.py|tests/test_pid.py||"
+  "reference|src/swarmctl/control/reference.py|tests/test_reference.py||"
+  "thrust|src/swarmctl/control/thrust.py|tests/test_thrust.py||"
+  "tuning|src/swarmctl/control/tuning.py|tests/test_tuning.py||"
+)
+
+mkdir -p "$OUT"
+: > "$OUT/scores.tsv"
+for entry in "${MODULES[@]}"; do
+  IFS='|' read -r name src tests glob kexpr <<<"$entry"
+  if [[ $# -gt 0 && " $* " != *" $name "* ]]; then continue; fi
+  existing=""
+  for t in $tests; do [[ -f $t ]] && existing+="\"$t\", "; done
+  if [[ -z $existing ]]; then echo "== $name: none of $tests exists, skipped"; continue; fi
+  dir="$OUT/$name"
+  rm -rf "$dir" && mkdir -p "$dir"
+  cp -r src tests "$dir"/
+  find "$dir" -name __pycache__ -prune -exec rm -rf {} +
+  # the project's pyproject (pytest settings) plus this module's [tool.mutmut]
+  { sed '/^\[tool.mutmut\]/,$d' pyproject.toml
+    printf '\n[tool.mutmut]\nsource_paths = ["src/"]\nonly_mutate = ["%s"]\n' "$src"
+    printf 'pytest_add_cli_args_test_selection = [%s]\n' "${existing%, }"
+    if [[ -n $kexpr ]]; then
+      printf 'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q", "-k", "%s"]\n' "$kexpr"
+    else
+      printf 'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]\n'
+    fi
+  } > "$dir/pyproject.toml"
+  start=$(date +%s)
+  echo "== $name: $src against ${existing%, }"
+  # shellcheck disable=SC2086
+  (set -f; cd "$dir" && mutmut run --max-children "$JOBS" $glob > run.log 2>&1) || { echo "   mutmut failed, see $dir/run.log"; tail -5 "$dir/run.log"; continue; }
+  (cd "$dir" && mutmut results --all true > results.txt 2>&1)
+  secs=$(( $(date +%s) - start ))
+  python3 - "$dir/results.txt" "$name" "$glob" "$secs" "$OUT/scores.tsv" "$dir/survived.txt" <<'PY'
+import fnmatch, sys
+path, name, glob, secs, tsv, surv = sys.argv[1:]
+counts, survivors = {}, []
+for line in open(path, encoding="utf-8"):
+    if ": " not in line:
+        continue
+    mutant, status = (s.strip() for s in line.rsplit(": ", 1))
+    if glob and not any(fnmatch.fnmatch(mutant, g) for g in glob.split()):
+        continue
+    counts[status] = counts.get(status, 0) + 1
+    if status == "survived":
+        survivors.append(mutant)
+killed, survived = counts.get("killed", 0), counts.get("survived", 0)
+timeout, no_tests = counts.get("timeout", 0), counts.get("no tests", 0)
+ran = killed + survived + timeout + no_tests  # a mutant no test reaches is not killed
+score = 100.0 * (killed + timeout) / ran if ran else float("nan")
+print(f"   {name}: killed {killed}, timeout {timeout}, survived {survived}, no tests {no_tests}, "
+      f"other {sum(counts.values()) - ran} -> {score:.1f} % in {secs} s")
+open(tsv, "a").write(f"{name}\t{killed}\t{timeout}\t{survived}\t{no_tests}\t{score:.1f}\t{secs}\n")
+open(surv, "w").write("".join(m + "\n" for m in survivors))
+PY
+done
+
+{ echo "| module | killed | timeout | survived | no tests | score % | time s |"
+  echo "|---|---|---|---|---|---|---|"
+  awk -F'\t' '{printf "| %s | %s | %s | %s | %s | %s | %s |\n", $1, $2, $3, $4, $5, $6, $7}' "$OUT/scores.tsv"
+} > "$OUT/scores.md"
+cat "$OUT/scores.md"
