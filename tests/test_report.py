@@ -95,6 +95,35 @@ def test_a_step_with_fewer_than_three_samples_is_not_a_step():
     assert steps == 0 and math.isnan(over) and math.isnan(settle)
 
 
+def test_a_step_at_the_second_sample_is_measured_from_the_first():
+    # the value before the step is r[0], not the last sample of the record (r[-1] wraps around)
+    over, settle, steps = step_metrics(*signal([0, 1, 1, 1, 1, 1], [0, 1.2, 1.0, 1.0, 1.0, 1.0]))
+    assert steps == 1 and over == pytest.approx(20.0) and settle == 1 * DT
+
+
+def test_a_skipped_step_does_not_hide_the_next_one():
+    # a step lasting two samples (not measured), then a real one
+    r = [0, 0, 1, 1, 0, 0, 0, 0]
+    y = [0, 0, 0, 0, -0.3, 0, 0, 0]
+    over, settle, steps = step_metrics(*signal(r, y))
+    assert steps == 1 and over == pytest.approx(30.0) and settle == 1 * DT
+
+
+def test_settled_on_the_last_sample_counts():
+    # outside until the second-to-last sample, inside on the last: settled, after 4 ticks
+    t, y, r = signal([0, 0, 1, 1, 1, 1, 1], [0, 0, 0.5, 0.5, 0.5, 0.5, 1.0])
+    assert step_metrics(t, y, r)[1] == 4 * DT
+
+
+def test_a_reference_change_of_exactly_1e9_is_not_an_edge():
+    # it would cut the step before it short: the overshoot at ticks 4-6 belongs to the step at tick 1
+    r = [-1, 0, 0, 0, 1e-9, 1e-9, 1e-9]
+    y = [-1, 0, 0, 0, 0.5, 0, 0]
+    over, _, steps = step_metrics(*signal(r, y))
+    assert steps == 1 and over == pytest.approx(50.0)
+
+
+@pytest.mark.filterwarnings("error")  # and no "mean of empty slice" warning on the way
 def test_too_short_or_flat_records_have_no_metrics():
     for n in (0, 1, 2):
         over, settle, steps = step_metrics(np.arange(n) * DT, np.zeros(n), np.arange(n, dtype=float))
@@ -105,16 +134,20 @@ def test_too_short_or_flat_records_have_no_metrics():
     assert step_metrics(*signal([0, 0, 1e-10, 1e-10, 1e-10, 1e-10], [0] * 6))[2] == 0
     # ... and one above it but below 1e-6 is too small to measure against
     assert step_metrics(*signal([0, 0, 1e-7, 1e-7, 1e-7, 1e-7], [0] * 6))[2] == 0
+    assert step_metrics(*signal([0, 0, 1e-6, 1e-6, 1e-6, 1e-6], [0] * 6))[2] == 1  # 1e-6 itself is measured
     assert step_metrics(*signal([0, 0, 1e-5, 1e-5, 1e-5, 1e-5], [0] * 6))[2] == 1
 
 
+@pytest.mark.filterwarnings("error")
 def test_rms_skips_non_finite_samples_and_halves_split_at_mid_time():
     assert _rms(np.array([3.0, -4.0])) == pytest.approx(math.sqrt(12.5))
     assert _rms(np.array([3.0, math.nan, -4.0, math.inf])) == pytest.approx(math.sqrt(12.5))
     assert math.isnan(_rms(np.array([math.nan])))
-    t = np.arange(5) * 1.0  # mid = 2.0: t < 2 first half, t >= 2 second
-    e = np.array([1.0, 1.0, 3.0, 3.0, 3.0])
-    assert _halves(t, e) == (pytest.approx(1.0), pytest.approx(3.0))
+    # uneven times from t = 10: mid = 10 + (18 - 10) / 2 = 14, a sample exactly at mid is in the second half
+    t = np.array([10.0, 12.0, 13.0, 14.0, 18.0])
+    e = np.array([1.0, 1.0, 1.0, 3.0, 5.0])
+    assert _halves(t, e) == (pytest.approx(1.0), pytest.approx(math.sqrt(17.0)))
+    assert _halves(np.array([10.0, 11.0]), np.array([2.0, 4.0])) == (2.0, 4.0)  # two samples: one each
     assert all(math.isnan(v) for v in _halves(np.array([0.0]), np.array([1.0])))
 
 
