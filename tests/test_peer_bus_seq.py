@@ -208,3 +208,32 @@ def test_replay_guard_same_epoch_seq_must_increase_even_with_a_later_stamp():
         g.check(topic, first, 100.1)
     other_topic = state_topic(SWARM, "f2")
     g.check(other_topic, open_envelope(KEYS, other_topic, s.seal(other_topic, b"x", 100.0)), 100.1)  # per topic
+
+
+def test_on_state_sees_every_accepted_message_and_only_those():
+    seen = []
+    clock = Clock()
+    b = receiver(clock, on_state=lambda drone, msg: seen.append((drone, msg.seq)))
+    for seq in (1, 2, 2, 1, 3):
+        feed(b, seq)
+    assert seen == [("leader", 1), ("leader", 2), ("leader", 3)]
+
+
+def test_a_failing_on_state_callback_is_logged_and_the_message_kept(caplog):
+    def boom(drone, msg):
+        raise RuntimeError("callback bug")
+
+    b = receiver(Clock(), on_state=boom)
+    with caplog.at_level("ERROR", logger="swarmctl.bus.peer_bus"):
+        feed(b, 1)
+        feed(b, 2)
+    assert latest_seq(b) == 2 and b.counters.received == 2
+    failures = [r for r in caplog.records if r.getMessage() == "f1: on_state callback failed"]
+    assert len(failures) == 2 and failures[0].exc_info[0] is RuntimeError
+
+
+def test_statuses_are_counted():
+    b = receiver(Clock())
+    for online in (True, False, True):
+        b._on_message(status_topic(SWARM, "leader"), encode(status(online)))
+    assert b.counters.received_status == 3 and b.counters.received == 0
