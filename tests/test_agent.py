@@ -32,6 +32,26 @@ async def wait_for(pred, timeout_s: float, what: str, agents=()) -> None:
             await asyncio.sleep(0.05)
 
 
+async def ticks_pass(agent: Agent, n: int, timeout_s: float = 30.0, invariant=None, what: str = "") -> None:
+    """Wait for ``n`` more control ticks of ``agent`` (its own count, not the wall clock), checking
+    ``invariant()`` at every poll."""
+    target = agent.ticks + n
+    async with asyncio.timeout(timeout_s):
+        while agent.ticks < target:
+            assert invariant is None or invariant(), f"{what} (tick {agent.ticks}: {agent.mode}, {agent.reason})"
+            await asyncio.sleep(0.02)
+
+
+async def sim_time_passes(vehicle: MockVehicle, dt_s: float, timeout_s: float = 30.0, invariant=None,
+                          what: str = "") -> None:
+    """Wait until the mock vehicle's simulated clock advanced by ``dt_s``, checking ``invariant()``."""
+    target = vehicle.sim_time_s + dt_s
+    async with asyncio.timeout(timeout_s):
+        while vehicle.sim_time_s < target:
+            assert invariant is None or invariant(), what
+            await asyncio.sleep(0.02)
+
+
 @contextlib.asynccontextmanager
 async def leader_and_follower(tmp_path, broker_url: str, edit):
     """leader_follower.yaml on free ports (edited), its mock vehicles started, one agent per drone.
@@ -74,12 +94,11 @@ async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, m
     try:
         tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
         await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
-        await asyncio.sleep(2.0)
+        await ticks_pass(f1, 100, invariant=lambda: f1.mode == "profile", what="f1 flies its law for 2 s")
         publish = leader.bus.publish_state
         leader.bus.publish_state = lambda msg: None  # the leader keeps flying, its messages stop
         await wait_for(lambda: f1.mode == "hold", 10, "f1 holding")
-        await asyncio.sleep(1.0)
-        assert f1.mode == "hold"
+        await ticks_pass(f1, 50, invariant=lambda: f1.mode == "hold", what="f1 keeps holding while silent")
         leader.bus.publish_state = publish
         await wait_for(lambda: f1.mode == "profile", 10, "f1 resumed")
         results = await asyncio.wait_for(asyncio.gather(*tasks), 90)
@@ -120,14 +139,17 @@ async def test_pilot_takeover_releases_the_vehicle_and_is_not_fought(tmp_path, m
     try:
         tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
         await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
-        await asyncio.sleep(2.0)
+        await ticks_pass(leader, 100, invariant=lambda: leader.mode == "profile", what="2 s of profile")
         gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0)  # AUTO.LOITER
         await wait_for(lambda: leader.mode == "released", 10, "leader released")
-        await asyncio.sleep(0.5)
+        # MAVSDK's own HEARTBEAT (1 Hz), sent after the release, has arrived: so has every setpoint sent before it
+        heartbeats = vehicles[0].counters.by_type["HEARTBEAT"]
+        await wait_for(lambda: vehicles[0].counters.by_type["HEARTBEAT"] > heartbeats, 10, "a client heartbeat")
         setpoints = vehicles[0].counters.by_type["SET_ATTITUDE_TARGET"]
-        await asyncio.sleep(2.0)  # PX4 holds; the agent must not command anything, not even setpoints
-        assert vehicles[0].logic.mode.name == "AUTO_LOITER"
-        assert vehicles[0].counters.by_type["SET_ATTITUDE_TARGET"] == setpoints
+        # PX4 holds; the agent must not command anything, not even setpoints, for 2 s of the vehicle's time
+        await sim_time_passes(vehicles[0], 2.0, invariant=lambda: (
+            vehicles[0].logic.mode.name == "AUTO_LOITER"
+            and vehicles[0].counters.by_type["SET_ATTITUDE_TARGET"] == setpoints), what="setpoints after release")
         gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_NAV_LAND, 0, 0, 0, 0, 0, 0, 0, 0)  # the pilot lands
         results = await asyncio.wait_for(asyncio.gather(*tasks), 90)
     finally:
@@ -169,7 +191,7 @@ async def test_a_forged_heartbeat_does_not_release_the_vehicle_and_a_released_on
         for _ in range(80):
             spoof.mav.heartbeat_send(mavutil.mavlink.MAV_TYPE_QUADROTOR, mavutil.mavlink.MAV_AUTOPILOT_PX4,
                                      posctl, 3 << 16, mavutil.mavlink.MAV_STATE_ACTIVE)  # main mode 3: POSCTL
-            await asyncio.sleep(0.05)
+            await asyncio.sleep(0.05)  # the attack's rate (not a synchronization)
             seen.add(leader.link.state.flight_mode)
         assert "POSCTL" in seen, seen  # the forgeries reached the agent's telemetry
         assert leader.mode == "profile" and f1.mode == "profile"  # and changed nothing

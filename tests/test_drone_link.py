@@ -47,9 +47,10 @@ async def test_latest_value_telemetry_and_param():
             hover = await link.read_param_float("MPC_THR_HOVER")
             assert 0.4 < hover < 0.7
             first = link.state.pv_time_s
-            await asyncio.sleep(0.5)
+            async with asyncio.timeout(10.0):  # the slot keeps being refreshed by the drain task
+                while link.state.pv_time_s <= first:
+                    await asyncio.sleep(0.01)
             st = link.state
-            assert st.pv_time_s > first  # the slot keeps being refreshed by the drain task
             assert st.landed_state == "ON_GROUND" and not st.armed
             assert math.isfinite(st.battery_v) and st.battery_v > 10
             with pytest.raises(LinkError, match="cannot read NO_SUCH_PARAM"):
