@@ -1,14 +1,20 @@
 """End-to-end: ``swarmctl fly`` as a subprocess, real MAVSDK <-> mock PX4 over UDP, real brokers.
 
-Synchronization threshold. The profile is a +-0.3 m/s square wave (steps of 0.6 m/s every 2 s).
-Each follower hears its in-neighbour through the bus one or two control ticks late (20-40 ms at
-50 Hz) and responds through the same 2nd-order dynamics, so during every step the error to the
-in-neighbour is a transient of the order of step size x delay / rise time. An RMS of 0.15 m/s
-(half the amplitude, a quarter of the step) over the second half of the profile is met only by a
-follower that tracks every step; one that does not move (error ~ the reference itself) has RMS
-~0.33 m/s, one that lags a whole half-period far more. The second half must also be no worse than
-the first (the adaptive law must not drift), up to 5 % or, for errors at the noise floor
-(0.03 m/s, a tenth of the amplitude: the bus-delay transient of a follower that already tracks), that floor.
+Synchronization thresholds, tied to what the flights achieve. The profile is a +-0.3 m/s square
+wave (steps of 0.6 m/s every 2 s). Each follower hears its in-neighbour through the bus one or two
+control ticks late (20-40 ms at 50 Hz) and responds through the same 2nd-order dynamics, so during
+every step the error to the in-neighbour is a transient of the order of step size x delay / rise time.
+Measured RMS to the in-neighbour over the second half of the profile, these flights on a loaded
+2-core machine: 0.009-0.025 m/s (issue 15), heterogeneous chain f1 0.0225 / f2 0.0184; to the leader
+0.020 (f1) - 0.034 (f2, two hops) m/s. The limits are 2.4 x the worst of these: 0.06 m/s to the
+in-neighbour, 0.08 m/s to the leader. A follower that does not move (error ~ the reference itself)
+has RMS ~0.33 m/s, one that lags a whole half-period far more, one with the law's sign flipped
+diverges. What these 24 s flights cannot tell apart is the adaptive law from the same law frozen:
+the heterogeneous chain flown with gamma 1e-12 measured f1 0.0225 / f2 0.0133 (the hover phase
+already learned the weight): that check is in tests/test_fastsim.py, over 120 simulated seconds.
+The second half must also be no worse than the first (the adaptive law must not drift), up to 5 %
+or, for errors at the noise floor (0.03 m/s, a tenth of the amplitude: the bus-delay transient of a
+follower that already tracks), that floor.
 """
 
 from __future__ import annotations
@@ -27,7 +33,10 @@ import yaml
 from swarm_configs import fly_json, swarm_config, swarmctl
 from swarmctl.flight_log import read_events, read_log
 
-SYNC_RMS_LIMIT_MPS = 0.15
+#: RMS [m/s] to the in-neighbour, second half of the profile: 2.4 x the worst measured (0.025).
+SYNC_RMS_LIMIT_MPS = 0.06
+#: RMS [m/s] to the leader, whole profile: 2.4 x the worst measured (0.034, two hops from it).
+LEADER_SYNC_RMS_LIMIT_MPS = 0.08
 #: Largest altitude difference [m] between a follower and the leader at the end of the profile.
 ALTITUDE_SPREAD_M = 0.25
 #: Below this RMS [m/s] the error is the bus-delay transient and estimate noise: no trend to judge.
@@ -66,7 +75,7 @@ def check_flight(summary: dict, run_dir: Path, drones=("leader", "f1", "f2")) ->
             second = entry["rms_sync_neighbour_second_half_mps"]
             assert second < SYNC_RMS_LIMIT_MPS, (d, entry)
             assert second <= max(first * 1.05, SYNC_NOISE_FLOOR_MPS), (d, entry)  # 5 %: one flight's noise
-            assert entry["rms_sync_leader_mps"] < 2 * SYNC_RMS_LIMIT_MPS, (d, entry)
+            assert entry["rms_sync_leader_mps"] < LEADER_SYNC_RMS_LIMIT_MPS, (d, entry)
 
 
 def test_fly_shipped_three_chain_on_embedded_broker(tmp_path):
