@@ -19,7 +19,7 @@ command -v mutmut >/dev/null || pip install -q -e '.[mutation]'
 
 # name | source file | its fast tests | mutant-name globs (empty: the whole file) | pytest -k (empty: all)
 # Tests that run the CLI in a subprocess are left out (-k): the subprocess imports the unmutated package.
-NOCLI="not cli and not exits_2"
+NOCLI="not test_check_cli and not test_check_exits"
 MODULES=(
   "failsafe|src/swarmctl/failsafe.py|tests/test_failsafe.py||"
   "report|src/swarmctl/report.py|tests/test_report.py|swarmctl.report.x_step_metrics* swarmctl.report.x__rms* swarmctl.report.x__halves* swarmctl.report.x_flew_whole_profile*|"

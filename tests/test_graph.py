@@ -45,7 +45,11 @@ def test_from_edges_makes_every_other_node_a_follower():
     (graph("L:leader a b c", "L->a", "b->c"),
      [("edges", "every follower must be reachable from the leader (spanning tree, Assumption 1); "
                 "unreachable: b, c")]),
-    (graph("L:leader a", "a->L"),  # no cycle: the leader hears a, and a is unreachable from it
+    (graph("L:leader a b", "a->L", "b->L"),  # no cycle: the leader hears a and b, both unreachable from it
+     [("edges", "the leader 'L' must have no in-neighbour, has a, b"),
+      ("edges", "every follower must be reachable from the leader (spanning tree, Assumption 1); "
+                "unreachable: a, b")]),
+    (graph("L:leader a", "a->L"),
      [("edges", "the leader 'L' must have no in-neighbour, has a"),
       ("edges", "every follower must be reachable from the leader (spanning tree, Assumption 1); "
                 "unreachable: a")]),
@@ -95,5 +99,6 @@ def test_describe_lists_every_drone_in_order():
     lines = text.splitlines()
     assert lines[0].split() == ["drone", "role", "depth", "hears", "law"]
     assert [ln.split()[0] for ln in lines[1:]] == ["L", "f1", "f2"]
-    assert "PID (loop-shaped)" in lines[1] and "DMRAC eq. 6a (hears leader)" in lines[2]
-    assert "DMRAC eq. 10 (hears follower)" in lines[3] and lines[3].split()[3] == "f1"
+    assert lines[1:] == ["L            leader        0  -            PID (loop-shaped)",
+                         "f1           follower      1  L            DMRAC eq. 6a (hears leader)",
+                         "f2           follower      2  f1           DMRAC eq. 10 (hears follower)"]
