@@ -20,7 +20,7 @@ import pytest
 
 from swarmctl.bus.auth import AuthError, MessageAuth, MessageKeys, ReplayGuard, Sealer, open_envelope
 from swarmctl.bus.peer_bus import PeerBus
-from swarmctl.bus.schema import SCHEMA_VERSION, StateMsg, StatusMsg, encode, state_topic, status_topic
+from swarmctl.bus.schema import SCHEMA_VERSION, StateMsg, StatusMsg, cmd_topic, encode, state_topic, status_topic
 
 SWARM = "seq1"
 KEYS = MessageKeys.generate()
@@ -237,3 +237,78 @@ def test_statuses_are_counted():
     for online in (True, False, True):
         b._on_message(status_topic(SWARM, "leader"), encode(status(online)))
     assert b.counters.received_status == 3 and b.counters.received == 0
+
+
+def _status_env(sealer: Sealer, t_s: float, will: bool = False):
+    topic = status_topic(SWARM, "leader")
+    return open_envelope(KEYS, topic, sealer.seal(topic, b"s", t_s, will=will))
+
+
+def test_replay_guard_last_will_of_an_unknown_session_is_stale():
+    topic = status_topic(SWARM, "leader")
+    g = ReplayGuard(freshness_s=2.0)
+    old_boot = Sealer(KEYS)
+    old_will = _status_env(old_boot, 100.0, will=True)
+    with pytest.raises(AuthError) as never_seen:
+        g.check(topic, old_will, 100.0)
+    assert never_seen.value.kind == "stale" and "last will of a session never seen" in str(never_seen.value)
+    g.check(topic, _status_env(Sealer(KEYS), 101.0), 101.0)  # another boot is the session now
+    with pytest.raises(AuthError) as other_epoch:
+        g.check(topic, old_will, 101.0)
+    assert other_epoch.value.kind == "stale"  # not "replayed": its epoch is not the current one
+
+
+def test_replay_guard_a_re_registered_will_replaces_the_first():
+    """A reconnect in the same boot registers a new will; the statuses after it announce the new
+    one, and only that one is accepted, once."""
+    topic = status_topic(SWARM, "leader")
+    g = ReplayGuard(freshness_s=2.0)
+    boot = Sealer(KEYS)
+    will1 = _status_env(boot, 100.0, will=True)
+    g.check(topic, _status_env(boot, 100.1), 100.1)  # announces will1
+    will2 = _status_env(boot, 100.2, will=True)  # reconnected: a new will
+    g.check(topic, _status_env(boot, 100.3), 100.3)  # announces will2
+    with pytest.raises(AuthError) as first:
+        g.check(topic, will1, 150.0)
+    assert first.value.kind == "replayed" and f"is not the announced one ({will2.seq})" in str(first.value)
+    g.check(topic, will2, 150.0)
+    with pytest.raises(AuthError, match="replayed"):
+        g.check(topic, will2, 150.1)
+
+
+def test_replay_guard_errors_say_what_and_why():
+    topic = state_topic(SWARM, "leader")
+    g = ReplayGuard(freshness_s=2.0)
+    s = Sealer(KEYS)
+    e1 = _env(s, 100.0)
+    g.check(topic, e1, 100.0)
+    with pytest.raises(AuthError) as replay:
+        g.check(topic, e1, 100.0)
+    assert replay.value.kind == "replayed" and f"seq 1 <= 1 in epoch {e1.epoch}" in str(replay.value)
+    with pytest.raises(AuthError) as stale:
+        g.check(topic, _env(s, 90.0), 100.0)
+    assert stale.value.kind == "stale" and "sent +10.000 s ago, window ±2 s" in str(stale.value)
+    older = _env(Sealer(KEYS), 99.5)
+    with pytest.raises(AuthError) as old_epoch:
+        g.check(topic, older, 100.0)
+    assert old_epoch.value.kind == "replayed"
+    assert f"epoch {older.epoch} older than the current one" in str(old_epoch.value)
+
+
+def test_replay_guard_keeps_the_max_sessions_most_recent_ground_stations():
+    topic = cmd_topic(SWARM)
+    g = ReplayGuard(freshness_s=2.0, multi_session=True, max_sessions=2)
+    a, b, c = Sealer(KEYS), Sealer(KEYS), Sealer(KEYS)
+    ea = _cmd_env(a, 10.0)
+    g.check(topic, ea, 10.0)
+    g.check(topic, _cmd_env(b, 10.1), 10.1)
+    with pytest.raises(AuthError, match="replayed"):  # two sessions kept: a's is still known
+        g.check(topic, ea, 10.2)
+    g.check(topic, _cmd_env(c, 10.3), 10.3)  # a third: the oldest (a) is forgotten
+    g.check(topic, ea, 10.4)  # within the window, a's replay is then a new session (the bound's price)
+    assert len(g._sessions) == 2
+
+
+def _cmd_env(sealer: Sealer, t_s: float):
+    topic = cmd_topic(SWARM)
+    return open_envelope(KEYS, topic, sealer.seal(topic, b"c", t_s))
