@@ -251,11 +251,20 @@ def test_replay_guard_last_will_of_an_unknown_session_is_stale():
     old_will = _status_env(old_boot, 100.0, will=True)
     with pytest.raises(AuthError) as never_seen:
         g.check(topic, old_will, 100.0)
-    assert never_seen.value.kind == "stale" and "last will of a session never seen" in str(never_seen.value)
+    assert str(never_seen.value) == "stale: last will of a session never seen"
     g.check(topic, _status_env(Sealer(KEYS), 101.0), 101.0)  # another boot is the session now
     with pytest.raises(AuthError) as other_epoch:
         g.check(topic, old_will, 101.0)
     assert other_epoch.value.kind == "stale"  # not "replayed": its epoch is not the current one
+
+
+def test_replay_guard_accepts_the_will_the_first_status_announced():
+    topic = status_topic(SWARM, "leader")
+    g = ReplayGuard(freshness_s=2.0)
+    boot = Sealer(KEYS)
+    will = _status_env(boot, 100.0, will=True)
+    g.check(topic, _status_env(boot, 100.1), 100.1)  # the session starts with this status
+    g.check(topic, will, 140.0)  # the broker fires the will long after
 
 
 def test_replay_guard_a_re_registered_will_replaces_the_first():
