@@ -1,0 +1,45 @@
+"""swarmctl.config: a value of the wrong type is refused with the key and what was expected, exactly.
+
+One case per branch of the loader's type check (plain string, string in a union, control characters,
+number in a union, list in a union, integer given as a float, a section given as null); each asserts
+the whole problem list, so a problem reported under another key, or with another reason, fails.
+"""
+
+from __future__ import annotations
+
+import pytest
+
+from swarmctl.config import ConfigError
+from test_config_bounds import load_with
+
+REFUSED = [
+    (("swarm",), 5, "expected a string, got 5"),
+    (("mocap", "server"), "a\x00b", "expected a string without control characters (NUL, newline, ...), got 'a\\x00b'"),
+    (("control", "dmrac", "nominal_model"), "a\nb",  # str | TransferFunction: the string branch checks too
+     "expected a string without control characters (NUL, newline, ...), got 'a\\nb'"),
+    (("control", "leader", "gains"), 5, "expected a string or a mapping, got 5"),  # str | PidGains
+    (("drones", 1, "sim", "mass_kg"), "heavy", "expected a number or null [kg], got 'heavy'"),  # float | None
+    (("drones", 1, "sim", "mass_kg"), [1.0], "expected a number or null [kg], got [1.0]"),
+    (("drones", 1, "hold_ned_m"), {"n": 1}, "expected a list or null [m], got {'n': 1}"),  # list | None
+    (("drones", 1, "system_id"), 2.5, "expected an integer, got 2.5"),
+]
+
+
+@pytest.mark.parametrize(("path", "value", "why"), REFUSED, ids=[".".join(map(str, c[0])) for c in REFUSED])
+def test_a_wrong_type_is_refused_under_its_key(tmp_path, path, value, why):
+    with pytest.raises(ConfigError) as err:
+        load_with(tmp_path, path, value)
+    key = "".join(f"[{p}]" if isinstance(p, int) else (f".{p}" if i else p) for i, p in enumerate(path))
+    assert err.value.problems == [(key, why)]
+
+
+def test_values_of_the_right_type_in_a_union_or_as_whole_floats_load(tmp_path):
+    assert load_with(tmp_path, ("drones", 1, "hold_ned_m"), [1.0, 2.0]).drones[1].hold_ned_m == [1.0, 2.0]
+    cfg = load_with(tmp_path, ("drones", 1, "system_id"), 7.0)  # YAML 7.0 for an integer field
+    assert cfg.drones[1].system_id == 7 and isinstance(cfg.drones[1].system_id, int)
+    assert load_with(tmp_path, ("drones", 1, "sim", "mass_kg"), None).drones[1].sim.mass_kg is None
+
+
+def test_a_section_given_as_null_takes_its_defaults(tmp_path):
+    cfg = load_with(tmp_path, ("failsafe",), None)
+    assert cfg.failsafe.max_abs_vz_mps == 3.0 and cfg.failsafe.neighbour_lost_s == 10.0
