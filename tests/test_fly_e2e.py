@@ -7,7 +7,9 @@ every step the error to the in-neighbour is a transient of the order of step siz
 Measured RMS to the in-neighbour over the second half of the profile, these flights on a loaded
 2-core machine: 0.009-0.025 m/s (issue 15), heterogeneous chain f1 0.0225 / f2 0.0184; to the leader
 0.020 (f1) - 0.034 (f2, two hops) m/s. The limits are 2.4 x the worst of these: 0.06 m/s to the
-in-neighbour, 0.08 m/s to the leader. A follower that does not move (error ~ the reference itself)
+in-neighbour, 0.08 m/s to the leader. (Under a load average of 9 one mosquitto flight measured f2
+0.035 in the second half against 0.020 in the first: the drift check below failed it, the 0.06 limit
+did not; it passed on the re-run.) A follower that does not move (error ~ the reference itself)
 has RMS ~0.33 m/s, one that lags a whole half-period far more, one with the law's sign flipped
 diverges. What these 24 s flights cannot tell apart is the adaptive law from the same law frozen:
 the heterogeneous chain flown with gamma 1e-12 measured f1 0.0225 / f2 0.0133 (the hover phase
