@@ -26,8 +26,12 @@ from swarmctl.mocap.client import NatNetClient
 
 pytestmark = pytest.mark.slow
 
-#: Same bound as the non-mocap end-to-end tests (tests/test_fly_e2e.py): a follower that tracks every step.
-SYNC_RMS_LIMIT_MPS = 0.15
+#: RMS [m/s] to the in-neighbour, second half of the profile: the margin of tests/test_fly_e2e.py
+#: (2.4 x) over what a mocap flight measures (three_chain_mocap.yaml, 2026-12-15: f1 0.021, f2 0.019;
+#: 0.021 / 0.019 in an earlier session).
+SYNC_RMS_LIMIT_MPS = 0.06
+#: RMS [m/s] to the leader, whole profile (measured f1 0.023, f2 0.034).
+LEADER_SYNC_RMS_LIMIT_MPS = 0.08
 
 
 def mocap_config(tmp_path: Path, duration_s: float, dropouts=()) -> Path:
@@ -70,7 +74,7 @@ def test_three_chain_flies_on_mocap(tmp_path):
         assert profile and -2.5 < np.median(profile) < -0.5  # mocap z, NED: up is negative
         if entry["role"] == "follower":
             assert entry["rms_sync_neighbour_second_half_mps"] < SYNC_RMS_LIMIT_MPS, (d, entry)
-            assert entry["rms_sync_leader_mps"] < 2 * SYNC_RMS_LIMIT_MPS, (d, entry)
+            assert entry["rms_sync_leader_mps"] < LEADER_SYNC_RMS_LIMIT_MPS, (d, entry)
 
 
 def test_dropout_of_one_body_warns_then_lands_that_drone(tmp_path):
