@@ -3,9 +3,14 @@
 # Installs what the suite needs when it is missing: the package with its [test] extra (pytest,
 # hypothesis, ruff...) into the active Python, and Debian's mosquitto for the broker tests; then
 # runs ruff and the whole suite. pytest's exit 5 (no tests collected) is a failure.
+#
+# The suite runs on pytest-xdist workers: its flights are real time and mostly wait (the serial
+# suite used ~25 % of one core), so there are more workers than cores. SWARMCTL_TEST_WORKERS
+# overrides the count (1: serial, no xdist); arguments are passed on to pytest (a later -n wins).
+# Ports, brokers and folders are per test; tests/conftest.py says how the work is split.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-if ! python -c "import swarmctl, pytest, pytest_asyncio, pytest_timeout, hypothesis" >/dev/null 2>&1 \
+if ! python -c "import swarmctl, pytest, pytest_asyncio, pytest_timeout, xdist, hypothesis" >/dev/null 2>&1 \
     || ! python -m ruff --version >/dev/null 2>&1; then
   echo "scripts/test.sh: installing swarmctl with its test extra (pip install -e '.[test]')" >&2
   python -m pip install --quiet -e '.[test]'
@@ -22,7 +27,12 @@ if ! command -v mosquitto >/dev/null 2>&1 && [ ! -x /usr/sbin/mosquitto ]; then
 fi
 python -m ruff check src tests bench
 set +e
-python -m pytest "$@"
+workers="${SWARMCTL_TEST_WORKERS:-6}"
+if [ "$workers" -gt 1 ]; then
+  python -m pytest -n "$workers" --dist loadgroup "$@"
+else
+  python -m pytest "$@"
+fi
 rc=$?
 set -e
 if [ "$rc" -eq 5 ]; then

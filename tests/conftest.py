@@ -1,7 +1,16 @@
-"""Shared fixtures: real MQTT brokers on free ports.
+"""Shared fixtures: real MQTT brokers on free ports; the suite's parallel layout.
 
 ``mosquitto_broker`` FAILS (never skips) when mosquitto is missing: the integration suite is
 meaningless without a real broker, and a skip would hide that. Install: apt-get install -y mosquitto.
+
+Parallel runs (``scripts/test.sh`` runs pytest-xdist workers, ``--dist loadgroup``):
+- every port a test picks comes from its worker's own block (``free_ports``): the brokers' TCP
+  ports too, by pointing ``swarmctl.bus.broker.free_tcp_port`` at it for the test process (the
+  CLI subprocesses a test starts keep the kernel's choice);
+- a test that uses a module- or class-scoped fixture (one flight shared by a module's tests) is
+  grouped with its module on one worker, so that the flight is flown once, not once per worker;
+- the tests marked ``slow`` (real-time flights, mostly waiting) are collected first, so that the
+  workers start on them and the fast tests fill the gaps instead of trailing behind.
 """
 
 from __future__ import annotations
@@ -11,7 +20,11 @@ import os
 import pytest
 from hypothesis import settings
 
+import swarmctl.bus.broker
+from free_ports import free_port
 from swarmctl.bus.broker import BrokerError, EmbeddedBroker, MosquittoBroker
+
+swarmctl.bus.broker.free_tcp_port = lambda host="127.0.0.1": free_port()  # before the test modules import it
 
 # Property tests must not pass or fail by luck: the default profile ("ci") is derandomized, so
 # every run of the suite draws the same examples. `HYPOTHESIS_PROFILE=explore` runs a longer
@@ -19,6 +32,15 @@ from swarmctl.bus.broker import BrokerError, EmbeddedBroker, MosquittoBroker
 settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
 settings.register_profile("explore", max_examples=2000, print_blob=True)
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
+
+
+def pytest_collection_modifyitems(config, items):
+    for item in items:
+        info = getattr(item, "_fixtureinfo", None)
+        defs = info.name2fixturedefs.values() if info is not None else ()
+        if any(fd and fd[-1].scope in ("module", "class", "package") for fd in defs):
+            item.add_marker(pytest.mark.xdist_group(item.module.__name__))
+    items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: slow first
 
 
 @pytest.fixture(autouse=True, scope="session")

@@ -8,19 +8,18 @@ from __future__ import annotations
 
 import asyncio
 import contextlib
-import socket
 from collections.abc import Awaitable, Callable
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
+
+from free_ports import free_port
 
 DEADLINE_S = 30.0
 
 
 def free_udp_port() -> int:
-    """A UDP port that is free right now on 127.0.0.1."""
-    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
-        s.bind(("127.0.0.1", 0))
-        return s.getsockname()[1]
+    """A UDP port that is free right now (this xdist worker's block: ``free_ports``)."""
+    return free_port()
 
 
 async def wait_until(pred: Callable[[], bool | Awaitable[bool]], what: str,

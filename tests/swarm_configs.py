@@ -4,27 +4,19 @@ from __future__ import annotations
 
 import json
 import os
-import socket
 import subprocess
 import sys
 from pathlib import Path
 
 import yaml
 
+from free_ports import free_ports
 from swarmctl.config import SHIPPED_CONFIGS
 
 
 def free_udp_ports(n: int) -> list[int]:
-    """``n`` distinct UDP ports that are free right now."""
-    socks, ports = [], []
-    for _ in range(n):
-        s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-        s.bind(("127.0.0.1", 0))
-        socks.append(s)
-        ports.append(s.getsockname()[1])
-    for s in socks:
-        s.close()
-    return ports
+    """``n`` distinct UDP ports that are free right now (this xdist worker's block: ``free_ports``)."""
+    return free_ports(n)
 
 
 def swarm_config(tmp_path: Path, name: str = "three_chain.yaml", edit=None, free_ports: bool = True,

@@ -70,9 +70,11 @@ def check_flight(summary: dict, run_dir: Path, drones=("leader", "f1", "f2")) ->
 
 
 def test_fly_shipped_three_chain_on_embedded_broker(tmp_path):
-    """The mission's command as typed (bare name, shipped ports, embedded amqtt broker)."""
+    """The mission's command (the shipped chain, embedded amqtt broker) on free ports: the shipped ones
+    (14540..) are PX4 SITL's, and a test that takes them fails beside a running SITL or another
+    flight (parallel workers). The bare name resolving to the shipped file: test_shipped_configs."""
     runs = tmp_path / "runs"
-    summary, _proc = fly_json(Path("three_chain.yaml"), runs)
+    summary, _proc = fly_json(swarm_config(tmp_path, "three_chain.yaml"), runs)
     run_dir = only_run_dir(runs)
     check_flight(summary, run_dir)
     assert json.loads((run_dir / "summary.json").read_text())["all_landed"] is True

@@ -300,13 +300,9 @@ async def test_emulate_cmd_runs_static_demo():
 
 
 def _free_udp_port():
-    import socket
+    from free_ports import free_port
 
-    s = socket.socket(socket.AF_INET, socket.SOCK_DGRAM)
-    s.bind(("127.0.0.1", 0))
-    port = s.getsockname()[1]
-    s.close()
-    return port
+    return free_port()
 
 
 async def test_multicast_on_loopback():
