@@ -218,6 +218,7 @@ async def one(n: int, rate_hz: float, duration_s: float, broker_kind: str, tmp: 
 
 async def main(args) -> None:
     print(f"machine: {machine()}")
+    print(f"setpoints: {'thread pool (OffboardAsync)' if args.executor_setpoint else 'direct on the loop'}")
     print(f"broker: {args.broker}; star (leader + N-1 followers), {args.duration:g} s profile; target: every "
           f"agent's period-error p99 < {args.target_ms:g} ms and no missed tick\n")
     hdr = (f"{'N':>3} {'rate':>5} {'min Hz':>7} {'err p50':>8} {'p99':>6} {'max':>7} {'worst p99':>9} {'missed':>6} "
@@ -249,4 +250,15 @@ if __name__ == "__main__":
     parser.add_argument("--duration", type=float, default=8.0)
     parser.add_argument("--broker", choices=("embedded", "mosquitto"), default="mosquitto")
     parser.add_argument("--target-ms", type=float, default=2.0)
-    asyncio.run(main(parser.parse_args()))
+    parser.add_argument("--executor-setpoint", action="store_true",
+                        help="send setpoints through MAVSDK's asyncio wrapper (thread pool), as before issue 14")
+    args = parser.parse_args()
+    if args.executor_setpoint:
+        orig_connect = DroneLink.connect
+
+        async def connect(link, *a, **kw):
+            await orig_connect(link, *a, **kw)
+            link._offboard_sync = None
+
+        DroneLink.connect = connect
+    asyncio.run(main(args))

@@ -71,3 +71,17 @@ def test_endurance_mode_skips_the_general_battery_limit():
 
 def test_unknown_battery_is_not_a_failure():
     assert reason(replace(HEALTHY, battery_remaining=math.nan)) is None
+
+
+def test_a_vehicle_disarmed_under_a_flying_agent_lands_it_once_confirmed():
+    """Issue 14 (20 drones, overloaded machine): a leader's vehicle disarmed during the climb and its
+    agent kept climbing it for minutes. Disarmed counts once no report of armed motors came for
+    RELEASE_CONFIRM_S (HEARTBEATs can be forged, as for the mode)."""
+    from swarmctl.failsafe import disarmed_reason
+
+    armed = replace(HEALTHY, armed=True, armed_seen_s=10.0)
+    assert disarmed_reason(armed, 50.0) is None  # armed now: whatever the stamp
+    assert disarmed_reason(replace(armed, armed=False), 10.0 + RELEASE_CONFIRM_S / 2) is None  # one forgery
+    why = disarmed_reason(replace(armed, armed=False), 10.0 + RELEASE_CONFIRM_S)
+    assert "disarmed (no report of armed motors for 1.5 s)" in why
+    assert disarmed_reason(replace(HEALTHY, armed=False, armed_seen_s=0.0), 50.0) is None  # never armed yet

@@ -44,7 +44,7 @@ from swarmctl.control.horizontal import PositionHold, tilt_cosine
 from swarmctl.control.pid import PID, AltitudeCascade, PIDGains
 from swarmctl.control.reference import PRBS, SquareWave
 from swarmctl.control.thrust import ThrustMap
-from swarmctl.failsafe import land_reason, released_reason
+from swarmctl.failsafe import disarmed_reason, land_reason, released_reason
 from swarmctl.flight_log import FlightLog
 from swarmctl.graph import SwarmGraph
 from swarmctl.link.drone_link import DroneLink, LinkError
@@ -689,9 +689,12 @@ class Agent:
             return
         if self.mocap is not None and self._check_mocap(now):
             return
-        released = released_reason(st, now) if self.ticks > 2 * self.cfg.loop_rate_hz else None  # 2 s grace
+        grace_over = self.ticks > 2 * self.cfg.loop_rate_hz  # 2 s
+        released = released_reason(st, now) if grace_over else None
         reason = land_reason(st, now, fs, in_profile=self.mode in ("profile", "excite"),
                              check_battery=self.endurance is None)
+        if reason is None and grace_over:
+            reason = disarmed_reason(st, now)
         if released is not None:
             self.set_mode("released", released)
         elif reason is not None:

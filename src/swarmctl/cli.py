@@ -8,6 +8,7 @@ one line per problem (file, key path, reason), never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import sys
@@ -61,7 +62,43 @@ def configure_logging(verbose: bool) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``swarmctl`` console script."""
+    """Entry point of the ``swarmctl`` console script.
+
+    Run as a program (``argv`` None) by a command that loaded MAVSDK's native library, it does not
+    return: it ends the process with the exit status once Python's own exit handlers ran (see
+    :func:`_exit_past_native_teardown`).
+    """
+    code = _main(argv)
+    if argv is None and "mavsdk.cmavsdk_loader" in sys.modules:
+        _exit_past_native_teardown(code)
+    return code
+
+
+def _exit_past_native_teardown(code: int) -> None:
+    """Exit with ``code`` after Python's atexit handlers and a flush, skipping the C runtime's.
+
+    With ~20 vehicles connected in one process (and every ``Mavsdk`` already destroyed, the summary
+    written), the process died after ``main`` had returned, in glibc's ``__run_exit_handlers``
+    (``free(): invalid pointer`` / ``munmap_chunk(): invalid pointer``: SIGABRT, exit 134, or a
+    SIGSEGV, 139) -- the C++ static teardown of the native MAVSDK library, where nothing of ours
+    runs any more, and it turned a truthful exit status into 134. Everything the process owes the
+    outside world is done by then (Python's atexit handlers: brokers, MAVSDK's live instances;
+    files closed; streams flushed here), so the C-level teardown is skipped with ``os._exit``.
+    """
+    import atexit
+    import os
+
+    try:
+        atexit._run_exitfuncs()
+        logging.shutdown()
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+    finally:
+        os._exit(code)
+
+
+def _main(argv: list[str] | None) -> int:
     parser = build_parser()
     args = parser.parse_args(argv)
     configure_logging(getattr(args, "verbose", False))

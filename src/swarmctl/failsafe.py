@@ -44,6 +44,23 @@ def released_reason(state: VehicleState, now_s: float, confirm_s: float = RELEAS
             "control left to PX4 and the pilot")
 
 
+def disarmed_reason(state: VehicleState, now_s: float, confirm_s: float = RELEASE_CONFIRM_S) -> str | None:
+    """Why a drone the agent is flying has nothing to fly any more (its motors are off), or None.
+
+    Seen with 20 drones on an overloaded machine: a leader's vehicle disarmed during the climb
+    (on the ground, still in OFFBOARD) and its agent kept "climbing" it for minutes; ``swarmctl
+    fly`` never ended. Armed comes from HEARTBEATs as the mode does, so, as in
+    :func:`released_reason`, disarmed counts only when no report of armed motors arrived for
+    ``confirm_s`` [s]: forged HEARTBEATs saying disarmed do not land a vehicle that still says armed.
+    """
+    if state.armed or state.armed_seen_s == 0.0:  # never seen armed: arming has its own timeout
+        return None
+    quiet_s = now_s - state.armed_seen_s
+    if quiet_s < confirm_s:
+        return None
+    return f"the vehicle is disarmed (no report of armed motors for {quiet_s:.1f} s): nothing left to fly"
+
+
 def land_reason(state: VehicleState, now_s: float, limits: FailsafeConfig, *, in_profile: bool,
                 check_battery: bool = True) -> str | None:
     """The reason a flying drone must land now, or None.

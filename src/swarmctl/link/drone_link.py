@@ -144,6 +144,9 @@ class VehicleState:
         vehicle's own keep reporting OFFBOARD at 1 Hz while it is in offboard.
     armed : bool
         Motors armed.
+    armed_seen_s : float
+        Receive time (``time.monotonic``) of the latest report of armed motors [s]; 0 = never. Like
+        the flight mode, ``armed`` follows every HEARTBEAT with the vehicle's system id, forged ones too.
     landed_state : str
         ON_GROUND, IN_AIR, TAKING_OFF, LANDING or UNKNOWN.
     healthy : bool
@@ -173,6 +176,7 @@ class VehicleState:
     flight_mode: str = "UNKNOWN"
     offboard_seen_s: float = 0.0
     armed: bool = False
+    armed_seen_s: float = 0.0
     landed_state: str = "UNKNOWN"
     healthy: bool = False
     health: str = "no health report yet"
@@ -208,6 +212,7 @@ class DroneLink:
         self.telemetry: TelemetryAsync | None = None
         self.action: ActionAsync | None = None
         self.offboard: OffboardAsync | None = None  # kept for the whole flight (see notes)
+        self._offboard_sync = None  # its synchronous plugin, for the per-tick setpoint
         self.param: ParamAsync | None = None
         self.mocap: MocapAsync | None = None
         self.mavlink_direct: MavlinkDirectAsync | None = None  # raw messages MAVSDK has no call for (ODOMETRY)
@@ -253,6 +258,11 @@ class DroneLink:
         self.telemetry = TelemetryAsync(self._system)
         self.action = ActionAsync(self._system)
         self.offboard = OffboardAsync(self._system)
+        # OffboardAsync.set_attitude runs the plugin's call in the default thread pool: a thread
+        # hop and a future per setpoint (every tick of every agent). The C call only stores the
+        # setpoint and queues one UDP datagram (MAVSDK resends it at 20 Hz), so the tick makes it
+        # directly (bench/bench_scale.py: tick latency before/after in docs/performance.md).
+        self._offboard_sync = getattr(self.offboard, "_plugin", None)
         self.param = ParamAsync(self._system)
         self.mocap = MocapAsync(self._system)
         self.mavlink_direct = MavlinkDirectAsync(self._system)
@@ -282,7 +292,7 @@ class DroneLink:
             (tel.subscribe_attitude_euler, att),
             (tel.subscribe_battery, bat),
             (tel.subscribe_flight_mode, self._flight_mode),
-            (tel.subscribe_armed, lambda m: self._set(armed=bool(m))),
+            (tel.subscribe_armed, self._armed),
             (tel.subscribe_landed_state, lambda m: self._set(landed_state=getattr(m, "name", str(m)))),
             (tel.subscribe_health, self._health),
             (tel.subscribe_status_text, self._status_text),
@@ -293,6 +303,12 @@ class DroneLink:
 
     def _set(self, **kw) -> None:
         self.state = replace(self.state, **kw)
+
+    def _armed(self, m) -> None:
+        if m:
+            self._set(armed=True, armed_seen_s=time.monotonic())
+        else:
+            self._set(armed=False)
 
     def _flight_mode(self, m) -> None:
         mode = getattr(m, "name", str(m))
@@ -527,11 +543,16 @@ class DroneLink:
         if plugin is not None:
             plugin.destroy()
         self.offboard = None
+        self._offboard_sync = None
 
     async def set_attitude(self, roll_deg: float, pitch_deg: float, yaw_deg: float, thrust: float) -> None:
         """Attitude [deg] + normalized thrust [0..1] setpoint (MAVSDK resends it at 20 Hz)."""
+        att = Attitude(float(roll_deg), float(pitch_deg), float(yaw_deg), float(thrust))
         try:
-            await self.offboard.set_attitude(Attitude(float(roll_deg), float(pitch_deg), float(yaw_deg), float(thrust)))
+            if self._offboard_sync is not None:  # on the loop: no thread-pool round trip per tick
+                self._offboard_sync.set_attitude(att)
+            else:
+                await self.offboard.set_attitude(att)
         except Exception as err:
             raise LinkError(f"{self._where()}: setpoint refused: {err}") from None
         self.setpoints_sent += 1
