@@ -27,7 +27,7 @@ if ! command -v mosquitto >/dev/null 2>&1 && [ ! -x /usr/sbin/mosquitto ]; then
 fi
 python -m ruff check src tests bench
 set +e
-workers="${SWARMCTL_TEST_WORKERS:-6}"
+workers="${SWARMCTL_TEST_WORKERS:-4}"
 if [ "$workers" -gt 1 ]; then
   python -m pytest -n "$workers" --dist loadgroup "$@"
 else
