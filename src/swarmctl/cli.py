@@ -38,18 +38,25 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every available sub-command."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every available sub-command.
+
+    ``only``: import and fully build that sub-command alone (the others are listed with their help
+    but not imported). Every ``swarmctl`` process — a flight, its mock fleet, each agent of
+    ``--distributed``, every CLI call of the test suite — otherwise imported all the commands'
+    modules first: ~1 s of CPU at start, most of it SciPy for ``identify``.
+    """
     parser = argparse.ArgumentParser(
         prog="swarmctl", description="Fly a network of PX4 drones whose vertical velocities synchronize: the leader "
         "on a loop-shaped PID, every follower on a distributed MRAC fed by its in-neighbour over MQTT.")
     parser.add_argument("--version", action="version", version=f"swarmctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
-        module = importlib.import_module(module_name)
         p = sub.add_parser(name, help=help_text, description=help_text)
-        module.add_arguments(p)
-        p.set_defaults(_run=module.run)
+        if only is None or name == only:
+            module = importlib.import_module(module_name)
+            module.add_arguments(p)
+            p.set_defaults(_run=module.run)
     return parser
 
 
@@ -99,7 +106,9 @@ def _exit_past_native_teardown(code: int) -> None:
 
 
 def _main(argv: list[str] | None) -> int:
-    parser = build_parser()
+    words = sys.argv[1:] if argv is None else argv
+    command = next((w for w in words if not w.startswith("-")), None)
+    parser = build_parser(command if command in COMMANDS else None)
     args = parser.parse_args(argv)
     configure_logging(getattr(args, "verbose", False))
     if not getattr(args, "_run", None):
