@@ -64,10 +64,10 @@ def test_wheel_installs_into_a_fresh_venv_and_flies_three_chain_from_an_empty_fo
 
     empty = tmp_path / "empty"
     empty.mkdir()
-    deadline = time.monotonic() + 600
+    deadline = time.monotonic() + 60  # a SITL session holds them for hours: 10 min only delayed the skip
     while not ports_free(SHIPPED_PORTS):  # a PX4 SITL or another shipped-port flight on this machine
         if time.monotonic() > deadline:
-            pytest.skip(f"UDP ports {SHIPPED_PORTS} stayed busy for 10 min (PX4 SITL running?)")
+            pytest.skip(f"UDP ports {SHIPPED_PORTS} stayed busy for 60 s (PX4 SITL running?)")
         time.sleep(5)
     fly = subprocess.run([str(env / "bin" / "swarmctl"), "fly", "--graph", "three_chain.yaml", "--json", "--quiet"],
                          capture_output=True, text=True, cwd=empty, timeout=300)
