@@ -14,7 +14,8 @@ embedded broker, and reports per (N, rate), over the ticks of the profile:
   MAVSDK; the first such setpoint of every follower counts. Split into leader wait (sample in ->
   leader's state published), relay (published -> follower's bus accepted it) and follower wait
   (accepted -> setpoint out);
-* memory: resident set of this process during the profile minus before the flight, per agent;
+* memory: peak resident set of this process per run; per agent, the slope between the smallest
+  and the largest N (the runs go one after another in this process, so RSS only grows);
 * "sustained": every agent's period-error p99 within the target (default 2 ms, the issue's 100 Hz
   target) and no missed tick.
 
@@ -210,7 +211,7 @@ async def one(n: int, rate_hz: float, duration_s: float, broker_kind: str, tmp: 
         "e2e_n": len(tot), "e2e_p50": pct(tot, 50), "e2e_p99": pct(tot, 99),
         "e2e_max": float(tot.max()) if len(tot) else float("nan"),
         "e2e_parts_p50": [pct(e2e[:, k], 50) for k in range(3)] if len(e2e) else [],
-        "mem_per_agent_mb": (peak[0] - rss0) / n, "rss_mb": peak[0],
+        "rss_mb": peak[0],
         "landed": summary.get("all_landed"), "holds": holds,
         "sync_med": float(np.median(sync)) if sync else float("nan"),
     }
@@ -223,14 +224,16 @@ async def main(args) -> None:
           f"agent's period-error p99 < {args.target_ms:g} ms and no missed tick\n")
     hdr = (f"{'N':>3} {'rate':>5} {'min Hz':>7} {'err p50':>8} {'p99':>6} {'max':>7} {'worst p99':>9} {'missed':>6} "
            f"{'tick lat p50/p99/max':>21} {'e2e p50/p99/max (n)':>26} {'wait/relay/wait p50':>20} "
-           f"{'MB/agent':>8} {'sync':>6} {'holds':>5} {'ok':>3}")
+           f"{'RSS MB':>7} {'sync':>6} {'holds':>5} {'ok':>3}")
     print(hdr)
     probe = Probe()
     probe.install()
+    peak: dict[int, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
         for n in args.agents:
             for rate in args.rates:
                 r = await one(n, rate, args.duration, args.broker, Path(tmp), probe)
+                peak[n] = max(peak.get(n, 0.0), r["rss_mb"])
                 ok = r["worst_p99"] < args.target_ms and r["missed"] == 0 and r["landed"]
                 parts = "/".join(f"{p:.1f}" for p in r["e2e_parts_p50"]) if r["e2e_parts_p50"] else "-"
                 e2e = (f"{r['e2e_p50']:.2f}/{r['e2e_p99']:.2f}/{r['e2e_max']:.1f} ({r['e2e_n']})"
@@ -238,8 +241,12 @@ async def main(args) -> None:
                 print(f"{n:>3} {rate:>5g} {r['achieved_min']:>7.2f} {r['err_p50']:>8.3f} {r['err_p99']:>6.2f} "
                       f"{r['err_max']:>7.2f} {r['worst_p99']:>9.2f} {r['missed']:>6} "
                       f"{r['lat_p50']:>6.3f}/{r['lat_p99']:.2f}/{r['lat_max']:.1f} {e2e:>26} {parts:>20} "
-                      f"{r['mem_per_agent_mb']:>8.1f} {r['sync_med']:>6.3f} {r['holds']:>5} {'yes' if ok else 'no':>3}",
+                      f"{r['rss_mb']:>7.1f} {r['sync_med']:>6.3f} {r['holds']:>5} {'yes' if ok else 'no':>3}",
                       flush=True)
+    lo, hi = min(peak), max(peak)
+    if hi > lo:
+        print(f"\nmemory per agent: {(peak[hi] - peak[lo]) / (hi - lo):.2f} MB "
+              f"(peak RSS {peak[lo]:.0f} MB at N={lo}, {peak[hi]:.0f} MB at N={hi})")
     print(f"\nmachine at the end: {machine()}")
 
 
