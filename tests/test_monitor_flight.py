@@ -112,7 +112,7 @@ async def test_at_80x24_a_per_drone_land_lands_only_that_drone(tmp_path, mosquit
             await pilot.press("l")
             await until(pilot, lambda: fly.poll() is not None, 60, "fly to exit after the land command", fly)
             out, _ = fly.communicate(timeout=10)
-    assert fly.returncode == 1, fly_log(fly)  # every drone landed, before the end of its profile
+    assert fly.returncode == 3, fly_log(fly)  # outcome.FAILSAFE: every drone landed, before the end of its profile
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["all_landed"] is True
     run_dir = only_run_dir(runs)
