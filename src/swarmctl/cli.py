@@ -8,6 +8,7 @@ one line per problem (file, key path, reason), never a traceback.
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import logging
 import sys
@@ -37,18 +38,25 @@ COMMANDS: dict[str, tuple[str, str]] = {
 }
 
 
-def build_parser() -> argparse.ArgumentParser:
-    """The argument parser with every available sub-command."""
+def build_parser(only: str | None = None) -> argparse.ArgumentParser:
+    """The argument parser with every available sub-command.
+
+    ``only``: import and fully build that sub-command alone (the others are listed with their help
+    but not imported). Every ``swarmctl`` process — a flight, its mock fleet, each agent of
+    ``--distributed``, every CLI call of the test suite — otherwise imported all the commands'
+    modules first: ~1 s of CPU at start, most of it SciPy for ``identify``.
+    """
     parser = argparse.ArgumentParser(
         prog="swarmctl", description="Fly a network of PX4 drones whose vertical velocities synchronize: the leader "
         "on a loop-shaped PID, every follower on a distributed MRAC fed by its in-neighbour over MQTT.")
     parser.add_argument("--version", action="version", version=f"swarmctl {__version__}")
     sub = parser.add_subparsers(dest="command", metavar="COMMAND")
     for name, (module_name, help_text) in COMMANDS.items():
-        module = importlib.import_module(module_name)
         p = sub.add_parser(name, help=help_text, description=help_text)
-        module.add_arguments(p)
-        p.set_defaults(_run=module.run)
+        if only is None or name == only:
+            module = importlib.import_module(module_name)
+            module.add_arguments(p)
+            p.set_defaults(_run=module.run)
     return parser
 
 
@@ -61,8 +69,46 @@ def configure_logging(verbose: bool) -> None:
 
 
 def main(argv: list[str] | None = None) -> int:
-    """Entry point of the ``swarmctl`` console script."""
-    parser = build_parser()
+    """Entry point of the ``swarmctl`` console script.
+
+    Run as a program (``argv`` None) by a command that loaded MAVSDK's native library, it does not
+    return: it ends the process with the exit status once Python's own exit handlers ran (see
+    :func:`_exit_past_native_teardown`).
+    """
+    code = _main(argv)
+    if argv is None and "mavsdk.cmavsdk_loader" in sys.modules:
+        _exit_past_native_teardown(code)
+    return code
+
+
+def _exit_past_native_teardown(code: int) -> None:
+    """Exit with ``code`` after Python's atexit handlers and a flush, skipping the C runtime's.
+
+    With ~20 vehicles connected in one process (and every ``Mavsdk`` already destroyed, the summary
+    written), the process died after ``main`` had returned, in glibc's ``__run_exit_handlers``
+    (``free(): invalid pointer`` / ``munmap_chunk(): invalid pointer``: SIGABRT, exit 134, or a
+    SIGSEGV, 139) -- the C++ static teardown of the native MAVSDK library, where nothing of ours
+    runs any more, and it turned a truthful exit status into 134. Everything the process owes the
+    outside world is done by then (Python's atexit handlers: brokers, MAVSDK's live instances;
+    files closed; streams flushed here), so the C-level teardown is skipped with ``os._exit``.
+    """
+    import atexit
+    import os
+
+    try:
+        atexit._run_exitfuncs()
+        logging.shutdown()
+        for stream in (sys.stdout, sys.stderr):
+            with contextlib.suppress(Exception):
+                stream.flush()
+    finally:
+        os._exit(code)
+
+
+def _main(argv: list[str] | None) -> int:
+    words = sys.argv[1:] if argv is None else argv
+    command = next((w for w in words if not w.startswith("-")), None)
+    parser = build_parser(command if command in COMMANDS else None)
     args = parser.parse_args(argv)
     configure_logging(getattr(args, "verbose", False))
     if not getattr(args, "_run", None):

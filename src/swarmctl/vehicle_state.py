@@ -45,6 +45,9 @@ class VehicleState:
         vehicle's own keep reporting OFFBOARD at 1 Hz while it is in offboard.
     armed : bool
         Motors armed.
+    armed_seen_s : float
+        Receive time (``time.monotonic``) of the latest report of armed motors [s]; 0 = never. Like
+        the flight mode, ``armed`` follows every HEARTBEAT with the vehicle's system id, forged ones too.
     landed_state : str
         ON_GROUND, IN_AIR, TAKING_OFF, LANDING or UNKNOWN.
     healthy : bool
@@ -74,6 +77,7 @@ class VehicleState:
     flight_mode: str = "UNKNOWN"
     offboard_seen_s: float = 0.0
     armed: bool = False
+    armed_seen_s: float = 0.0
     landed_state: str = "UNKNOWN"
     healthy: bool = False
     health: str = "no health report yet"
