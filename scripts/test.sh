@@ -4,8 +4,8 @@
 # hypothesis, ruff...) into the active Python, and Debian's mosquitto for the broker tests; then
 # runs ruff and the whole suite. pytest's exit 5 (no tests collected) is a failure.
 #
-# The suite runs on pytest-xdist workers: its flights are real time and mostly wait (the serial
-# suite used ~25 % of one core), so there are more workers than cores. SWARMCTL_TEST_WORKERS
+# The suite runs on 2 pytest-xdist workers: its flights are real time and mostly wait, but four
+# at once saturate 2 cores and their quality checks fail (docs/performance.md). SWARMCTL_TEST_WORKERS
 # overrides the count (1: serial, no xdist); arguments are passed on to pytest (a later -n wins).
 # Ports, brokers and folders are per test; tests/conftest.py says how the work is split.
 set -euo pipefail
@@ -27,7 +27,7 @@ if ! command -v mosquitto >/dev/null 2>&1 && [ ! -x /usr/sbin/mosquitto ]; then
 fi
 python -m ruff check src tests bench
 set +e
-workers="${SWARMCTL_TEST_WORKERS:-4}"
+workers="${SWARMCTL_TEST_WORKERS:-2}"  # 4 saturate 2 cores: flight checks fail (docs/performance.md)
 if [ "$workers" -gt 1 ]; then
   python -m pytest -n "$workers" --dist loadgroup "$@"
 else

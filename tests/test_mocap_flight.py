@@ -88,7 +88,7 @@ def test_dropout_of_one_body_warns_then_lands_that_drone(tmp_path):
     i_warn = next(i for i, e in enumerate(evs) if e["event"] == "mocap" and e["what"] == "warning")
     i_land = next(i for i, e in enumerate(evs) if e["event"] == "mode" and e["new"] == "land")
     assert i_warn < i_land
-    assert evs[i_warn]["age_s"] > 0.2 and evs[i_warn]["dropouts"] == 1
+    assert evs[i_warn]["age_s"] >= 0.2 and evs[i_warn]["dropouts"] == 1  # age > dropout_warn_s, logged to 1 ms
     assert evs[i_land]["reason"].startswith("mocap lost: rigid body 'f2'"), evs[i_land]
     assert "mocap.dropout_land_s" in evs[i_land]["reason"]
     assert [e["what"] for e in evs if e["event"] == "mocap"].count("warning") == 1  # once per dropout
