@@ -2,16 +2,24 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
+import math
 import os
 import subprocess
 import sys
+import time
 from pathlib import Path
 
+import pytest
 import yaml
 
 from free_ports import free_ports
-from swarmctl.config import SHIPPED_CONFIGS
+from swarmctl.agent import adaptive_config
+from swarmctl.config import SHIPPED_CONFIGS, load_swarm
+from swarmctl.control.pid import PIDGains
+from swarmctl.flight_log import read_events
+from swarmctl.sim.fastsim import ControllerParams
 
 
 def free_udp_ports(n: int) -> list[int]:
@@ -58,3 +66,27 @@ def fly_json(config: Path, runs: Path, *extra: str, timeout: float = 240.0,
     assert proc.returncode == returncode, (
         f"exit {proc.returncode}\nstdout:\n{proc.stdout[-3000:]}\nstderr:\n{proc.stderr[-3000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1]), proc
+
+
+def wait_for_profile(proc: subprocess.Popen, runs: Path, drone: str, timeout_s: float) -> None:
+    """Wait until ``drone`` of the flight ``proc`` (writing under ``runs``) enters its profile;
+    fail if the process ends first or the deadline (a hang guard, not a measurement) passes."""
+    deadline = time.monotonic() + timeout_s
+    while time.monotonic() < deadline:
+        ev = list(runs.glob(f"*/{drone}.events.jsonl"))
+        if ev and any(e.get("new") == "profile" for e in read_events(ev[0])):
+            return
+        assert proc.poll() is None, proc.communicate()
+        time.sleep(0.2)
+    pytest.fail(f"the flight never reached {drone}'s profile")
+
+
+def shipped_fast_controller(**dmrac):
+    """The fast simulator's controllers from the shipped three_chain.yaml (leader gains, DMRAC
+    adaptive config with some keys replaced, unsaturated law, the config's thrust ceiling)."""
+    cfg = load_swarm("three_chain.yaml")
+    cfg = dataclasses.replace(cfg, control=dataclasses.replace(
+        cfg.control, dmrac=dataclasses.replace(cfg.control.dmrac, **dmrac)))
+    g = cfg.leader_gains()
+    return ControllerParams(PIDGains(g.kp, g.ki, g.kd, g.tau_f_s), adaptive_config(cfg, -math.inf, math.inf),
+                            thrust_max=cfg.control.thrust.thrust_max)

@@ -9,6 +9,7 @@ Assertions are on counts only; timeouts are failure guards.
 from __future__ import annotations
 
 import asyncio
+import functools
 import os
 import signal
 import sys
@@ -18,6 +19,7 @@ import time
 import aiomqtt
 import pytest
 
+from mock_px4_support import wait_until
 from swarmctl.bus.auth import AuthError, MessageAuth, MessageKeys, ReplayGuard, Sealer, open_envelope
 from swarmctl.bus.peer_bus import PeerBus, parse_broker_url
 from swarmctl.bus.schema import (
@@ -37,12 +39,8 @@ GUARD_S = 15.0
 KEYS = MessageKeys.generate()
 
 
-async def until(pred, what: str, timeout_s: float = GUARD_S) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out waiting for: {what}")
-        await asyncio.sleep(0.01)
+#: Wait for a condition; the wall-clock guard only turns a hang into a failure.
+until = functools.partial(wait_until, deadline_s=GUARD_S, poll_s=0.01)
 
 
 def state(sender: str, seq: int, vz: float = 0.5, mode: str = "profile") -> StateMsg:

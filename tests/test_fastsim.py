@@ -4,13 +4,11 @@ from __future__ import annotations
 
 import dataclasses
 import itertools
-import math
 
 import numpy as np
 import pytest
 
-from swarmctl.agent import adaptive_config
-from swarmctl.config import load_swarm
+from swarm_configs import shipped_fast_controller
 from swarmctl.control.dmrac import AdaptiveConfig
 from swarmctl.control.pid import PIDGains
 from swarmctl.control.reference import Constant, SquareWave
@@ -171,13 +169,7 @@ def test_invalid_graphs_rejected():
 # figures measured here are reproducible to the last digit on one platform; each limit is written
 # beside the figure it is a margin over (docs/testing.md).
 
-def shipped_controller(**dmrac):
-    cfg = load_swarm("three_chain.yaml")
-    cfg = dataclasses.replace(cfg, control=dataclasses.replace(
-        cfg.control, dmrac=dataclasses.replace(cfg.control.dmrac, **dmrac)))
-    g = cfg.leader_gains()
-    return ControllerParams(PIDGains(g.kp, g.ki, g.kd, g.tau_f_s), adaptive_config(cfg, -math.inf, math.inf),
-                            thrust_max=cfg.control.thrust.thrust_max)
+shipped_controller = shipped_fast_controller
 
 
 def heavy_follower_flight(ctrl: ControllerParams, duration_s: float = 120.0):

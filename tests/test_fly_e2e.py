@@ -26,13 +26,12 @@ import signal
 import socket
 import subprocess
 import sys
-import time
 from pathlib import Path
 
 import pytest
 import yaml
 
-from swarm_configs import fly_json, swarm_config, swarmctl
+from swarm_configs import fly_json, swarm_config, swarmctl, wait_for_profile
 from swarmctl.flight_log import read_events, read_log
 
 #: RMS [m/s] to the in-neighbour, second half of the profile: 2.4 x the worst measured (0.025).
@@ -139,15 +138,7 @@ def test_ctrl_c_lands_every_drone(tmp_path):
     proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--graph", str(cfg), "--runs", str(runs),
                              "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
-        deadline = time.monotonic() + 90
-        while time.monotonic() < deadline:
-            ev = list(runs.glob("*/f2.events.jsonl"))
-            if ev and any(e.get("new") == "profile" for e in read_events(ev[0])):
-                break
-            assert proc.poll() is None, proc.communicate()
-            time.sleep(0.2)
-        else:
-            pytest.fail("the flight never reached the profile")
+        wait_for_profile(proc, runs, "f2", 90)
         proc.send_signal(signal.SIGINT)
         out, err = proc.communicate(timeout=120)
     finally:

@@ -6,6 +6,7 @@ Assertions are on counts and flags only; timeouts are failure guards, never meas
 from __future__ import annotations
 
 import asyncio
+import functools
 import os
 import signal
 import sys
@@ -16,6 +17,7 @@ import aiomqtt
 import msgspec
 import pytest
 
+from mock_px4_support import wait_until
 from swarmctl.bus.broker import EmbeddedBroker, MosquittoBroker, free_tcp_port
 from swarmctl.bus.peer_bus import PeerBus, parse_broker_url
 from swarmctl.bus.schema import (
@@ -31,12 +33,8 @@ SWARM = "t1"
 GUARD_S = 15.0  # failure guard for every wait
 
 
-async def until(pred, what: str, timeout_s: float = GUARD_S) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out waiting for: {what}")
-        await asyncio.sleep(0.01)
+#: Wait for a condition; the wall-clock guard only turns a hang into a failure.
+until = functools.partial(wait_until, deadline_s=GUARD_S, poll_s=0.01)
 
 
 def state(sender: str, seq: int, vz: float = 0.5) -> StateMsg:

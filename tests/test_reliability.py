@@ -21,7 +21,7 @@ import aiomqtt
 import psutil
 import pytest
 
-from swarm_configs import fly_json, swarm_config, swarmctl
+from swarm_configs import fly_json, swarm_config, swarmctl, wait_for_profile
 from swarmctl.bus.auth import MessageKeys, Sealer
 from swarmctl.bus.broker import MosquittoBroker, free_tcp_port
 from swarmctl.bus.peer_bus import parse_broker_url
@@ -73,15 +73,7 @@ def test_killed_leader_agent_its_follower_acts_on_the_last_will(tmp_path):
                              "--distributed", "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
     try:
-        deadline = time.monotonic() + 120
-        while time.monotonic() < deadline:
-            ev = list(runs.glob("*/f2.events.jsonl"))
-            if ev and any(e.get("new") == "profile" for e in read_events(ev[0])):
-                break
-            assert proc.poll() is None, proc.communicate()
-            time.sleep(0.2)
-        else:
-            pytest.fail("the flight never reached the profile")
+        wait_for_profile(proc, runs, "f2", 120)
         leader = [p for p in psutil.Process(proc.pid).children(recursive=True)
                   if "agent" in p.cmdline() and "leader" in p.cmdline()]
         assert len(leader) == 1

@@ -9,14 +9,11 @@ small multiples of the figures measured here (docs/control.md), written beside t
 from __future__ import annotations
 
 import dataclasses
-import math
 
 import numpy as np
 import pytest
 
-from swarmctl.agent import adaptive_config
-from swarmctl.config import load_swarm
-from swarmctl.control.pid import PIDGains
+from swarm_configs import shipped_fast_controller
 from swarmctl.control.reference import SquareWave
 from swarmctl.sim.fastsim import ControllerParams, SimDrone, simulate
 from swarmctl.sim.plant import GRAVITY_MPS2, PlantParams
@@ -25,14 +22,7 @@ from swarmctl.sim.truth import Truth
 WINDOW = 500  # 10 s at 50 Hz
 
 
-def controller(**dmrac) -> ControllerParams:
-    """The shipped three_chain.yaml controllers, with some DMRAC keys replaced."""
-    cfg = load_swarm("three_chain.yaml")
-    cfg = dataclasses.replace(cfg, control=dataclasses.replace(
-        cfg.control, dmrac=dataclasses.replace(cfg.control.dmrac, **dmrac)))
-    g = cfg.leader_gains()
-    return ControllerParams(PIDGains(g.kp, g.ki, g.kd, g.tau_f_s), adaptive_config(cfg, -math.inf, math.inf),
-                            thrust_max=cfg.control.thrust.thrust_max)
+controller = shipped_fast_controller  # the shipped three_chain.yaml controllers, DMRAC keys replaceable
 
 
 def fly(ctrl: ControllerParams, follower: PlantParams, truth: Truth, duration_s: float):

@@ -7,8 +7,8 @@ i.e. a compromised drone). None of them gets a message to a drone; the legitimat
 
 from __future__ import annotations
 
-import asyncio
 import base64
+import functools
 import ssl
 import time
 from pathlib import Path
@@ -16,6 +16,7 @@ from pathlib import Path
 import aiomqtt
 import pytest
 
+from mock_px4_support import wait_until
 from swarmctl.bus.auth import MessageAuth, Sealer
 from swarmctl.bus.broker import MosquittoBroker
 from swarmctl.bus.peer_bus import PeerBus, parse_broker_url
@@ -27,12 +28,8 @@ SWARM = "sec1"
 GUARD_S = 15.0
 
 
-async def until(pred, what: str, timeout_s: float = GUARD_S) -> None:
-    deadline = time.monotonic() + timeout_s
-    while not pred():
-        if time.monotonic() > deadline:
-            pytest.fail(f"timed out waiting for: {what}")
-        await asyncio.sleep(0.01)
+#: Wait for a condition; the wall-clock guard only turns a hang into a failure.
+until = functools.partial(wait_until, deadline_s=GUARD_S, poll_s=0.01)
 
 
 @pytest.fixture
