@@ -28,6 +28,7 @@ from __future__ import annotations
 import argparse
 import asyncio
 import copy
+import itertools
 import os
 import platform
 import socket
@@ -136,7 +137,7 @@ class Probe:
         Agent.__init__, Agent._tick, Agent._publish_state, DroneLink.set_attitude = init, tick, publish, set_attitude
 
 
-def star_config(n: int, rate_hz: float, duration_s: float, tmp: Path) -> Path:
+def star_config(n: int, rate_hz: float, duration_s: float, tmp: Path, tick_on: str = "clock") -> Path:
     data = yaml.safe_load((SHIPPED_CONFIGS / "star.yaml").read_text())
     data["control"]["leader"]["gains"] = str(SHIPPED_CONFIGS / data["control"]["leader"]["gains"])
     proto = copy.deepcopy(data["drones"][1])
@@ -152,16 +153,18 @@ def star_config(n: int, rate_hz: float, duration_s: float, tmp: Path) -> Path:
     data["edges"] = [f"leader -> f{i}" for i in range(1, n)]
     data["swarm"] = f"bench{n}"
     data["loop_rate_hz"] = rate_hz
+    data["tick_on"] = tick_on
     data["profile"]["duration_s"] = duration_s
     path = tmp / f"star_{n}_{int(rate_hz)}.yaml"
     path.write_text(yaml.safe_dump(data, sort_keys=False))
     return path
 
 
-async def one(n: int, rate_hz: float, duration_s: float, broker_kind: str, tmp: Path, probe: Probe) -> dict:
+async def one(n: int, rate_hz: float, duration_s: float, broker_kind: str, tmp: Path, probe: Probe,
+              tick_on: str = "clock") -> dict:
     from swarmctl.flight_log import read_log
 
-    cfg = load_swarm(star_config(n, rate_hz, duration_s, tmp))
+    cfg = load_swarm(star_config(n, rate_hz, duration_s, tmp, tick_on))
     broker = MosquittoBroker() if broker_kind == "mosquitto" else EmbeddedBroker()
     await (broker.astart() if broker_kind == "mosquitto" else broker.start())
     probe.reset()
@@ -174,7 +177,7 @@ async def one(n: int, rate_hz: float, duration_s: float, broker_kind: str, tmp: 
             await asyncio.sleep(0.5)
 
     sampler = asyncio.create_task(sample_rss())
-    run_dir = tmp / f"run_{n}_{int(rate_hz)}"
+    run_dir = tmp / f"run_{n}_{int(rate_hz)}_{tick_on}"
     run_dir.mkdir()
     try:
         summary = await fly_swarm(cfg, run_dir, broker=broker.url, progress=False)
@@ -211,6 +214,7 @@ async def one(n: int, rate_hz: float, duration_s: float, broker_kind: str, tmp: 
         "e2e_n": len(tot), "e2e_p50": pct(tot, 50), "e2e_p99": pct(tot, 99),
         "e2e_max": float(tot.max()) if len(tot) else float("nan"),
         "e2e_parts_p50": [pct(e2e[:, k], 50) for k in range(3)] if len(e2e) else [],
+        "e2e_parts_p99": [pct(e2e[:, k], 99) for k in range(3)] if len(e2e) else [],
         "rss_mb": peak[0],
         "landed": summary.get("all_landed"), "holds": holds,
         "sync_med": float(np.median(sync)) if sync else float("nan"),
@@ -220,29 +224,31 @@ async def one(n: int, rate_hz: float, duration_s: float, broker_kind: str, tmp: 
 async def main(args) -> None:
     print(f"machine: {machine()}")
     print(f"setpoints: {'thread pool (OffboardAsync)' if args.executor_setpoint else 'direct on the loop'}")
+    print(f"ticks on: {' and '.join(args.tick_on)} (tick_on)")
     print(f"broker: {args.broker}; star (leader + N-1 followers), {args.duration:g} s profile; target: every "
           f"agent's period-error p99 < {args.target_ms:g} ms and no missed tick\n")
-    hdr = (f"{'N':>3} {'rate':>5} {'min Hz':>7} {'err p50':>8} {'p99':>6} {'max':>7} {'worst p99':>9} {'missed':>6} "
-           f"{'tick lat p50/p99/max':>21} {'e2e p50/p99/max (n)':>26} {'wait/relay/wait p50':>20} "
+    hdr = (f"{'tick':>5} {'N':>3} {'rate':>5} {'min Hz':>7} {'err p50':>8} {'p99':>6} {'max':>7} {'worst p99':>9} "
+           f"{'missed':>6} "
+           f"{'tick lat p50/p99/max':>21} {'e2e p50/p99/max (n)':>26} {'wait/relay/wait p50, p99':>28} "
            f"{'RSS MB':>7} {'sync':>6} {'holds':>5} {'ok':>3}")
     print(hdr)
     probe = Probe()
     probe.install()
     peak: dict[int, float] = {}
     with tempfile.TemporaryDirectory() as tmp:
-        for n in args.agents:
-            for rate in args.rates:
-                r = await one(n, rate, args.duration, args.broker, Path(tmp), probe)
-                peak[n] = max(peak.get(n, 0.0), r["rss_mb"])
-                ok = r["worst_p99"] < args.target_ms and r["missed"] == 0 and r["landed"]
-                parts = "/".join(f"{p:.1f}" for p in r["e2e_parts_p50"]) if r["e2e_parts_p50"] else "-"
-                e2e = (f"{r['e2e_p50']:.2f}/{r['e2e_p99']:.2f}/{r['e2e_max']:.1f} ({r['e2e_n']})"
-                       if r["e2e_n"] else "-")
-                print(f"{n:>3} {rate:>5g} {r['achieved_min']:>7.2f} {r['err_p50']:>8.3f} {r['err_p99']:>6.2f} "
-                      f"{r['err_max']:>7.2f} {r['worst_p99']:>9.2f} {r['missed']:>6} "
-                      f"{r['lat_p50']:>6.3f}/{r['lat_p99']:.2f}/{r['lat_max']:.1f} {e2e:>26} {parts:>20} "
-                      f"{r['rss_mb']:>7.1f} {r['sync_med']:>6.3f} {r['holds']:>5} {'yes' if ok else 'no':>3}",
-                      flush=True)
+        for n, rate, tick_on in itertools.product(args.agents, args.rates, args.tick_on):
+            r = await one(n, rate, args.duration, args.broker, Path(tmp), probe, tick_on)
+            peak[n] = max(peak.get(n, 0.0), r["rss_mb"])
+            ok = r["worst_p99"] < args.target_ms and r["missed"] == 0 and r["landed"]
+            parts = ("/".join(f"{p:.1f}" for p in r["e2e_parts_p50"]) + " p99 "
+                     + "/".join(f"{p:.1f}" for p in r["e2e_parts_p99"])) if r["e2e_parts_p50"] else "-"
+            e2e = (f"{r['e2e_p50']:.2f}/{r['e2e_p99']:.2f}/{r['e2e_max']:.1f} ({r['e2e_n']})"
+                   if r["e2e_n"] else "-")
+            print(f"{tick_on:>5} {n:>3} {rate:>5g} {r['achieved_min']:>7.2f} {r['err_p50']:>8.3f} "
+                  f"{r['err_p99']:>6.2f} {r['err_max']:>7.2f} {r['worst_p99']:>9.2f} {r['missed']:>6} "
+                  f"{r['lat_p50']:>6.3f}/{r['lat_p99']:.2f}/{r['lat_max']:.1f} {e2e:>26} {parts:>28} "
+                  f"{r['rss_mb']:>7.1f} {r['sync_med']:>6.3f} {r['holds']:>5} {'yes' if ok else 'no':>3}",
+                  flush=True)
     lo, hi = min(peak), max(peak)
     if hi > lo:
         print(f"\nmemory per agent: {(peak[hi] - peak[lo]) / (hi - lo):.2f} MB "
@@ -257,6 +263,8 @@ if __name__ == "__main__":
     parser.add_argument("--duration", type=float, default=8.0)
     parser.add_argument("--broker", choices=("embedded", "mosquitto"), default="mosquitto")
     parser.add_argument("--target-ms", type=float, default=2.0)
+    parser.add_argument("--tick-on", nargs="+", choices=("clock", "data"), default=["clock", "data"],
+                        help="what starts a tick (the config's tick_on); each is run")
     parser.add_argument("--executor-setpoint", action="store_true",
                         help="send setpoints through MAVSDK's asyncio wrapper (thread pool), as before issue 14")
     args = parser.parse_args()

@@ -99,6 +99,24 @@ def test_fly_through_real_mosquitto(tmp_path, mosquitto_broker):
     assert (run_dir / "broker.txt").read_text().strip() == mosquitto_broker.url
 
 
+def test_fly_ticking_on_data_through_mosquitto(tmp_path, mosquitto_broker):
+    """``tick_on: data``: the leader ticks on its vehicle's samples, each follower on its in-neighbour's
+    state. The same flight checks, and the neighbour's state is fresh when a follower's tick reads it:
+    on the clock its age is spread over a whole period (median ~ half a period plus the relay), here
+    it is the relay and the tick's own latency (median measured 1-3 ms at 50 Hz)."""
+    def edit(data):
+        data["tick_on"] = "data"
+
+    summary, _ = fly_json(swarm_config(tmp_path, edit=edit), tmp_path / "runs", "--broker", mosquitto_broker.url)
+    run_dir = only_run_dir(tmp_path / "runs")
+    check_flight(summary, run_dir)
+    period_s = 1.0 / 50.0
+    for d in ("f1", "f2"):
+        cols = read_log(run_dir / f"{d}.csv")
+        ages = sorted(a for a, m in zip(cols["nb_age_s"], cols["mode"], strict=True) if m == "profile")
+        assert ages[len(ages) // 2] < 0.25 * period_s, (d, ages[len(ages) // 2])
+
+
 def test_fly_distributed_one_process_per_drone(tmp_path):
     cfg = swarm_config(tmp_path)
     summary, _ = fly_json(cfg, tmp_path / "runs", "--distributed")

@@ -19,7 +19,9 @@ Lifecycle (every transition logged with a reason)::
 * When the in-neighbour lands, so does the follower.
 
 The tick is the only hot path: it reads latest-value slots (link telemetry, bus), runs pure
-controllers, sends one setpoint, publishes one message and appends one log row.
+controllers and publishes one message; the loop then sends its setpoint and only after that
+appends its log row. It runs every period (``tick_on: clock``) or when its input arrives
+(``tick_on: data``, :mod:`swarmctl.tick_trigger`).
 """
 
 from __future__ import annotations
@@ -52,6 +54,7 @@ from swarmctl.model import nominal_companion_model
 from swarmctl.modes import FLYING_MODES, AgentMode
 from swarmctl.preflight import FAILSAFE_PARAMS, param_mismatches, same_param_value, unlisted_failsafe_params
 from swarmctl.security.join import member_bus
+from swarmctl.tick_trigger import DataTickTrigger
 
 log = logging.getLogger(__name__)
 
@@ -225,6 +228,7 @@ class Agent:
         if (solo == "excite") != (excitation is not None):
             raise ValueError("solo='excite' needs an excitation, and only it")
         self.exc_n = 0.0
+        self.tick_row: list = []  # the last tick's log row, in LOG_COLUMNS order
         self.is_leader = self.drone.role == "leader" and solo is None
         if solo is not None:
             self.neighbour, self.law_kind, self.followers = None, solo, []
@@ -272,6 +276,9 @@ class Agent:
         self._last_pv_t = 0.0
         self._ready_since: float | None = None
         self._stale_since: float | None = None
+        self._wake: asyncio.Future | None = None  # tick_on data: resolved when the tick's input arrives
+        self._trigger = DataTickTrigger(self.dt_s)  # tick_on data: when the next tick runs
+        self._last_nb_msg = None  # the in-neighbour message the last tick read
         self._law_started = False
         self._nb_hover_u_n: float | None = None  # in-neighbour's control while it hovered (ready) [N]
         self._pending_cmd: CommandAction | None = None
@@ -365,7 +372,9 @@ class Agent:
         self.set_mode(AgentMode.PREFLIGHT, "waiting for PX4 to be armable with a valid local position")
         await self.link.wait_healthy(fs.connect_timeout_s)
         await self._record_autopilot_version()
-        await self.link.set_rates(position_hz=max(50.0, self.cfg.loop_rate_hz), battery_hz=10.0)
+        data_driven = self.cfg.tick_on == "data"  # then the stream is the tick's clock: at the loop rate
+        position_hz = self.cfg.loop_rate_hz if data_driven else max(50.0, self.cfg.loop_rate_hz)
+        await self.link.set_rates(position_hz=position_hz, battery_hz=10.0)
         tc = self.cfg.control.thrust
         hover = tc.hover_thrust
         if hover is None:
@@ -486,6 +495,14 @@ class Agent:
             self.flog.event("param", verified=dict(actual), policy=self.cfg.px4_param_policy)
 
     async def _fly(self) -> None:
+        data_driven = self.cfg.tick_on == "data"
+        if data_driven:  # wake the loop when the tick's input arrives (cfg.tick_on)
+            if self.neighbour is not None:
+                self.bus.on_state = lambda drone, _msg: self._input_arrived() if drone == self.neighbour else None
+            elif self.mocap is not None and self.cfg.mocap.use_for_control:
+                self.mocap.bridge.on_pose = lambda _drone: self._input_arrived()
+            else:
+                self.link.on_position = self._input_arrived
         next_t = time.monotonic()
         last_t = next_t
         while self.mode in FLYING_MODES:
@@ -493,6 +510,10 @@ class Agent:
             self._tick(now, now - last_t)
             last_t = now
             await self.link.set_attitude(self.roll_deg, self.pitch_deg, self.yaw_hold_deg, self.thrust)
+            self.flog.row(self.tick_row)
+            if data_driven:
+                await self._wait_for_input(now)
+                continue
             next_t += self.dt_s
             delay = next_t - time.monotonic()
             if delay < -self.dt_s:  # fell behind by more than a tick: do not try to catch up
@@ -503,6 +524,33 @@ class Agent:
             await self._land()
         elif self.mode == AgentMode.RELEASED:
             await self._watch_released()
+
+    def _input_arrived(self) -> None:
+        """A new input of the tick (``tick_on: data``): wake :meth:`_wait_for_input`."""
+        if self._wake is not None and not self._wake.done():
+            self._wake.set_result(None)
+
+    def _input_is_new(self) -> bool:
+        """Whether the tick's input changed since the last tick read it."""
+        if self.neighbour is not None:
+            nb = self.bus.latest(self.neighbour)
+            return nb is not None and nb[0] is not self._last_nb_msg
+        if self.mocap is not None and self.cfg.mocap.use_for_control:
+            return self.mocap.bridge.vertical(self.drone.id).received_s != self._last_pv_t
+        return self.link.state.pv_time_s != self._last_pv_t
+
+    async def _wait_for_input(self, tick_t: float) -> None:
+        """Until the next tick of ``tick_on: data`` after the tick at ``tick_t`` [s, monotonic]
+        (:class:`~swarmctl.tick_trigger.DataTickTrigger`)."""
+        loop = asyncio.get_running_loop()
+        while (wake_s := self._trigger.next_wake(time.monotonic(), tick_t, self._input_is_new())) is not None:
+            self._wake = loop.create_future()
+            timer = loop.call_at(loop.time() + (wake_s - time.monotonic()), self._input_arrived)
+            try:
+                await self._wake
+            finally:
+                timer.cancel()
+                self._wake = None
 
     # ------------------------------------------------------------------ the tick
 
@@ -521,11 +569,14 @@ class Agent:
         x = self.estimator.state
         nb = self.bus.latest(self.neighbour) if self.neighbour else None
         nb_msg, nb_age = (nb if nb is not None else (None, math.inf))
+        self._last_nb_msg = nb_msg
         if nb_msg is not None and nb_msg.mode == AgentMode.READY:
             self._nb_hover_u_n = nb_msg.u_n
 
         self._check_failsafes(now, st, fs, nb_msg, nb_age)
-        dt = self.dt_s
+        dt = self.dt_s  # tick_on data: the interval the input set, within [0.5, 2] periods
+        if self.cfg.tick_on == "data" and tick_dt_s > 0.0:
+            dt = min(max(tick_dt_s, 0.5 * self.dt_s), 2.0 * self.dt_s)
         vz_ref = math.nan
         if self.mode == AgentMode.CLIMB or self.mode == AgentMode.READY:
             self.u_n = self.cascade.step_altitude(self.z_hold_m, st.z_m, x[0], dt)
@@ -573,7 +624,7 @@ class Agent:
         if self.ticks % max(1, round(self.cfg.loop_rate_hz)) == 0 or px4_seen != self._px4_seen:
             self._px4_seen = px4_seen  # the retained status: once a second, and at once on PX4 news
             self.bus.update_status(**self._vehicle_status())
-        self.flog.row([
+        self.tick_row = [  # written by the loop once the setpoint is out (formatting: ~15 us)
             time.time(), self.mode, st.z_m, st.vz_mps, float(x[1]), self.r_mps, vz_ref,
             nb_msg.x[0] if nb_msg else math.nan, nb_msg.x[1] if nb_msg else math.nan,
             nb_msg.u_n if nb_msg else math.nan, nb_age if nb_msg else math.nan, self.sync_err_mps,
@@ -582,7 +633,7 @@ class Agent:
             float(self.x_m[0]) if self.profile_t0 is not None and self.neighbour is None else math.nan,
             self.mocap.age_s(now) if self.mocap is not None else math.nan,
             st.north_m, st.east_m, self.roll_deg, self.pitch_deg, self.exc_n, *self._gain_values(),
-        ])
+        ]
 
     def _gain_values(self) -> list[float]:
         """The adaptive parameters, in the order of the ``theta_*`` columns (nan before the law exists)."""

@@ -653,6 +653,11 @@ class SwarmConfig:
         MQTT broker URL (``mqtt://host:port``); empty = embedded broker in-process.
     loop_rate_hz : float
         Control loop rate of every agent [Hz] (50 default, up to 250).
+    tick_on : {'clock', 'data'}
+        What starts a control tick: 'clock', a fixed period of ``1 / loop_rate_hz``; 'data', the
+        tick's input arriving -- the leader's (or a solo drone's) new velocity sample, a follower's
+        new in-neighbour state -- at most every 0.75 periods, and a tick anyway when nothing came
+        for 1.5 periods (then every period), so the failsafes run as often as with the clock.
     drones : list of DroneConfig
         The drones.
     edges : list of str
@@ -687,6 +692,7 @@ class SwarmConfig:
     backend: Literal["mock", "sitl", "hardware"] = _f("mock")
     broker: str = _f("")
     loop_rate_hz: float = _f(50.0, "Hz", 1.0, 250.0)
+    tick_on: Literal["clock", "data"] = _f("clock")
     control: ControlConfig = _f(ControlConfig())
     profile: ProfileConfig = _f(ProfileConfig())
     failsafe: FailsafeConfig = _f(FailsafeConfig())

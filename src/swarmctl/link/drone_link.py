@@ -20,6 +20,7 @@ import contextlib
 import logging
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, replace
 
 from mavsdk.asyncio import ComponentType, Configuration, Mavsdk
@@ -132,6 +133,7 @@ class DroneLink:
         self.url = url
         self.system_id = system_id
         self.state = VehicleState()
+        self.on_position: Callable[[], None] | None = None  # called on every new position/velocity sample
         self._mavsdk: Mavsdk | None = None
         self._system = None
         self._tasks: list[asyncio.Task] = []
@@ -204,6 +206,8 @@ class DroneLink:
                                  north_m=m.position.north_m, east_m=m.position.east_m,
                                  vz_mps=m.velocity.down_m_s, vn_mps=m.velocity.north_m_s,
                                  ve_mps=m.velocity.east_m_s)
+            if self.on_position is not None:
+                self.on_position()
 
         def att(m):
             self.state = replace(self.state, roll_deg=m.roll_deg, pitch_deg=m.pitch_deg, yaw_deg=m.yaw_deg)

@@ -98,6 +98,7 @@ class MocapBridge:
                                 VerticalVelocityEstimator(config.vz_cutoff_hz, max_gap_s=config.dropout_warn_s))
                             for d in self.bodies}
         self._new_pose = {d: asyncio.Event() for d in self.bodies}
+        self.on_pose: Callable[[str], None] | None = None  # on_pose(drone_id) for every new valid pose
         self._stats = {d: ForwardStats() for d in self.bodies}
         self._tasks: dict[str, asyncio.Task] = {}
         self._covariance = pose_covariance(config.position_std_m, config.attitude_std_rad)
@@ -202,6 +203,8 @@ class MocapBridge:
             for k, est in enumerate(self._horizontal[drone_id]):
                 est.update(stamp, float(p_ned[k]), received_s)
             self._new_pose[drone_id].set()
+            if self.on_pose is not None:
+                self.on_pose(drone_id)
 
     async def _forward(self, drone_id: str, plugin) -> None:
         event = self._new_pose[drone_id]

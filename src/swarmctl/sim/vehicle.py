@@ -4,7 +4,7 @@ Why asyncio and not a thread per vehicle
     One process has to serve 10+ vehicles. With asyncio every vehicle is one
     ``DatagramProtocol`` (the kernel does the waiting, no polling) plus one task that wakes
     at ``wake_rate_hz`` (100 Hz default) and runs as many fixed physics steps as the wall
-    clock demands. Threads would add a GIL hand-off per datagram and per tick for no gain:
+    clock demands (and at the step its position stream is due, see ``_run``). Threads would add a GIL hand-off per datagram and per tick for no gain:
     all the work is Python code under the GIL anyway. pymavlink objects are used only to
     encode and parse bytes (``MAVLink(file=None)``), never to own the socket.
 
@@ -498,6 +498,7 @@ class MockVehicle:
         wake = 1.0 / self.options.wake_rate_hz
         wall0 = loop.time() - self.plant.time_s
         max_steps = max(1, int(self.options.max_catchup_s / dt))
+        position = self._streams[mavlink.MAVLINK_MSG_ID_LOCAL_POSITION_NED]
         while True:
             lag_s = (loop.time() - wall0) - self.plant.time_s
             n = int(lag_s / dt)
@@ -512,7 +513,13 @@ class MockVehicle:
                     self.counters.handler_errors += 1
                     if self.counters.handler_errors <= 10:
                         log.exception("%s: physics step failed", self.options.label)
-            await asyncio.sleep(wake)
+            # Wake at the physics step the position stream is due at (as PX4 sends it from its
+            # 250 Hz estimator: a 100 Hz stream 8 and 12 ms apart, never two at once), else after
+            # ``wake``; the other streams go out at those wakes.
+            t = self.plant.time_s
+            target = min(position.next_due_s, t + wake) if position.interval_s != math.inf else t + wake
+            steps = max(1, math.ceil((target - t) / dt - 1e-9))
+            await asyncio.sleep(max(0.0, wall0 + t + steps * dt - loop.time()))
 
     def step(self, dt_s: float) -> None:
         """One physics + control + logic + streams step of ``dt_s`` simulated seconds.
