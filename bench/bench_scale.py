@@ -20,7 +20,7 @@ embedded broker, and reports per (N, rate), over the ticks of the profile:
   target) and no missed tick.
 
 Usage: ``python bench/bench_scale.py [--agents 1 3 10 30] [--rates 50 100 250] [--duration 8]
-[--broker mosquitto|embedded] [--target-ms 2]``
+[--broker mosquitto|embedded] [--target-ms 2] [--tick-on clock data] [--uvloop]``
 """
 
 from __future__ import annotations
@@ -224,7 +224,8 @@ async def one(n: int, rate_hz: float, duration_s: float, broker_kind: str, tmp: 
 async def main(args) -> None:
     print(f"machine: {machine()}")
     print(f"setpoints: {'thread pool (OffboardAsync)' if args.executor_setpoint else 'direct on the loop'}")
-    print(f"ticks on: {' and '.join(args.tick_on)} (tick_on)")
+    print(f"ticks on: {' and '.join(args.tick_on)} (tick_on); event loop: "
+          f"{type(asyncio.get_running_loop()).__module__}")
     print(f"broker: {args.broker}; star (leader + N-1 followers), {args.duration:g} s profile; target: every "
           f"agent's period-error p99 < {args.target_ms:g} ms and no missed tick\n")
     hdr = (f"{'tick':>5} {'N':>3} {'rate':>5} {'min Hz':>7} {'err p50':>8} {'p99':>6} {'max':>7} {'worst p99':>9} "
@@ -267,6 +268,7 @@ if __name__ == "__main__":
                         help="what starts a tick (the config's tick_on); each is run")
     parser.add_argument("--executor-setpoint", action="store_true",
                         help="send setpoints through MAVSDK's asyncio wrapper (thread pool), as before issue 14")
+    parser.add_argument("--uvloop", action="store_true", help="run the agents on uvloop (pip install uvloop)")
     args = parser.parse_args()
     if args.executor_setpoint:
         orig_connect = DroneLink.connect
@@ -276,4 +278,9 @@ if __name__ == "__main__":
             link._offboard_sync = None
 
         DroneLink.connect = connect
-    asyncio.run(main(args))
+    if args.uvloop:
+        import uvloop
+
+        uvloop.run(main(args))
+    else:
+        asyncio.run(main(args))

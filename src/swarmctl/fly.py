@@ -17,6 +17,7 @@ import json
 import logging
 import math
 import shlex
+import shutil
 import signal
 import subprocess
 import sys
@@ -268,6 +269,32 @@ class SimFleetProcess:
             self._log.close()
 
 
+#: State messages per second the embedded broker relays in time (10 drones at 50 Hz fly; 20 drones at
+#: 50 Hz: no follower heard the leader for 10 s, and all landed; docs/performance.md).
+EMBEDDED_BROKER_MAX_STATES_PER_S = 500.0
+
+
+def _mosquitto_installed() -> bool:
+    return bool(shutil.which("mosquitto")) or Path("/usr/sbin/mosquitto").exists()
+
+
+def _embedded_broker_overloaded(cfg: SwarmConfig) -> bool:
+    """True when the swarm sends more state messages than the embedded broker relays in time; then
+    a mosquitto is started instead when one is installed (said in the log), else a warning."""
+    rate = len(cfg.drones) * cfg.loop_rate_hz
+    if rate <= EMBEDDED_BROKER_MAX_STATES_PER_S:
+        return False
+    if _mosquitto_installed():
+        log.warning("%d drones at %g Hz send %g state messages/s, more than the embedded broker relays in time "
+                    "(%g): starting mosquitto instead", len(cfg.drones), cfg.loop_rate_hz, rate,
+                    EMBEDDED_BROKER_MAX_STATES_PER_S)
+        return True
+    log.warning("%d drones at %g Hz send %g state messages/s, more than the embedded broker relays in time (%g): "
+                "followers may not hear their in-neighbours (they then land); install mosquitto or pass "
+                "--broker mqtt://...", len(cfg.drones), cfg.loop_rate_hz, rate, EMBEDDED_BROKER_MAX_STATES_PER_S)
+    return False
+
+
 @contextlib.asynccontextmanager
 async def flight_environment(cfg: SwarmConfig, run_dir: Path, broker: str | None = None,
                              mosquitto: bool = False):
@@ -291,7 +318,7 @@ async def flight_environment(cfg: SwarmConfig, run_dir: Path, broker: str | None
                 b = secure_broker(cfg)
                 await b.astart()
                 stack.push_async_callback(b.astop)
-            elif mosquitto:
+            elif mosquitto or _embedded_broker_overloaded(cfg):
                 b = MosquittoBroker()
                 await b.astart()
                 stack.push_async_callback(b.astop)

@@ -4,8 +4,9 @@ Why asyncio and not a thread per vehicle
     One process has to serve 10+ vehicles. With asyncio every vehicle is one
     ``DatagramProtocol`` (the kernel does the waiting, no polling) plus one task that wakes
     at ``wake_rate_hz`` (100 Hz default) and runs as many fixed physics steps as the wall
-    clock demands (and at the step its position stream is due, see ``_run``). Threads would add a GIL hand-off per datagram and per tick for no gain:
-    all the work is Python code under the GIL anyway. pymavlink objects are used only to
+    clock demands (and at the step its position stream is due, see ``_run``). Threads would
+    add a GIL hand-off per datagram and per tick for no gain: all the work is Python code
+    under the GIL anyway. pymavlink objects are used only to
     encode and parse bytes (``MAVLink(file=None)``), never to own the socket.
 
 What it looks like from MAVSDK (PX4 SITL instance ``i``)

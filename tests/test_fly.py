@@ -1,0 +1,37 @@
+"""swarmctl.fly: the choice of broker for a flight (the flights themselves: test_fly_e2e.py)."""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+
+from swarmctl import fly
+from swarmctl.config import load_swarm
+
+
+def sized(n_drones: int, rate_hz: float):
+    cfg = load_swarm("three_chain.yaml")
+    return dataclasses.replace(cfg, drones=[cfg.drones[0]] * n_drones, loop_rate_hz=rate_hz)
+
+
+def test_the_embedded_broker_is_kept_up_to_its_measured_capacity(caplog):
+    with caplog.at_level(logging.WARNING, logger="swarmctl.fly"):
+        assert not fly._embedded_broker_overloaded(sized(3, 50.0))
+        assert not fly._embedded_broker_overloaded(sized(10, 50.0))  # 500 states/s: flown, all synchronized
+    assert not caplog.records
+
+
+def test_beyond_it_mosquitto_is_started_instead_and_the_log_says_why(caplog, monkeypatch):
+    monkeypatch.setattr(fly, "_mosquitto_installed", lambda: True)
+    with caplog.at_level(logging.WARNING, logger="swarmctl.fly"):
+        assert fly._embedded_broker_overloaded(sized(11, 50.0))
+        assert fly._embedded_broker_overloaded(sized(3, 250.0))
+    assert "11 drones at 50 Hz send 550 state messages/s" in caplog.text
+    assert "starting mosquitto instead" in caplog.text
+
+
+def test_without_mosquitto_the_embedded_broker_flies_with_a_warning(caplog, monkeypatch):
+    monkeypatch.setattr(fly, "_mosquitto_installed", lambda: False)
+    with caplog.at_level(logging.WARNING, logger="swarmctl.fly"):
+        assert not fly._embedded_broker_overloaded(sized(20, 50.0))
+    assert "install mosquitto or pass --broker" in caplog.text
