@@ -85,6 +85,26 @@ async def test_neighbour_state_arrives_and_non_neighbour_does_not(any_broker):
             await b.close()
 
 
+async def test_a_status_only_peer_brings_its_mode_and_none_of_its_states(any_broker):
+    """A leader subscribes its followers' status (their mode: ready?), not their states."""
+    url = any_broker.url
+    f1 = bus(url, "f1", ["leader"])
+    leader = bus(url, "leader", status_only=["f1"], role="leader")
+    await connected(f1, leader)
+    try:
+        f1.update_status(mode="ready")
+        await until(lambda: (s := leader.status_of("f1")) is not None and s.mode == "ready", "f1's status")
+        await pump(f1, 20)
+        leader.publish_state(state("leader", 0))  # a round trip after f1's states: they had time to arrive
+        await until(lambda: f1.counters.received >= 1, "the leader's state at f1")
+        assert leader.latest("f1") is None
+        assert leader.counters.received == 0 and leader.counters.dropped_unexpected == 0
+        assert leader.status_only == ("f1",) and leader.neighbours == ()
+    finally:
+        for b in (leader, f1):
+            await b.close()
+
+
 async def test_malformed_forged_and_old_are_counted_and_dropped(any_broker):
     url = any_broker.url
     addr = parse_broker_url(url)

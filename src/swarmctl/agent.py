@@ -236,9 +236,10 @@ class Agent:
             self.neighbour = None if self.is_leader else self.graph.in_neighbours(drone_id)[0]
             self.law_kind = self.graph.law(drone_id)
             self.followers = [d.id for d in cfg.drones if d.role == "follower"] if self.is_leader else []
-        watch = self.followers if self.is_leader else ([self.neighbour] if self.neighbour else [])
-        # keys/TLS of cfg.security
-        self.bus = bus if bus is not None else member_bus(cfg, broker_url, drone_id, watch, role=self.drone.role)
+        watch = [self.neighbour] if self.neighbour else []
+        # keys/TLS of cfg.security; the leader needs its followers' modes only (their status)
+        self.bus = bus if bus is not None else member_bus(cfg, broker_url, drone_id, watch, role=self.drone.role,
+                                                          status_only=self.followers)
         self.link = link if link is not None else DroneLink(drone_id, self.drone.url, self.drone.system_id)
         self.flog = FlightLog(Path(run_dir) / f"{drone_id}.csv", log_columns(self.law_kind))
         self._n_gains = len(gain_names(self.law_kind))

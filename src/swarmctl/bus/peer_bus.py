@@ -275,6 +275,9 @@ class PeerBus:
         with the same id will keep kicking each other off the broker.
     neighbours : iterable of str
         In-neighbour drone ids; only their state/status topics are subscribed.
+    status_only : iterable of str
+        Drones whose status only is subscribed (a leader waiting for its followers to be ready
+        needs their mode, not their 50-250 states/s each); :meth:`status_of` answers for them.
     role : str
         ``"leader"``, ``"follower"`` or ``"ground"``, published in the status.
     auth : MessageAuth or None
@@ -320,6 +323,8 @@ class PeerBus:
         As given.
     neighbours : tuple of str
         As given, deduplicated, in order.
+    status_only : tuple of str
+        As given, deduplicated, in order (without the neighbours).
     commands : asyncio.Queue of CommandMsg
         Accepted commands (capacity 64, oldest dropped when full).
     """
@@ -331,6 +336,7 @@ class PeerBus:
         drone: str,
         neighbours: Iterable[str] = (),
         *,
+        status_only: Iterable[str] = (),
         role: str = "follower",
         auth: MessageAuth | None = None,
         username: str | None = None,
@@ -359,7 +365,9 @@ class PeerBus:
         self.swarm = validate_id(swarm, "swarm id")
         self.drone = validate_id(drone, "drone id")
         self.neighbours = tuple(dict.fromkeys(validate_id(n, "neighbour id") for n in neighbours))
-        if self.drone in self.neighbours:
+        self.status_only = tuple(n for n in dict.fromkeys(validate_id(n, "drone id") for n in status_only)
+                                 if n not in self.neighbours)
+        if self.drone in self.neighbours or self.drone in self.status_only:
             raise ValueError(f"drone {drone!r} cannot be its own neighbour")
         if outbound_maxlen < 1:
             raise ValueError("outbound_maxlen must be >= 1")
@@ -380,11 +388,13 @@ class PeerBus:
         self.state_topic = state_topic(self.swarm, self.drone)
         self.status_topic = status_topic(self.swarm, self.drone)
         self.cmd_topic = cmd_topic(self.swarm)
-        self._slots: dict[str, _Slot] = {n: _Slot() for n in self.neighbours}
+        self._slots: dict[str, _Slot] = {n: _Slot() for n in (*self.neighbours, *self.status_only)}
         # topic -> (kind, drone id); the only topics we accept
         self._routes: dict[str, tuple[str, str | None]] = {self.cmd_topic: ("cmd", None)}
         for n in self.neighbours:
             self._routes[state_topic(self.swarm, n)] = ("state", n)
+            self._routes[status_topic(self.swarm, n)] = ("status", n)
+        for n in self.status_only:
             self._routes[status_topic(self.swarm, n)] = ("status", n)
         if self.discover:  # our own publishes come back through the wildcards
             self._routes[self.state_topic] = self._routes[self.status_topic] = ("own", None)
