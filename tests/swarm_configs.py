@@ -56,13 +56,16 @@ def swarmctl(*args: str, cwd: Path | None = None, timeout: float = 240.0, env: d
 
 
 def fly_json(config: Path, runs: Path, *extra: str, timeout: float = 240.0,
-             returncode: int = 0) -> tuple[dict, subprocess.CompletedProcess]:
-    """``swarmctl fly --graph CONFIG --runs RUNS --json --quiet``; the parsed summary and the process.
+             returncode: int = 0, figures: str = "png") -> tuple[dict, subprocess.CompletedProcess]:
+    """``swarmctl fly --graph CONFIG --runs RUNS --json --quiet --figures FIGURES``; the parsed
+    summary and the process.
 
     ``returncode``: the expected exit status (1 when a drone is meant not to fly its whole profile).
+    ``figures``: PNG only by default (SVG and PDF add ~4 s of CPU to every flight; the run-folder
+    test writes and checks all three).
     """
-    proc = swarmctl("fly", "--graph", str(config), "--runs", str(runs), "--json", "--quiet", *extra,
-                    timeout=timeout)
+    proc = swarmctl("fly", "--graph", str(config), "--runs", str(runs), "--json", "--quiet", "--figures", figures,
+                    *extra, timeout=timeout)
     assert proc.returncode == returncode, (
         f"exit {proc.returncode}\nstdout:\n{proc.stdout[-3000:]}\nstderr:\n{proc.stderr[-3000:]}")
     return json.loads(proc.stdout.strip().splitlines()[-1]), proc

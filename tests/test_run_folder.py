@@ -34,7 +34,7 @@ def run_dir(tmp_path_factory) -> Path:
     def edit(data):
         data["profile"]["duration_s"] = 8.0
 
-    summary, _ = fly_json(swarm_config(tmp, edit=edit), tmp / "runs")
+    summary, _ = fly_json(swarm_config(tmp, edit=edit), tmp / "runs", figures="all")
     assert summary["exit_code"] == 0 and summary["all_landed"], summary
     (folder,) = (tmp / "runs").iterdir()
     return folder
@@ -48,6 +48,21 @@ def test_layout(run_dir):
     assert {f"{fig}.{fmt}" for fig in FIGURES for fmt in FORMATS} <= names
     assert (run_dir / "vz.svg").read_text().lstrip().startswith(("<?xml", "<svg"))
     assert (run_dir / "vz.pdf").read_bytes()[:4] == b"%PDF"
+
+
+@pytest.mark.parametrize(("formats", "expected"), [((), set()), (("png",), {"png"})])
+def test_the_summary_with_fewer_figure_formats(run_dir, tmp_path, formats, expected):
+    """``fly --figures png|none``: the same summary, only those figures."""
+    from swarmctl.report import summarize
+
+    copy = tmp_path / run_dir.name
+    shutil.copytree(run_dir, copy, ignore=shutil.ignore_patterns(*(f"*.{fmt}" for fmt in FORMATS)))
+    cfg = load_swarm(copy / "config.yaml")
+    summary = summarize(copy, cfg, formats=formats)
+    assert summary["drones"].keys() == json.loads((run_dir / "summary.json").read_text())["drones"].keys()
+    written = {p.suffix[1:] for p in copy.iterdir() if p.suffix[1:] in FORMATS}
+    assert written == expected
+    assert {f"{fig}.png" for fig in FIGURES} <= {p.name for p in copy.iterdir()} or "png" not in expected
 
 
 def test_record_names_versions_commit_vehicles_and_files(run_dir):

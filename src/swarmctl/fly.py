@@ -44,6 +44,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="backend hardware: arm the real vehicles without asking (for scripts)")
     parser.add_argument("--json", action="store_true", help="print the summary as JSON on stdout")
     parser.add_argument("--quiet", action="store_true", help="no progress line")
+    parser.add_argument("--figures", choices=("all", "png", "none"), default="all",
+                        help="figures written after the flight: png, svg and pdf (default), png only, or none "
+                        "(swarmctl report RUN writes them later)")
     parser.add_argument("-v", "--verbose", action="store_true", help="log every transition to stderr")
 
 
@@ -55,9 +58,10 @@ def run(args: argparse.Namespace) -> int:
     check_broker_arg(args.broker)
     if not confirm_real_vehicles("swarmctl fly", cfg, yes=args.yes, dry_run=args.dry_run):
         return 2
+    formats = {"all": None, "png": ("png",), "none": ()}[args.figures]
     return run_and_report("swarmctl fly", cfg, Path(args.runs), args.json, lambda run_dir: fly_swarm(
         cfg, run_dir, broker=args.broker, distributed=args.distributed, progress=not args.quiet,
-        dry_run=args.dry_run))
+        dry_run=args.dry_run, formats=formats))
 
 
 def confirm_real_vehicles(name: str, cfg: SwarmConfig, yes: bool, dry_run: bool) -> bool:
@@ -419,8 +423,9 @@ async def run_agents(agents: list, name: str, progress=None, starter=None) -> di
 
 
 async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, distributed: bool = False,
-                    progress: bool = True, dry_run: bool = False) -> dict:
-    """Fly ``cfg`` and return the summary (also written to ``run_dir``)."""
+                    progress: bool = True, dry_run: bool = False, formats: tuple[str, ...] | None = None) -> dict:
+    """Fly ``cfg`` and return the summary (also written to ``run_dir``, with its figures in ``formats``:
+    :func:`swarmctl.report.summarize`)."""
     from swarmctl.agent import Agent
     from swarmctl.report import flight_summary
 
@@ -432,7 +437,7 @@ async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, 
             agents = [Agent(cfg, d.id, url, run_dir, dry_run=dry_run, wait_for_go=not dry_run) for d in cfg.drones]
             view = _progress(cfg, lambda: {a.drone.id: _agent_view(a) for a in agents}) if progress else None
             results = await run_agents(agents, "swarmctl fly", view, None if dry_run else common_start(agents))
-    return flight_summary(run_dir, cfg, results, dry_run=dry_run)
+    return flight_summary(run_dir, cfg, results, dry_run=dry_run, formats=formats)
 
 
 def _agent_view(a) -> dict:

@@ -81,7 +81,7 @@ def _halves(t: np.ndarray, e: np.ndarray) -> tuple[float, float]:
     return _rms(e[t < mid]), _rms(e[t >= mid])
 
 
-def summarize(run_dir: Path, cfg, results: dict | None = None) -> dict:
+def summarize(run_dir: Path, cfg, results: dict | None = None, formats: tuple[str, ...] | None = None) -> dict:
     """Compute the per-drone metrics from the logs in ``run_dir``; write summary.json/.md and plots.
 
     Parameters
@@ -92,6 +92,8 @@ def summarize(run_dir: Path, cfg, results: dict | None = None) -> dict:
         The flown swarm.
     results : dict, optional
         drone id -> :class:`swarmctl.agent.AgentResult`-like dict (mode, reason, landed).
+    formats : tuple of str, optional
+        Figure formats (default :data:`swarmctl.run_plots.FORMATS`: png, svg, pdf); empty: none.
     """
     from swarmctl.graph import SwarmGraph
 
@@ -151,9 +153,11 @@ def summarize(run_dir: Path, cfg, results: dict | None = None) -> dict:
         summary["ground_truth"] = assess_run(run_dir, cfg)
     (run_dir / "summary.json").write_text(json.dumps(_clean(summary), indent=2))
     (run_dir / "summary.md").write_text(markdown(summary))
-    from swarmctl.run_plots import plot_run
+    from swarmctl.run_plots import FORMATS, plot_run
 
-    plot_run(run_dir, cfg, logs)
+    formats = FORMATS if formats is None else formats
+    if formats:
+        plot_run(run_dir, cfg, logs, formats)
     return _clean(summary)
 
 
@@ -224,14 +228,16 @@ def flew_whole_profile(run_dir: Path, cfg) -> dict[str, bool]:
     return {name: span is not None and span[1] >= lead[1] - PROFILE_SLACK_S for name, span in spans.items()}
 
 
-def flight_summary(run_dir: Path, cfg, results: dict, dry_run: bool = False) -> dict:
+def flight_summary(run_dir: Path, cfg, results: dict, dry_run: bool = False,
+                   formats: tuple[str, ...] | None = None) -> dict:
     """The summary of a ``swarmctl fly`` run (:func:`summarize`, then per drone ``flew_profile`` =
     ``completed``, and ``all_landed`` / ``all_flew_profile``), written to ``summary.json``.
 
     A drone that failed before takeoff is on the ground and disarmed, but it did not land: it
     counts against ``all_landed``. In a dry run nothing flies and every drone must be ``checked``.
+    ``formats``: the figures' (:func:`summarize`).
     """
-    summary = summarize(run_dir, cfg, results)
+    summary = summarize(run_dir, cfg, results, formats)
     for name, flew in flew_whole_profile(run_dir, cfg).items():
         summary["drones"][name]["flew_profile"] = summary["drones"][name]["completed"] = flew
     summary["all_landed"] = len(results) == len(cfg.drones) and all(

@@ -4,6 +4,7 @@ swarm: leader_follower           # swarm id, MQTT topic prefix swarm/<swarm>/ (r
 backend: mock                 # mock (swarmctl's mock PX4, one per drone) | sitl (PX4 SITL, see sitl/README.md) | hardware
 broker: ""                    # MQTT broker URL mqtt://host:port; "" = embedded amqtt broker in-process
 loop_rate_hz: 50              # control loop rate of every agent [Hz], 1..250
+tick_on: clock                # what starts a tick: clock (every period) | data (its input arriving; docs/architecture.md)
 
 drones:                       # (required)
   - id: leader                # drone id [A-Za-z0-9_-] (required)

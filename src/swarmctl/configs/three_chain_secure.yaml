@@ -7,6 +7,7 @@ swarm: three_chain_secure     # swarm id, MQTT topic prefix swarm/<swarm>/ (requ
 backend: mock                 # mock (swarmctl's mock PX4, one per drone) | sitl (PX4 SITL, see sitl/README.md) | hardware
 broker: ""                    # mqtts://host:port of the lab's `swarmctl secure broker`; "" = fly starts the secure mosquitto
 loop_rate_hz: 50              # control loop rate of every agent [Hz], 1..250
+tick_on: clock                # what starts a tick: clock (every period) | data (its input arriving; docs/architecture.md)
 
 drones:                       # (required)
   - id: leader                # drone id [A-Za-z0-9_-] (required)

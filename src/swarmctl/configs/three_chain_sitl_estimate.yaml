@@ -8,6 +8,7 @@ swarm: three_chain_sitl_est   # swarm id, MQTT topic prefix swarm/<swarm>/ (requ
 backend: sitl                 # mock (swarmctl's mock PX4) | sitl (PX4 SITL, section sitl) | hardware
 broker: ""                    # MQTT broker URL mqtt://host:port; "" = embedded amqtt broker in-process
 loop_rate_hz: 50              # control loop rate of every agent [Hz], 1..250
+tick_on: clock                # what starts a tick: clock (every period) | data (its input arriving; docs/architecture.md)
 
 sitl:                         # PX4 SITL instances (backend: sitl)
   start: true                 # swarmctl starts one instance per drone and stops them after the flight
