@@ -35,3 +35,4 @@ def test_without_mosquitto_the_embedded_broker_flies_with_a_warning(caplog, monk
     with caplog.at_level(logging.WARNING, logger="swarmctl.fly"):
         assert not fly._embedded_broker_overloaded(sized(20, 50.0))
     assert "install mosquitto or pass --broker" in caplog.text
+

@@ -99,17 +99,23 @@ def test_fly_through_real_mosquitto(tmp_path, mosquitto_broker):
     assert (run_dir / "broker.txt").read_text().strip() == mosquitto_broker.url
 
 
-def test_fly_ticking_on_data_through_mosquitto(tmp_path, mosquitto_broker):
-    """``tick_on: data``: the leader ticks on its vehicle's samples, each follower on its in-neighbour's
-    state. The same flight checks, and the neighbour's state is fresh when a follower's tick reads it:
-    on the clock its age is spread over a whole period (median ~ half a period plus the relay), here
-    it is the relay and the tick's own latency (median measured 1-3 ms at 50 Hz)."""
+def test_fly_ticking_on_data_on_uvloop_through_mosquitto(tmp_path, mosquitto_broker):
+    """``tick_on: data`` on uvloop (``SWARMCTL_EVENT_LOOP``), the lowest-latency setup measured: the
+    leader ticks on its vehicle's samples, each follower on its in-neighbour's state. The same flight
+    checks, and the neighbour's state is fresh when a follower's tick reads it: on the clock, agents
+    started together tick in phase and it is about a period old (16.6 ms median at 50 Hz, measured);
+    here it is the tick's own latency after the message arrived (0.06 ms median, measured)."""
     def edit(data):
         data["tick_on"] = "data"
 
-    summary, _ = fly_json(swarm_config(tmp_path, edit=edit), tmp_path / "runs", "--broker", mosquitto_broker.url)
+    cfg = swarm_config(tmp_path, edit=edit)
+    proc = swarmctl("fly", "--graph", str(cfg), "--runs", str(tmp_path / "runs"), "--json", "--quiet",
+                    "--figures", "png", "--broker", mosquitto_broker.url, env={"SWARMCTL_EVENT_LOOP": "uvloop"})
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
     run_dir = only_run_dir(tmp_path / "runs")
     check_flight(summary, run_dir)
+    assert json.loads((run_dir / "run.json").read_text())["event_loop"] == "uvloop"
     period_s = 1.0 / 50.0
     for d in ("f1", "f2"):
         cols = read_log(run_dir / f"{d}.csv")

@@ -105,6 +105,30 @@ def _exit_past_native_teardown(code: int) -> None:
         os._exit(code)
 
 
+#: Environment variable naming the event loop every swarmctl process runs on (children inherit it).
+EVENT_LOOP_ENV = "SWARMCTL_EVENT_LOOP"
+
+
+def use_event_loop() -> str | None:
+    """Install the event loop ``$SWARMCTL_EVENT_LOOP`` names (``asyncio``, the default, or
+    ``uvloop``); an error message when it cannot, else None."""
+    import os
+
+    name = os.environ.get(EVENT_LOOP_ENV, "asyncio") or "asyncio"
+    if name == "asyncio":
+        return None
+    if name != "uvloop":
+        return f"{EVENT_LOOP_ENV}={name!r}: expected 'asyncio' or 'uvloop'"
+    try:
+        import uvloop
+    except ImportError:
+        return f"{EVENT_LOOP_ENV}=uvloop but uvloop is not installed: pip install 'swarmctl[uvloop]'"
+    import asyncio
+
+    asyncio.set_event_loop_policy(uvloop.EventLoopPolicy())
+    return None
+
+
 def _main(argv: list[str] | None) -> int:
     words = sys.argv[1:] if argv is None else argv
     command = next((w for w in words if not w.startswith("-")), None)
@@ -113,6 +137,9 @@ def _main(argv: list[str] | None) -> int:
     configure_logging(getattr(args, "verbose", False))
     if not getattr(args, "_run", None):
         parser.print_help()
+        return 2
+    if (problem := use_event_loop()) is not None:
+        print(f"swarmctl {args.command}: {problem}", file=sys.stderr)
         return 2
     try:
         return int(args._run(args) or 0)

@@ -17,6 +17,7 @@ PX4 flight logs (ULog) found in ``px4/``.
 
 from __future__ import annotations
 
+import asyncio
 import hashlib
 import json
 import platform
@@ -57,6 +58,7 @@ def start_record(run_dir: Path, cfg: SwarmConfig, argv: list[str] | None = None)
         "host": platform.node(),
         "platform": platform.platform(),
         "versions": {"swarmctl": __version__, "python": platform.python_version(), **_versions()},
+        "event_loop": "uvloop" if type(asyncio.get_event_loop_policy()).__module__.startswith("uvloop") else "asyncio",
         "git": source_checkout(),
         "config": {"source": _file(Path(cfg.path)), "files": _named_files(cfg)},
     }
