@@ -147,7 +147,7 @@ def test_heterogeneous_chain_synchronizes(tmp_path):
 
 def test_fly_bad_config_exits_2(tmp_path):
     cfg = swarm_config(tmp_path, loop_rate_hz=5000)
-    proc = swarmctl("fly", "--graph", str(cfg), "--runs", str(tmp_path / "runs"))
+    proc = swarmctl("fly", "--figures", "png", "--graph", str(cfg), "--runs", str(tmp_path / "runs"))
     assert proc.returncode == 2
     assert "loop_rate_hz: expected a number <= 250 [Hz], got 5000" in proc.stderr
     assert "Traceback" not in proc.stderr
@@ -159,7 +159,8 @@ def test_ctrl_c_lands_every_drone(tmp_path):
 
     cfg = swarm_config(tmp_path, edit=edit)
     runs = tmp_path / "runs"
-    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--graph", str(cfg), "--runs", str(runs),
+    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "png",
+                             "--graph", str(cfg), "--runs", str(runs),
                              "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:
         wait_for_profile(proc, runs, "f2", 90)
@@ -183,7 +184,7 @@ def test_fly_refuses_a_port_in_use(tmp_path):
     port = int(yaml.safe_load(cfg.read_text())["drones"][1]["url"].rsplit(":", 1)[1])
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sock:
         sock.bind(("0.0.0.0", port))
-        proc = swarmctl("fly", "--graph", str(cfg), "--runs", str(tmp_path / "runs"))
+        proc = swarmctl("fly", "--figures", "png", "--graph", str(cfg), "--runs", str(tmp_path / "runs"))
     assert proc.returncode == 2
     assert f"drone f1: UDP port {port}" in proc.stderr and "already in use" in proc.stderr
     assert not (tmp_path / "runs").exists()  # nothing started, no run folder
@@ -207,7 +208,7 @@ def test_fly_refuses_ports_a_stray_vehicle_already_sends_to(tmp_path):
     sender = threading.Thread(target=stray_vehicle, daemon=True)
     sender.start()
     try:
-        proc = swarmctl("fly", "--graph", str(cfg), "--runs", str(tmp_path / "runs"))
+        proc = swarmctl("fly", "--figures", "png", "--graph", str(cfg), "--runs", str(tmp_path / "runs"))
     finally:
         stop.set()
         sender.join()
