@@ -237,6 +237,7 @@ class Plant:
         self._motor_n = 0.0  # state of the extra motor lag 1/(tau_m s + 1)
         self._pending: deque[tuple[float, float]] = deque()  # (apply_at_s, thrust_cmd_n)
         self._delayed_cmd_n = 0.0
+        self._vertical_cache: tuple[float, ...] | None = None
         self.on_ground = self.position_ned_m[2] >= 0.0
         if self.on_ground:
             self.position_ned_m[2] = 0.0
@@ -291,8 +292,76 @@ class Plant:
             setpoint = tuple(float(v) for v in self.attitude_rad)
         n = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
         h = dt_s / n
+        vel, att = self.velocity_ned_mps, self.attitude_rad
+        if (armed and not self.on_ground and setpoint == (0.0, 0.0, 0.0) and att[0] == 0.0 and att[1] == 0.0
+                and att[2] == 0.0 and vel[0] == 0.0 and vel[1] == 0.0):
+            n = self._substeps_vertical(h, n, thrust_norm)
         for _ in range(n):
             self._substep(h, thrust_norm, setpoint, armed)
+
+    def _vertical_constants(self, h: float) -> tuple[float, ...]:
+        """Per-substep constants of :meth:`_substeps_vertical` for substep ``h`` [s] (cached)."""
+        if self._vertical_cache is None or self._vertical_cache[0] != h:
+            p = self.params
+            f = 1.0 / p.motor_tau_s
+            motor_decay = math.exp(-h / p.motor_lag_s) if p.motor_lag_s > 0.0 else -1.0
+            m = p.total_mass_kg
+            full_v = self.battery.params.full_voltage_v if self.battery is not None else 1.0
+            self._vertical_cache = (h, math.exp(-f * h), f / p.lead_zero_rps, motor_decay, m, m * GRAVITY_MPS2,
+                                    full_v)
+        return self._vertical_cache
+
+    def _substeps_vertical(self, h: float, n: int, thrust_norm: float) -> int:
+        """Up to ``n`` substeps of :meth:`_substep` for a level, armed, airborne vehicle without
+        horizontal motion (the fast simulator's case), the same arithmetic with no attitude or
+        horizontal terms (they are exactly zero there) and the state in local variables.
+
+        Returns the number of substeps left to :meth:`_substep` (after a touchdown), else 0.
+        """
+        p = self.params
+        _, lag_decay, lead, motor_decay, m, mg, full_v = self._vertical_constants(h)
+        battery = self.battery
+        exponent, delay_s, c = p.voltage_exponent, p.delay_s, p.drag_n_per_mps
+        radius_m = p.ground_effect_radius_m
+        cmd_full_n = p.thrust_fraction(thrust_norm) * p.max_thrust_n
+        pending = self._pending
+        pos, vel = self.position_ned_m, self.velocity_ned_mps
+        z, vz = float(pos[2]), float(vel[2])
+        time_s, lag_n, motor_n, delayed_n = self.time_s, self._lag_n, self._motor_n, self._delayed_cmd_n
+        thrust_n = az = self.thrust_n
+        done = 0
+        while done < n:
+            done += 1
+            cmd_n = cmd_full_n * ((battery.voltage_v / full_v) ** exponent if battery is not None else 1.0)
+            pending.append((time_s + delay_s, cmd_n))
+            while pending and pending[0][0] <= time_s + 1e-12:
+                delayed_n = pending.popleft()[1]
+            u = delayed_n
+            if motor_decay >= 0.0:
+                motor_n = u = u + (motor_n - u) * motor_decay
+            lag_n = u + (lag_n - u) * lag_decay
+            thrust_n = max(0.0, lag_n + lead * (u - lag_n))
+            if radius_m > 0.0:
+                ratio = min(0.5, radius_m / (4.0 * max(-z, 1e-6)))
+                thrust_n *= 1.0 / (1.0 - ratio * ratio)
+            az = (-thrust_n + mg - c * vz) / m
+            vz += az * h
+            z += vz * h
+            if battery is not None:
+                battery.step(h, motor_current_a(p, thrust_n, battery.voltage_v))
+            time_s += h
+            if z >= 0.0:  # touchdown: the rest is the general substep's
+                z = vz = 0.0
+                self.velocity_ned_mps[:] = 0.0
+                self.on_ground = True
+                break
+        acc = self.acceleration_ned_mps2
+        acc[0] = acc[1] = 0.0
+        acc[2] = az
+        pos[2], vel[2] = z, vz
+        self.time_s, self._lag_n, self._motor_n, self._delayed_cmd_n = time_s, lag_n, motor_n, delayed_n
+        self.thrust_n = thrust_n
+        return n - done
 
     def _substep(self, h: float, thrust_norm: float, att_sp: tuple[float, float, float], armed: bool) -> None:
         # scalar math on purpose: this runs 500 times per simulated second per vehicle
