@@ -344,9 +344,18 @@ class _AdaptiveLaw:
         self.rejected_count = 0
         self.saturated = False
         self.last_output_n = 0.0
-        self.last_error = np.zeros(2)
-        self._last_phi = np.zeros(n)
-        self._last_phi[-1] = 1.0
+        self._last_e = (0.0, 0.0)
+        self._last_phi = [0.0] * (n - 1) + [1.0]
+        # the per-sample arithmetic runs on Python floats (a few scalars: numpy's per-call cost
+        # dominated the law); elementwise it is numpy's arithmetic, the sums are taken in order
+        self._gamma_list = gam.tolist()
+        self._neg_gamma = (-gam).tolist()
+        self._pb0, self._pb1 = (float(v) for v in self._pb)
+
+    @property
+    def last_error(self) -> np.ndarray:
+        """Tracking error ``e`` of the last accepted sample, shape (2,) [m/s, m/s^2]."""
+        return np.array(self._last_e)
 
     @property
     def gains(self) -> dict[str, float]:
@@ -356,20 +365,26 @@ class _AdaptiveLaw:
     @property
     def gain_norm(self) -> float:
         """Euclidean norm of the parameter vector."""
-        return float(np.linalg.norm(self.theta))
+        total = 0.0
+        for v in self.theta.tolist():
+            total += v * v
+        return math.sqrt(total)
 
-    def _advance(self, phi: np.ndarray, e: np.ndarray, dt_s: float) -> float:
-        # overflow is handled by the finiteness checks below, not by warnings
-        with np.errstate(over="ignore", invalid="ignore"):
-            return self._advance_checked(phi, e, dt_s)
+    def _advance(self, phi: list[float], e0: float, e1: float, dt_s: float) -> float:
+        """Output for regressor ``phi`` and error ``e = [e0, e1]`` and one step of the adaptive law.
 
-    def _advance_checked(self, phi: np.ndarray, e: np.ndarray, dt_s: float) -> float:
+        Python floats throughout (overflow gives ``inf``/``nan`` silently, caught by the
+        finiteness checks); the dot products are summed in index order.
+        """
         cfg = self.config
-        u_unsat = float(self.theta @ phi)
+        theta = self.theta.tolist()
+        u_unsat = 0.0
+        for t_i, p_i in zip(theta, phi):
+            u_unsat += t_i * p_i
         if not math.isfinite(u_unsat):
             return self._reject()
         u = min(max(u_unsat, cfg.u_min_n), cfg.u_max_n)
-        s = float(self._pb @ e)  # B_m^T P e
+        s = self._pb0 * e0 + self._pb1 * e1  # B_m^T P e
         self.saturated = u != u_unsat
         # du from the update is -dt s sum(gamma phi^2): sign -s
         frozen = (u_unsat >= cfg.u_max_n and s < 0.0) or (u_unsat <= cfg.u_min_n and s > 0.0)
@@ -377,18 +392,22 @@ class _AdaptiveLaw:
             guard = cfg.guard
             if guard == "dead_zone":
                 s = math.copysign(max(0.0, abs(s) - cfg.dead_zone), s)
-            dtheta = -self._gamma * phi * s
-            if guard == "sigma":
-                dtheta -= cfg.sigma * self._gamma * (self.theta - self.theta_ref)
-            elif guard == "e_mod":
-                dtheta -= cfg.e_mod * abs(s) * self._gamma * (self.theta - self.theta_ref)
-            theta = self.theta + dt_s * dtheta
+            dtheta = [g_i * p_i * s for g_i, p_i in zip(self._neg_gamma, phi)]
+            if guard == "sigma" or guard == "e_mod":
+                k = cfg.sigma if guard == "sigma" else cfg.e_mod * abs(s)
+                dtheta = [d_i - k * g_i * (t_i - r_i) for d_i, g_i, t_i, r_i
+                          in zip(dtheta, self._gamma_list, theta, self.theta_ref.tolist())]
+            new = [t_i + dt_s * d_i for t_i, d_i in zip(theta, dtheta)]
             if guard == "projection":
-                theta = self._project(theta)
-            if math.isfinite(float(theta @ theta)):  # all finite (conservative on overflow)
-                self.theta = theta
+                with np.errstate(over="ignore", invalid="ignore"):  # overflow: the check below
+                    new = self._project(np.array(new)).tolist()
+            total = 0.0
+            for v in new:
+                total += v * v
+            if math.isfinite(total):  # all finite (conservative on overflow)
+                self.theta = np.array(new)
         self.last_output_n = u
-        self.last_error = e
+        self._last_e = (e0, e1)
         self._last_phi = phi
         return u
 
@@ -410,20 +429,27 @@ class _AdaptiveLaw:
         """Bumpless transfer: set ``k_b`` so that the output at the last regressor equals ``u0``."""
         if not math.isfinite(u0_n):
             raise ValueError(f"u0_n must be finite, got {u0_n!r}")
-        phi = self._last_phi if phi is None else phi
+        phi = np.array(self._last_phi) if phi is None else phi
         self.theta[-1] = u0_n - float(self.theta[:-1] @ phi[:-1])
         self.theta_ref[-1] = self.theta[-1]  # the guards' prior for the bias: the hover just left
         self.last_output_n = min(max(u0_n, self.config.u_min_n), self.config.u_max_n)
 
 
-def _finite_vec(x) -> np.ndarray | None:
-    try:
-        v = np.asarray(x, dtype=float).ravel()
-    except (TypeError, ValueError):
+def _finite_pair(x) -> tuple[float, float] | None:
+    """``x`` (shape (2,)) as two finite floats, or None."""
+    if type(x) is np.ndarray and x.shape == (2,) and x.dtype == np.float64:  # the estimator's state
+        a, b = x.tolist()
+    else:
+        try:
+            v = np.asarray(x, dtype=float).ravel()
+        except (TypeError, ValueError):
+            return None
+        if v.shape != (2,):
+            return None
+        a, b = v.tolist()
+    if not (math.isfinite(a) and math.isfinite(b)):
         return None
-    if v.shape != (2,) or not (math.isfinite(v[0]) and math.isfinite(v[1])):
-        return None
-    return v
+    return a, b
 
 
 def _finite_scalar(*values) -> bool:
@@ -481,10 +507,11 @@ class LeaderFollowerLaw(_AdaptiveLaw):
         float
             ``dF_z`` [N]; always finite (last good output if input is rejected).
         """
-        x1v, xmv = _finite_vec(x1), _finite_vec(x_m)
+        x1v, xmv = _finite_pair(x1), _finite_pair(x_m)
         if x1v is None or xmv is None or not _finite_scalar(r, dt_s) or dt_s <= 0.0:
             return self._reject()
-        return self._advance(self.regressor(x1v, float(r)), x1v - xmv, float(dt_s))
+        vz, az = x1v
+        return self._advance([vz, az, float(r), 1.0], vz - xmv[0], az - xmv[1], float(dt_s))
 
     def reset_bias(self, u0_n: float, x1=None, r: float | None = None) -> None:
         """Set ``k_b`` so the output at state ``x1`` and reference ``r`` equals ``u0_n`` [N]."""
@@ -528,10 +555,12 @@ class FollowerFollowerLaw(_AdaptiveLaw):
         float
             ``dF_z`` [N]; always finite.
         """
-        x2v, x1v = _finite_vec(x2), _finite_vec(x1)
+        x2v, x1v = _finite_pair(x2), _finite_pair(x1)
         if x2v is None or x1v is None or not _finite_scalar(u1_n, dt_s) or dt_s <= 0.0:
             return self._reject()
-        return self._advance(self.regressor(x2v, x1v, float(u1_n)), x2v - x1v, float(dt_s))
+        vz, az = x2v
+        e0, e1 = vz - x1v[0], az - x1v[1]
+        return self._advance([vz, az, e0, e1, float(u1_n), 1.0], e0, e1, float(dt_s))
 
     def reset_bias(self, u0_n: float, x2=None, x1=None, u1_n: float | None = None) -> None:
         """Set ``k_b`` so the output at ``(x2, x1, u1)`` equals ``u0_n`` [N]."""
