@@ -55,16 +55,19 @@ class ThrustMap:
             raise ValueError(
                 f"need 0 <= thrust_min < thrust_max <= 1, got {self.thrust_min}, {self.thrust_max}"
             )
+        # the two forces of every conversion, computed once (the properties' values)
+        object.__setattr__(self, "_hover_force_n", self.mass_nominal_kg * GRAVITY_MPS2)
+        object.__setattr__(self, "_max_thrust_n", self._hover_force_n / self.hover_thrust_norm)
 
     @property
     def hover_force_n(self) -> float:
         """Nominal hover thrust ``m_nom g`` [N]."""
-        return self.mass_nominal_kg * GRAVITY_MPS2
+        return self._hover_force_n
 
     @property
     def max_thrust_n(self) -> float:
         """Thrust at ``thrust_norm = 1`` and full voltage [N]."""
-        return self.hover_force_n / self.hover_thrust_norm
+        return self._max_thrust_n
 
     def _compensation(self, v_now_v: float | None) -> float:
         if self.v_full_v is None or v_now_v is None or not math.isfinite(v_now_v):
@@ -82,8 +85,8 @@ class ThrustMap:
         if not math.isfinite(dfz_n):
             dfz_n = 0.0
         tilt_cos = min(max(tilt_cos, 0.5), 1.0) if math.isfinite(tilt_cos) else 1.0
-        thrust_n = self.hover_force_n - dfz_n
-        norm = thrust_n / self.max_thrust_n * self._compensation(v_now_v) / tilt_cos
+        thrust_n = self._hover_force_n - dfz_n
+        norm = thrust_n / self._max_thrust_n * self._compensation(v_now_v) / tilt_cos
         return min(max(norm, self.thrust_min), self.thrust_max)
 
     def to_dfz(self, thrust_norm: float, v_now_v: float | None = None) -> float:

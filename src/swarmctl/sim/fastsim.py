@@ -261,35 +261,38 @@ class _Agent:
         self.u_hover = 0.0  # the last hover-phase control [N] (what the agent broadcasts in 'ready')
         self._track_bad_since: float | None = None
 
-    def voltage(self) -> float | None:
-        return self.battery.voltage_v if self.battery is not None else None
+    def tick(self, r_profile: float | None, msg, nb_hover_u: float, dt_s: float):
+        """One control tick; ``r_profile`` is the leader's reference (None while it hovers).
 
-    def tick(self, t: float, r_profile: float | None, msg, nb_hover_u: float, dt_s: float):
-        """One control tick; ``r_profile`` is the leader's reference (None while it hovers)."""
-        vz_meas = self.sensor.measure(float(self.plant.velocity_ned_mps[2]), dt_s)
+        Returns ``(x, vz_meas, r, thrust)``: the estimator's state, the measured ``v_z`` [m/s], the
+        reference the drone flew [m/s] and the normalized thrust for the plant.
+        """
+        plant = self.plant
+        vz_meas = self.sensor.measure(float(plant.velocity_ned_mps[2]), dt_s)
         x = self.estimator.update(vz_meas, dt_s)
         r = 0.0
         start = r_profile is not None if self.drone.neighbour_id is None else msg[3]
         if start and not self.in_profile:
             self._start_profile(x, nb_hover_u)
+        kind = self.kind
         if not self.in_profile:
-            self.u = self.cascade.step_altitude(self.z_hold_m, float(self.plant.position_ned_m[2]), x[0], dt_s)
+            self.u = self.cascade.step_altitude(self.z_hold_m, float(plant.position_ned_m[2]), float(x[0]), dt_s)
             self.u_hover = self.u
-        elif self.kind == "pid":
-            r = r_profile
-            self.x_m = self.ref_model.step(self.x_m, r, dt_s)
-            self.u = self.cascade.step_velocity(r, x[0], dt_s)
-        elif self.kind == "mrac":
-            r = r_profile
-            self.x_m = self.ref_model.step(self.x_m, r, dt_s)
-            self.u = self.law.step(x, self.x_m, r, dt_s)
-        elif self.kind == "eq6a":
+        elif kind == "eq10":
+            x_n, u_n, r, _ = msg
+            self.u = self.law.step(x, x_n, u_n, dt_s)
+        elif kind == "eq6a":
             x_n, _u_n, r, _ = msg
             self.u = self.law.step(x, x_n, r, dt_s)
         else:
-            x_n, u_n, r, _ = msg
-            self.u = self.law.step(x, x_n, u_n, dt_s)
-        thrust = self.thrust_map.to_thrust_norm(self.u, self.voltage())
+            r = r_profile
+            self.x_m = self.ref_model.step(self.x_m, r, dt_s)
+            if kind == "pid":
+                self.u = self.cascade.step_velocity(r, float(x[0]), dt_s)
+            else:  # 'mrac'
+                self.u = self.law.step(x, self.x_m, r, dt_s)
+        battery = self.battery
+        thrust = self.thrust_map.to_thrust_norm(self.u, battery.voltage_v if battery is not None else None)
         return x, vz_meas, r, thrust
 
     def _start_profile(self, x, nb_hover_u: float) -> None:
@@ -380,44 +383,57 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
     zero_msg = (np.zeros(2), 0.0, 0.0, False)
     boxes = {d.id: deque([zero_msg] * (delay_ticks + 1), maxlen=delay_ticks + 1) for d in order}
     hover_u = {d.id: 0.0 for d in order}  # each drone's last control while it hovered, as received
-    solo = [d.id for d in order if d.neighbour_id is None]
+    solo = [agents[d.id] for d in order if d.neighbour_id is None]
+    # per drone, in topological order: its agent, its box and its in-neighbour's, and its rows of
+    # the outputs (1-D views: one index per write in the loop)
+    lanes = []
+    for d in order:
+        i = row[d.id]
+        rows = tuple(out[k][i] for k in names)
+        lanes.append((agents[d.id], d.id, d.neighbour_id, boxes[d.id],
+                      boxes[d.neighbour_id] if d.neighbour_id is not None else None, d.id == leader.id,
+                      in_profile[i], gains.get(d.id), *rows))
     k_end = n
     for k in range(n):
         tk = float(t[k])
         r_prof = float(reference.value(tk - n_hover * dt)) if k >= n_hover else None
-        for d in order:
-            ag = agents[d.id]
-            i = row[d.id]
+        for (ag, d_id, nb_id, box, nb_box, is_leader, prof_row, gain_rows, z_row, vz_row, az_row, vzm_row, u_row,
+             thrust_row, gn_row, xm_row, bv_row, bi_row, br_row) in lanes:
+            plant = ag.plant
             if ag.ended is not None:
-                ag.plant.step(dt, 0.0, armed=False)
+                plant.step(dt, 0.0, armed=False)
                 continue
-            out["z"][i, k] = ag.plant.position_ned_m[2]
-            out["vz"][i, k] = ag.plant.velocity_ned_mps[2]
-            msg = boxes[d.neighbour_id][0] if d.neighbour_id is not None else None
+            z_row[k] = plant.position_ned_m[2]
+            vz_row[k] = plant.velocity_ned_mps[2]
+            msg = nb_box[0] if nb_box is not None else None
             if msg is not None and not msg[3]:
-                hover_u[d.neighbour_id] = msg[1]
-            x, vz_meas, r, thrust = ag.tick(tk, r_prof, msg, hover_u.get(d.neighbour_id, 0.0), dt)
-            boxes[d.id].append((x, ag.u, r, ag.in_profile))
-            out["az"][i, k] = x[1]
-            out["vz_measured"][i, k] = vz_meas
-            out["u"][i, k] = ag.u
-            out["thrust_norm"][i, k] = thrust
-            in_profile[i, k] = ag.in_profile
-            if d.id == leader.id:
+                hover_u[nb_id] = msg[1]
+            x, vz_meas, r, thrust = ag.tick(r_prof, msg, hover_u.get(nb_id, 0.0), dt)
+            u = ag.u
+            box.append((x, u, r, ag.in_profile))
+            az_row[k] = x[1]
+            vzm_row[k] = vz_meas
+            u_row[k] = u
+            thrust_row[k] = thrust
+            if ag.in_profile:
+                prof_row[k] = True
+                if ag.ref_model is not None:
+                    xm_row[k] = ag.x_m[0]
+            if is_leader:
                 r_hist[k] = r
-            if ag.ref_model is not None and ag.in_profile:
-                out["xm_vz"][i, k] = ag.x_m[0]
-            if ag.law is not None:
-                gains[d.id][k] = ag.law.theta
-                out["gain_norm"][i, k] = ag.law.gain_norm
-            if ag.battery is not None:
-                out["battery_v"][i, k] = ag.battery.voltage_v
-                out["battery_current_a"][i, k] = ag.battery.current_a
-                out["battery_remaining"][i, k] = ag.battery.remaining
+            law = ag.law
+            if law is not None:
+                gain_rows[k] = law.theta
+                gn_row[k] = law.gain_norm
+            b = ag.battery
+            if b is not None:
+                bv_row[k] = b.voltage_v
+                bi_row[k] = b.current_a
+                br_row[k] = b.remaining
             if endurance is not None and ag.in_profile and ag.ref_model is not None:
                 ag.check_end(tk, x, endurance)
-            ag.plant.step(dt, thrust)
-        if endurance is not None and all(agents[s].ended is not None for s in solo):
+            plant.step(dt, thrust)
+        if endurance is not None and all(a.ended is not None for a in solo):
             k_end = k + 1
             break
     vz = out["vz"]
