@@ -161,6 +161,9 @@ class ReferenceModel:
 
     def discretize(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """``(A_d, B_d)`` with ``x_{k+1} = A_d x_k + B_d r_k`` (zero-order hold on ``r``)."""
+        hit = self._cache.get(dt_s)  # the sample time as given (a float), then rounded
+        if hit is not None:
+            return hit
         key = round(float(dt_s), 12)
         if key not in self._cache:
             n = self.a_m.shape[0]
@@ -169,6 +172,8 @@ class ReferenceModel:
             big[:n, n] = self.b_m * dt_s
             e = linalg.expm(big)
             self._cache[key] = (e[:n, :n], e[:n, n])
+        if isinstance(dt_s, float):
+            self._cache[dt_s] = self._cache[key]
         return self._cache[key]
 
     def step(self, x_m, r: float, dt_s: float) -> np.ndarray:
@@ -453,6 +458,8 @@ def _finite_pair(x) -> tuple[float, float] | None:
 
 
 def _finite_scalar(*values) -> bool:
+    if all(isinstance(v, float) for v in values):  # the usual case, without conversions
+        return all(math.isfinite(v) for v in values)
     try:
         return all(math.isfinite(float(v)) for v in values)
     except (TypeError, ValueError):

@@ -287,42 +287,59 @@ class Plant:
         if not math.isfinite(thrust_norm):
             thrust_norm = 0.0
         thrust_norm = min(max(thrust_norm, 0.0), 1.0) if armed else 0.0
-        setpoint = (float(roll_rad), float(pitch_rad), float(yaw_rad))
-        if not all(math.isfinite(v) for v in setpoint):
-            setpoint = tuple(float(v) for v in self.attitude_rad)
-        n = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
-        h = dt_s / n
-        vel, att = self.velocity_ned_mps, self.attitude_rad
-        if (armed and not self.on_ground and setpoint == (0.0, 0.0, 0.0) and att[0] == 0.0 and att[1] == 0.0
-                and att[2] == 0.0 and vel[0] == 0.0 and vel[1] == 0.0):
-            n = self._substeps_vertical(h, n, thrust_norm)
+        level = roll_rad == 0.0 and pitch_rad == 0.0 and yaw_rad == 0.0
+        if level:
+            setpoint = (0.0, 0.0, 0.0)
+        else:
+            setpoint = (float(roll_rad), float(pitch_rad), float(yaw_rad))
+            if not all(math.isfinite(v) for v in setpoint):
+                setpoint = tuple(float(v) for v in self.attitude_rad)
+        cache = self._vertical_cache
+        if self._vertical_cache_valid(dt_s):
+            n, h = cache[1], cache[2]
+        else:
+            n = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
+            h = dt_s / n
+        if level and armed and not self.on_ground:
+            vel, att = self.velocity_ned_mps.tolist(), self.attitude_rad.tolist()
+            if vel[0] == 0.0 and vel[1] == 0.0 and att == [0.0, 0.0, 0.0]:
+                n = self._substeps_vertical(dt_s, n, h, thrust_norm)
         for _ in range(n):
             self._substep(h, thrust_norm, setpoint, armed)
 
-    def _vertical_constants(self, h: float) -> tuple[float, ...]:
-        """Per-substep constants of :meth:`_substeps_vertical` for substep ``h`` [s] (cached)."""
-        if self._vertical_cache is None or self._vertical_cache[0] != h:
+    def _vertical_constants(self, dt_s: float, n: int, h: float) -> tuple:
+        """Constants of :meth:`_substeps_vertical` for steps of ``dt_s`` [s] in ``n`` substeps of
+        ``h`` [s] (cached for the last ``dt_s``): the parameters' values, computed as in :meth:`_substep`."""
+        if not self._vertical_cache_valid(dt_s):
             p = self.params
             f = 1.0 / p.motor_tau_s
             motor_decay = math.exp(-h / p.motor_lag_s) if p.motor_lag_s > 0.0 else -1.0
             m = p.total_mass_kg
             full_v = self.battery.params.full_voltage_v if self.battery is not None else 1.0
-            self._vertical_cache = (h, math.exp(-f * h), f / p.lead_zero_rps, motor_decay, m, m * GRAVITY_MPS2,
-                                    full_v)
+            self._vertical_cache = (dt_s, n, h, math.exp(-f * h), f / p.lead_zero_rps, motor_decay, m,
+                                    m * GRAVITY_MPS2, full_v, p.voltage_exponent, p.delay_s, p.drag_n_per_mps,
+                                    p.ground_effect_radius_m, p, self.max_substep_s, self.battery)
         return self._vertical_cache
 
-    def _substeps_vertical(self, h: float, n: int, thrust_norm: float) -> int:
-        """Up to ``n`` substeps of :meth:`_substep` for a level, armed, airborne vehicle without
-        horizontal motion (the fast simulator's case), the same arithmetic with no attitude or
-        horizontal terms (they are exactly zero there) and the state in local variables.
+    def _vertical_cache_valid(self, dt_s: float) -> bool:
+        """The cached constants are those of steps of ``dt_s`` [s] with the present parameters,
+        substep and battery."""
+        c = self._vertical_cache
+        return (c is not None and c[0] == dt_s and c[13] is self.params and c[14] == self.max_substep_s
+                and c[15] is self.battery)
+
+    def _substeps_vertical(self, dt_s: float, n: int, h: float, thrust_norm: float) -> int:
+        """Up to ``n`` substeps of :meth:`_substep` (``h`` [s] each, ``dt_s`` [s] in all) for a level,
+        armed, airborne vehicle without horizontal motion (the fast simulator's case): the same
+        arithmetic without the attitude and horizontal terms (exactly zero there), the state in
+        local variables.
 
         Returns the number of substeps left to :meth:`_substep` (after a touchdown), else 0.
         """
         p = self.params
-        _, lag_decay, lead, motor_decay, m, mg, full_v = self._vertical_constants(h)
+        (_, _, _, lag_decay, lead, motor_decay, m, mg, full_v, exponent, delay_s, c,
+         radius_m, *_) = self._vertical_constants(dt_s, n, h)
         battery = self.battery
-        exponent, delay_s, c = p.voltage_exponent, p.delay_s, p.drag_n_per_mps
-        radius_m = p.ground_effect_radius_m
         cmd_full_n = p.thrust_fraction(thrust_norm) * p.max_thrust_n
         pending = self._pending
         pos, vel = self.position_ned_m, self.velocity_ned_mps
