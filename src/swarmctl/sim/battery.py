@@ -119,8 +119,13 @@ class Battery:
         """Resting pack voltage at the present state of charge [V] (linear in the OCV curve)."""
         # scalar interpolation (bisect): called every plant substep, np.interp costs 10x more
         socs, volts = self._soc_list, self._v_list
-        soc = min(max(self.soc, socs[0]), socs[-1])
-        k = min(max(bisect.bisect_right(socs, soc), 1), len(socs) - 1)
+        soc = self.soc
+        if soc < socs[0]:
+            soc = socs[0]
+        elif soc > socs[-1]:
+            soc = socs[-1]
+        k = bisect.bisect_right(socs, soc)
+        k = 1 if k < 1 else (len(socs) - 1 if k > len(socs) - 1 else k)
         s0, s1 = socs[k - 1], socs[k]
         v = volts[k] if s1 <= s0 else volts[k - 1] + (volts[k] - volts[k - 1]) * (soc - s0) / (s1 - s0)
         return self.params.cells * v
@@ -154,10 +159,11 @@ class Battery:
             self.current_a = 0.0
             self.voltage_v = 0.0
             return
-        current_a = max(0.0, float(load_current_a)) + self.params.avionics_current_a
+        params = self.params
+        current_a = max(0.0, float(load_current_a)) + params.avionics_current_a
         self.current_a = current_a
-        self.voltage_v = max(0.0, self.open_circuit_voltage_v() - current_a * self.params.internal_resistance_ohm)
+        self.voltage_v = voltage_v = max(0.0, self.open_circuit_voltage_v() - current_a * params.internal_resistance_ohm)
         d_ah = current_a * dt_s / 3600.0
         self.consumed_ah += d_ah
-        self.energy_wh += self.voltage_v * d_ah
-        self.soc = max(0.0, self.soc - d_ah / self.params.capacity_ah)
+        self.energy_wh += voltage_v * d_ah
+        self.soc = max(0.0, self.soc - d_ah / params.capacity_ah)

@@ -340,6 +340,7 @@ class Plant:
         (_, _, _, lag_decay, lead, motor_decay, m, mg, full_v, exponent, delay_s, c,
          radius_m, *_) = self._vertical_constants(dt_s, n, h)
         battery = self.battery
+        induced_den, efficiency = math.sqrt(2.0 * AIR_DENSITY_KGPM3 * p.rotor_area_m2), p.propulsion_efficiency
         cmd_full_n = p.thrust_fraction(thrust_norm) * p.max_thrust_n
         pending = self._pending
         pos, vel = self.position_ned_m, self.velocity_ned_mps
@@ -364,8 +365,9 @@ class Plant:
             az = (-thrust_n + mg - c * vz) / m
             vz += az * h
             z += vz * h
-            if battery is not None:
-                battery.step(h, motor_current_a(p, thrust_n, battery.voltage_v))
+            if battery is not None:  # motor_current_a inlined
+                v = battery.voltage_v
+                battery.step(h, 0.0 if thrust_n <= 0 or v <= 0 else thrust_n ** 1.5 / induced_den / efficiency / v)
             time_s += h
             if z >= 0.0:  # touchdown: the rest is the general substep's
                 z = vz = 0.0
