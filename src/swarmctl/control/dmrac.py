@@ -177,9 +177,25 @@ class ReferenceModel:
         return self._cache[key]
 
     def step(self, x_m, r: float, dt_s: float) -> np.ndarray:
-        """Advance the model state ``x_m`` (shape (n,)) by ``dt_s`` [s] under ``r``."""
-        a_d, b_d = self.discretize(dt_s)
-        return a_d @ np.asarray(x_m, dtype=float) + b_d * r
+        """Advance the model state ``x_m`` (shape (n,)) by ``dt_s`` [s] under ``r``.
+
+        ``A_d x_m + B_d r`` on Python floats (each row's sum in index order): a 2x2 product in
+        numpy costs microseconds of dispatch.
+        """
+        lists = self._cache.get(("lists", dt_s))
+        if lists is None:
+            a_d, b_d = self.discretize(dt_s)
+            lists = self._cache[("lists", dt_s)] = (a_d.tolist(), b_d.tolist())
+        a_rows, b_list = lists
+        x = np.asarray(x_m, dtype=float).ravel().tolist()
+        r = float(r)
+        out = []
+        for row, b_i in zip(a_rows, b_list):
+            acc = 0.0
+            for a_ij, x_j in zip(row, x):
+                acc += a_ij * x_j
+            out.append(acc + b_i * r)
+        return np.array(out)
 
 
 @dataclass(frozen=True)
@@ -355,6 +371,7 @@ class _AdaptiveLaw:
         # dominated the law); elementwise it is numpy's arithmetic, the sums are taken in order
         self._gamma_list = gam.tolist()
         self._neg_gamma = (-gam).tolist()
+        self._gamma_inv_list = self._gamma_inv[:-1].tolist()
         self._pb0, self._pb1 = (float(v) for v in self._pb)
 
     @property
@@ -404,8 +421,7 @@ class _AdaptiveLaw:
                           in zip(dtheta, self._gamma_list, theta, self.theta_ref.tolist())]
             new = [t_i + dt_s * d_i for t_i, d_i in zip(theta, dtheta)]
             if guard == "projection":
-                with np.errstate(over="ignore", invalid="ignore"):  # overflow: the check below
-                    new = self._project(np.array(new)).tolist()
+                new = self._project_floats(new)
             total = 0.0
             for v in new:
                 total += v * v
@@ -417,12 +433,25 @@ class _AdaptiveLaw:
         return u
 
     def _project(self, theta: np.ndarray) -> np.ndarray:
-        """``theta`` projected onto the guard's set: ellipsoid on the gains, range on the bias."""
+        """``theta`` (shape (n,)) projected in place by :meth:`_project_floats`, and returned."""
+        theta[:] = self._project_floats(theta.tolist())
+        return theta
+
+    def _project_floats(self, theta: list[float]) -> list[float]:
+        """``theta`` projected onto the guard's set: ellipsoid on the gains, range on the bias.
+
+        Python floats (an overflow gives ``inf``/``nan``, rejected by the caller's check).
+        """
         cfg = self.config
-        d = theta[:-1] - self.theta_ref[:-1]
-        radius = math.sqrt(float(d @ (self._gamma_inv[:-1] * d)))
+        ref = self.theta_ref.tolist()
+        d = [t_i - r_i for t_i, r_i in zip(theta[:-1], ref)]
+        radius2 = 0.0
+        for d_i, w_i in zip(d, self._gamma_inv_list):
+            radius2 += d_i * (w_i * d_i)
+        radius = math.sqrt(radius2) if radius2 >= 0.0 else math.nan
         if radius > cfg.theta_max:
-            theta[:-1] = self.theta_ref[:-1] + d * (cfg.theta_max / radius)
+            k = cfg.theta_max / radius
+            theta = [r_i + d_i * k for r_i, d_i in zip(ref, d)] + theta[-1:]
         theta[-1] = min(max(theta[-1], cfg.u_min_n), cfg.u_max_n)
         return theta
 
@@ -457,9 +486,11 @@ def _finite_pair(x) -> tuple[float, float] | None:
     return a, b
 
 
-def _finite_scalar(*values) -> bool:
-    if all(isinstance(v, float) for v in values):  # the usual case, without conversions
-        return all(math.isfinite(v) for v in values)
+def _finite_scalar(a, b) -> bool:
+    """Both ``a`` and ``b`` convert to finite floats."""
+    if isinstance(a, float) and isinstance(b, float):  # the usual case, without conversions
+        return math.isfinite(a) and math.isfinite(b)
+    values = (a, b)
     try:
         return all(math.isfinite(float(v)) for v in values)
     except (TypeError, ValueError):
