@@ -469,9 +469,12 @@ class _AdaptiveLaw:
         self.last_output_n = min(max(u0_n, self.config.u_min_n), self.config.u_max_n)
 
 
+_FLOAT64 = np.dtype(np.float64)
+
+
 def _finite_pair(x) -> tuple[float, float] | None:
     """``x`` (shape (2,)) as two finite floats, or None."""
-    if type(x) is np.ndarray and x.shape == (2,) and x.dtype == np.float64:  # the estimator's state
+    if type(x) is np.ndarray and x.dtype is _FLOAT64 and x.shape == (2,):  # the estimator's state
         a, b = x.tolist()
     else:
         try:

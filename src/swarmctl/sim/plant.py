@@ -294,54 +294,48 @@ class Plant:
             setpoint = (float(roll_rad), float(pitch_rad), float(yaw_rad))
             if not all(math.isfinite(v) for v in setpoint):
                 setpoint = tuple(float(v) for v in self.attitude_rad)
-        cache = self._vertical_cache
-        if self._vertical_cache_valid(dt_s):
-            n, h = cache[1], cache[2]
-        else:
-            n = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
-            h = dt_s / n
+        c = self._vertical_cache
+        if not (c is not None and c[0] == dt_s and c[1] is self.params and c[2] == self.max_substep_s
+                and c[3] is self.battery):
+            c = self._vertical_constants(dt_s)
+        n, h = c[4], c[5]
         if level and armed and not self.on_ground:
             vel, att = self.velocity_ned_mps.tolist(), self.attitude_rad.tolist()
             if vel[0] == 0.0 and vel[1] == 0.0 and att == [0.0, 0.0, 0.0]:
-                n = self._substeps_vertical(dt_s, n, h, thrust_norm)
+                n = self._substeps_vertical(c, thrust_norm)
         for _ in range(n):
             self._substep(h, thrust_norm, setpoint, armed)
 
-    def _vertical_constants(self, dt_s: float, n: int, h: float) -> tuple:
-        """Constants of :meth:`_substeps_vertical` for steps of ``dt_s`` [s] in ``n`` substeps of
-        ``h`` [s] (cached for the last ``dt_s``): the parameters' values, computed as in :meth:`_substep`."""
-        if not self._vertical_cache_valid(dt_s):
-            p = self.params
-            f = 1.0 / p.motor_tau_s
-            motor_decay = math.exp(-h / p.motor_lag_s) if p.motor_lag_s > 0.0 else -1.0
-            m = p.total_mass_kg
-            full_v = self.battery.params.full_voltage_v if self.battery is not None else 1.0
-            self._vertical_cache = (dt_s, n, h, math.exp(-f * h), f / p.lead_zero_rps, motor_decay, m,
-                                    m * GRAVITY_MPS2, full_v, p.voltage_exponent, p.delay_s, p.drag_n_per_mps,
-                                    p.ground_effect_radius_m, p, self.max_substep_s, self.battery)
+    def _vertical_constants(self, dt_s: float) -> tuple:
+        """Constants of the steps of ``dt_s`` [s] (cached for the last one): the key ``(dt_s, params,
+        max_substep_s, battery)``, the substep count and length [s], and the values :meth:`_substep`
+        computes from the parameters each substep, computed the same way."""
+        p = self.params
+        n = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
+        h = dt_s / n
+        f = 1.0 / p.motor_tau_s
+        motor_decay = math.exp(-h / p.motor_lag_s) if p.motor_lag_s > 0.0 else -1.0
+        m = p.total_mass_kg
+        full_v = self.battery.params.full_voltage_v if self.battery is not None else 1.0
+        k = p.thrust_curve
+        self._vertical_cache = (dt_s, p, self.max_substep_s, self.battery, n, h, math.exp(-f * h),
+                                f / p.lead_zero_rps, motor_decay, m, m * GRAVITY_MPS2, full_v, p.voltage_exponent,
+                                p.delay_s, p.drag_n_per_mps, p.ground_effect_radius_m,
+                                math.sqrt(2.0 * AIR_DENSITY_KGPM3 * p.rotor_area_m2), p.propulsion_efficiency,
+                                1.0 - k, k, p.max_thrust_n)
         return self._vertical_cache
 
-    def _vertical_cache_valid(self, dt_s: float) -> bool:
-        """The cached constants are those of steps of ``dt_s`` [s] with the present parameters,
-        substep and battery."""
-        c = self._vertical_cache
-        return (c is not None and c[0] == dt_s and c[13] is self.params and c[14] == self.max_substep_s
-                and c[15] is self.battery)
-
-    def _substeps_vertical(self, dt_s: float, n: int, h: float, thrust_norm: float) -> int:
-        """Up to ``n`` substeps of :meth:`_substep` (``h`` [s] each, ``dt_s`` [s] in all) for a level,
-        armed, airborne vehicle without horizontal motion (the fast simulator's case): the same
-        arithmetic without the attitude and horizontal terms (exactly zero there), the state in
-        local variables.
+    def _substeps_vertical(self, constants: tuple, thrust_norm: float) -> int:
+        """The substeps of one step (``constants`` from :meth:`_vertical_constants`) for a level,
+        armed, airborne vehicle without horizontal motion (the fast simulator's case): the
+        arithmetic of :meth:`_substep` without the attitude and horizontal terms (exactly zero
+        there), the state in local variables.
 
         Returns the number of substeps left to :meth:`_substep` (after a touchdown), else 0.
         """
-        p = self.params
-        (_, _, _, lag_decay, lead, motor_decay, m, mg, full_v, exponent, delay_s, c,
-         radius_m, *_) = self._vertical_constants(dt_s, n, h)
-        battery = self.battery
-        induced_den, efficiency = math.sqrt(2.0 * AIR_DENSITY_KGPM3 * p.rotor_area_m2), p.propulsion_efficiency
-        cmd_full_n = p.thrust_fraction(thrust_norm) * p.max_thrust_n
+        (_, _, _, battery, n, h, lag_decay, lead, motor_decay, m, mg, full_v, exponent, delay_s, c, radius_m,
+         induced_den, efficiency, one_minus_k, k, max_thrust_n) = constants
+        cmd_full_n = (one_minus_k * thrust_norm + k * thrust_norm * thrust_norm) * max_thrust_n  # thrust_fraction
         pending = self._pending
         pos, vel = self.position_ned_m, self.velocity_ned_mps
         z, vz = float(pos[2]), float(vel[2])
