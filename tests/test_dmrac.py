@@ -324,3 +324,66 @@ def test_gamma_mapping_and_validation():
         AdaptiveConfig.second_order(gamma={"k_nope": 1.0})
     with pytest.raises(ValueError):
         LeaderFollowerLaw(AdaptiveConfig.second_order(gamma=(1.0, 2.0)))
+
+
+def _numpy_step(law, phi: np.ndarray, e: np.ndarray, dt_s: float) -> float:
+    """The adaptive law written with numpy arrays (the laws' arithmetic before it moved to Python
+    floats): the oracle of their per-sample float path."""
+    cfg = law.config
+    u_unsat = float(law.theta @ phi)
+    u = min(max(u_unsat, cfg.u_min_n), cfg.u_max_n)
+    s = float(law._pb @ e)
+    if not ((u_unsat >= cfg.u_max_n and s < 0.0) or (u_unsat <= cfg.u_min_n and s > 0.0)):
+        if cfg.guard == "dead_zone":
+            s = math.copysign(max(0.0, abs(s) - cfg.dead_zone), s)
+        dtheta = -law._gamma * phi * s
+        if cfg.guard == "sigma":
+            dtheta -= cfg.sigma * law._gamma * (law.theta - law.theta_ref)
+        elif cfg.guard == "e_mod":
+            dtheta -= cfg.e_mod * abs(s) * law._gamma * (law.theta - law.theta_ref)
+        theta = law.theta + dt_s * dtheta
+        if cfg.guard == "projection":
+            d = theta[:-1] - law.theta_ref[:-1]
+            radius = math.sqrt(float(d @ (law._gamma_inv[:-1] * d)))
+            if radius > cfg.theta_max:
+                theta[:-1] = law.theta_ref[:-1] + d * (cfg.theta_max / radius)
+            theta[-1] = min(max(theta[-1], cfg.u_min_n), cfg.u_max_n)
+        law.theta = theta
+    return u
+
+
+@pytest.mark.parametrize("guard", ["none", "sigma", "e_mod", "projection", "dead_zone"])
+@pytest.mark.parametrize("kind", ["eq6a", "eq10"])
+def test_the_float_path_is_the_numpy_law_to_round_off(guard, kind):
+    """Both laws, every guard, through saturation: outputs and parameters within 1e-12 of the
+    numpy oracle over 2000 random samples (measured: ~1e-15, the dot products' summation order)."""
+    cfg = AdaptiveConfig.second_order(10.0, 0.8, guard=guard, gamma=0.5, theta_max=0.3, dead_zone=0.01,
+                                      sigma=0.5, e_mod=0.5, u_min_n=-1.0, u_max_n=1.0)
+    law = (FollowerFollowerLaw if kind == "eq10" else LeaderFollowerLaw)(cfg, theta0=np.linspace(-1.0, 1.0,
+                                                                                         6 if kind == "eq10" else 4))
+    oracle = (FollowerFollowerLaw if kind == "eq10" else LeaderFollowerLaw)(cfg, theta0=law.theta)
+    rng = np.random.default_rng(4)
+    saturated = 0
+    for _ in range(2000):
+        x, x_n = rng.normal(0.0, 0.5, 2), rng.normal(0.0, 0.5, 2)
+        other = float(rng.normal(0.0, 1.0))
+        if kind == "eq10":
+            u = law.step(x, x_n, other, DT)
+            u_ref = _numpy_step(oracle, oracle.regressor(x, x_n, other), x - x_n, DT)
+        else:
+            u = law.step(x, x_n, other, DT)
+            u_ref = _numpy_step(oracle, oracle.regressor(x, other), x - x_n, DT)
+        saturated += law.saturated
+        assert u == pytest.approx(u_ref, rel=1e-12, abs=1e-12)
+        np.testing.assert_allclose(law.theta, oracle.theta, rtol=1e-12, atol=1e-12)
+    assert 0 < saturated < 2000 and law.rejected_count == 0
+
+
+def test_reference_model_step_is_the_zoh_matrices_to_round_off():
+    model = ReferenceModel.second_order(10.0, 0.8)
+    a_d, b_d = model.discretize(DT)
+    x = np.array([0.3, -1.2])
+    for r in (0.0, 0.5, -1.0):
+        np.testing.assert_allclose(model.step(x, r, DT), a_d @ x + b_d * r, rtol=1e-14, atol=1e-15)
+    np.testing.assert_allclose(model.step([0.3, -1.2], np.float64(0.5), np.float32(DT)), a_d @ x + b_d * 0.5,
+                               rtol=1e-6)

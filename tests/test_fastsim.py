@@ -209,3 +209,26 @@ def test_leader_step_response_is_the_shipped_tuning():
     assert steps == 29
     assert overshoot == pytest.approx(3.52, abs=0.5)
     assert settling == pytest.approx(0.28, abs=0.01)
+
+
+def test_the_plants_vertical_fast_path_changes_no_simulated_quantity(monkeypatch):
+    """A short lab-truth chain with batteries and noise, its plants once through the vertical fast
+    path and once through the general substep only: every series the same to the last bit."""
+    from swarmctl.sim.plant import Plant
+    from swarmctl.sim.truth import truth_preset
+
+    lab = truth_preset("lab")
+    drones = [dataclasses.replace(d, truth=lab, seed=i) for i, d in enumerate(chain())]
+
+    def run():
+        return simulate(drones, ctrl(), SquareWave(0.5, 2.0), duration_s=6.0, hover_s=1.0, delay_ticks=1,
+                        battery=BatteryParams())
+
+    fast = run()
+    monkeypatch.setattr(Plant, "_substeps_vertical", lambda self, constants, thrust_norm: constants[4])
+    general = run()
+    for name in ("z", "vz", "az", "vz_measured", "u", "thrust_norm", "battery_v", "battery_remaining", "gain_norm"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(general, name), err_msg=name)
+    for d in ("F1", "F2"):
+        np.testing.assert_array_equal(fast.gains[d], general.gains[d])
+    assert np.all(np.isfinite(fast.vz)) and fast.in_profile[:, -1].all()

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import math
+
 import control as ct
 import numpy as np
 import pytest
 
 from swarmctl.sim.battery import Battery, BatteryParams
 from swarmctl.sim.plant import GRAVITY_MPS2, PAPER_VZ_DEN, PAPER_VZ_NUM, Plant, PlantParams
+from swarmctl.sim.truth import truth_preset
 
 
 def step_response(params: PlantParams, dfz_n: float, t_end_s: float = 3.0, dt_s: float = 0.001):
@@ -174,3 +177,42 @@ def test_the_delay_holds_at_the_control_tick_rate():
     # 50 Hz ticks of 20 ms (10 substeps each): a 20 ms delay answers in the second tick, 21 ms too
     # (it lands inside it); 40 ms in the third, 41 ms in the third as well, 0 in the first
     assert [first_response_substep(d, tick_s=0.02) for d in (0.0, 0.020, 0.021, 0.040, 0.041)] == [1, 2, 2, 3, 3]
+
+
+def _general_step(plant: Plant, dt_s: float, thrust_norm: float) -> None:
+    """``Plant.step`` through the general substep only (the reference for the vertical fast path)."""
+    n = max(1, math.ceil(dt_s / plant.max_substep_s - 1e-9))
+    for _ in range(n):
+        plant._substep(dt_s / n, min(max(thrust_norm, 0.0), 1.0), (0.0, 0.0, 0.0), True)
+
+
+@pytest.mark.parametrize("truth", ["nominal", "lab"])
+@pytest.mark.parametrize("battery", [False, True])
+def test_the_vertical_fast_path_is_the_general_substep_bit_for_bit(truth, battery):
+    """A level flight (the fast simulator's) through Plant.step's vertical path and through the
+    general substep: the same states to the last bit, through a touchdown (the low thrust at the
+    end) and with every truth effect (motor lag, thrust curve, V^1.6, ground effect, battery)."""
+    params = truth_preset(truth, extra_delay_s=0.013).apply(PlantParams(payload_kg=0.05))
+    fast, ref = (Plant.hovering(params, 0.4, battery=Battery() if battery else None, max_substep_s=0.004)
+                 for _ in range(2))
+    rng = np.random.default_rng(1)
+    commands = np.concatenate([0.55 + 0.1 * rng.standard_normal(150), np.full(100, 0.2)])
+    for u in commands:
+        fast.step(0.02, float(u))
+        _general_step(ref, 0.02, float(u))
+        for name in ("position_ned_m", "velocity_ned_mps", "acceleration_ned_mps2"):
+            np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name), err_msg=name)
+        assert (fast.thrust_n, fast.time_s, fast.on_ground) == (ref.thrust_n, ref.time_s, ref.on_ground)
+        if battery:
+            assert (fast.battery.voltage_v, fast.battery.soc) == (ref.battery.voltage_v, ref.battery.soc)
+    assert fast.on_ground  # the low thrust landed it: both paths through the touchdown
+
+
+def test_the_vertical_fast_path_follows_a_parameter_or_substep_change():
+    plant = Plant.hovering(PlantParams(), 10.0, max_substep_s=0.01)
+    plant.step(0.02, 0.5)
+    plant.params = PlantParams(payload_kg=0.2)  # heavier: falls
+    plant.max_substep_s = 0.005
+    plant.step(0.02, 0.5)
+    assert plant._vertical_cache[1] is plant.params and plant._vertical_cache[4] == 4
+    assert plant.velocity_ned_mps[2] > 0.0

@@ -190,9 +190,9 @@ class ReferenceModel:
         x = np.asarray(x_m, dtype=float).ravel().tolist()
         r = float(r)
         out = []
-        for row, b_i in zip(a_rows, b_list):
+        for row, b_i in zip(a_rows, b_list, strict=True):
             acc = 0.0
-            for a_ij, x_j in zip(row, x):
+            for a_ij, x_j in zip(row, x, strict=True):
                 acc += a_ij * x_j
             out.append(acc + b_i * r)
         return np.array(out)
@@ -401,7 +401,7 @@ class _AdaptiveLaw:
         cfg = self.config
         theta = self.theta.tolist()
         u_unsat = 0.0
-        for t_i, p_i in zip(theta, phi):
+        for t_i, p_i in zip(theta, phi, strict=True):
             u_unsat += t_i * p_i
         if not math.isfinite(u_unsat):
             return self._reject()
@@ -414,12 +414,12 @@ class _AdaptiveLaw:
             guard = cfg.guard
             if guard == "dead_zone":
                 s = math.copysign(max(0.0, abs(s) - cfg.dead_zone), s)
-            dtheta = [g_i * p_i * s for g_i, p_i in zip(self._neg_gamma, phi)]
+            dtheta = [g_i * p_i * s for g_i, p_i in zip(self._neg_gamma, phi, strict=True)]
             if guard == "sigma" or guard == "e_mod":
                 k = cfg.sigma if guard == "sigma" else cfg.e_mod * abs(s)
                 dtheta = [d_i - k * g_i * (t_i - r_i) for d_i, g_i, t_i, r_i
-                          in zip(dtheta, self._gamma_list, theta, self.theta_ref.tolist())]
-            new = [t_i + dt_s * d_i for t_i, d_i in zip(theta, dtheta)]
+                          in zip(dtheta, self._gamma_list, theta, self.theta_ref.tolist(), strict=True)]
+            new = [t_i + dt_s * d_i for t_i, d_i in zip(theta, dtheta, strict=True)]
             if guard == "projection":
                 new = self._project_floats(new)
             total = 0.0
@@ -443,15 +443,15 @@ class _AdaptiveLaw:
         Python floats (an overflow gives ``inf``/``nan``, rejected by the caller's check).
         """
         cfg = self.config
-        ref = self.theta_ref.tolist()
-        d = [t_i - r_i for t_i, r_i in zip(theta[:-1], ref)]
+        ref = self.theta_ref.tolist()[:-1]
+        d = [t_i - r_i for t_i, r_i in zip(theta[:-1], ref, strict=True)]
         radius2 = 0.0
-        for d_i, w_i in zip(d, self._gamma_inv_list):
+        for d_i, w_i in zip(d, self._gamma_inv_list, strict=True):
             radius2 += d_i * (w_i * d_i)
         radius = math.sqrt(radius2) if radius2 >= 0.0 else math.nan
         if radius > cfg.theta_max:
             k = cfg.theta_max / radius
-            theta = [r_i + d_i * k for r_i, d_i in zip(ref, d)] + theta[-1:]
+            theta = [r_i + d_i * k for r_i, d_i in zip(ref, d, strict=True)] + theta[-1:]
         theta[-1] = min(max(theta[-1], cfg.u_min_n), cfg.u_max_n)
         return theta
 

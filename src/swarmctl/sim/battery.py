@@ -162,7 +162,8 @@ class Battery:
         params = self.params
         current_a = max(0.0, float(load_current_a)) + params.avionics_current_a
         self.current_a = current_a
-        self.voltage_v = voltage_v = max(0.0, self.open_circuit_voltage_v() - current_a * params.internal_resistance_ohm)
+        voltage_v = max(0.0, self.open_circuit_voltage_v() - current_a * params.internal_resistance_ohm)
+        self.voltage_v = voltage_v
         d_ah = current_a * dt_s / 3600.0
         self.consumed_ah += d_ah
         self.energy_wh += voltage_v * d_ah

@@ -390,14 +390,14 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
     for d in order:
         i = row[d.id]
         rows = tuple(out[k][i] for k in names)
-        lanes.append((agents[d.id], d.id, d.neighbour_id, boxes[d.id],
+        lanes.append((agents[d.id], d.neighbour_id, boxes[d.id],
                       boxes[d.neighbour_id] if d.neighbour_id is not None else None, d.id == leader.id,
                       in_profile[i], gains.get(d.id), *rows))
     k_end = n
     for k in range(n):
         tk = float(t[k])
         r_prof = float(reference.value(tk - n_hover * dt)) if k >= n_hover else None
-        for (ag, d_id, nb_id, box, nb_box, is_leader, prof_row, gain_rows, z_row, vz_row, az_row, vzm_row, u_row,
+        for (ag, nb_id, box, nb_box, is_leader, prof_row, gain_rows, z_row, vz_row, az_row, vzm_row, u_row,
              thrust_row, gn_row, xm_row, bv_row, bi_row, br_row) in lanes:
             plant = ag.plant
             if ag.ended is not None:
