@@ -271,7 +271,7 @@ class _Agent:
         vz_meas = self.sensor.measure(float(plant.velocity_ned_mps[2]), dt_s)
         x = self.estimator.update(vz_meas, dt_s)
         r = 0.0
-        start = r_profile is not None if self.drone.neighbour_id is None else msg[3]
+        start = r_profile is not None if msg is None else msg[3]
         if start and not self.in_profile:
             self._start_profile(x, nb_hover_u)
         kind = self.kind
@@ -394,8 +394,7 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
                       boxes[d.neighbour_id] if d.neighbour_id is not None else None, d.id == leader.id,
                       in_profile[i], gains.get(d.id), *rows))
     k_end = n
-    for k in range(n):
-        tk = float(t[k])
+    for k, tk in enumerate(t.tolist()):
         r_prof = float(reference.value(tk - n_hover * dt)) if k >= n_hover else None
         for (ag, nb_id, box, nb_box, is_leader, prof_row, gain_rows, z_row, vz_row, az_row, vzm_row, u_row,
              thrust_row, gn_row, xm_row, bv_row, bi_row, br_row) in lanes:
@@ -423,8 +422,7 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
                 r_hist[k] = r
             law = ag.law
             if law is not None:
-                gain_rows[k] = law.theta
-                gn_row[k] = law.gain_norm
+                gain_rows[k] = law.theta  # the norms from these rows after the loop
             b = ag.battery
             if b is not None:
                 bv_row[k] = b.voltage_v
@@ -436,6 +434,10 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
         if endurance is not None and all(a.ended is not None for a in solo):
             k_end = k + 1
             break
+    for d in order:  # LeaderFollowerLaw.gain_norm of every recorded tick (the same sum, in order)
+        if d.id in gains:
+            g = gains[d.id]
+            out["gain_norm"][row[d.id]] = np.sqrt(np.add.reduce(g * g, axis=1))
     vz = out["vz"]
     err_n = np.full_like(vz, np.nan)
     for d in order:
