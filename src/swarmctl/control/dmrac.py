@@ -74,6 +74,7 @@ Additions that the paper does not print (all optional):
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -135,6 +136,23 @@ def lyapunov_p(a_m, q=None) -> np.ndarray:
     return 0.5 * (p + p.T)
 
 
+@functools.lru_cache(maxsize=256)
+def _zoh(a_bytes: bytes, b_bytes: bytes, n: int, key: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(A_d, B_d)`` (read-only, shapes (n, n) and (n,)) of the model ``(A, B)`` (float64 bytes)
+    held for ``dt_s`` [s], once per process for each model and ``key`` (``dt_s`` rounded): SciPy's
+    ``expm`` wakes OpenBLAS's threads, which then spin for ~0.1 s of CPU on the other cores --
+    once per fast-simulator run and per metric before this cache."""
+    a_m = np.frombuffer(a_bytes).reshape(n, n)
+    b_m = np.frombuffer(b_bytes)
+    big = np.zeros((n + 1, n + 1))
+    big[:n, :n] = a_m * dt_s
+    big[:n, n] = b_m * dt_s
+    e = linalg.expm(big)
+    a_d, b_d = e[:n, :n].copy(), e[:n, n].copy()
+    a_d.flags.writeable = b_d.flags.writeable = False
+    return a_d, b_d
+
+
 @dataclass(frozen=True)
 class ReferenceModel:
     """Reference model ``x_m' = A_m x_m + B_m r`` (eq. 2), exact ZOH discretization.
@@ -166,12 +184,7 @@ class ReferenceModel:
             return hit
         key = round(float(dt_s), 12)
         if key not in self._cache:
-            n = self.a_m.shape[0]
-            big = np.zeros((n + 1, n + 1))
-            big[:n, :n] = self.a_m * dt_s
-            big[:n, n] = self.b_m * dt_s
-            e = linalg.expm(big)
-            self._cache[key] = (e[:n, :n], e[:n, n])
+            self._cache[key] = _zoh(self.a_m.tobytes(), self.b_m.tobytes(), self.a_m.shape[0], key, float(dt_s))
         if isinstance(dt_s, float):
             self._cache[dt_s] = self._cache[key]
         return self._cache[key]

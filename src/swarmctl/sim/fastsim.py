@@ -389,7 +389,7 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
     lanes = []
     for d in order:
         i = row[d.id]
-        rows = tuple(out[k][i] for k in names)
+        rows = tuple(out[k][i] for k in names if k != "gain_norm")  # the norms: after the loop
         lanes.append((agents[d.id], d.neighbour_id, boxes[d.id],
                       boxes[d.neighbour_id] if d.neighbour_id is not None else None, d.id == leader.id,
                       in_profile[i], gains.get(d.id), *rows))
@@ -397,7 +397,7 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
     for k, tk in enumerate(t.tolist()):
         r_prof = float(reference.value(tk - n_hover * dt)) if k >= n_hover else None
         for (ag, nb_id, box, nb_box, is_leader, prof_row, gain_rows, z_row, vz_row, az_row, vzm_row, u_row,
-             thrust_row, gn_row, xm_row, bv_row, bi_row, br_row) in lanes:
+             thrust_row, xm_row, bv_row, bi_row, br_row) in lanes:
             plant = ag.plant
             if ag.ended is not None:
                 plant.step(dt, 0.0, armed=False)
