@@ -86,6 +86,19 @@ def test_vz_sensor_lag_and_noise():
     assert again.measure(0.0, 0.02) == samples[0]  # seeded
 
 
+def test_vz_sensor_noise_drawn_ahead_is_one_draw_per_sample():
+    """The block draws give, sample by sample, what one ``Generator.normal`` call per sample gave
+    (across block boundaries, a changing sample time and a changed noise level), to the bit."""
+    sensor, rng = VzSensor(lag_s=0.02, noise_mps=0.01, seed=7), np.random.default_rng(7)
+    vz_lagged, samples = math.nan, np.random.default_rng(0)
+    for k in range(3 * VzSensor.NOISE_BLOCK + 5):
+        if k == 300:
+            sensor.noise_mps = 0.05
+        vz, dt_s = float(samples.normal()), (0.02, 0.01, 0.0201)[k % 3]
+        vz_lagged = vz if math.isnan(vz_lagged) else vz + (vz_lagged - vz) * math.exp(-dt_s / 0.02)
+        assert sensor.measure(vz, dt_s) == vz_lagged + float(rng.normal(0.0, sensor.noise_mps))
+
+
 def test_config_truth_reaches_the_mock_vehicle(tmp_path):
     from swarm_configs import swarm_config
 

@@ -134,13 +134,23 @@ class VzSensor:
         self.noise_mps = float(noise_mps)
         self._rng = np.random.default_rng(seed)
         self._vz = math.nan
+        self._normal: list[float] = []  # standard normals drawn ahead, last first (the same stream)
+        self._decay = (math.nan, math.nan, 1.0)  # (dt_s, lag_s, exp(-dt_s / lag_s)) of the last sample
+
+    #: Samples of noise drawn at once (a draw costs ~1 us however many it returns).
+    NOISE_BLOCK = 256
 
     def measure(self, vz_true_mps: float, dt_s: float) -> float:
         """The reported ``v_z`` [m/s] after ``dt_s`` [s] more of the true ``vz_true_mps`` (NED)."""
         if math.isnan(self._vz) or self.lag_s <= 0.0:
             self._vz = vz_true_mps
         else:
-            self._vz = vz_true_mps + (self._vz - vz_true_mps) * math.exp(-max(dt_s, 0.0) / self.lag_s)
+            if self._decay[0] != dt_s or self._decay[1] != self.lag_s:
+                self._decay = (dt_s, self.lag_s, math.exp(-max(dt_s, 0.0) / self.lag_s))
+            self._vz = vz_true_mps + (self._vz - vz_true_mps) * self._decay[2]
         if self.noise_mps > 0.0:
-            return self._vz + float(self._rng.normal(0.0, self.noise_mps))
+            if not self._normal:
+                self._normal = self._rng.standard_normal(self.NOISE_BLOCK)[::-1].tolist()
+            # Generator.normal(0, s) is 0 + s * standard_normal(), draw by draw
+            return self._vz + (0.0 + self.noise_mps * self._normal.pop())
         return self._vz
