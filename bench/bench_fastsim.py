@@ -7,6 +7,11 @@
 * sweep (``--sweep N``): ``swarmctl experiment all --backend fast --seeds N`` without the report:
   the wall time of its flights on ``--processes`` worker processes.
 
+The sweep runs first: its worker processes are forked from this one, and forked from a process
+whose OpenBLAS threads had run, the fast simulator before issue 14 (BLAS dot products every tick)
+flew 2x to 18x slower (Experiments 1-2, 2 seeds: 3.6 s cold, 7.7 s after one ``expm``; the whole
+sweep after the chain and Experiment 4 had run here: 744 s instead of 40 s).
+
 Run: ``python bench/bench_fastsim.py [--repeats 5] [--sweep 5] [--processes 1]`` -- prints its
 figures, the load average and the machine. CPU time is printed beside wall time: on a shared
 machine it moves less with the other sessions' load.
@@ -95,10 +100,10 @@ def main(argv: list[str] | None = None) -> None:
     parser.add_argument("--processes", type=int, default=1, help="worker processes of the sweep")
     args = parser.parse_args(argv)
     load = os.getloadavg()
+    if args.sweep:  # first: its workers are forked from this process, before BLAS ran here (module docstring)
+        bench_sweep(args.sweep, args.processes)
     bench_chain(args.repeats)
     bench_endurance(max(1, args.repeats // 2))
-    if args.sweep:
-        bench_sweep(args.sweep, args.processes)
     print(f"load average at start {load[0]:.2f}, at end {os.getloadavg()[0]:.2f}")
     print(f"machine: {platform.platform()}, {platform.machine()}, cpu_count={os.cpu_count()}, "
           f"python {sys.version.split()[0]}, numpy {np.__version__}")
