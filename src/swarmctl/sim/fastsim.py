@@ -434,7 +434,7 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
         if endurance is not None and all(a.ended is not None for a in solo):
             k_end = k + 1
             break
-    for d in order:  # LeaderFollowerLaw.gain_norm of every recorded tick (the same sum, in order)
+    for d in order:  # the laws' gain_norm at every recorded tick: sqrt of the sum of squares
         if d.id in gains:
             g = gains[d.id]
             out["gain_norm"][row[d.id]] = np.sqrt(np.add.reduce(g * g, axis=1))
