@@ -74,6 +74,7 @@ Additions that the paper does not print (all optional):
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping
 from dataclasses import dataclass, field
@@ -135,6 +136,23 @@ def lyapunov_p(a_m, q=None) -> np.ndarray:
     return 0.5 * (p + p.T)
 
 
+@functools.lru_cache(maxsize=256)
+def _zoh(a_bytes: bytes, b_bytes: bytes, n: int, key: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
+    """``(A_d, B_d)`` (read-only, shapes (n, n) and (n,)) of the model ``(A, B)`` (float64 bytes)
+    held for ``dt_s`` [s], once per process for each model and ``key`` (``dt_s`` rounded): SciPy's
+    ``expm`` wakes OpenBLAS's threads, which then spin for ~0.1 s of CPU on the other cores --
+    once per fast-simulator run and per metric before this cache."""
+    a_m = np.frombuffer(a_bytes).reshape(n, n)
+    b_m = np.frombuffer(b_bytes)
+    big = np.zeros((n + 1, n + 1))
+    big[:n, :n] = a_m * dt_s
+    big[:n, n] = b_m * dt_s
+    e = linalg.expm(big)
+    a_d, b_d = e[:n, :n].copy(), e[:n, n].copy()
+    a_d.flags.writeable = b_d.flags.writeable = False
+    return a_d, b_d
+
+
 @dataclass(frozen=True)
 class ReferenceModel:
     """Reference model ``x_m' = A_m x_m + B_m r`` (eq. 2), exact ZOH discretization.
@@ -161,20 +179,36 @@ class ReferenceModel:
 
     def discretize(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """``(A_d, B_d)`` with ``x_{k+1} = A_d x_k + B_d r_k`` (zero-order hold on ``r``)."""
+        hit = self._cache.get(dt_s)  # the sample time as given (a float), then rounded
+        if hit is not None:
+            return hit
         key = round(float(dt_s), 12)
         if key not in self._cache:
-            n = self.a_m.shape[0]
-            big = np.zeros((n + 1, n + 1))
-            big[:n, :n] = self.a_m * dt_s
-            big[:n, n] = self.b_m * dt_s
-            e = linalg.expm(big)
-            self._cache[key] = (e[:n, :n], e[:n, n])
+            self._cache[key] = _zoh(self.a_m.tobytes(), self.b_m.tobytes(), self.a_m.shape[0], key, float(dt_s))
+        if isinstance(dt_s, float):
+            self._cache[dt_s] = self._cache[key]
         return self._cache[key]
 
     def step(self, x_m, r: float, dt_s: float) -> np.ndarray:
-        """Advance the model state ``x_m`` (shape (n,)) by ``dt_s`` [s] under ``r``."""
-        a_d, b_d = self.discretize(dt_s)
-        return a_d @ np.asarray(x_m, dtype=float) + b_d * r
+        """Advance the model state ``x_m`` (shape (n,)) by ``dt_s`` [s] under ``r``.
+
+        ``A_d x_m + B_d r`` on Python floats (each row's sum in index order): a 2x2 product in
+        numpy costs microseconds of dispatch.
+        """
+        lists = self._cache.get(("lists", dt_s))
+        if lists is None:
+            a_d, b_d = self.discretize(dt_s)
+            lists = self._cache[("lists", dt_s)] = (a_d.tolist(), b_d.tolist())
+        a_rows, b_list = lists
+        x = np.asarray(x_m, dtype=float).ravel().tolist()
+        r = float(r)
+        out = []
+        for row, b_i in zip(a_rows, b_list, strict=True):
+            acc = 0.0
+            for a_ij, x_j in zip(row, x, strict=True):
+                acc += a_ij * x_j
+            out.append(acc + b_i * r)
+        return np.array(out)
 
 
 @dataclass(frozen=True)
@@ -344,9 +378,19 @@ class _AdaptiveLaw:
         self.rejected_count = 0
         self.saturated = False
         self.last_output_n = 0.0
-        self.last_error = np.zeros(2)
-        self._last_phi = np.zeros(n)
-        self._last_phi[-1] = 1.0
+        self._last_e = (0.0, 0.0)
+        self._last_phi = [0.0] * (n - 1) + [1.0]
+        # the per-sample arithmetic runs on Python floats (a few scalars: numpy's per-call cost
+        # dominated the law); elementwise it is numpy's arithmetic, the sums are taken in order
+        self._gamma_list = gam.tolist()
+        self._neg_gamma = (-gam).tolist()
+        self._gamma_inv_list = self._gamma_inv[:-1].tolist()
+        self._pb0, self._pb1 = (float(v) for v in self._pb)
+
+    @property
+    def last_error(self) -> np.ndarray:
+        """Tracking error ``e`` of the last accepted sample, shape (2,) [m/s, m/s^2]."""
+        return np.array(self._last_e)
 
     @property
     def gains(self) -> dict[str, float]:
@@ -356,20 +400,26 @@ class _AdaptiveLaw:
     @property
     def gain_norm(self) -> float:
         """Euclidean norm of the parameter vector."""
-        return float(np.linalg.norm(self.theta))
+        total = 0.0
+        for v in self.theta.tolist():
+            total += v * v
+        return math.sqrt(total)
 
-    def _advance(self, phi: np.ndarray, e: np.ndarray, dt_s: float) -> float:
-        # overflow is handled by the finiteness checks below, not by warnings
-        with np.errstate(over="ignore", invalid="ignore"):
-            return self._advance_checked(phi, e, dt_s)
+    def _advance(self, phi: list[float], e0: float, e1: float, dt_s: float) -> float:
+        """Output for regressor ``phi`` and error ``e = [e0, e1]`` and one step of the adaptive law.
 
-    def _advance_checked(self, phi: np.ndarray, e: np.ndarray, dt_s: float) -> float:
+        Python floats throughout (overflow gives ``inf``/``nan`` silently, caught by the
+        finiteness checks); the dot products are summed in index order.
+        """
         cfg = self.config
-        u_unsat = float(self.theta @ phi)
+        theta = self.theta.tolist()
+        u_unsat = 0.0
+        for t_i, p_i in zip(theta, phi, strict=True):
+            u_unsat += t_i * p_i
         if not math.isfinite(u_unsat):
             return self._reject()
         u = min(max(u_unsat, cfg.u_min_n), cfg.u_max_n)
-        s = float(self._pb @ e)  # B_m^T P e
+        s = self._pb0 * e0 + self._pb1 * e1  # B_m^T P e
         self.saturated = u != u_unsat
         # du from the update is -dt s sum(gamma phi^2): sign -s
         frozen = (u_unsat >= cfg.u_max_n and s < 0.0) or (u_unsat <= cfg.u_min_n and s > 0.0)
@@ -377,28 +427,44 @@ class _AdaptiveLaw:
             guard = cfg.guard
             if guard == "dead_zone":
                 s = math.copysign(max(0.0, abs(s) - cfg.dead_zone), s)
-            dtheta = -self._gamma * phi * s
-            if guard == "sigma":
-                dtheta -= cfg.sigma * self._gamma * (self.theta - self.theta_ref)
-            elif guard == "e_mod":
-                dtheta -= cfg.e_mod * abs(s) * self._gamma * (self.theta - self.theta_ref)
-            theta = self.theta + dt_s * dtheta
+            dtheta = [g_i * p_i * s for g_i, p_i in zip(self._neg_gamma, phi, strict=True)]
+            if guard == "sigma" or guard == "e_mod":
+                k = cfg.sigma if guard == "sigma" else cfg.e_mod * abs(s)
+                dtheta = [d_i - k * g_i * (t_i - r_i) for d_i, g_i, t_i, r_i
+                          in zip(dtheta, self._gamma_list, theta, self.theta_ref.tolist(), strict=True)]
+            new = [t_i + dt_s * d_i for t_i, d_i in zip(theta, dtheta, strict=True)]
             if guard == "projection":
-                theta = self._project(theta)
-            if math.isfinite(float(theta @ theta)):  # all finite (conservative on overflow)
-                self.theta = theta
+                new = self._project_floats(new)
+            total = 0.0
+            for v in new:
+                total += v * v
+            if math.isfinite(total):  # all finite (conservative on overflow)
+                self.theta = np.array(new)
         self.last_output_n = u
-        self.last_error = e
+        self._last_e = (e0, e1)
         self._last_phi = phi
         return u
 
     def _project(self, theta: np.ndarray) -> np.ndarray:
-        """``theta`` projected onto the guard's set: ellipsoid on the gains, range on the bias."""
+        """``theta`` (shape (n,)) projected in place by :meth:`_project_floats`, and returned."""
+        theta[:] = self._project_floats(theta.tolist())
+        return theta
+
+    def _project_floats(self, theta: list[float]) -> list[float]:
+        """``theta`` projected onto the guard's set: ellipsoid on the gains, range on the bias.
+
+        Python floats (an overflow gives ``inf``/``nan``, rejected by the caller's check).
+        """
         cfg = self.config
-        d = theta[:-1] - self.theta_ref[:-1]
-        radius = math.sqrt(float(d @ (self._gamma_inv[:-1] * d)))
+        ref = self.theta_ref.tolist()[:-1]
+        d = [t_i - r_i for t_i, r_i in zip(theta[:-1], ref, strict=True)]
+        radius2 = 0.0
+        for d_i, w_i in zip(d, self._gamma_inv_list, strict=True):
+            radius2 += d_i * (w_i * d_i)
+        radius = math.sqrt(radius2) if radius2 >= 0.0 else math.nan
         if radius > cfg.theta_max:
-            theta[:-1] = self.theta_ref[:-1] + d * (cfg.theta_max / radius)
+            k = cfg.theta_max / radius
+            theta = [r_i + d_i * k for r_i, d_i in zip(ref, d, strict=True)] + theta[-1:]
         theta[-1] = min(max(theta[-1], cfg.u_min_n), cfg.u_max_n)
         return theta
 
@@ -410,23 +476,37 @@ class _AdaptiveLaw:
         """Bumpless transfer: set ``k_b`` so that the output at the last regressor equals ``u0``."""
         if not math.isfinite(u0_n):
             raise ValueError(f"u0_n must be finite, got {u0_n!r}")
-        phi = self._last_phi if phi is None else phi
+        phi = np.array(self._last_phi) if phi is None else phi
         self.theta[-1] = u0_n - float(self.theta[:-1] @ phi[:-1])
         self.theta_ref[-1] = self.theta[-1]  # the guards' prior for the bias: the hover just left
         self.last_output_n = min(max(u0_n, self.config.u_min_n), self.config.u_max_n)
 
 
-def _finite_vec(x) -> np.ndarray | None:
-    try:
-        v = np.asarray(x, dtype=float).ravel()
-    except (TypeError, ValueError):
-        return None
-    if v.shape != (2,) or not (math.isfinite(v[0]) and math.isfinite(v[1])):
-        return None
-    return v
+_FLOAT64 = np.dtype(np.float64)
 
 
-def _finite_scalar(*values) -> bool:
+def _finite_pair(x) -> tuple[float, float] | None:
+    """``x`` (shape (2,)) as two finite floats, or None."""
+    if type(x) is np.ndarray and x.dtype is _FLOAT64 and x.shape == (2,):  # the estimator's state
+        a, b = x.tolist()
+    else:
+        try:
+            v = np.asarray(x, dtype=float).ravel()
+        except (TypeError, ValueError):
+            return None
+        if v.shape != (2,):
+            return None
+        a, b = v.tolist()
+    if not (math.isfinite(a) and math.isfinite(b)):
+        return None
+    return a, b
+
+
+def _finite_scalar(a, b) -> bool:
+    """Both ``a`` and ``b`` convert to finite floats."""
+    if isinstance(a, float) and isinstance(b, float):  # the usual case, without conversions
+        return math.isfinite(a) and math.isfinite(b)
+    values = (a, b)
     try:
         return all(math.isfinite(float(v)) for v in values)
     except (TypeError, ValueError):
@@ -481,10 +561,11 @@ class LeaderFollowerLaw(_AdaptiveLaw):
         float
             ``dF_z`` [N]; always finite (last good output if input is rejected).
         """
-        x1v, xmv = _finite_vec(x1), _finite_vec(x_m)
+        x1v, xmv = _finite_pair(x1), _finite_pair(x_m)
         if x1v is None or xmv is None or not _finite_scalar(r, dt_s) or dt_s <= 0.0:
             return self._reject()
-        return self._advance(self.regressor(x1v, float(r)), x1v - xmv, float(dt_s))
+        vz, az = x1v
+        return self._advance([vz, az, float(r), 1.0], vz - xmv[0], az - xmv[1], float(dt_s))
 
     def reset_bias(self, u0_n: float, x1=None, r: float | None = None) -> None:
         """Set ``k_b`` so the output at state ``x1`` and reference ``r`` equals ``u0_n`` [N]."""
@@ -528,10 +609,12 @@ class FollowerFollowerLaw(_AdaptiveLaw):
         float
             ``dF_z`` [N]; always finite.
         """
-        x2v, x1v = _finite_vec(x2), _finite_vec(x1)
+        x2v, x1v = _finite_pair(x2), _finite_pair(x1)
         if x2v is None or x1v is None or not _finite_scalar(u1_n, dt_s) or dt_s <= 0.0:
             return self._reject()
-        return self._advance(self.regressor(x2v, x1v, float(u1_n)), x2v - x1v, float(dt_s))
+        vz, az = x2v
+        e0, e1 = vz - x1v[0], az - x1v[1]
+        return self._advance([vz, az, e0, e1, float(u1_n), 1.0], e0, e1, float(dt_s))
 
     def reset_bias(self, u0_n: float, x2=None, x1=None, u1_n: float | None = None) -> None:
         """Set ``k_b`` so the output at ``(x2, x1, u1)`` equals ``u0_n`` [N]."""

@@ -237,6 +237,7 @@ class Plant:
         self._motor_n = 0.0  # state of the extra motor lag 1/(tau_m s + 1)
         self._pending: deque[tuple[float, float]] = deque()  # (apply_at_s, thrust_cmd_n)
         self._delayed_cmd_n = 0.0
+        self._vertical_cache: tuple[float, ...] | None = None
         self.on_ground = self.position_ned_m[2] >= 0.0
         if self.on_ground:
             self.position_ned_m[2] = 0.0
@@ -286,13 +287,94 @@ class Plant:
         if not math.isfinite(thrust_norm):
             thrust_norm = 0.0
         thrust_norm = min(max(thrust_norm, 0.0), 1.0) if armed else 0.0
-        setpoint = (float(roll_rad), float(pitch_rad), float(yaw_rad))
-        if not all(math.isfinite(v) for v in setpoint):
-            setpoint = tuple(float(v) for v in self.attitude_rad)
-        n = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
-        h = dt_s / n
+        level = roll_rad == 0.0 and pitch_rad == 0.0 and yaw_rad == 0.0
+        if level:
+            setpoint = (0.0, 0.0, 0.0)
+        else:
+            setpoint = (float(roll_rad), float(pitch_rad), float(yaw_rad))
+            if not all(math.isfinite(v) for v in setpoint):
+                setpoint = tuple(float(v) for v in self.attitude_rad)
+        c = self._vertical_cache
+        if not (c is not None and c[0] == dt_s and c[1] is self.params and c[2] == self.max_substep_s
+                and c[3] is self.battery):
+            c = self._vertical_constants(dt_s)
+        n, h = c[4], c[5]
+        if level and armed and not self.on_ground:
+            vel, att = self.velocity_ned_mps.tolist(), self.attitude_rad.tolist()
+            if vel[0] == 0.0 and vel[1] == 0.0 and att == [0.0, 0.0, 0.0]:
+                n = self._substeps_vertical(c, thrust_norm)
         for _ in range(n):
             self._substep(h, thrust_norm, setpoint, armed)
+
+    def _vertical_constants(self, dt_s: float) -> tuple:
+        """Constants of the steps of ``dt_s`` [s] (cached for the last one): the key ``(dt_s, params,
+        max_substep_s, battery)``, the substep count and length [s], and the values :meth:`_substep`
+        computes from the parameters each substep, computed the same way."""
+        p = self.params
+        n = max(1, math.ceil(dt_s / self.max_substep_s - 1e-9))
+        h = dt_s / n
+        f = 1.0 / p.motor_tau_s
+        motor_decay = math.exp(-h / p.motor_lag_s) if p.motor_lag_s > 0.0 else -1.0
+        m = p.total_mass_kg
+        full_v = self.battery.params.full_voltage_v if self.battery is not None else 1.0
+        k = p.thrust_curve
+        self._vertical_cache = (dt_s, p, self.max_substep_s, self.battery, n, h, math.exp(-f * h),
+                                f / p.lead_zero_rps, motor_decay, m, m * GRAVITY_MPS2, full_v, p.voltage_exponent,
+                                p.delay_s, p.drag_n_per_mps, p.ground_effect_radius_m,
+                                math.sqrt(2.0 * AIR_DENSITY_KGPM3 * p.rotor_area_m2), p.propulsion_efficiency,
+                                1.0 - k, k, p.max_thrust_n)
+        return self._vertical_cache
+
+    def _substeps_vertical(self, constants: tuple, thrust_norm: float) -> int:
+        """The substeps of one step (``constants`` from :meth:`_vertical_constants`) for a level,
+        armed, airborne vehicle without horizontal motion (the fast simulator's case): the
+        arithmetic of :meth:`_substep` without the attitude and horizontal terms (exactly zero
+        there), the state in local variables.
+
+        Returns the number of substeps left to :meth:`_substep` (after a touchdown), else 0.
+        """
+        (_, _, _, battery, n, h, lag_decay, lead, motor_decay, m, mg, full_v, exponent, delay_s, c, radius_m,
+         induced_den, efficiency, one_minus_k, k, max_thrust_n) = constants
+        cmd_full_n = (one_minus_k * thrust_norm + k * thrust_norm * thrust_norm) * max_thrust_n  # thrust_fraction
+        pending = self._pending
+        pos, vel = self.position_ned_m, self.velocity_ned_mps
+        z, vz = float(pos[2]), float(vel[2])
+        time_s, lag_n, motor_n, delayed_n = self.time_s, self._lag_n, self._motor_n, self._delayed_cmd_n
+        thrust_n = az = self.thrust_n
+        done = 0
+        while done < n:
+            done += 1
+            cmd_n = cmd_full_n * ((battery.voltage_v / full_v) ** exponent if battery is not None else 1.0)
+            pending.append((time_s + delay_s, cmd_n))
+            while pending and pending[0][0] <= time_s + 1e-12:
+                delayed_n = pending.popleft()[1]
+            u = delayed_n
+            if motor_decay >= 0.0:
+                motor_n = u = u + (motor_n - u) * motor_decay
+            lag_n = u + (lag_n - u) * lag_decay
+            thrust_n = max(0.0, lag_n + lead * (u - lag_n))
+            if radius_m > 0.0:
+                ratio = min(0.5, radius_m / (4.0 * max(-z, 1e-6)))
+                thrust_n *= 1.0 / (1.0 - ratio * ratio)
+            az = (-thrust_n + mg - c * vz) / m
+            vz += az * h
+            z += vz * h
+            if battery is not None:  # motor_current_a inlined
+                v = battery.voltage_v
+                battery.step(h, 0.0 if thrust_n <= 0 or v <= 0 else thrust_n ** 1.5 / induced_den / efficiency / v)
+            time_s += h
+            if z >= 0.0:  # touchdown: the rest is the general substep's
+                z = vz = 0.0
+                self.velocity_ned_mps[:] = 0.0
+                self.on_ground = True
+                break
+        acc = self.acceleration_ned_mps2
+        acc[0] = acc[1] = 0.0
+        acc[2] = az
+        pos[2], vel[2] = z, vz
+        self.time_s, self._lag_n, self._motor_n, self._delayed_cmd_n = time_s, lag_n, motor_n, delayed_n
+        self.thrust_n = thrust_n
+        return n - done
 
     def _substep(self, h: float, thrust_norm: float, att_sp: tuple[float, float, float], armed: bool) -> None:
         # scalar math on purpose: this runs 500 times per simulated second per vehicle
