@@ -130,6 +130,10 @@ def use_event_loop() -> str | None:
 
 
 def _main(argv: list[str] | None) -> int:
+    if argv is None:  # a native crash (MAVSDK's C++ library) prints every Python thread's stack to stderr
+        import faulthandler
+
+        faulthandler.enable()
     words = sys.argv[1:] if argv is None else argv
     command = next((w for w in words if not w.startswith("-")), None)
     parser = build_parser(command if command in COMMANDS else None)
