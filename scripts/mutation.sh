@@ -19,6 +19,8 @@ command -v mutmut >/dev/null || pip install -q -e '.[mutation]'
 
 # name | source file | its fast tests | mutant-name globs (empty: the whole file) | pytest -k (empty: all)
 # Tests that run the CLI in a subprocess are left out (-k): the subprocess imports the unmutated package.
+# natnet leaves out its two hypothesis fuzz tests (never crash): 1.3 s of every mutant's 1.6 s, and
+# every mutant they would catch raises from a truncation test too (docs/testing.md).
 NOCLI="not test_check_cli and not test_check_exits"
 MODULES=(
   "failsafe|src/swarmctl/failsafe.py|tests/test_failsafe.py||"
@@ -31,7 +33,7 @@ MODULES=(
   "auth_replay|src/swarmctl/bus/auth.py|tests/test_peer_bus_seq.py tests/test_bus_auth.py|swarmctl.bus.auth.xǁReplayGuardǁ*|"
   "plant|src/swarmctl/sim/plant.py|tests/test_plant.py||"
   "mocap_frames|src/swarmctl/mocap/frames.py|tests/test_mocap_frames.py||"
-  "natnet|src/swarmctl/mocap/natnet.py|tests/test_natnet.py||"
+  "natnet|src/swarmctl/mocap/natnet.py|tests/test_natnet.py||not never_crash"
   "dmrac|src/swarmctl/control/dmrac.py|tests/test_dmrac.py||"
   "estimator|src/swarmctl/control/estimator.py|tests/test_estimator.py||"
   "followers|src/swarmctl/control/followers.py|tests/test_followers.py||"

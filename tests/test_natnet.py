@@ -4,6 +4,7 @@
 from __future__ import annotations
 
 import contextlib
+import re
 import struct
 
 import pytest
@@ -318,3 +319,314 @@ def test_mutated_packets_never_crash(version, data):
             i = data.draw(st.integers(0, len(buf) - 1))
             buf[i] = data.draw(st.integers(0, 255))
         _only_parse_errors(fn, bytes(buf), version)
+
+
+# ----------------------------------------------------------------------------- error messages
+# A ParseError names the field the parser stopped in and where: what an operator reads when a
+# Motive stream does not parse. Numbers are checked against the cut that caused them.
+
+_NEEDS = re.compile(r"truncated packet: (?P<what>.+) needs (?P<n>\d+) bytes at offset (?P<pos>\d+), "
+                    r"(?P<left>-?\d+) left")
+_NO_NUL = re.compile(r"truncated packet: (?P<what>.+) string has no terminator at (?P<pos>\d+)")
+_IMPLAUSIBLE = re.compile(r"implausible (?P<what>.+) (?P<n>-?\d+) at offset (?P<pos>\d+)")
+_EXCEEDS = re.compile(r"(?P<what>.+) byte count (?P<size>-?\d+) exceeds the (?P<left>\d+) bytes left")
+
+#: Every way a cut frame (any supported version) is refused, by field.
+FRAME_TRUNCATION_MESSAGES = {
+    ("needs", w) for w in (
+        "frame number", "marker set count", "marker set marker count", "unlabeled markers count",
+        "rigid body count", "skeleton count", "asset count", "labeled markers count", "force plate count",
+        "force plate channel frame count", "device count", "timecode", "timestamp", "high-resolution stamps",
+        "precision timestamp", "frame params")
+} | {("no terminator", "marker set name")} | {
+    ("implausible", w) for w in (
+        "marker set count", "marker set marker count", "unlabeled markers count", "rigid body count",
+        "skeleton count", "skeleton bone count", "asset count", "labeled markers count", "force plate count",
+        "force plate channel count", "force plate channel frame count", "device count", "device channel count",
+        "device channel frame count")
+} | {
+    ("exceeds", w) for w in (
+        "marker set", "unlabeled markers", "rigid body", "skeleton", "asset", "labeled markers", "force plate",
+        "device")
+}
+
+
+def _classify(err: ParseError, cut: int) -> tuple[str, str]:
+    """(kind, field) of a ParseError; the numbers in it checked against a packet cut at ``cut``."""
+    msg = str(err)
+    if m := _NEEDS.fullmatch(msg):
+        assert int(m["pos"]) + int(m["left"]) == cut and int(m["n"]) > int(m["left"]), msg
+        return "needs", m["what"]
+    if m := _NO_NUL.fullmatch(msg):
+        assert int(m["pos"]) <= cut, msg
+        return "no terminator", m["what"]
+    if m := _EXCEEDS.fullmatch(msg):
+        assert int(m["size"]) > int(m["left"]), msg
+        return "exceeds", m["what"]
+    if m := _IMPLAUSIBLE.fullmatch(msg):
+        assert int(m["pos"]) + 4 <= cut, msg
+        return "implausible", m["what"]
+    raise AssertionError(f"unrecognised parse error: {msg!r}")
+
+
+def test_every_truncation_names_the_field_it_stopped_in():
+    seen = set()
+    for version in VERSIONS:
+        payload = frame_bytes(version, 9, BODIES)[4:]
+        for cut in range(0, len(payload) - 4):
+            with pytest.raises(ParseError) as info:
+                natnet.parse_frame_of_data(payload[:cut], version)
+            seen.add(_classify(info.value, cut))
+    assert seen == FRAME_TRUNCATION_MESSAGES
+
+
+def test_error_messages_name_field_count_and_offset():
+    cases = [
+        # (payload, version, message) -- numbers by hand from the layout at the top of this file
+        (i32(1) + i32(-5), (3, 1), "implausible marker set count -5 at offset 4"),
+        # two rigid bodies need 76 bytes; 60 are left (the count check, not a read past the end)
+        (i32(1) + i32(0) + i32(0) + i32(2) + b"\0" * 60, (3, 1), "implausible rigid body count 2 at offset 12"),
+        # one rigid body in exactly the 38 bytes left: the count is fine, the next section is missing
+        (i32(1) + i32(0) + i32(0) + i32(1) + b"\0" * 38, (3, 1),
+         "truncated packet: skeleton count needs 4 bytes at offset 54, 0 left"),
+        (i32(1) + i32(0) + i32(1), (4, 1), "marker set byte count 1 exceeds the 0 bytes left"),
+        (i32(1) + i32(0) + i32(-1) + b"\0" * 8, (4, 1), "marker set byte count -1 exceeds the 8 bytes left"),
+        # a byte count of exactly the bytes left is accepted; the next section is what is missing
+        (i32(1) + i32(0) + i32(4) + b"\0" * 4, (4, 1),
+         "truncated packet: unlabeled markers count needs 4 bytes at offset 16, 0 left"),
+        (b"", (3, 0), "truncated packet: frame number needs 4 bytes at offset 0, 0 left"),
+        (i32(1) + i32(1) + b"abcdefg", (3, 1), "truncated packet: marker set name string has no terminator at 8"),
+    ]
+    for payload, version, message in cases:
+        with pytest.raises(ParseError) as info:
+            natnet.parse_frame_of_data(payload, version)
+        assert str(info.value) == message
+
+
+def test_4_1_section_that_overruns_its_byte_count_is_named():
+    v = (4, 1)
+    body = rb_bytes(*BODIES[0])
+    out = i32(1) + sec(v, 0, b"") + sec(v, 0, b"")
+    out += i32(1) + i32(len(body) - 2) + body
+    with pytest.raises(ParseError, match=r"^rigid bodies overran its byte count by 2 bytes$"):
+        natnet.parse_frame_of_data(out + b"\0" * 80, v)
+
+
+def test_header_and_version_errors_say_what_is_wrong():
+    with pytest.raises(ParseError, match=r"^packet of 3 bytes is shorter than the 4-byte header$"):
+        natnet.split_packet(b"\x07\0\0")
+    with pytest.raises(ParseError, match=r"^truncated packet: header says 10 payload bytes, got 9$"):
+        natnet.split_packet(struct.pack("<HH", 7, 10) + b"\0" * 9)  # one byte short
+    assert natnet.split_packet(struct.pack("<HH", 10, 0)) == (10, b"")  # a bare header is a packet
+    mid, payload = natnet.split_packet(struct.pack("<HH", 7, 2) + b"ab" + b"trailing")
+    assert (mid, bytes(payload)) == (7, b"ab")
+    with pytest.raises(UnsupportedVersionError, match=r"^NatNet 2\.10 not supported \(need >= 3\.0\)$"):
+        natnet.parse_frame_of_data(b"", (2, 10))
+    with pytest.raises(UnsupportedVersionError, match=r"^version must be \(major, minor\), got \[3, 1\]$"):
+        natnet.parse_frame_of_data(b"", [3, 1])
+    with pytest.raises(UnsupportedVersionError, match=r"got \(3, 1, 0\)"):
+        natnet.parse_model_definitions(b"", (3, 1, 0))
+
+
+def test_encode_packet_takes_exactly_the_uint16_maximum():
+    assert len(natnet.encode_packet(7, b"\0" * natnet.MAX_PAYLOAD_BYTES)) == 4 + natnet.MAX_PAYLOAD_BYTES
+    with pytest.raises(ValueError, match=r"^NatNet payload of 65536 bytes exceeds 65535$"):
+        natnet.encode_packet(7, b"\0" * (natnet.MAX_PAYLOAD_BYTES + 1))
+
+
+# ----------------------------------------------------------------------------- plausibility bounds
+# The item-count check refuses a count whose items cannot fit the bytes left; it must never refuse
+# a valid packet made of the smallest possible items. Many of them, so that a bound one byte too
+# large (or any other looser/tighter rule) tips.
+
+def minimal_frame(version, n):
+    """A valid frame of ``n`` smallest items in every section (empty names, zero counts)."""
+    out = i32(1)
+    out += sec(version, n, (b"\0" + i32(0)) * n)  # marker sets: empty name, no markers (5 bytes)
+    out += sec(version, 0, b"")  # unlabeled
+    out += sec(version, 0, b"")  # rigid bodies
+    out += sec(version, n, (i32(0) + i32(0)) * n)  # skeletons: id, no bones (8 bytes)
+    if version >= (4, 1):
+        out += sec(version, n, (i32(0) + i32(0) + i32(0)) * n)  # assets: id, no bodies, no markers (12)
+    out += sec(version, 0, b"")  # labeled
+    out += sec(version, n, (i32(0) + i32(0)) * n)  # force plates: id, no channels (8)
+    out += sec(version, 1, i32(0) + i32(n) + i32(0) * n)  # one device: n channels of no frames (4 each)
+    out += struct.pack("<II", 0, 0) + struct.pack("<d", 0.0) + struct.pack("<QQQ", 0, 0, 0)
+    if version >= (4, 1):
+        out += struct.pack("<II", 0, 0)
+    return out + struct.pack("<h", 0)
+
+
+def dense_frame(version, n):
+    """A valid frame whose items are all payload: n markers in one set, n frames in one channel, n bones."""
+    out = i32(1)
+    out += sec(version, 1, b"\0" + i32(n) + f32(*[0.0] * (3 * n)))
+    out += sec(version, 0, b"") + sec(version, 0, b"")
+    out += sec(version, 1, i32(0) + i32(n) + rb_bytes(3, (0, 0, 0), (0, 0, 0, 1), 0, True) * n)
+    if version >= (4, 1):
+        out += sec(version, 0, b"")
+    out += sec(version, 0, b"")
+    out += sec(version, 1, i32(0) + i32(1) + i32(n) + f32(*[0.0] * n))
+    out += sec(version, 0, b"")
+    out += struct.pack("<II", 0, 0) + struct.pack("<d", 0.0) + struct.pack("<QQQ", 0, 0, 0)
+    if version >= (4, 1):
+        out += struct.pack("<II", 0, 0)
+    return out + struct.pack("<h", 0)
+
+
+@pytest.mark.parametrize("version", [(3, 1), (4, 1)])
+def test_packets_of_smallest_items_pass_the_plausibility_check(version):
+    assert natnet.parse_frame_of_data(minimal_frame(version, 200), version).frame_number == 1
+    assert natnet.parse_frame_of_data(dense_frame(version, 200), version).frame_number == 1
+
+
+def test_item_count_limit_is_inclusive():
+    limit = natnet._MAX_COUNT
+    ok = i32(1) + i32(0) + i32(limit) + b"\0" * (12 * limit)  # unlabeled markers, 3.1
+    rest = i32(0) * 5 + b"\0" * (8 + 8 + 24 + 2)
+    assert natnet.parse_frame_of_data(ok + rest, (3, 1)).frame_number == 1
+    over = i32(1) + i32(0) + i32(limit + 1) + b"\0" * (12 * (limit + 1))
+    with pytest.raises(ParseError, match=rf"^implausible unlabeled markers count {limit + 1} at offset 8$"):
+        natnet.parse_frame_of_data(over + rest, (3, 1))
+
+
+def test_frame_params_are_the_unsigned_16_bits():
+    v = (3, 1)
+    payload = frame_bytes(v, 1, [])[4:-6] + struct.pack("<h", -1)  # params 0xFFFF as int16, no eod
+    f = natnet.parse_frame_of_data(payload, v)
+    assert f.params == 0xFFFF
+    assert (f.precision_timestamp_s, f.precision_timestamp_frac) == (0, 0)  # no precision stamp before 4.1
+
+
+# ----------------------------------------------------------------------------- model defs, every kind
+def skeleton_dataset(version, bones):
+    return b"skel\0" + i32(40) + i32(len(bones)) + b"".join(rb_desc_bytes(version, n, i, 2) for n, i in bones)
+
+
+def force_plate_dataset():
+    # id, serial, width, length, origin (3), calibration matrix 12x12, corners 4x3, type, channel type
+    geometry = f32(0.5, 0.6) + f32(0, 0, 0) + f32(*[0.0] * 144) + f32(*[0.0] * 12) + i32(1) + i32(0)
+    return i32(8) + b"FP-1\0" + geometry + i32(2) + b"Fx\0Fy\0"
+
+
+def every_kind_modeldef(version):
+    """Pre-4.1 (no byte counts): a body after each kind of dataset is found only if each is walked right."""
+    entries = [
+        (0, b"cf1\0" + i32(2) + b"Marker1\0Marker2\0"),
+        (1, rb_desc_bytes(version, "a", 1)),
+        (2, skeleton_dataset(version, [("bone1", 100), ("bone2", 101)])),
+        (1, rb_desc_bytes(version, "b", 2)),
+        (3, force_plate_dataset()),
+        (1, rb_desc_bytes(version, "c", 3)),
+        (4, i32(3) + b"dev\0" + b"SN1\0" + i32(0) + i32(0) + i32(2) + b"a\0b\0"),
+        (1, rb_desc_bytes(version, "d", 4)),
+        (5, b"Cam 1\0" + f32(1, 2, 3) + f32(0, 0, 0, 1)),
+        (1, rb_desc_bytes(version, "e", 5)),
+    ]
+    return i32(len(entries)) + b"".join(i32(k) + body for k, body in entries)
+
+
+@pytest.mark.parametrize("version", [(3, 0), (3, 1), (4, 0)])
+def test_model_definitions_walk_every_dataset_kind_before_4_1(version):
+    payload = every_kind_modeldef(version)
+    defs = natnet.parse_model_definitions(payload, version)
+    assert defs.name_to_id == {"a": 1, "b": 2, "c": 3, "d": 4, "e": 5}  # skeleton bones are not bodies
+    for cut in range(0, len(payload)):
+        with pytest.raises(ParseError) as info:
+            natnet.parse_model_definitions(payload[:cut], version)
+        _, what = _classify(info.value, cut)
+        assert what in MODELDEF_FIELDS, (cut, str(info.value))
+
+
+MODELDEF_FIELDS = {
+    "dataset count", "dataset type", "marker set name", "marker set name count", "marker name", "rigid body name",
+    "rigid body id", "rigid body parent id", "rigid body offset", "rigid body marker count", "rigid body marker name",
+    "skeleton name", "skeleton id", "skeleton bone count", "force plate id", "force plate serial",
+    "force plate geometry", "force plate channel count", "force plate channel name", "device id", "device name",
+    "device serial", "device types", "device channel count", "device channel name", "camera name", "camera pose",
+}
+
+
+def test_model_definition_bounds_take_the_smallest_entries():
+    v = (3, 1)  # no marker names before 4.0: a rigid body marker is exactly 16 bytes
+    n = 300
+    datasets = [
+        (0, b"\0" + i32(n) + b"\0" * n),  # a marker set of n empty marker names (1 byte each)
+        (3, force_plate_dataset()[:-10] + i32(n) + b"\0" * n),  # n empty channel names
+        (4, i32(3) + b"\0\0" + i32(0) + i32(0) + i32(n) + b"\0" * n),  # n empty device channel names
+        (1, b"r\0" + i32(7) + i32(-1) + f32(0, 0, 0) + i32(n) + f32(*[0.0] * (3 * n)) + i32(0) * n),
+    ]
+    payload = i32(len(datasets)) + b"".join(i32(k) + body for k, body in datasets)
+    assert natnet.parse_model_definitions(payload, v).name_to_id == {"r": 7}
+
+
+def test_rigid_body_description_keeps_parent_and_offset():
+    body = b"cf1\0" + i32(4) + i32(2) + f32(0.25, -0.5, 1.0) + i32(0)
+    (rb,) = natnet.parse_model_definitions(i32(1) + i32(1) + body, (3, 1)).rigid_bodies
+    assert (rb.name, rb.id, rb.parent_id) == ("cf1", 4, 2)
+    assert rb.offset_m == pytest.approx((0.25, -0.5, 1.0))
+
+
+def rb_4_2(name, rb_id, n_markers=3):
+    """A 4.2 description with a real (non-identity) offset orientation and named markers."""
+    return (name.encode() + b"\0" + i32(rb_id) + i32(-1) + f32(0, 0, 0) + f32(0.5, 0.5, 0.5, 0.5)
+            + i32(n_markers) + f32(*[0.01] * (3 * n_markers)) + i32(0) * n_markers
+            + b"".join(f"M{k}\0".encode() for k in range(n_markers)))
+
+
+@pytest.mark.parametrize("version", [(4, 2), (4, 3), (5, 0)])
+def test_model_definitions_4_2_and_later_skip_the_offset_orientation(version):
+    entries = [rb_4_2("cf1", 1), rb_4_2("cf2", 2)]
+    payload = i32(2) + b"".join(i32(1) + i32(len(b)) + b for b in entries)
+    assert natnet.parse_model_definitions(payload, version).name_to_id == {"cf1": 1, "cf2": 2}
+
+
+def test_model_definitions_4_1_byte_counts_bound_each_entry():
+    v = (4, 1)
+    rb = rb_desc_bytes(v, "cf1", 1)
+    # trailing bytes inside an entry (a newer field) are skipped by the byte count
+    padded = rb + b"\xff" * 8
+    payload = i32(2) + i32(1) + i32(len(padded)) + padded + i32(1) + i32(len(rb)) + rb
+    assert [b.id for b in natnet.parse_model_definitions(payload, v).rigid_bodies] == [1, 1]
+    # an entry may be empty (an unknown kind of zero bytes)
+    payload = i32(2) + i32(9) + i32(0) + i32(1) + i32(len(rb)) + rb
+    assert natnet.parse_model_definitions(payload, v).name_to_id == {"cf1": 1}
+    # a byte count that ends inside the name: the entry is refused, not read past its end
+    payload = i32(1) + i32(1) + i32(2) + rb
+    with pytest.raises(ParseError, match=r"^truncated packet: rigid body name string has no terminator at 12$"):
+        natnet.parse_model_definitions(payload, v)
+    # a byte count that ends inside the id
+    payload = i32(1) + i32(1) + i32(6) + rb
+    with pytest.raises(ParseError, match=r"^truncated packet: rigid body id needs 4 bytes at offset 16, 2 left$"):
+        natnet.parse_model_definitions(payload, v)
+    for size, left in ((-1, len(rb)), (len(rb) + 1, len(rb))):
+        payload = i32(1) + i32(1) + i32(size) + rb
+        with pytest.raises(ParseError, match=rf"^dataset byte count {size} exceeds {left} bytes left$"):
+            natnet.parse_model_definitions(payload, v)
+
+
+# ----------------------------------------------------------------------------- handshake details
+def test_server_info_exact_sizes_and_defaults():
+    name = b"Mot\xffve".ljust(256, b"\0")
+    base = name + bytes([3, 1, 0, 0]) + bytes([4, 1, 0, 0])
+    info = natnet.parse_server_info(base)  # the 264 mandatory bytes only
+    assert info.app_name == "Mot\ufffdve"  # undecodable bytes replaced, not an error
+    assert (info.clock_frequency_hz, info.data_port, info.is_multicast, info.multicast_group) == (0, 0, False, "")
+    extra = struct.pack("<QHB", 7, 1511, 0) + bytes([10, 0, 0, 1])
+    assert natnet.parse_server_info(base + extra[:-1]).data_port == 0  # one byte short: no extras
+    info = natnet.parse_server_info(base + extra)  # exactly the 15 extra bytes
+    assert (info.clock_frequency_hz, info.data_port, info.is_multicast, info.multicast_group) == (
+        7, 1511, False, "10.0.0.1")
+    with pytest.raises(ParseError, match=r"^truncated packet: server info needs 264 bytes at offset 0, 263 left$"):
+        natnet.parse_server_info(base[:-1])
+
+
+def test_connect_request_layout_and_version():
+    pkt = natnet.encode_connect((3, 2, 1, 0))
+    assert pkt[:4] == struct.pack("<HH", natnet.NAT_CONNECT, 271) and len(pkt) == 4 + 271
+    payload = pkt[4:]
+    assert payload[:4] == b"Ping" and payload[4:265] == b"\0" * 261
+    assert payload[265:269] == bytes([3, 2, 1, 0]) and payload[269:] == b"\0\0"
+    assert natnet.parse_connect_version(payload[:269]) == (3, 2, 1, 0)  # exactly long enough
+    assert natnet.parse_connect_version(payload[:268]) is None
+    assert natnet.parse_connect_version(bytes(271)) is None  # a plain connect asks for no version
