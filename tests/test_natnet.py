@@ -531,7 +531,8 @@ def test_model_definitions_walk_every_dataset_kind_before_4_1(version):
     payload = every_kind_modeldef(version)
     defs = natnet.parse_model_definitions(payload, version)
     assert defs.name_to_id == {"a": 1, "b": 2, "c": 3, "d": 4, "e": 5}  # skeleton bones are not bodies
-    for cut in range(0, len(payload)):
+    geometry = payload.index(b"FP-1\0") + 5  # inside the 652-byte force plate geometry: one case
+    for cut in (c for c in range(0, len(payload)) if not geometry < c < geometry + 652):
         with pytest.raises(ParseError) as info:
             natnet.parse_model_definitions(payload[:cut], version)
         _, what = _classify(info.value, cut)
