@@ -338,6 +338,8 @@ FRAME_TRUNCATION_MESSAGES = {
         "rigid body count", "skeleton count", "asset count", "labeled markers count", "force plate count",
         "force plate channel frame count", "device count", "timecode", "timestamp", "high-resolution stamps",
         "precision timestamp", "frame params")
+} | {("needs", f"{w} byte count") for w in (  # 4.1: a section with no items, cut in its byte count
+    "marker set", "unlabeled markers", "rigid body", "skeleton", "asset", "labeled markers", "force plate", "device")
 } | {("no terminator", "marker set name")} | {
     ("implausible", w) for w in (
         "marker set count", "marker set marker count", "unlabeled markers count", "rigid body count",
@@ -372,11 +374,11 @@ def _classify(err: ParseError, cut: int) -> tuple[str, str]:
 def test_every_truncation_names_the_field_it_stopped_in():
     seen = set()
     for version in VERSIONS:
-        payload = frame_bytes(version, 9, BODIES)[4:]
-        for cut in range(0, len(payload) - 4):
-            with pytest.raises(ParseError) as info:
-                natnet.parse_frame_of_data(payload[:cut], version)
-            seen.add(_classify(info.value, cut))
+        for payload in (frame_bytes(version, 9, BODIES)[4:], frame_bytes(version, 9, [], with_extras=False)[4:]):
+            for cut in range(0, len(payload) - 4):
+                with pytest.raises(ParseError) as info:
+                    natnet.parse_frame_of_data(payload[:cut], version)
+                seen.add(_classify(info.value, cut))
     assert seen == FRAME_TRUNCATION_MESSAGES
 
 
@@ -403,12 +405,25 @@ def test_error_messages_name_field_count_and_offset():
         assert str(info.value) == message
 
 
-def test_4_1_section_that_overruns_its_byte_count_is_named():
+def _short_section(count, body):
+    """A 4.1 section whose byte count is 2 less than its items take."""
+    return i32(count) + i32(len(body) - 2) + body
+
+
+@pytest.mark.parametrize(("index", "count", "body", "name"), [
+    (1, 1, f32(1, 2, 3), "unlabeled markers"),
+    (2, 1, rb_bytes(*BODIES[0]), "rigid bodies"),
+    (3, 1, i32(77) + i32(1) + rb_bytes(*BODIES[1]), "skeletons"),
+    (5, 1, i32(1) + f32(1, 2, 3) + f32(0.01) + struct.pack("<h", 0) + f32(0), "labeled markers"),
+    (6, 1, i32(1) + i32(1) + i32(2) + f32(1, 2), "force plate"),
+    (7, 1, i32(9) + i32(1) + i32(2) + f32(1, 2), "device"),
+])
+def test_4_1_section_that_overruns_its_byte_count_is_named(index, count, body, name):
     v = (4, 1)
-    body = rb_bytes(*BODIES[0])
-    out = i32(1) + sec(v, 0, b"") + sec(v, 0, b"")
-    out += i32(1) + i32(len(body) - 2) + body
-    with pytest.raises(ParseError, match=r"^rigid bodies overran its byte count by 2 bytes$"):
+    sections = [sec(v, 0, b"")] * 8  # marker sets, unlabeled, bodies, skeletons, assets, labeled, plates, devices
+    sections[index] = _short_section(count, body)
+    out = i32(1) + b"".join(sections)
+    with pytest.raises(ParseError, match=rf"^{name} overran its byte count by 2 bytes$"):
         natnet.parse_frame_of_data(out + b"\0" * 80, v)
 
 
@@ -439,45 +454,44 @@ def test_encode_packet_takes_exactly_the_uint16_maximum():
 # a valid packet made of the smallest possible items. Many of them, so that a bound one byte too
 # large (or any other looser/tighter rule) tips.
 
-def minimal_frame(version, n):
-    """A valid frame of ``n`` smallest items in every section (empty names, zero counts)."""
+def _frame(version, **sections):
+    """A frame with the given section bodies as ``name=(count, body)``; every other section empty."""
+    names = ["marker_sets", "unlabeled", "bodies", "skeletons", "assets", "labeled", "plates", "devices"]
     out = i32(1)
-    out += sec(version, n, (b"\0" + i32(0)) * n)  # marker sets: empty name, no markers (5 bytes)
-    out += sec(version, 0, b"")  # unlabeled
-    out += sec(version, 0, b"")  # rigid bodies
-    out += sec(version, n, (i32(0) + i32(0)) * n)  # skeletons: id, no bones (8 bytes)
-    if version >= (4, 1):
-        out += sec(version, n, (i32(0) + i32(0) + i32(0)) * n)  # assets: id, no bodies, no markers (12)
-    out += sec(version, 0, b"")  # labeled
-    out += sec(version, n, (i32(0) + i32(0)) * n)  # force plates: id, no channels (8)
-    out += sec(version, 1, i32(0) + i32(n) + i32(0) * n)  # one device: n channels of no frames (4 each)
+    for name in names:
+        if name == "assets" and version < (4, 1):
+            continue
+        count, body = sections.get(name, (0, b""))
+        out += sec(version, count, body)
     out += struct.pack("<II", 0, 0) + struct.pack("<d", 0.0) + struct.pack("<QQQ", 0, 0, 0)
     if version >= (4, 1):
         out += struct.pack("<II", 0, 0)
     return out + struct.pack("<h", 0)
 
 
-def dense_frame(version, n):
-    """A valid frame whose items are all payload: n markers in one set, n frames in one channel, n bones."""
-    out = i32(1)
-    out += sec(version, 1, b"\0" + i32(n) + f32(*[0.0] * (3 * n)))
-    out += sec(version, 0, b"") + sec(version, 0, b"")
-    out += sec(version, 1, i32(0) + i32(n) + rb_bytes(3, (0, 0, 0), (0, 0, 0, 1), 0, True) * n)
-    if version >= (4, 1):
-        out += sec(version, 0, b"")
-    out += sec(version, 0, b"")
-    out += sec(version, 1, i32(0) + i32(1) + i32(n) + f32(*[0.0] * n))
-    out += sec(version, 0, b"")
-    out += struct.pack("<II", 0, 0) + struct.pack("<d", 0.0) + struct.pack("<QQQ", 0, 0, 0)
-    if version >= (4, 1):
-        out += struct.pack("<II", 0, 0)
-    return out + struct.pack("<h", 0)
+N = 200  # items, against ~70 bytes of the rest of a frame: a bound 1 byte too big per item tips
+SMALLEST = {
+    "marker sets: empty name, no markers (5 bytes)": {"marker_sets": (N, (b"\0" + i32(0)) * N)},
+    "one marker set of N markers (12 bytes)": {"marker_sets": (1, b"\0" + i32(N) + f32(*[0.0] * (3 * N)))},
+    "skeletons: id, no bones (8 bytes)": {"skeletons": (N, (i32(0) + i32(0)) * N)},
+    "one skeleton of N bones (38 bytes)": {"skeletons": (1, i32(0) + i32(N) + rb_bytes(3, (0, 0, 0), (0, 0, 0, 1),
+                                                                                      0, True) * N)},
+    "assets: id, no bodies, no markers (12 bytes)": {"assets": (N, (i32(0) + i32(0) + i32(0)) * N)},
+    "force plates: id, no channels (8 bytes)": {"plates": (N, (i32(0) + i32(0)) * N)},
+    "one plate of N empty channels (4 bytes)": {"plates": (1, i32(0) + i32(N) + i32(0) * N)},
+    "one plate channel of N frames (4 bytes)": {"plates": (1, i32(0) + i32(1) + i32(N) + f32(*[0.0] * N))},
+    "devices: id, no channels (8 bytes)": {"devices": (N, (i32(0) + i32(0)) * N)},
+    "one device of N empty channels (4 bytes)": {"devices": (1, i32(0) + i32(N) + i32(0) * N)},
+    "one device channel of N frames (4 bytes)": {"devices": (1, i32(0) + i32(1) + i32(N) + f32(*[0.0] * N))},
+}
 
 
 @pytest.mark.parametrize("version", [(3, 1), (4, 1)])
-def test_packets_of_smallest_items_pass_the_plausibility_check(version):
-    assert natnet.parse_frame_of_data(minimal_frame(version, 200), version).frame_number == 1
-    assert natnet.parse_frame_of_data(dense_frame(version, 200), version).frame_number == 1
+@pytest.mark.parametrize("case", list(SMALLEST))
+def test_packets_of_smallest_items_pass_the_plausibility_check(version, case):
+    if "assets" in case and version < (4, 1):
+        pytest.skip("no assets before NatNet 4.1")
+    assert natnet.parse_frame_of_data(_frame(version, **SMALLEST[case]), version).frame_number == 1
 
 
 def test_item_count_limit_is_inclusive():
@@ -512,8 +526,8 @@ def force_plate_dataset():
 def every_kind_modeldef(version):
     """Pre-4.1 (no byte counts): a body after each kind of dataset is found only if each is walked right."""
     entries = [
-        (0, b"cf1\0" + i32(2) + b"Marker1\0Marker2\0"),
         (1, rb_desc_bytes(version, "a", 1)),
+        (0, b"cf1\0" + i32(2) + b"Marker1\0Marker2\0"),
         (2, skeleton_dataset(version, [("bone1", 100), ("bone2", 101)])),
         (1, rb_desc_bytes(version, "b", 2)),
         (3, force_plate_dataset()),
@@ -531,12 +545,15 @@ def test_model_definitions_walk_every_dataset_kind_before_4_1(version):
     payload = every_kind_modeldef(version)
     defs = natnet.parse_model_definitions(payload, version)
     assert defs.name_to_id == {"a": 1, "b": 2, "c": 3, "d": 4, "e": 5}  # skeleton bones are not bodies
+    seen = set()
     geometry = payload.index(b"FP-1\0") + 5  # inside the 652-byte force plate geometry: one case
     for cut in (c for c in range(0, len(payload)) if not geometry < c < geometry + 652):
         with pytest.raises(ParseError) as info:
             natnet.parse_model_definitions(payload[:cut], version)
-        _, what = _classify(info.value, cut)
-        assert what in MODELDEF_FIELDS, (cut, str(info.value))
+        seen.add(_classify(info.value, cut)[1])
+    assert seen <= MODELDEF_FIELDS
+    assert {"marker set name", "marker set name count", "marker name", "skeleton name", "rigid body name",
+            "force plate serial", "device channel name", "camera name"} <= seen
 
 
 MODELDEF_FIELDS = {
@@ -548,17 +565,30 @@ MODELDEF_FIELDS = {
 }
 
 
-def test_model_definition_bounds_take_the_smallest_entries():
-    v = (3, 1)  # no marker names before 4.0: a rigid body marker is exactly 16 bytes
-    n = 300
-    datasets = [
-        (0, b"\0" + i32(n) + b"\0" * n),  # a marker set of n empty marker names (1 byte each)
-        (3, force_plate_dataset()[:-10] + i32(n) + b"\0" * n),  # n empty channel names
-        (4, i32(3) + b"\0\0" + i32(0) + i32(0) + i32(n) + b"\0" * n),  # n empty device channel names
-        (1, b"r\0" + i32(7) + i32(-1) + f32(0, 0, 0) + i32(n) + f32(*[0.0] * (3 * n)) + i32(0) * n),
-    ]
-    payload = i32(len(datasets)) + b"".join(i32(k) + body for k, body in datasets)
-    assert natnet.parse_model_definitions(payload, v).name_to_id == {"r": 7}
+def _plate(serial: bytes, channels: bytes, n_channels: int) -> bytes:
+    geometry = f32(0.5, 0.6) + f32(0, 0, 0) + f32(*[0.0] * 144) + f32(*[0.0] * 12) + i32(1) + i32(0)
+    return i32(8) + serial + b"\0" + geometry + i32(n_channels) + channels
+
+
+SMALLEST_ENTRIES = {  # pre-4.1 model definitions (no byte counts), one dataset each
+    "marker set of N empty names (1 byte each)": (0, b"\0" + i32(N) + b"\0" * N),
+    "force plate of N empty channel names": (3, _plate(b"", b"\0" * N, N)),
+    "device of N empty channel names": (4, i32(3) + b"\0\0" + i32(0) + i32(0) + i32(N) + b"\0" * N),
+    "rigid body of N markers (16 bytes each before 4.0)": (
+        1, b"r\0" + i32(7) + i32(-1) + f32(0, 0, 0) + i32(N) + f32(*[0.0] * (3 * N)) + i32(0) * N),
+}
+
+
+@pytest.mark.parametrize("case", list(SMALLEST_ENTRIES))
+def test_model_definition_bounds_take_the_smallest_entries(case):
+    kind, body = SMALLEST_ENTRIES[case]
+    defs = natnet.parse_model_definitions(i32(1) + i32(kind) + body, (3, 1))
+    assert defs.name_to_id == ({"r": 7} if kind == 1 else {})
+
+
+def test_model_definitions_force_plate_with_an_empty_serial_is_walked():
+    payload = i32(2) + i32(3) + _plate(b"", b"Fx\0Fy\0", 2) + i32(1) + rb_desc_bytes((3, 1), "cf1", 1)
+    assert natnet.parse_model_definitions(payload, (3, 1)).name_to_id == {"cf1": 1}
 
 
 def test_rigid_body_description_keeps_parent_and_offset():
@@ -631,3 +661,18 @@ def test_connect_request_layout_and_version():
     assert natnet.parse_connect_version(payload[:269]) == (3, 2, 1, 0)  # exactly long enough
     assert natnet.parse_connect_version(payload[:268]) is None
     assert natnet.parse_connect_version(bytes(271)) is None  # a plain connect asks for no version
+
+
+def test_model_definition_cuts_in_4_1_and_4_2_fields():
+    with pytest.raises(ParseError, match=r"^truncated packet: dataset byte count needs 4 bytes at offset 8, 2 left$"):
+        natnet.parse_model_definitions(i32(1) + i32(1) + b"\0\0", (4, 1))
+    body = rb_4_2("cf1", 1)
+    cut = len("cf1") + 1 + 4 + 4 + 12 + 8  # halfway through the offset orientation
+    with pytest.raises(ParseError, match=r"^truncated packet: rigid body offset orientation needs 16 bytes"):
+        natnet.parse_model_definitions(i32(1) + i32(1) + i32(cut) + body[:cut], (4, 2))
+
+
+def test_encode_defaults_are_empty_payloads():
+    assert natnet.encode_packet(natnet.NAT_KEEPALIVE) == struct.pack("<HH", natnet.NAT_KEEPALIVE, 0)
+    assert natnet.encode_request(natnet.NAT_REQUEST) == struct.pack("<HH", natnet.NAT_REQUEST, 1) + b"\0"
+    assert natnet.encode_request(natnet.NAT_REQUEST, "Ünï") == struct.pack("<HH", 2, 6) + "Ünï".encode() + b"\0"
