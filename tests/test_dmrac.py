@@ -324,3 +324,195 @@ def test_gamma_mapping_and_validation():
         AdaptiveConfig.second_order(gamma={"k_nope": 1.0})
     with pytest.raises(ValueError):
         LeaderFollowerLaw(AdaptiveConfig.second_order(gamma=(1.0, 2.0)))
+
+
+# ----------------------------------------------------------------------------- by hand
+A_M = np.array([[0.0, 1.0], [-2.0, -3.0]])
+B_M = np.array([0.0, 2.0])
+
+
+def test_lyapunov_p_by_hand():
+    # P A + A^T P = -I with A = [[0, 1], [-2, -3]]: p2 = 1/4, p3 = 1/4, p1 = 5/4
+    np.testing.assert_allclose(lyapunov_p(A_M), [[1.25, 0.25], [0.25, 0.25]], rtol=1e-12)
+    np.testing.assert_allclose(lyapunov_p(A_M, 2 * np.eye(2)), [[2.5, 0.5], [0.5, 0.5]], rtol=1e-12)
+    np.testing.assert_allclose(AdaptiveConfig(A_M, B_M).p, lyapunov_p(A_M), rtol=1e-15)  # q None: I
+
+
+@pytest.mark.parametrize(("a", "q", "match"), [
+    ([[0.0, 1.0], [0.0, -1.0]], None, "A_m must be Hurwitz"),  # an eigenvalue at 0
+    ([[0.0, 1.0], [-1.0, 0.0]], None, "A_m must be Hurwitz"),  # on the imaginary axis
+    (A_M, [[1.0, 0.5], [0.0, 1.0]], "Q must be symmetric positive definite"),
+    (A_M, [[1.0, 0.0], [0.0, 0.0]], "Q must be symmetric positive definite"),  # semi-definite
+])
+def test_lyapunov_p_refuses(a, q, match):
+    with pytest.raises(ValueError, match=match):
+        lyapunov_p(a, q)
+
+
+def test_matching_gains_by_hand():
+    cfg = AdaptiveConfig(A_M, B_M)
+    a_plant, b_plant = [[0.0, 1.0], [-5.0, -7.0]], [0.0, 4.0]
+    # k_x = (a_m row - plant row) / b = ([-2, -3] - [-5, -7]) / 4; k_r = 2 / 4; k_b = -d
+    np.testing.assert_allclose(leader_follower_matching_gains(cfg, a_plant, b_plant, d_n=1.5),
+                               [0.75, 1.0, 0.5, -1.5], rtol=1e-12)
+    a2, b2 = [[0.0, 1.0], [-1.0, -2.0]], [0.0, 8.0]
+    # k_21 = (row1 - row2) / b2, k_m2 = (a_m row - row1) / b2, k_r21 = b1 / b2, k_b = (b1 d1 - b2 d2) / b2
+    np.testing.assert_allclose(
+        follower_follower_matching_gains(cfg, a_plant, b_plant, a2, b2, d1_n=2.0, d2_n=0.5),
+        [-0.5, -0.625, 0.375, 0.5, 0.5, (4.0 * 2.0 - 8.0 * 0.5) / 8.0], rtol=1e-12)
+
+
+@pytest.mark.parametrize(("a", "b"), [
+    ([[1.0, 0.0], [-1.0, -1.0]], [0.0, 1.0]), ([[0.0, 1.0], [-1.0, -1.0]], [1e-9, 1.0]),
+    ([[0.0, 1.0], [-1.0, -1.0]], [0.0, 0.0]), ([[0.0, 1.0], [-1.0, -1.0]], [0.0, -1.0]),
+])
+def test_plant_must_be_companion_form_with_positive_gain(a, b):
+    with pytest.raises(ValueError, match=r"^plant must be in companion form"):
+        leader_follower_matching_gains(AdaptiveConfig(A_M, B_M), a, b)
+
+
+@pytest.mark.parametrize(("kw", "match"), [
+    ({"a_m": np.eye(3)}, r"^a_m must be \(2, 2\) and b_m \(2,\)"),
+    ({"b_m": [0.0, 1.0, 2.0]}, r"^a_m must be \(2, 2\)"),
+    ({"guard": "magic"},
+     r"^guard must be one of \('none', 'sigma', 'e_mod', 'projection', 'dead_zone'\), got 'magic'$"),
+    ({"gamma": {"k_q": 1.0}}, r"^unknown gamma keys \['k_q'\]; known: "),
+    ({"gamma": -1e-9}, r"^gamma must be finite and >= 0"),
+    ({"gamma": {"k_r": math.nan}}, r"^gamma must be finite and >= 0"),
+    ({"gamma": (1.0, math.inf)}, r"^gamma must be finite"),
+    ({"u_min_n": 1.0, "u_max_n": 1.0}, r"^need u_min_n < u_max_n$"),
+    ({"sigma": -1e-9}, r"^need sigma, e_mod, dead_zone >= 0 and theta_max > 0$"),
+    ({"e_mod": -1e-9}, r"^need sigma"), ({"dead_zone": -1e-9}, r"^need sigma"), ({"theta_max": 0.0}, r"^need sigma"),
+])
+def test_adaptive_config_refuses(kw, match):
+    args = {"a_m": A_M, "b_m": B_M, **kw}
+    with pytest.raises(ValueError, match=match):
+        AdaptiveConfig(**args)
+
+
+def test_adaptive_config_accepts_the_ends_and_normalises():
+    cfg = AdaptiveConfig(A_M.tolist(), [[0.0], [2.0]], gamma=0.0, sigma=0.0, e_mod=0.0, dead_zone=0.0,
+                         theta_max=1e-12)
+    assert cfg.a_m.shape == (2, 2) and cfg.b_m.shape == (2,) and cfg.b_m[1] == 2.0
+    gamma = {"k_r": 2.0}
+    cfg = AdaptiveConfig(A_M, B_M, gamma=gamma)
+    gamma["k_r"] = 5.0  # the config keeps its own copy
+    assert cfg.gamma == {"k_r": 2.0}
+    AdaptiveConfig(A_M, B_M, gamma={})  # empty: every rate defaults to 1
+    assert (cfg.bias, cfg.guard, cfg.u_min_n, cfg.u_max_n) == (True, "none", -math.inf, math.inf)
+
+
+def test_gamma_per_parameter_with_default_and_without_bias():
+    law = LeaderFollowerLaw(AdaptiveConfig(A_M, B_M, gamma={"default": 0.5, "k_r": 2.0}))
+    np.testing.assert_array_equal(law._gamma, [0.5, 0.5, 2.0, 0.5])
+    law = LeaderFollowerLaw(AdaptiveConfig(A_M, B_M, gamma={"k_r": 2.0}))  # no default: 1
+    np.testing.assert_array_equal(law._gamma, [1.0, 1.0, 2.0, 1.0])
+    law = LeaderFollowerLaw(AdaptiveConfig(A_M, B_M, gamma=(1.0, 2.0, 3.0, 4.0), bias=False))
+    np.testing.assert_array_equal(law._gamma, [1.0, 2.0, 3.0, 0.0])  # no bias: k_b does not adapt
+    law = FollowerFollowerLaw(AdaptiveConfig(A_M, B_M, gamma=0.3))
+    np.testing.assert_array_equal(law._gamma, [0.3] * 6)
+    with pytest.raises(ValueError, match=r"^gamma needs 1 or 4 elements \(k_x_vz, k_x_az, k_r, k_b\)$"):
+        LeaderFollowerLaw(AdaptiveConfig(A_M, B_M, gamma=(1.0, 2.0)))
+
+
+def test_theta0_is_checked_and_copied():
+    for bad in ([1.0, 2.0, 3.0], [1.0, 2.0, 3.0, math.nan]):
+        with pytest.raises(ValueError, match=r"^theta0 must be 4 finite values \(k_x_vz, k_x_az, k_r, k_b\)$"):
+            LeaderFollowerLaw(AdaptiveConfig(A_M, B_M), theta0=bad)
+    theta0 = np.array([1.0, 2.0, 3.0, 4.0])
+    law = LeaderFollowerLaw(AdaptiveConfig(A_M, B_M), theta0=theta0)
+    theta0[0] = 9.0
+    law.theta[1] = 7.0
+    np.testing.assert_array_equal(law.theta_ref, [1.0, 2.0, 3.0, 4.0])  # its own copies
+    assert law.gains == {"k_x_vz": 1.0, "k_x_az": 7.0, "k_r": 3.0, "k_b": 4.0}
+    fresh = LeaderFollowerLaw(AdaptiveConfig(A_M, B_M))
+    assert (fresh.rejected_count, fresh.saturated, fresh.last_output_n) == (0, False, 0.0)
+    np.testing.assert_array_equal(fresh.last_error, [0.0, 0.0])
+    np.testing.assert_array_equal(fresh.theta, np.zeros(4))
+
+
+def test_one_adaptive_step_by_hand():
+    # P = [[1.25, .25], [.25, .25]], P B_m = [0.5, 0.5]; e = x1 - x_m = [0.2, -0.1] -> s = 0.05
+    law = LeaderFollowerLaw(AdaptiveConfig(A_M, B_M, gamma=(1.0, 2.0, 3.0, 4.0)),
+                            theta0=[0.1, 0.2, 0.3, 0.4])
+    phi = np.array([0.5, 1.0, 2.0, 1.0])  # [v_z, a_z, r, 1]
+    u = law.step([0.5, 1.0], [0.3, 1.1], 2.0, 0.1)
+    assert u == pytest.approx(0.1 * 0.5 + 0.2 * 1.0 + 0.3 * 2.0 + 0.4, rel=1e-12)  # theta before the update
+    np.testing.assert_allclose(law.theta, [0.1, 0.2, 0.3, 0.4] - 0.1 * np.array([1.0, 2.0, 3.0, 4.0]) * phi * 0.05,
+                               rtol=1e-12)
+    np.testing.assert_allclose(law.last_error, [0.2, -0.1], rtol=1e-12)
+    assert not law.saturated
+
+
+@pytest.mark.parametrize(("guard", "extra"), [
+    ("sigma", lambda d: -0.5 * d),  # -sigma gamma (theta - theta_ref), sigma 0.5, gamma 1
+    ("e_mod", lambda d: -2.0 * 0.05 * d),  # -e_mod |s| gamma (theta - theta_ref), e_mod 2
+])
+def test_leakage_guards_by_hand(guard, extra):
+    law = LeaderFollowerLaw(AdaptiveConfig(A_M, B_M, gamma=1.0, guard=guard, sigma=0.5, e_mod=2.0))
+    law.theta = np.array([1.0, 0.0, 0.0, 0.0])  # 1 away from the prior (zeros) in k_x_vz
+    law.step([0.5, 1.0], [0.3, 1.1], 2.0, 0.1)
+    phi = np.array([0.5, 1.0, 2.0, 1.0])
+    expected = np.array([1.0, 0.0, 0.0, 0.0]) + 0.1 * (-phi * 0.05 + extra(np.array([1.0, 0.0, 0.0, 0.0])))
+    np.testing.assert_allclose(law.theta, expected, rtol=1e-12)
+
+
+def test_dead_zone_shrinks_the_error_signal_by_its_width():
+    law = LeaderFollowerLaw(AdaptiveConfig(A_M, B_M, gamma=1.0, guard="dead_zone", dead_zone=0.03))
+    law.step([0.5, 1.0], [0.3, 1.1], 2.0, 0.1)  # s = 0.05 -> 0.02
+    np.testing.assert_allclose(law.theta, -0.1 * np.array([0.5, 1.0, 2.0, 1.0]) * 0.02, rtol=1e-12)
+    law = LeaderFollowerLaw(AdaptiveConfig(A_M, B_M, gamma=1.0, guard="dead_zone", dead_zone=0.03))
+    law.step([0.3, 1.1], [0.5, 1.0], 2.0, 0.1)  # s = -0.05 -> -0.02
+    np.testing.assert_allclose(law.theta, 0.1 * np.array([0.3, 1.1, 2.0, 1.0]) * 0.02, rtol=1e-12)
+    law = LeaderFollowerLaw(AdaptiveConfig(A_M, B_M, gamma=1.0, guard="dead_zone", dead_zone=0.06))
+    law.step([0.5, 1.0], [0.3, 1.1], 2.0, 0.1)  # inside the zone: no adaptation
+    np.testing.assert_array_equal(law.theta, np.zeros(4))
+
+
+def test_saturation_freezes_only_the_update_that_deepens_it():
+    def law_at(u_unsat_bias, lo=-1.0, hi=1.0):
+        return LeaderFollowerLaw(AdaptiveConfig(A_M, B_M, gamma=1.0, u_min_n=lo, u_max_n=hi),
+                                 theta0=[0.0, 0.0, 0.0, u_unsat_bias])
+    # s = 0.05 > 0 lowers u (du = -dt s sum(gamma phi^2)); s < 0 raises it
+    up = law_at(1.0)  # exactly at u_max: an update that raises u is frozen
+    assert up.step([0.3, 1.1], [0.5, 1.0], 2.0, 0.1) == 1.0
+    np.testing.assert_array_equal(up.theta, [0.0, 0.0, 0.0, 1.0])
+    up_ok = law_at(1.0)  # at u_max, an update that lowers u goes on
+    up_ok.step([0.5, 1.0], [0.3, 1.1], 2.0, 0.1)
+    assert up_ok.theta[-1] < 1.0
+    down = law_at(-1.0)
+    down.step([0.5, 1.0], [0.3, 1.1], 2.0, 0.1)
+    np.testing.assert_array_equal(down.theta, [0.0, 0.0, 0.0, -1.0])
+    down_ok = law_at(-1.0)
+    down_ok.step([0.3, 1.1], [0.5, 1.0], 2.0, 0.1)
+    assert down_ok.theta[-1] > -1.0
+    inside = law_at(0.99)
+    inside.step([0.3, 1.1], [0.5, 1.0], 2.0, 0.1)
+    assert inside.theta[-1] > 0.99 and not inside.saturated
+    beyond = law_at(3.0)
+    assert beyond.step([0.5, 1.0], [0.3, 1.1], 0.0, 0.1) == 1.0 and beyond.saturated
+
+
+def test_reset_bias_by_hand():
+    law = LeaderFollowerLaw(AdaptiveConfig(A_M, B_M, u_min_n=-1.0, u_max_n=1.0), theta0=[0.1, 0.2, 0.3, 0.0])
+    law.reset_bias(0.5)  # no step yet: phi = [0, 0, 0, 1] -> k_b = u0
+    assert law.theta[-1] == 0.5 and law.theta_ref[-1] == 0.5 and law.last_output_n == 0.5
+    law.reset_bias(2.0, x1=[1.0, 2.0], r=3.0)  # k_b = u0 - (0.1 + 0.4 + 0.9); the output is clipped
+    assert law.theta[-1] == pytest.approx(2.0 - 1.4, rel=1e-12) and law.theta_ref[-1] == law.theta[-1]
+    assert law.last_output_n == 1.0
+    law.reset_bias(-2.0, x1=[1.0, 2.0])  # r missing: the last regressor (still the initial one)
+    assert law.theta[-1] == -2.0 and law.last_output_n == -1.0
+    law.step([1.0, 2.0], [1.0, 2.0], 3.0, 0.1)  # e = 0: no adaptation, phi remembered
+    law.reset_bias(0.0)
+    assert law.theta[-1] == pytest.approx(-1.4, rel=1e-12)
+    np.testing.assert_array_equal(law.theta_ref[:-1], [0.1, 0.2, 0.3])
+    with pytest.raises(ValueError, match=r"^u0_n must be finite, got nan$"):
+        law.reset_bias(math.nan)
+
+
+def test_follower_follower_regressor_and_reset_bias_by_hand():
+    law = FollowerFollowerLaw(AdaptiveConfig(A_M, B_M), theta0=[1.0, 2.0, 3.0, 4.0, 5.0, 0.0])
+    np.testing.assert_array_equal(law.regressor(np.array([0.5, 1.0]), np.array([0.2, 0.4]), 0.7),
+                                  [0.5, 1.0, 0.3, 0.6, 0.7, 1.0])
+    law.reset_bias(1.0, x2=[0.5, 1.0], x1=[0.2, 0.4], u1_n=0.7)
+    assert law.theta[-1] == pytest.approx(1.0 - (0.5 + 2.0 + 0.9 + 2.4 + 3.5), rel=1e-12)
