@@ -246,3 +246,50 @@ def test_bit_flips_are_rejected_or_still_valid(msg, pos, value):
     except DecodeError:
         return
     assert out.v == SCHEMA_VERSION and all(math.isfinite(f) for f in (out.t_s, *out.x, out.z_m))
+
+
+# ----------------------------------------------------------------------------- what a drop says
+# The message of a DecodeError / ValueError is what a node logs when it drops a payload or refuses
+# a topic: it names the kind, the field and the value.
+
+def _message(fn, *args) -> str:
+    with pytest.raises(ValueError) as info:
+        fn(*args)
+    return str(info.value)
+
+
+def test_decode_errors_say_why():
+    assert _message(decode_state, b"\xc1", "f1").startswith("malformed: ")
+    assert _message(decode_state, b"\xc1", "f1") != "malformed: None"
+    wrong_type = msgspec.msgpack.encode([SCHEMA_VERSION, "f1", "seven"])
+    detail = _message(decode_state, wrong_type, "f1")
+    assert detail.startswith("malformed: Expected") and "None" not in detail  # msgspec's reason, kept
+    other = list(msgspec.msgpack.decode(encode(state())))
+    other[0] = SCHEMA_VERSION + 1
+    assert _message(decode_state, msgspec.msgpack.encode(other), "f1") == (
+        f"version: schema version {SCHEMA_VERSION + 1}, expected {SCHEMA_VERSION}")
+    assert _message(decode_state, encode(state()), "f2") == "forged: sender 'f1' on topic of 'f2'"
+    status = encode(StatusMsg(SCHEMA_VERSION, "f1", True, "follower", "hold", False, "", T0))
+    assert _message(decode_status, status, "f3") == "forged: sender 'f1' on topic of 'f3'"
+    big = b"\x00" * (MAX_PAYLOAD_B + 1)
+    assert _message(decode_state, big, "f1") == f"oversize: {MAX_PAYLOAD_B + 1} bytes > {MAX_PAYLOAD_B}"
+
+
+def test_a_payload_of_exactly_the_limit_is_not_oversize():
+    payload = b"\x00" * MAX_PAYLOAD_B
+    assert _kind(decode_state, payload, "f1") == "malformed"
+
+
+def test_topic_errors_name_the_part_and_value():
+    assert _message(validate_id, "a b").startswith("invalid id 'a b': must match ")
+    assert _message(validate_id, "a/b", "pilot").startswith("invalid pilot 'a/b': must match ")
+    for fn, args, part in ((state_topic, ("bad id", "f1"), "swarm id 'bad id'"),
+                           (state_topic, ("s", "bad id"), "drone id 'bad id'"),
+                           (status_topic, ("bad id", "f1"), "swarm id 'bad id'"),
+                           (status_topic, ("s", "bad id"), "drone id 'bad id'"),
+                           (cmd_topic, ("bad id",), "swarm id 'bad id'"),
+                           (parse_topic, ("swarm/bad id/cmd",), "swarm id 'bad id'"),
+                           (parse_topic, ("swarm/bad id/f1/state",), "swarm id 'bad id'"),
+                           (parse_topic, ("swarm/s/bad id/state",), "drone id 'bad id'")):
+        assert _message(fn, *args).startswith(f"invalid {part}: must match "), (fn, args)
+    assert _message(parse_topic, "swarm/s") == "not a swarm bus topic: 'swarm/s'"
