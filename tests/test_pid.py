@@ -266,3 +266,31 @@ def test_altitude_cascade_holds_the_last_reference_on_bad_input_and_clips_both_w
     default = AltitudeCascade(PID(PIDGains(1.0, 0.0, 0.0)))
     assert (default.kz_per_s, default.vz_limit_mps, default.last_vz_ref_mps) == (1.0, 1.0, 0.0)
     assert default.step_altitude(0.0, -3.0, 0.0, 0.02) == pytest.approx(1.0)  # clipped at +1
+
+
+def test_clamp_details_by_hand():
+    # saturated by the new integral increment only: frozen, and the output is recomputed from the
+    # old integral, which is inside the limits again: 0.5 + 0.45 = 0.95
+    pid = PID(PIDGains(kp=1.0, ki=10.0, kd=0.0), u_min=-1.0, u_max=1.0)
+    pid.state.integral = 0.45
+    assert pid.step(0.5, 0.0, 0.1) == pytest.approx(0.95, rel=1e-12)  # unsat 0.5 + 0.45 + 0.5 = 1.45
+    assert pid.state.integral == 0.45
+    # a small e * ki (0.5) deepening saturation is frozen too; the same pushing out of it is not
+    small = PID(PIDGains(kp=1.0, ki=1.0, kd=0.0), u_min=-0.2, u_max=0.2)
+    small.step(0.5, 0.0, 0.1)
+    assert small.state.integral == 0.0
+    unwind = PID(PIDGains(kp=1.0, ki=1.0, kd=0.0), u_min=-0.2, u_max=0.2)
+    unwind.state.integral = -5.0
+    unwind.step(0.5, 0.0, 0.1)  # unsat -4.45 < u_min, e ki = 0.5 > 0: unwinds
+    assert unwind.state.integral == pytest.approx(-5.0 + 0.05, rel=1e-12)
+    # no integral gain: saturation is harmless (nothing to freeze, no division by ki)
+    p_only = PID(PIDGains(kp=1.0, ki=0.0, kd=0.0), u_min=-0.2, u_max=0.2)
+    assert p_only.step(0.5, 0.0, 0.1) == 0.2 and p_only.step(-0.5, 0.0, 0.1) == -0.2
+
+
+def test_back_calculation_gain_for_a_small_kp_and_reset_default():
+    assert PID(PIDGains(0.5, 1.0, 0.0)).k_aw_per_s == 2.0  # ki / kp for any kp > 0
+    pid = PID(PIDGains(1.0, 1.0, 0.0))
+    pid.step(1.0, 0.0, 0.1)
+    pid.reset()
+    assert pid.state.integral == 0.0 and pid.state.last_output == 0.0
