@@ -98,7 +98,7 @@ def test_steps_take_a_breakpoint_at_its_time_and_convert_points():
     assert st.points == ((1.0, 2.0), (3.0, 4.0)) and all(type(v) is float for p in st.points for v in p)
     assert [st.value(t) for t in (math.nextafter(1.0, 0.0), 1.0, math.nextafter(3.0, 0.0), 3.0, 1e9)] == [
         0.0, 2.0, 2.0, 4.0, 4.0]
-    with pytest.raises(ValueError, match=r"Steps\.points must be sorted by time"):
+    with pytest.raises(ValueError, match=r"^Steps\.points must be sorted by time$"):
         Steps(((2.0, 1.0), (1.0, 0.0)))
     assert Steps(((1.0, 1.0), (1.0, 2.0))).value(1.0) == 2.0  # equal times: the last one wins
 
@@ -178,3 +178,20 @@ def test_multisine_refuses_bad_design(period, harmonics, match):
     with pytest.raises(ValueError, match=rf"^Multisine\.{match}"):
         Multisine(1.0, period, harmonics, 1.0)
     Multisine(1.0, 1.0, (1, 2), 1.0)  # the smallest valid design next to it
+
+
+def test_prbs_is_the_seeded_generator_s_bits_slot_by_slot():
+    # the documented sequence: bit k of numpy.random.default_rng(seed).integers(0, 2) -> +-amplitude
+    p = PRBS(amplitude=0.5, clock_period_s=1.0, duration_s=3.0, seed=0, offset=0.1)
+    bits = np.random.default_rng(0).integers(0, 2, size=4)  # ceil(3 / 1) + 1 slots
+    expected = [0.1 + (0.5 if b else -0.5) for b in bits]
+    assert [p.value(k + 0.5) for k in range(3)] == pytest.approx(expected[:3], abs=1e-15)
+    assert [p.value(float(k)) for k in range(3)] == pytest.approx(expected[:3], abs=1e-15)  # on the grid
+    # just before the end, k = floor(3 - 1e-16 + 1e-9) = 3: the extra slot, not the previous one
+    assert p.value(math.nextafter(3.0, 0.0)) == pytest.approx(expected[3], abs=1e-15)
+    assert expected[3] != expected[2]
+
+
+def test_periods_and_durations_below_one_second_are_valid():
+    assert SquareWave(1.0, 0.5).value(0.3) == -1.0
+    assert PRBS(1.0, 0.1, 0.5).value(0.45) in (1.0, -1.0)

@@ -112,3 +112,12 @@ def test_the_ends_of_the_valid_ranges_are_accepted():
     tm = ThrustMap(1e-6, 1.0, thrust_min=0.0, thrust_max=1.0)
     assert tm.max_thrust_n == pytest.approx(1e-6 * GRAVITY_MPS2)
     ThrustMap(0.5, 0.5, 0.0, 1e-9)
+
+
+def test_dfz_limits_follow_the_battery_voltage():
+    tm = ThrustMap(0.5, 0.5, thrust_min=0.1, thrust_max=0.9, v_full_v=12.0)
+    lo, hi = tm.dfz_limits(10.0)  # at 10 V a throttle gives (10/12)^2 of the thrust
+    hover, k = 0.5 * GRAVITY_MPS2, (10.0 / 12.0) ** 2
+    assert lo == pytest.approx(hover - 0.9 * 2 * hover * k, rel=1e-12)
+    assert hi == pytest.approx(hover - 0.1 * 2 * hover * k, rel=1e-12)
+    assert tm.to_thrust_norm(lo, 10.0) == pytest.approx(0.9) and tm.to_thrust_norm(hi, 10.0) == pytest.approx(0.1)
