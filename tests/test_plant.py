@@ -2,12 +2,22 @@
 
 from __future__ import annotations
 
+import math
+
 import control as ct
 import numpy as np
 import pytest
 
 from swarmctl.sim.battery import Battery, BatteryParams
-from swarmctl.sim.plant import GRAVITY_MPS2, PAPER_VZ_DEN, PAPER_VZ_NUM, Plant, PlantParams
+from swarmctl.sim.plant import (
+    GRAVITY_MPS2,
+    PAPER_VZ_DEN,
+    PAPER_VZ_NUM,
+    Plant,
+    PlantParams,
+    motor_current_a,
+    thrust_scale,
+)
 
 
 def step_response(params: PlantParams, dfz_n: float, t_end_s: float = 3.0, dt_s: float = 0.001):
@@ -174,3 +184,130 @@ def test_the_delay_holds_at_the_control_tick_rate():
     # 50 Hz ticks of 20 ms (10 substeps each): a 20 ms delay answers in the second tick, 21 ms too
     # (it lands inside it); 40 ms in the third, 41 ms in the third as well, 0 in the first
     assert [first_response_substep(d, tick_s=0.02) for d in (0.0, 0.020, 0.021, 0.040, 0.041)] == [1, 2, 2, 3, 3]
+
+
+# ----------------------------------------------------------------------------- by hand
+def test_ground_effect_by_hand():
+    assert PlantParams().ground_effect(0.0) == 1.0  # radius 0: none
+    p = PlantParams(ground_effect_radius_m=0.2)
+    # 1 / (1 - (R / 4h)^2): at h = R, ratio 1/4
+    assert p.ground_effect(0.2) == pytest.approx(1.0 / (1.0 - 1.0 / 16.0), rel=1e-12)
+    assert p.ground_effect(1.0) == pytest.approx(1.0 / (1.0 - 0.05 ** 2), rel=1e-12)
+    # capped at ratio 1/2 (4/3) from h = R / 2 down to the ground and below it
+    for h in (0.1, 0.05, 0.0, -1.0):
+        assert p.ground_effect(h) == pytest.approx(4.0 / 3.0, rel=1e-12), h
+    assert p.ground_effect(0.1000001) < 4.0 / 3.0
+
+
+@pytest.mark.parametrize("k", [0.0, 0.3, -0.5, 0.9, 5e-13])
+def test_thrust_curve_and_its_inverse_by_hand(k):
+    p = PlantParams(thrust_curve=k)
+    for u in (0.0, 0.25, 0.5, 1.0):
+        assert p.thrust_fraction(u) == pytest.approx((1 - k) * u + k * u * u, rel=1e-12, abs=1e-15)
+        assert p.thrust_command_for(p.thrust_fraction(u)) == pytest.approx(u, rel=1e-9, abs=1e-12)
+    # k = 0.3: u = (-(0.7) + sqrt(0.49 + 1.2 f)) / 0.6; f = 0.5 -> u = (-0.7 + sqrt(1.09)) / 0.6
+    if k == 0.3:
+        assert p.thrust_command_for(0.5) == pytest.approx((-0.7 + math.sqrt(1.09)) / 0.6, rel=1e-12)
+    if k == 0.0:
+        assert p.thrust_command_for(0.37) == 0.37
+
+
+def test_with_spread_draws_three_factors_from_the_rng():
+    p = PlantParams()
+    assert p.with_spread(np.random.default_rng(1), 0.0) is p
+    assert p.with_spread(np.random.default_rng(1), -0.1) is p
+    k = 1.0 + np.random.default_rng(5).uniform(-0.2, 0.2, size=3)
+    q = p.with_spread(np.random.default_rng(5), 0.2)
+    assert (q.drag_n_per_mps, q.motor_tau_s, q.max_thrust_n) == pytest.approx(
+        (p.drag_n_per_mps * k[0], p.motor_tau_s * k[1], p.max_thrust_n * k[2]), rel=1e-12)
+    assert (q.mass_kg, q.lead_zero_rps, q.delay_s) == (p.mass_kg, p.lead_zero_rps, p.delay_s)
+
+
+def test_motor_current_by_momentum_theory():
+    p = PlantParams(rotor_area_m2=0.04, propulsion_efficiency=0.5)
+    # P = T^1.5 / sqrt(2 rho A), I = P / eta / V
+    assert motor_current_a(p, 4.0, 16.0) == pytest.approx(8.0 / math.sqrt(2 * 1.225 * 0.04) / 0.5 / 16.0, rel=1e-12)
+    assert motor_current_a(p, 0.0, 16.0) == 0.0 and motor_current_a(p, -1.0, 16.0) == 0.0
+    assert motor_current_a(p, 4.0, 0.0) == 0.0 and motor_current_a(p, 4.0, -1.0) == 0.0
+    assert motor_current_a(p, 1e-9, 16.0) > 0.0
+
+
+def test_thrust_scale_by_hand():
+    assert thrust_scale(None) == 1.0
+    battery = Battery(BatteryParams())
+    full = battery.params.full_voltage_v
+    battery.voltage_v = 0.8 * full
+    assert thrust_scale(battery) == pytest.approx(0.64, rel=1e-12)
+    assert thrust_scale(battery, 3.0) == pytest.approx(0.512, rel=1e-12)
+
+
+def test_hover_thrust_norm_by_hand():
+    p = PlantParams(mass_kg=0.5, payload_kg=0.1, max_thrust_n=10.0)
+    plant = Plant(p, position_ned_m=(0.0, 0.0, -5.0))
+    assert plant.hover_thrust_norm() == pytest.approx(0.6 * GRAVITY_MPS2 / 10.0, rel=1e-12)
+    ge = Plant(PlantParams(mass_kg=0.5, max_thrust_n=10.0, ground_effect_radius_m=0.4), position_ned_m=(0, 0, -0.2))
+    assert ge.hover_thrust_norm() == pytest.approx(0.5 * GRAVITY_MPS2 / (10.0 * 4.0 / 3.0), rel=1e-12)
+    exact = Plant(PlantParams(mass_kg=1.0, max_thrust_n=GRAVITY_MPS2), position_ned_m=(0, 0, -5.0))
+    assert exact.hover_thrust_norm() == pytest.approx(1.0, rel=1e-12)  # all the thrust there is: still hovers
+    heavy = Plant(PlantParams(mass_kg=1.0, max_thrust_n=0.99 * GRAVITY_MPS2), position_ned_m=(0, 0, -5.0))
+    assert heavy.hover_thrust_norm() == math.inf
+    curved = Plant(PlantParams(mass_kg=0.5, max_thrust_n=10.0, thrust_curve=0.3), position_ned_m=(0, 0, -5.0))
+    assert curved.params.thrust_fraction(curved.hover_thrust_norm()) == pytest.approx(0.5 * GRAVITY_MPS2 / 10.0)
+
+
+def test_hovering_starts_in_steady_hover():
+    p = PlantParams(payload_kg=0.05, ground_effect_radius_m=0.3)
+    plant = Plant.hovering(p, -1.5)  # the sign of the altitude does not matter
+    assert plant.position_ned_m[2] == -1.5 and not plant.on_ground
+    assert plant.thrust_n == pytest.approx(p.total_mass_kg * GRAVITY_MPS2, rel=1e-12)
+    u = plant.hover_thrust_norm()
+    for _ in range(100):
+        plant.step(0.01, u)
+    assert abs(plant.position_ned_m[2] + 1.5) < 1e-6 and abs(plant.velocity_ned_mps[2]) < 1e-6
+    on_battery = Plant.hovering(PlantParams(), 2.0, battery=Battery(BatteryParams()))
+    v_settled = on_battery.battery.voltage_v
+    u = on_battery.hover_thrust_norm()
+    for _ in range(50):
+        on_battery.step(0.01, u)
+    assert abs(on_battery.position_ned_m[2] + 2.0) < 1e-3  # sag settled first: no drop at the start
+    assert on_battery.battery.voltage_v == pytest.approx(v_settled, abs=5e-3)
+
+
+def test_step_input_handling():
+    hover = PlantParams().total_mass_kg * GRAVITY_MPS2 / PlantParams().max_thrust_n
+
+    def after(**kw):
+        plant = Plant.hovering(PlantParams(delay_s=0.0), 2.0)
+        plant.step(**{"dt_s": 0.2, "thrust_norm": hover, **kw})
+        return plant
+
+    base = after()
+    assert after(dt_s=0.0).time_s == 0.0 and after(dt_s=-1.0).time_s == 0.0
+    assert base.time_s == pytest.approx(0.2, rel=1e-12)
+    for bad in (math.nan, math.inf, -math.inf):  # non-finite thrust counts as 0 (falls)
+        assert after(thrust_norm=bad).velocity_ned_mps[2] == pytest.approx(
+            after(thrust_norm=0.0).velocity_ned_mps[2], rel=1e-12)
+    assert after(thrust_norm=0.0).velocity_ned_mps[2] > 0.5
+    assert after(thrust_norm=2.0).velocity_ned_mps[2] == pytest.approx(after(thrust_norm=1.0).velocity_ned_mps[2])
+    assert after(thrust_norm=-1.0).velocity_ned_mps[2] == pytest.approx(after(thrust_norm=0.0).velocity_ned_mps[2])
+    assert after(armed=False).velocity_ned_mps[2] > after(thrust_norm=0.0).velocity_ned_mps[2]  # no thrust at once
+    tilted = after(roll_rad=0.2, pitch_rad=-0.1, yaw_rad=0.3)
+    assert tilted.attitude_rad == pytest.approx(0.0 + np.array([0.2, -0.1, 0.3]) * (1 - math.exp(-0.2 / 0.08)),
+                                                rel=1e-9)
+    held = Plant.hovering(PlantParams(delay_s=0.0), 2.0)
+    held.step(0.2, hover, 0.2, 0.0, 0.0)
+    before = held.attitude_rad.copy()
+    held.step(0.2, hover, math.nan, 0.5, 0.0)  # one non-finite angle: the whole setpoint holds
+    np.testing.assert_allclose(held.attitude_rad, before, rtol=1e-12)
+
+
+def test_step_substeps_to_at_most_max_substep():
+    plant = Plant.hovering(PlantParams(), 2.0, max_substep_s=0.003)
+    plant.step(0.01, 0.0)  # 4 substeps of 2.5 ms
+    a = Plant.hovering(PlantParams(), 2.0, max_substep_s=0.0025)
+    for _ in range(4):
+        a.step(0.0025, 0.0)
+    np.testing.assert_allclose(plant.velocity_ned_mps, a.velocity_ned_mps, rtol=1e-12)
+    b = Plant.hovering(PlantParams(), 2.0, max_substep_s=0.0025)
+    b.step(0.0025 * 4, 0.0)  # exactly 4 steps, not 5 (the 1e-9 tolerance)
+    np.testing.assert_allclose(b.velocity_ned_mps, a.velocity_ned_mps, rtol=1e-12)
