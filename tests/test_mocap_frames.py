@@ -206,3 +206,99 @@ def test_round_trip_any_orientation(q, up, yaw_offset):
     roll, pitch, yaw = frames.quaternion_to_euler(q_ned)
     if abs(abs(pitch) - math.pi / 2) > 1e-3:
         assert q_equal(frames.euler_to_quaternion(roll, pitch, yaw), q_ned)
+
+
+# ----------------------------------------------------------------------------- primitives by hand
+S = math.sqrt(0.5)
+
+
+def _axis_angle(axis, angle):
+    axis = np.asarray(axis, float) / np.linalg.norm(axis)
+    return np.concatenate([[math.cos(angle / 2)], math.sin(angle / 2) * axis])
+
+
+def test_hamilton_product_rules_by_hand():
+    one, i, j, k = (np.eye(4)[n] for n in range(4))
+    mul = frames.quaternion_multiply
+    np.testing.assert_array_equal(mul(i, j), k)
+    np.testing.assert_array_equal(mul(j, k), i)
+    np.testing.assert_array_equal(mul(k, i), j)
+    np.testing.assert_array_equal(mul(j, i), -k)
+    np.testing.assert_array_equal(mul(i, i), -one)
+    np.testing.assert_array_equal(mul(one, k), k)
+    a, b = np.array([1.0, 2.0, 3.0, 4.0]), np.array([5.0, 6.0, 7.0, 8.0])
+    np.testing.assert_array_equal(mul(a, b), [1 * 5 - 2 * 6 - 3 * 7 - 4 * 8, 1 * 6 + 2 * 5 + 3 * 8 - 4 * 7,
+                                              1 * 7 - 2 * 8 + 3 * 5 + 4 * 6, 1 * 8 + 2 * 7 - 3 * 6 + 4 * 5])
+    np.testing.assert_array_equal(frames.quaternion_conjugate(a), [1.0, -2.0, -3.0, -4.0])
+
+
+def test_quaternion_to_matrix_by_hand():
+    np.testing.assert_allclose(frames.quaternion_to_matrix([S, 0, 0, S]), [[0, -1, 0], [1, 0, 0], [0, 0, 1]],
+                               atol=1e-15)  # 90 deg about z
+    np.testing.assert_allclose(frames.quaternion_to_matrix([S, S, 0, 0]), [[1, 0, 0], [0, 0, -1], [0, 1, 0]],
+                               atol=1e-15)  # about x
+    np.testing.assert_allclose(frames.quaternion_to_matrix([S, 0, S, 0]), [[0, 0, 1], [0, 1, 0], [-1, 0, 0]],
+                               atol=1e-15)  # about y
+    np.testing.assert_allclose(frames.quaternion_to_matrix([2.0, 0, 0, 0]), np.eye(3), atol=1e-15)  # normalized
+
+
+@pytest.mark.parametrize("q", [
+    _axis_angle([1, 0, 0], 0.3), _axis_angle([1, 0, 0], math.pi), _axis_angle([0, 1, 0], math.pi),
+    _axis_angle([0, 0, 1], math.pi), _axis_angle([1, 0, 0], 3.0), _axis_angle([0, 1, 0], 3.0),
+    _axis_angle([0, 0, 1], 3.0), _axis_angle([1, 2, 3], 2.0), _axis_angle([-3, 1, 0.5], 2.9),
+    _axis_angle([0.2, -1, 0.1], 3.1), _axis_angle([0.1, 0.2, -1], 2.8), np.array([1.0, 0, 0, 0]),
+], ids=lambda q: np.array2string(np.round(q, 2)))
+def test_matrix_to_quaternion_every_branch_recovers_the_rotation(q):
+    # Shepperd's four branches: small angles (w largest), and near-180 deg about x, y, z
+    expected = q if q[0] >= 0 else -q
+    np.testing.assert_allclose(frames.matrix_to_quaternion(frames.quaternion_to_matrix(q)), expected, atol=1e-12)
+
+
+def test_matrix_to_quaternion_refuses_non_rotations():
+    for r in (np.diag([1.0, 1.0, -1.0]), np.diag([2.0, 0.5, 1.0]), np.eye(3) * (1 + 1e-5)):
+        with pytest.raises(ValueError, match=r"^not a proper rotation matrix \(reflection or non-orthonormal\)$"):
+            frames.matrix_to_quaternion(r)
+    almost = frames.quaternion_to_matrix(_axis_angle([1, 2, 3], 1.0)) + 1e-8
+    frames.matrix_to_quaternion(almost)  # within the 1e-6 tolerance
+
+
+def test_normalize_quaternion_limits_and_sign():
+    np.testing.assert_array_equal(frames.normalize_quaternion([0.0, 1.0, 0.0, 0.0]), [0.0, 1.0, 0.0, 0.0])  # w = 0 kept
+    np.testing.assert_allclose(frames.normalize_quaternion([-2.0, 0.0, 0.0, 0.0]), [1.0, 0.0, 0.0, 0.0])
+    np.testing.assert_allclose(frames.normalize_quaternion([0.0, 2e-9, 0.0, 0.0]), [0.0, 1.0, 0.0, 0.0])
+    for bad in ([0.0, 5e-10, 0.0, 0.0], [0.0] * 4, [math.nan, 1.0, 0.0, 0.0], [math.inf, 0.0, 0.0, 0.0]):
+        with pytest.raises(ValueError, match=r"^not a rotation quaternion: "):
+            frames.normalize_quaternion(bad)
+
+
+def test_euler_quaternion_by_hand_and_gimbal_clip():
+    np.testing.assert_allclose(frames.euler_to_quaternion(math.pi / 2, 0, 0), [S, S, 0, 0], atol=1e-15)
+    np.testing.assert_allclose(frames.euler_to_quaternion(0, math.pi / 2, 0), [S, 0, S, 0], atol=1e-15)
+    np.testing.assert_allclose(frames.euler_to_quaternion(0, 0, math.pi / 2), [S, 0, 0, S], atol=1e-15)
+    roll, pitch, yaw = 0.3, -0.2, 1.1  # Z-Y-X: yaw, then pitch, then roll = q_z ⊗ q_y ⊗ q_x
+    mul = frames.quaternion_multiply
+    composed = mul(mul(_axis_angle([0, 0, 1], yaw), _axis_angle([0, 1, 0], pitch)), _axis_angle([1, 0, 0], roll))
+    np.testing.assert_allclose(frames.euler_to_quaternion(roll, pitch, yaw), composed, atol=1e-15)
+    assert frames.quaternion_to_euler(composed) == pytest.approx((roll, pitch, yaw), abs=1e-12)
+    assert frames.quaternion_to_euler(frames.euler_to_quaternion(0, math.pi / 2, 0))[1] == pytest.approx(math.pi / 2)
+    assert frames.quaternion_to_euler(frames.euler_to_quaternion(0, -math.pi / 2, 0))[1] == pytest.approx(
+        -math.pi / 2)
+    assert frames.euler_to_quaternion(0, 0, 3 * math.pi / 2)[0] >= 0.0  # w >= 0 for any yaw
+
+
+def test_frame_config_messages_and_maps_are_copies():
+    with pytest.raises(ValueError, match=r"^up_axis must be 'y' or 'z', got 'x'$"):
+        MocapFrameConfig(up_axis="x")
+    for bad in (math.nan, math.inf):
+        with pytest.raises(ValueError, match=r"^yaw_offset_rad must be finite$"):
+            MocapFrameConfig(yaw_offset_rad=bad)
+    assert (MocapFrameConfig().up_axis, MocapFrameConfig().yaw_offset_rad) == ("y", 0.0)
+    cfg = MocapFrameConfig(up_axis="z", yaw_offset_rad=0.4)
+    a = frames.motive_to_ned_matrix(cfg)
+    a[0, 0] = 99.0  # the caller's copy only
+    assert frames.motive_to_ned_matrix(cfg)[0, 0] != 99.0
+    b = frames.body_axis_map(cfg)
+    b[0, 0] = 99.0
+    assert frames.body_axis_map(cfg)[0, 0] != 99.0
+    np.testing.assert_allclose(frames.position_ned_to_motive(frames.position_motive_to_ned([1, 2, 3], cfg), cfg),
+                               [1, 2, 3], atol=1e-12)
