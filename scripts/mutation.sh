@@ -27,7 +27,7 @@ MODULES=(
   "report|src/swarmctl/report.py|tests/test_report.py|swarmctl.report.x_step_metrics* swarmctl.report.x__rms* swarmctl.report.x__halves* swarmctl.report.x_flew_whole_profile*|"
   "graph|src/swarmctl/graph.py|tests/test_graph.py tests/test_config.py||$NOCLI"
   "config|src/swarmctl/config.py|tests/test_config.py tests/test_config_bounds.py tests/test_config_types.py|swarmctl.config.xǁ_Loaderǁvalue*|$NOCLI"
-  "config_cross|src/swarmctl/config.py|tests/test_config.py tests/test_config_bounds.py tests/test_config_types.py|swarmctl.config.x__check_swarm*|$NOCLI"
+  "config_cross|src/swarmctl/config.py|tests/test_config_rules.py tests/test_config.py tests/test_config_bounds.py tests/test_config_types.py|swarmctl.config.x__check_swarm*|$NOCLI"
   "bus_schema|src/swarmctl/bus/schema.py|tests/test_bus_schema.py||"
   "peer_bus_seq|src/swarmctl/bus/peer_bus.py|tests/test_peer_bus_seq.py|swarmctl.bus.peer_bus.xǁPeerBusǁ_on_state* swarmctl.bus.peer_bus.xǁPeerBusǁ_on_status*|"
   "auth_replay|src/swarmctl/bus/auth.py|tests/test_peer_bus_seq.py tests/test_bus_auth.py|swarmctl.bus.auth.xǁReplayGuardǁ*|"

@@ -1,0 +1,119 @@
+"""swarmctl.config: each cross-field rule refuses under its key with its reason, and lets its edge through.
+
+One case per rule of ``_check_swarm`` (drones, ids, URLs and ports, duplicates, edges, the DMRAC
+matrices, thrust limits, failsafe timers, broker and TLS, start altitude, hold positions, PX4
+parameters). A refused case asserts the problem under the rule's key, word for word; the
+neighbouring accepted case (a limit exactly met, a port at the end of its range) loads.
+"""
+
+from __future__ import annotations
+
+import math
+
+import pytest
+
+from swarmctl.config import ConfigError
+from test_config_bounds import load_with
+
+REFUSED = [
+    (("drones",), [], "drones", "expected at least one drone"),
+    (("drones",), "leader", "drones", "expected a list of drones, got 'leader'"),
+    (("drones", 2, "id"), "f 2", "drones[2].id", "expected 1-32 characters of [A-Za-z0-9_-], got 'f 2'"),
+    (("drones", 2, "url"), "http://0.0.0.0:14542", "drones[2].url",
+     "expected a MAVSDK URL such as udpin://0.0.0.0:14541, got 'http://0.0.0.0:14542'"),
+    (("drones", 2, "url"), "udpin://:14542", "drones[2].url",
+     "MAVSDK 4 rejects 'udpin://:14542': write udpin://0.0.0.0:PORT"),
+    (("drones", 2, "url"), "udpin://0.0.0.0:65536", "drones[2].url",
+     "expected a port in 1..65535, got 65536 in 'udpin://0.0.0.0:65536'"),
+    (("drones", 2, "url"), "udpin://0.0.0.0:0", "drones[2].url", "expected a port in 1..65535, got 0 in 'udpin://0.0.0.0:0'"),
+    (("drones", 2, "id"), "f1", "drones[2].id", "duplicate id 'f1' (also drones[1])"),
+    (("drones", 2, "system_id"), 1, "drones[2].system_id", "duplicate system id 1 (also drones[0])"),
+    (("drones", 2, "url"), "udpin://127.0.0.1:14540", "drones[2].url", "duplicate udp port 14540 (also drones[0])"),
+    (("edges",), "leader -> f1", "edges", "expected a list of 'from -> to' strings, got 'leader -> f1'"),
+    (("control", "dmrac", "a_m"), [[0.0, 1.0], [0.0, -1.0]], "control.dmrac.a_m", None),  # an eigenvalue at 0
+    (("control", "dmrac", "q"), [[1.0, 0.5], [0.0, 1.0]], "control.dmrac.q",
+     "expected a symmetric positive definite matrix"),
+    (("control", "dmrac", "q"), [[1.0, 0.0], [0.0, 0.0]], "control.dmrac.q",
+     "expected a symmetric positive definite matrix"),
+    (("control", "thrust", "thrust_min"), 0.9, "control.thrust.thrust_min", "expected thrust_min < thrust_max"),
+    (("failsafe", "neighbour_stale_s"), 10.0, "failsafe.neighbour_stale_s",
+     "expected less than failsafe.neighbour_lost_s (10 s), got 10 s"),
+    (("broker",), "http://host:1883", "broker", None),
+    (("profile", "start_altitude_m"), 0.3, "profile.start_altitude_m",
+     "expected between failsafe.min_altitude_m (0.3) and failsafe.max_altitude_m (10), got 0.3"),
+    (("profile", "start_altitude_m"), 10.0, "profile.start_altitude_m",
+     "expected between failsafe.min_altitude_m (0.3) and failsafe.max_altitude_m (10), got 10"),
+    (("drones", 1, "hold_ned_m"), [1.0], "drones[1].hold_ned_m", "expected [north, east] in metres or null, got [1.0]"),
+    (("drones", 1, "hold_ned_m"), [1.0, 2.0, 3.0], "drones[1].hold_ned_m",
+     "expected [north, east] in metres or null, got [1.0, 2.0, 3.0]"),
+    (("drones", 1, "hold_ned_m"), [1.0, math.inf], "drones[1].hold_ned_m",
+     "expected [north, east] in metres or null, got [1.0, inf]"),
+    (("drones", 1, "hold_ned_m"), [1.0, "x"], "drones[1].hold_ned_m",
+     "expected [north, east] in metres or null, got [1.0, 'x']"),
+    (("px4_params",), {"mpc_thr_hover": 0.5}, "px4_params.mpc_thr_hover",
+     "expected a PX4 parameter name (A-Z, 0-9, _; at most 16 characters)"),
+    (("px4_params",), {"MPC_THR_HOVER": "half"}, "px4_params.MPC_THR_HOVER", "expected a finite number, got 'half'"),
+    (("px4_params",), {"MPC_THR_HOVER": math.nan}, "px4_params.MPC_THR_HOVER", "expected a finite number, got nan"),
+]
+
+
+def _problems(tmp_path, path, value) -> list[tuple[str, str]]:
+    with pytest.raises(ConfigError) as err:
+        load_with(tmp_path, path, value)
+    return err.value.problems
+
+
+@pytest.mark.parametrize(("path", "value", "key", "why"), REFUSED,
+                         ids=[f"{c[2]}={c[1]!r}"[:60] for c in REFUSED])
+def test_a_cross_field_rule_refuses_under_its_key(tmp_path, path, value, key, why):
+    problems = _problems(tmp_path, path, value)
+    mine = [p for p in problems if p[0] == key]
+    assert len(mine) == 1, problems
+    if why is not None:
+        assert mine[0][1] == why
+
+
+def test_matrix_and_broker_messages(tmp_path):
+    (why,) = [w for k, w in _problems(tmp_path, ("control", "dmrac", "a_m"), [[0.0, 1.0], [0.0, -1.0]])
+              if k == "control.dmrac.a_m"]
+    assert why.startswith("expected a Hurwitz matrix (eigenvalues [")
+    (why,) = [w for k, w in _problems(tmp_path, ("broker",), "http://user:secret@host:1883") if k == "broker"]
+    assert why.startswith("expected mqtt://host:port or mqtts://host:port, got ") and "secret" not in why
+    problems = _problems_with_broker_tls(tmp_path)
+    assert ("broker", "security.tls is true: expected an mqtts:// URL, got 'mqtt://host:1883'") in problems
+
+
+def _problems_with_broker_tls(tmp_path):
+    import yaml
+
+    from swarmctl.config import load_swarm
+    from test_config_bounds import BASE
+
+    data = yaml.safe_load(yaml.safe_dump(BASE))
+    data["broker"] = "mqtt://host:1883"
+    data.setdefault("security", {})["tls"] = True
+    p = tmp_path / "tls.yaml"
+    p.write_text(yaml.safe_dump(data))
+    with pytest.raises(ConfigError) as err:
+        load_swarm(p)
+    return err.value.problems
+
+
+ACCEPTED = [
+    (("drones", 2, "url"), "udpin://0.0.0.0:65535"),
+    (("drones", 2, "url"), "udpin://0.0.0.0:1"),
+    (("drones", 2, "url"), "serial:///dev/ttyACM0:57600"),
+    (("failsafe", "neighbour_stale_s"), 9.999),
+    (("control", "thrust", "thrust_min"), 0.8999),
+    (("profile", "start_altitude_m"), 0.30001),
+    (("profile", "start_altitude_m"), 9.999),
+    (("drones", 1, "hold_ned_m"), [1.0, -2]),
+    (("drones", 1, "hold_ned_m"), None),
+    (("px4_params",), {"MPC_THR_HOVER": 0.5, "COM_OF_LOSS_T": 1}),
+    (("broker",), "mqtt://127.0.0.1:1883"),
+]
+
+
+@pytest.mark.parametrize(("path", "value"), ACCEPTED, ids=[f"{c[0][-1]}={c[1]!r}" for c in ACCEPTED])
+def test_the_edge_of_a_cross_field_rule_loads(tmp_path, path, value):
+    load_with(tmp_path, path, value)
