@@ -9,6 +9,7 @@ import control as ct
 import numpy as np
 import pytest
 
+from swarmctl.control import tuning
 from swarmctl.control.tuning import (
     DEFAULT_MIN_PHASE_MARGIN_DEG,
     check_design,
@@ -199,3 +200,40 @@ def test_paper_design_predicts_its_closed_loop_step():
     over, settle = step_prediction(t, y, band=0.1)
     assert over == pytest.approx(4.3, abs=0.2)  # docs/control.md: 4.3 % on a unit step
     assert 0.2 < settle < 0.4
+
+
+# ----------------------------------------------------------------------------- by hand
+def test_companion_reference_model_by_hand():
+    a_m, b_m = tuning.companion_reference_model(3.0, 0.6)
+    np.testing.assert_array_equal(a_m, [[0.0, 1.0], [-9.0, -2.0 * 0.6 * 3.0]])
+    np.testing.assert_array_equal(b_m, [0.0, 9.0])
+
+
+def test_closed_loop_poles_by_hand():
+    # R = 2 + 2/s + 0.5 s / (0.1 s + 1), G = 1 / (s + 1): characteristic polynomial
+    # s (0.1 s + 1)(s + 1) + 2 s (0.1 s + 1) + 2 (0.1 s + 1) + 0.5 s^2 = 0.1 (s^3 + 18 s^2 + 32 s + 20)
+    poles = tuning.closed_loop_poles([1.0], [1.0, 1.0], 0.0, 2.0, 2.0, 0.5, 0.1)
+    np.testing.assert_allclose(np.sort_complex(poles), np.sort_complex(np.roots([1.0, 18.0, 32.0, 20.0])),
+                               rtol=1e-9)
+
+
+def test_closed_loop_step_by_hand():
+    # PI 2 + 2/s on 1/(s + 1): L/(1 + L) = 2 (s + 1) / ((s + 1)(s + 2)) = 2 / (s + 2) -> 1 - exp(-2 t)
+    t, y = tuning.closed_loop_step([1.0], [1.0, 1.0], 0.0, 2.0, 2.0, 0.0, 0.0, horizon_s=3.0, n_points=61)
+    assert len(t) == 61 and t[-1] == 3.0
+    np.testing.assert_allclose(y, 1.0 - np.exp(-2.0 * t), atol=1e-9)
+    t, _ = tuning.closed_loop_step([1.0], [1.0, 1.0], 0.0, 2.0, 2.0, 0.0, 0.0)
+    assert (len(t), t[-1]) == (801, 4.0)  # the defaults
+
+
+def test_reference_model_fit_of_an_exact_second_order_loop():
+    # P = 4 on 1 / (s (s + 2)): closed loop 4 / (s^2 + 2 s + 4): wn = 2, zeta = 0.5 exactly
+    fit = tuning.fit_reference_model([1.0], [1.0, 2.0, 0.0], 0.0, 4.0, 0.0, 0.0, 0.0)
+    assert (fit.wn_rps, fit.zeta) == pytest.approx((2.0, 0.5), rel=1e-6)
+    assert fit.rms_fit_error < 1e-9
+    np.testing.assert_allclose(fit.a_m, [[0.0, 1.0], [-4.0, -2.0]], rtol=1e-6)
+    # a derivative term with its filter: 4 + 1 s / (0.5 s + 1) is not second order; its fit differs
+    other = tuning.fit_reference_model([1.0], [1.0, 2.0, 0.0], 0.0, 4.0, 0.0, 1.0, 0.5)
+    assert abs(other.wn_rps - 2.0) > 0.05
+    assert other.zeta != pytest.approx(
+        tuning.fit_reference_model([1.0], [1.0, 2.0, 0.0], 0.0, 4.0, 0.0, 1.0, 0.0).zeta, rel=1e-3)
