@@ -302,3 +302,32 @@ def test_frame_config_messages_and_maps_are_copies():
     assert frames.body_axis_map(cfg)[0, 0] != 99.0
     np.testing.assert_allclose(frames.position_ned_to_motive(frames.position_motive_to_ned([1, 2, 3], cfg), cfg),
                                [1, 2, 3], atol=1e-12)
+
+
+@pytest.mark.parametrize("q", [
+    _axis_angle([0, 1, 0], 0.4), _axis_angle([0, 0, 1], 0.4), _axis_angle([1, 2, 3], 0.5),
+    _axis_angle([1, 0, 0], math.pi - 1e-7), _axis_angle([0, 1, 0], math.pi - 1e-7),
+    _axis_angle([0, 0, 1], math.pi - 1e-7), _axis_angle([0.6, 0.8, 0.0], math.pi - 1e-7),
+    _axis_angle([0.0, 0.6, 0.8], math.pi - 1e-7), _axis_angle([0.8, 0.0, 0.6], math.pi - 1e-7),
+], ids=lambda q: np.array2string(np.round(q, 3)))
+def test_matrix_to_quaternion_is_accurate_where_only_one_branch_is(q):
+    # near 180 deg three of the four Shepperd divisors are ~0: only the right branch keeps 1e-12
+    np.testing.assert_allclose(frames.matrix_to_quaternion(frames.quaternion_to_matrix(q)),
+                               q if q[0] >= 0 else -q, atol=1e-12)
+
+
+def test_rotation_tolerances_each_matter():
+    with pytest.raises(ValueError, match=r"^not a proper rotation"):
+        frames.matrix_to_quaternion(np.eye(3) * (1 + 4e-6))  # orthonormal to allclose, det off by 1.2e-5
+    with pytest.raises(ValueError, match=r"^not a proper rotation"):
+        frames.matrix_to_quaternion(np.diag([1.2, 1 / 1.2, 1.0]))  # det exactly 1, not orthonormal
+
+
+def test_positions_take_any_shape_of_three_and_use_the_yawed_map():
+    cfg = MocapFrameConfig(up_axis="y", yaw_offset_rad=0.4)
+    column = np.array([[1.0], [2.0], [3.0]])
+    assert frames.position_motive_to_ned(column, cfg).shape == (3,)
+    assert frames.position_ned_to_motive(column, cfg).shape == (3,)
+    np.testing.assert_allclose(frames.motive_to_ned_matrix(cfg) @ [1.0, 2.0, 3.0],
+                               frames.position_motive_to_ned([1, 2, 3], cfg), atol=1e-15)
+    assert not np.allclose(frames.motive_to_ned_matrix(cfg), frames.body_axis_map(cfg))  # yaw: A != B
