@@ -15,6 +15,7 @@ cd "$(dirname "$0")/.."
 ROOT=$PWD
 OUT=${MUTATION_DIR:-$ROOT/.mutation}
 JOBS=${JOBS:-$(nproc)}
+export HYPOTHESIS_PROFILE=mutation  # tests/conftest.py: derandomized, no timing health checks
 command -v mutmut >/dev/null || pip install -q -e '.[mutation]'
 
 # name | source file | its fast tests | mutant-name globs (empty: the whole file) | pytest -k (empty: all)

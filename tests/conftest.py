@@ -18,7 +18,7 @@ from __future__ import annotations
 import os
 
 import pytest
-from hypothesis import settings
+from hypothesis import HealthCheck, settings
 
 import swarmctl.bus.broker
 from free_ports import free_port
@@ -31,6 +31,10 @@ swarmctl.bus.broker.free_tcp_port = lambda host="127.0.0.1": free_port()  # befo
 # randomized search outside CI; what it finds becomes an explicit @example (docs/testing.md).
 settings.register_profile("ci", derandomize=True, database=None, print_blob=True)
 settings.register_profile("explore", max_examples=2000, print_blob=True)
+# scripts/mutation.sh: the same examples as "ci", without the timing health checks (a mutant run on a
+# loaded machine is slow by nature, and a failed health check would stop the whole module's run)
+settings.register_profile("mutation", derandomize=True, database=None, deadline=None,
+                          suppress_health_check=list(HealthCheck))
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
