@@ -293,3 +293,10 @@ def test_topic_errors_name_the_part_and_value():
                            (parse_topic, ("swarm/s/bad id/state",), "drone id 'bad id'")):
         assert _message(fn, *args).startswith(f"invalid {part}: must match "), (fn, args)
     assert _message(parse_topic, "swarm/s") == "not a swarm bus topic: 'swarm/s'"
+
+
+def test_a_malformed_payload_of_another_version_says_version():
+    # wrong shape for this schema, but its first element is another version: the version is the news
+    payload = msgspec.msgpack.encode([SCHEMA_VERSION + 1, "f1"])
+    assert _message(decode_state, payload, "f1") == (
+        f"version: schema version {SCHEMA_VERSION + 1}, expected {SCHEMA_VERSION}")
