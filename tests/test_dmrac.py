@@ -516,3 +516,34 @@ def test_follower_follower_regressor_and_reset_bias_by_hand():
                                   [0.5, 1.0, 0.3, 0.6, 0.7, 1.0])
     law.reset_bias(1.0, x2=[0.5, 1.0], x1=[0.2, 0.4], u1_n=0.7)
     assert law.theta[-1] == pytest.approx(1.0 - (0.5 + 2.0 + 0.9 + 2.4 + 3.5), rel=1e-12)
+
+
+def test_follower_follower_step_rejects_each_bad_input():
+    law = FollowerFollowerLaw(AdaptiveConfig(A_M, B_M), theta0=[0.0, 0.0, 0.0, 0.0, 0.0, 0.5])
+    assert law.step([0.0, 0.0], [0.0, 0.0], 0.0, 0.02) == 0.5
+    for args in (([math.nan, 0.0], [0.0, 0.0], 0.0, 0.02), ([0.0, 0.0], [0.0, math.inf], 0.0, 0.02),
+                 ([0.0, 0.0], [0.0, 0.0], math.nan, 0.02), ([0.0, 0.0], [0.0, 0.0], 0.0, 0.0),
+                 ([0.0, 0.0], [0.0, 0.0], 0.0, -0.02), ([0.0, 0.0], [0.0, 0.0], "x", 0.02)):
+        assert law.step(*args) == 0.5, args
+    assert law.rejected_count == 6
+
+
+def test_sigma_and_e_mod_leak_toward_a_nonzero_prior_with_their_own_rate():
+    for guard, rate in (("sigma", 0.5), ("e_mod", 2.0 * 0.05)):
+        law = LeaderFollowerLaw(AdaptiveConfig(A_M, B_M, gamma=(2.0, 2.0, 2.0, 2.0), guard=guard, sigma=0.5,
+                                               e_mod=2.0), theta0=[1.0, 0.0, 0.0, 0.0])
+        law.theta = np.array([3.0, 0.0, 0.0, 0.0])  # 2 away from the prior theta0 = [1, 0, 0, 0]
+        law.step([0.5, 1.0], [0.3, 1.1], 2.0, 0.1)  # s = 0.05
+        phi = np.array([0.5, 1.0, 2.0, 1.0])
+        expected = np.array([3.0, 0.0, 0.0, 0.0]) + 0.1 * 2.0 * (-phi * 0.05 - rate * np.array([2.0, 0.0, 0.0, 0.0]))
+        np.testing.assert_allclose(law.theta, expected, rtol=1e-12, err_msg=guard)
+
+
+def test_follower_follower_matching_gains_defaults_have_no_offsets():
+    cfg = AdaptiveConfig(A_M, B_M)
+    g = follower_follower_matching_gains(cfg, [[0.0, 1.0], [-5.0, -7.0]], [0.0, 4.0], [[0.0, 1.0], [-1.0, -2.0]],
+                                         [0.0, 8.0])
+    assert g[-1] == 0.0
+    # a plant gain below 1 is still a companion-form plant
+    np.testing.assert_allclose(leader_follower_matching_gains(cfg, [[0.0, 1.0], [-1.0, -1.0]], [0.0, 0.5]),
+                               [-2.0, -4.0, 4.0, 0.0], rtol=1e-12)
