@@ -311,3 +311,19 @@ def test_step_substeps_to_at_most_max_substep():
     b = Plant.hovering(PlantParams(), 2.0, max_substep_s=0.0025)
     b.step(0.0025 * 4, 0.0)  # exactly 4 steps, not 5 (the 1e-9 tolerance)
     np.testing.assert_allclose(b.velocity_ned_mps, a.velocity_ned_mps, rtol=1e-12)
+
+
+def test_from_model_by_hand():
+    # G = (0.5 s + 20) / (s^2 + 12 s + 20): poles -10 (motor), -2 (drag / mass); m = 10 / 20
+    p = PlantParams.from_model([0.5, 20.0], [1.0, 12.0, 20.0], delay_s=0.03, hover_thrust_norm=0.4,
+                               payload_kg=0.1)
+    assert (p.mass_kg, p.drag_n_per_mps, p.motor_tau_s, p.lead_zero_rps) == pytest.approx((0.5, 1.0, 0.1, 40.0))
+    assert p.delay_s == 0.03 and p.payload_kg == 0.1
+    assert p.max_thrust_n == pytest.approx(0.5 * GRAVITY_MPS2 / 0.4, rel=1e-12)  # the airframe hovers at 0.4
+    scaled = PlantParams.from_model([1.0, 40.0], [2.0, 24.0, 40.0])  # a leading coefficient is divided out
+    assert (scaled.mass_kg, scaled.drag_n_per_mps, scaled.motor_tau_s) == pytest.approx((0.5, 1.0, 0.1))
+    assert scaled.max_thrust_n == pytest.approx(0.5 * GRAVITY_MPS2 / 0.5, rel=1e-12)  # default hover 0.5
+    assert PlantParams.from_model([0.0, 20.0], [1.0, 12.0, 20.0]).lead_zero_rps == 1e6  # no zero
+    for den in ([1.0, 1.0, 10.0], [1.0, -1.0, -2.0], [1.0, 2.0, 0.0]):
+        with pytest.raises(ValueError, match=r"^G_vz denominator needs two real stable poles, got "):
+            PlantParams.from_model([0.5, 20.0], den)
