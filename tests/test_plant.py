@@ -324,6 +324,6 @@ def test_from_model_by_hand():
     assert (scaled.mass_kg, scaled.drag_n_per_mps, scaled.motor_tau_s) == pytest.approx((0.5, 1.0, 0.1))
     assert scaled.max_thrust_n == pytest.approx(0.5 * GRAVITY_MPS2 / 0.5, rel=1e-12)  # default hover 0.5
     assert PlantParams.from_model([0.0, 20.0], [1.0, 12.0, 20.0]).lead_zero_rps == 1e6  # no zero
-    for den in ([1.0, 1.0, 10.0], [1.0, -1.0, -2.0], [1.0, 2.0, 0.0]):
+    for den in ([1.0, 1.0, 10.0], [1.0, 2.0, 1.5], [1.0, -1.0, -2.0], [1.0, 2.0, 0.0]):  # complex, unstable, 0
         with pytest.raises(ValueError, match=r"^G_vz denominator needs two real stable poles, got "):
             PlantParams.from_model([0.5, 20.0], den)
