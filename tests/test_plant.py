@@ -327,3 +327,46 @@ def test_from_model_by_hand():
     for den in ([1.0, 1.0, 10.0], [1.0, 2.0, 1.5], [1.0, -1.0, -2.0], [1.0, 2.0, 0.0]):  # complex, unstable, 0
         with pytest.raises(ValueError, match=r"^G_vz denominator needs two real stable poles, got "):
             PlantParams.from_model([0.5, 20.0], den)
+
+
+def _thrust_step_area(motor_lag_s: float) -> float:
+    """Integral of (1 - T(t) / T_final) for a thrust step from rest: the sum of the time constants."""
+    p = PlantParams(delay_s=0.0, motor_lag_s=motor_lag_s, lead_zero_rps=1e6)
+    plant = Plant(p, position_ned_m=(0.0, 0.0, -100.0), max_substep_s=0.0005)
+    final = p.thrust_fraction(0.5) * p.max_thrust_n
+    area, dt = 0.0, 0.0005
+    for _ in range(4000):  # 2 s, >> 0.07 + 0.05 s
+        plant.step(dt, 0.5)
+        area += (1.0 - plant.thrust_n / final) * dt
+    return area
+
+
+def test_the_extra_motor_lag_adds_its_time_constant():
+    # G = 1 / ((tau_m s + 1)(tau_l s + 1)): the area above its unit step is tau_m + tau_l
+    base, lagged = _thrust_step_area(0.0), _thrust_step_area(0.05)
+    assert base == pytest.approx(PlantParams().motor_tau_s, abs=2e-3)
+    assert lagged - base == pytest.approx(0.05, abs=2e-3)
+
+
+def test_attitude_rests_with_a_disarmed_vehicle_on_the_ground():
+    resting = Plant(PlantParams())
+    resting.step(0.2, 0.0, roll_rad=0.3, armed=False)
+    np.testing.assert_array_equal(resting.attitude_rad, [0.0, 0.0, 0.0])
+    armed = Plant(PlantParams())
+    armed.step(0.2, 0.0, roll_rad=0.3, armed=True)  # armed on the ground: the attitude loop runs
+    assert armed.attitude_rad[0] == pytest.approx(0.3 * (1 - math.exp(-0.2 / 0.08)), rel=1e-9)
+    falling = Plant(PlantParams(), position_ned_m=(0.0, 0.0, -5.0))
+    falling.step(0.2, 0.0, roll_rad=0.3, armed=False)  # in the air: the airframe still turns
+    assert falling.attitude_rad[0] > 0.2
+
+
+def test_the_voltage_exponent_is_the_battery_law():
+    battery = Battery(BatteryParams())
+    battery.voltage_v = 0.8 * battery.params.full_voltage_v
+    p = PlantParams(mass_kg=0.5, max_thrust_n=10.0, voltage_exponent=3.0, delay_s=0.0)
+    plant = Plant(p, battery, position_ned_m=(0.0, 0.0, -5.0))
+    assert plant.hover_thrust_norm() == pytest.approx(0.5 * GRAVITY_MPS2 / (10.0 * 0.512), rel=1e-12)
+    for _ in range(100):
+        plant.step(0.01, 0.5)
+    assert plant.thrust_n == pytest.approx(0.5 * 10.0 * (battery.voltage_v / battery.params.full_voltage_v) ** 3,
+                                           rel=2e-3)
