@@ -370,3 +370,30 @@ def test_the_voltage_exponent_is_the_battery_law():
         plant.step(0.01, 0.5)
     assert plant.thrust_n == pytest.approx(0.5 * 10.0 * (battery.voltage_v / battery.params.full_voltage_v) ** 3,
                                            rel=2e-3)
+
+
+def test_tilted_thrust_accelerates_along_the_body_minus_z_axis():
+    from swarmctl.mocap.frames import euler_to_quaternion, quaternion_to_matrix
+
+    roll, pitch, yaw = 0.2, -0.15, 0.7
+    p = PlantParams(delay_s=0.0, drag_n_per_mps=0.0)
+    plant = Plant.hovering(p, 10.0, max_substep_s=0.001)
+    plant.attitude_rad[:] = (roll, pitch, yaw)  # already at the setpoint: it stays there
+    h, n = 0.001, 50
+    for _ in range(n):
+        plant.step(h, plant.hover_thrust_norm(), roll, pitch, yaw)
+    thrust_axis = -quaternion_to_matrix(euler_to_quaternion(roll, pitch, yaw))[:, 2]  # body -z in NED
+    expected_acc = plant.thrust_n * thrust_axis / p.total_mass_kg + np.array([0.0, 0.0, GRAVITY_MPS2])
+    np.testing.assert_allclose(plant.acceleration_ned_mps2, expected_acc, rtol=1e-9, atol=1e-12)
+    # semi-implicit Euler from rest: v_n = a h n, x_n = a h^2 n (n + 1) / 2 (horizontal: constant a)
+    np.testing.assert_allclose(plant.velocity_ned_mps[:2], expected_acc[:2] * h * n, rtol=1e-6)
+    np.testing.assert_allclose(plant.position_ned_m[:2], expected_acc[:2] * h * h * n * (n + 1) / 2, rtol=1e-6)
+
+
+def test_drag_opposes_each_velocity_component():
+    p = PlantParams(delay_s=0.0, drag_n_per_mps=0.5)
+    plant = Plant.hovering(p, 10.0, max_substep_s=0.001)
+    plant.velocity_ned_mps[:] = (1.0, -2.0, 0.0)
+    plant.step(0.001, plant.hover_thrust_norm())
+    np.testing.assert_allclose(plant.acceleration_ned_mps2[:2], [-0.5 / p.total_mass_kg, 1.0 / p.total_mass_kg],
+                               rtol=1e-9)
