@@ -676,3 +676,12 @@ def test_encode_defaults_are_empty_payloads():
     assert natnet.encode_packet(natnet.NAT_KEEPALIVE) == struct.pack("<HH", natnet.NAT_KEEPALIVE, 0)
     assert natnet.encode_request(natnet.NAT_REQUEST) == struct.pack("<HH", natnet.NAT_REQUEST, 1) + b"\0"
     assert natnet.encode_request(natnet.NAT_REQUEST, "Ünï") == struct.pack("<HH", 2, 6) + "Ünï".encode() + b"\0"
+
+
+def test_names_that_are_not_utf8_are_replaced_not_fatal():
+    v = (3, 1)
+    frame = _frame(v, marker_sets=(1, b"c\xfff\0" + i32(0)))
+    assert natnet.parse_frame_of_data(frame, v).frame_number == 1
+    body = b"cf\xff1\0" + i32(4) + i32(-1) + f32(0, 0, 0) + i32(0)
+    (rb,) = natnet.parse_model_definitions(i32(1) + i32(1) + body, v).rigid_bodies
+    assert rb.name == "cf\ufffd1"
