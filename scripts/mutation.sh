@@ -20,8 +20,8 @@ command -v mutmut >/dev/null || pip install -q -e '.[mutation]'
 
 # name | source file | its fast tests | mutant-name globs (empty: the whole file) | pytest -k (empty: all)
 # Tests that run the CLI in a subprocess are left out (-k): the subprocess imports the unmutated package.
-# natnet leaves out its two hypothesis fuzz tests (never crash): 1.3 s of every mutant's 1.6 s, and
-# every mutant they would catch raises from a truncation test too (docs/testing.md).
+# natnet leaves out its two hypothesis fuzz tests (never crash): 1.3 s of every mutant's 1.6 s; what
+# only they caught has its own test now (docs/testing.md). They still run in the default suite.
 NOCLI="not test_check_cli and not test_check_exits"
 MODULES=(
   "failsafe|src/swarmctl/failsafe.py|tests/test_failsafe.py||"
