@@ -237,3 +237,16 @@ def test_reference_model_fit_of_an_exact_second_order_loop():
     assert abs(other.wn_rps - 2.0) > 0.05
     assert other.zeta != pytest.approx(
         tuning.fit_reference_model([1.0], [1.0, 2.0, 0.0], 0.0, 4.0, 0.0, 1.0, 0.0).zeta, rel=1e-3)
+
+
+@pytest.mark.parametrize("kw", [{"mu_red": 0.0}, {"w_c_rps": 0.0}, {"a": 0.0}, {"b": 0.0}, {"tau_f_s": -1e-9},
+                                {"mu_red": -1.0}])
+def test_loop_shaping_gains_refuse_each_bad_argument(kw):
+    args = {"mu_red": 2.0, "w_c_rps": 5.0, "a": 0.1, "b": 4.0, "tau_f_s": 0.022, **kw}
+    with pytest.raises(ValueError, match=r"^mu_red, w_c, a, b must be > 0 and tau_f >= 0"):
+        tuning.loop_shaping_gains(**args)
+
+
+def test_loop_shaping_gains_accept_small_positive_arguments_and_no_filter():
+    tuning.loop_shaping_gains(1e-6, 1e-3, 1e-3, 0.5, 0.0)
+    assert tuning.loop_shaping_gains(2.0) == tuning.loop_shaping_gains(2.0, 5.0, 0.1, 4.0, 0.022)  # the defaults
