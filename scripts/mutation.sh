@@ -15,23 +15,26 @@ cd "$(dirname "$0")/.."
 ROOT=$PWD
 OUT=${MUTATION_DIR:-$ROOT/.mutation}
 JOBS=${JOBS:-$(nproc)}
+export HYPOTHESIS_PROFILE=mutation  # tests/conftest.py: derandomized, no timing health checks
 command -v mutmut >/dev/null || pip install -q -e '.[mutation]'
 
 # name | source file | its fast tests | mutant-name globs (empty: the whole file) | pytest -k (empty: all)
 # Tests that run the CLI in a subprocess are left out (-k): the subprocess imports the unmutated package.
+# natnet leaves out its two hypothesis fuzz tests (never crash): 1.3 s of every mutant's 1.6 s; what
+# only they caught has its own test now (docs/testing.md). They still run in the default suite.
 NOCLI="not test_check_cli and not test_check_exits"
 MODULES=(
   "failsafe|src/swarmctl/failsafe.py|tests/test_failsafe.py||"
   "report|src/swarmctl/report.py|tests/test_report.py|swarmctl.report.x_step_metrics* swarmctl.report.x__rms* swarmctl.report.x__halves* swarmctl.report.x_flew_whole_profile*|"
   "graph|src/swarmctl/graph.py|tests/test_graph.py tests/test_config.py||$NOCLI"
   "config|src/swarmctl/config.py|tests/test_config.py tests/test_config_bounds.py tests/test_config_types.py|swarmctl.config.xǁ_Loaderǁvalue*|$NOCLI"
-  "config_cross|src/swarmctl/config.py|tests/test_config.py tests/test_config_bounds.py tests/test_config_types.py|swarmctl.config.x__check_swarm*|$NOCLI"
+  "config_cross|src/swarmctl/config.py|tests/test_config_rules.py tests/test_config.py tests/test_config_bounds.py tests/test_config_types.py|swarmctl.config.x__check_swarm*|$NOCLI"
   "bus_schema|src/swarmctl/bus/schema.py|tests/test_bus_schema.py||"
   "peer_bus_seq|src/swarmctl/bus/peer_bus.py|tests/test_peer_bus_seq.py|swarmctl.bus.peer_bus.xǁPeerBusǁ_on_state* swarmctl.bus.peer_bus.xǁPeerBusǁ_on_status*|"
   "auth_replay|src/swarmctl/bus/auth.py|tests/test_peer_bus_seq.py tests/test_bus_auth.py|swarmctl.bus.auth.xǁReplayGuardǁ*|"
   "plant|src/swarmctl/sim/plant.py|tests/test_plant.py||"
   "mocap_frames|src/swarmctl/mocap/frames.py|tests/test_mocap_frames.py||"
-  "natnet|src/swarmctl/mocap/natnet.py|tests/test_natnet.py||"
+  "natnet|src/swarmctl/mocap/natnet.py|tests/test_natnet.py||not never_crash"
   "dmrac|src/swarmctl/control/dmrac.py|tests/test_dmrac.py||"
   "estimator|src/swarmctl/control/estimator.py|tests/test_estimator.py||"
   "followers|src/swarmctl/control/followers.py|tests/test_followers.py||"
