@@ -486,11 +486,9 @@ SMALLEST = {
 }
 
 
-@pytest.mark.parametrize("version", [(3, 1), (4, 1)])
-@pytest.mark.parametrize("case", list(SMALLEST))
+@pytest.mark.parametrize(("version", "case"), [(v, c) for v in ((3, 1), (4, 1)) for c in SMALLEST
+                                               if v >= (4, 1) or "assets" not in c])  # assets: NatNet 4.1+
 def test_packets_of_smallest_items_pass_the_plausibility_check(version, case):
-    if "assets" in case and version < (4, 1):
-        pytest.skip("no assets before NatNet 4.1")
     assert natnet.parse_frame_of_data(_frame(version, **SMALLEST[case]), version).frame_number == 1
 
 
