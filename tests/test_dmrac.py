@@ -240,7 +240,7 @@ def test_projection_never_moves_away_from_an_inside_theta_star(theta, frac):
     star[3] = 4.0 * frac[3]
     th = np.array(theta, dtype=float)
     dist = lambda v: float((v - star) @ ((v - star) / g))  # noqa: E731
-    assert dist(law._project(th.copy())) <= dist(th) + 1e-9
+    assert dist(np.array(law._project(th.tolist()))) <= dist(th) + 1e-9
 
 
 def test_projection_leaves_the_static_matching_gains_free():
@@ -250,7 +250,7 @@ def test_projection_leaves_the_static_matching_gains_free():
     heavy = leader_follower_matching_gains(cfg, np.array([[0.0, 1.0], [-3.099 / 1.2, -14.03]]), B_NOM / 1.2,
                                            d_n=0.2 * 0.4614 * 9.80665)
     law = LeaderFollowerLaw(cfg, nominal)
-    np.testing.assert_allclose(law._project(heavy.copy()), heavy)
+    np.testing.assert_allclose(law._project(heavy.tolist()), heavy)
     assert heavy[-1] == pytest.approx(-0.2 * 0.4614 * 9.80665)  # k_b* = -dm g: more thrust
 
 

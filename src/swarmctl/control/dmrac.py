@@ -179,14 +179,9 @@ class ReferenceModel:
 
     def discretize(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """``(A_d, B_d)`` with ``x_{k+1} = A_d x_k + B_d r_k`` (zero-order hold on ``r``)."""
-        hit = self._cache.get(dt_s)  # the sample time as given (a float), then rounded
-        if hit is not None:
-            return hit
         key = round(float(dt_s), 12)
         if key not in self._cache:
             self._cache[key] = _zoh(self.a_m.tobytes(), self.b_m.tobytes(), self.a_m.shape[0], key, float(dt_s))
-        if isinstance(dt_s, float):
-            self._cache[dt_s] = self._cache[key]
         return self._cache[key]
 
     def step(self, x_m, r: float, dt_s: float) -> np.ndarray:
@@ -434,7 +429,7 @@ class _AdaptiveLaw:
                           in zip(dtheta, self._gamma_list, theta, self.theta_ref.tolist(), strict=True)]
             new = [t_i + dt_s * d_i for t_i, d_i in zip(theta, dtheta, strict=True)]
             if guard == "projection":
-                new = self._project_floats(new)
+                new = self._project(new)
             total = 0.0
             for v in new:
                 total += v * v
@@ -445,12 +440,7 @@ class _AdaptiveLaw:
         self._last_phi = phi
         return u
 
-    def _project(self, theta: np.ndarray) -> np.ndarray:
-        """``theta`` (shape (n,)) projected in place by :meth:`_project_floats`, and returned."""
-        theta[:] = self._project_floats(theta.tolist())
-        return theta
-
-    def _project_floats(self, theta: list[float]) -> list[float]:
+    def _project(self, theta: list[float]) -> list[float]:
         """``theta`` projected onto the guard's set: ellipsoid on the gains, range on the bias.
 
         Python floats (an overflow gives ``inf``/``nan``, rejected by the caller's check).
@@ -540,7 +530,11 @@ class LeaderFollowerLaw(_AdaptiveLaw):
 
     def regressor(self, x1, r: float) -> np.ndarray:
         """``phi = [v_z, a_z, r, 1]``."""
-        return np.array([x1[0], x1[1], r, 1.0])
+        return np.array(self._phi(float(x1[0]), float(x1[1]), float(r)))
+
+    @staticmethod
+    def _phi(vz: float, az: float, r: float) -> list[float]:
+        return [vz, az, r, 1.0]
 
     def step(self, x1, x_m, r: float, dt_s: float) -> float:
         """One control sample.
@@ -565,7 +559,7 @@ class LeaderFollowerLaw(_AdaptiveLaw):
         if x1v is None or xmv is None or not _finite_scalar(r, dt_s) or dt_s <= 0.0:
             return self._reject()
         vz, az = x1v
-        return self._advance([vz, az, float(r), 1.0], vz - xmv[0], az - xmv[1], float(dt_s))
+        return self._advance(self._phi(vz, az, float(r)), vz - xmv[0], az - xmv[1], float(dt_s))
 
     def reset_bias(self, u0_n: float, x1=None, r: float | None = None) -> None:
         """Set ``k_b`` so the output at state ``x1`` and reference ``r`` equals ``u0_n`` [N]."""
@@ -587,8 +581,11 @@ class FollowerFollowerLaw(_AdaptiveLaw):
 
     def regressor(self, x2, x1, u1: float) -> np.ndarray:
         """``phi = [x2, x2 - x1, u1, 1]``."""
-        e = x2 - x1
-        return np.array([x2[0], x2[1], e[0], e[1], u1, 1.0])
+        return np.array(self._phi(float(x2[0]), float(x2[1]), float(x1[0]), float(x1[1]), float(u1)))
+
+    @staticmethod
+    def _phi(vz: float, az: float, vz1: float, az1: float, u1: float) -> list[float]:
+        return [vz, az, vz - vz1, az - az1, u1, 1.0]
 
     def step(self, x2, x1, u1_n: float, dt_s: float) -> float:
         """One control sample.
@@ -612,9 +609,8 @@ class FollowerFollowerLaw(_AdaptiveLaw):
         x2v, x1v = _finite_pair(x2), _finite_pair(x1)
         if x2v is None or x1v is None or not _finite_scalar(u1_n, dt_s) or dt_s <= 0.0:
             return self._reject()
-        vz, az = x2v
-        e0, e1 = vz - x1v[0], az - x1v[1]
-        return self._advance([vz, az, e0, e1, float(u1_n), 1.0], e0, e1, float(dt_s))
+        phi = self._phi(*x2v, *x1v, float(u1_n))
+        return self._advance(phi, phi[2], phi[3], float(dt_s))
 
     def reset_bias(self, u0_n: float, x2=None, x1=None, u1_n: float | None = None) -> None:
         """Set ``k_b`` so the output at ``(x2, x1, u1)`` equals ``u0_n`` [N]."""
