@@ -330,21 +330,23 @@ def _numpy_step(law, phi: np.ndarray, e: np.ndarray, dt_s: float) -> float:
     """The adaptive law written with numpy arrays (the laws' arithmetic before it moved to Python
     floats): the oracle of their per-sample float path."""
     cfg = law.config
+    gamma = np.full(law.theta.size, float(cfg.gamma))  # the test's scalar gamma, from the config
+    pb = cfg.p @ cfg.b_m
     u_unsat = float(law.theta @ phi)
     u = min(max(u_unsat, cfg.u_min_n), cfg.u_max_n)
-    s = float(law._pb @ e)
+    s = float(pb @ e)
     if not ((u_unsat >= cfg.u_max_n and s < 0.0) or (u_unsat <= cfg.u_min_n and s > 0.0)):
         if cfg.guard == "dead_zone":
             s = math.copysign(max(0.0, abs(s) - cfg.dead_zone), s)
-        dtheta = -law._gamma * phi * s
+        dtheta = -gamma * phi * s
         if cfg.guard == "sigma":
-            dtheta -= cfg.sigma * law._gamma * (law.theta - law.theta_ref)
+            dtheta -= cfg.sigma * gamma * (law.theta - law.theta_ref)
         elif cfg.guard == "e_mod":
-            dtheta -= cfg.e_mod * abs(s) * law._gamma * (law.theta - law.theta_ref)
+            dtheta -= cfg.e_mod * abs(s) * gamma * (law.theta - law.theta_ref)
         theta = law.theta + dt_s * dtheta
         if cfg.guard == "projection":
             d = theta[:-1] - law.theta_ref[:-1]
-            radius = math.sqrt(float(d @ (law._gamma_inv[:-1] * d)))
+            radius = math.sqrt(float(d @ (d / gamma[:-1])))
             if radius > cfg.theta_max:
                 theta[:-1] = law.theta_ref[:-1] + d * (cfg.theta_max / radius)
             theta[-1] = min(max(theta[-1], cfg.u_min_n), cfg.u_max_n)
@@ -401,10 +403,10 @@ def test_lyapunov_p_by_hand():
 
 
 @pytest.mark.parametrize(("a", "q", "match"), [
-    ([[0.0, 1.0], [0.0, -1.0]], None, "A_m must be Hurwitz"),  # an eigenvalue at 0
-    ([[0.0, 1.0], [-1.0, 0.0]], None, "A_m must be Hurwitz"),  # on the imaginary axis
-    (A_M, [[1.0, 0.5], [0.0, 1.0]], "Q must be symmetric positive definite"),
-    (A_M, [[1.0, 0.0], [0.0, 0.0]], "Q must be symmetric positive definite"),  # semi-definite
+    ([[0.0, 1.0], [0.0, -1.0]], None, r"^A_m must be Hurwitz, eigenvalues "),  # an eigenvalue at 0
+    ([[0.0, 1.0], [-1.0, 0.0]], None, r"^A_m must be Hurwitz, eigenvalues "),  # on the imaginary axis
+    (A_M, [[1.0, 0.5], [0.0, 1.0]], r"^Q must be symmetric positive definite$"),
+    (A_M, [[1.0, 0.0], [0.0, 0.0]], r"^Q must be symmetric positive definite$"),  # semi-definite
 ])
 def test_lyapunov_p_refuses(a, q, match):
     with pytest.raises(ValueError, match=match):
@@ -427,9 +429,10 @@ def test_matching_gains_by_hand():
 @pytest.mark.parametrize(("a", "b"), [
     ([[1.0, 0.0], [-1.0, -1.0]], [0.0, 1.0]), ([[0.0, 1.0], [-1.0, -1.0]], [1e-9, 1.0]),
     ([[0.0, 1.0], [-1.0, -1.0]], [0.0, 0.0]), ([[0.0, 1.0], [-1.0, -1.0]], [0.0, -1.0]),
+    ([[0.0, 1.0], [-1.0, -1.0]], [1e-12, 1.0]),  # the tolerance on B's first element is open
 ])
 def test_plant_must_be_companion_form_with_positive_gain(a, b):
-    with pytest.raises(ValueError, match=r"^plant must be in companion form"):
+    with pytest.raises(ValueError, match=r"^plant must be in companion form A=\[\[0,1\],\[-a0,-a1\]\], B=\[0,b>0\]$"):
         leader_follower_matching_gains(AdaptiveConfig(A_M, B_M), a, b)
 
 
@@ -562,7 +565,11 @@ def test_reset_bias_by_hand():
     law.reset_bias(2.0, x1=[1.0, 2.0], r=3.0)  # k_b = u0 - (0.1 + 0.4 + 0.9); the output is clipped
     assert law.theta[-1] == pytest.approx(2.0 - 1.4, rel=1e-12) and law.theta_ref[-1] == law.theta[-1]
     assert law.last_output_n == 1.0
-    law.reset_bias(-2.0, x1=[1.0, 2.0])  # r missing: the last regressor (still the initial one)
+    for partial in ({"x1": [1.0, 2.0]}, {"r": 3.0}):  # one of the two: refused, nothing changed
+        with pytest.raises(ValueError, match=r"^reset_bias needs both x1 and r, or neither$"):
+            law.reset_bias(-2.0, **partial)
+    assert law.theta[-1] == pytest.approx(2.0 - 1.4, rel=1e-12)
+    law.reset_bias(-2.0)  # the last regressor (still the initial one)
     assert law.theta[-1] == -2.0 and law.last_output_n == -1.0
     law.step([1.0, 2.0], [1.0, 2.0], 3.0, 0.1)  # e = 0: no adaptation, phi remembered
     law.reset_bias(0.0)
@@ -578,6 +585,12 @@ def test_follower_follower_regressor_and_reset_bias_by_hand():
                                   [0.5, 1.0, 0.3, 0.6, 0.7, 1.0])
     law.reset_bias(1.0, x2=[0.5, 1.0], x1=[0.2, 0.4], u1_n=0.7)
     assert law.theta[-1] == pytest.approx(1.0 - (0.5 + 2.0 + 0.9 + 2.4 + 3.5), rel=1e-12)
+    for partial in ({"x2": [0.5, 1.0]}, {"x1": [0.2, 0.4]}, {"u1_n": 0.7}, {"x2": [0.5, 1.0], "x1": [0.2, 0.4]},
+                    {"x1": [0.2, 0.4], "u1_n": 0.7}, {"x2": [0.5, 1.0], "u1_n": 0.7}):
+        with pytest.raises(ValueError, match=r"^reset_bias needs all of x2, x1 and u1_n, or none$"):
+            law.reset_bias(9.0, **partial)
+    law.reset_bias(1.5)  # none given: the last regressor, still the initial [0, 0, 0, 0, 0, 1]
+    assert law.theta[-1] == 1.5
 
 
 def test_follower_follower_step_rejects_each_bad_input():
@@ -609,3 +622,98 @@ def test_follower_follower_matching_gains_defaults_have_no_offsets():
     # a plant gain below 1 is still a companion-form plant
     np.testing.assert_allclose(leader_follower_matching_gains(cfg, [[0.0, 1.0], [-1.0, -1.0]], [0.0, 0.5]),
                                [-2.0, -4.0, 4.0, 0.0], rtol=1e-12)
+
+
+# ----------------------------------------------------------------------------- inputs as YAML gives them
+def test_models_and_gains_from_integers_are_float64():
+    """YAML gives integers: every model matrix and gain vector is stored as float64, so an in-place
+    update (the bias at a bumpless transfer) is never truncated to an integer."""
+    rm = ReferenceModel([[0, 1], [-4, -4]], [0, 4])
+    cfg = AdaptiveConfig([[0, 1], [-4, -4]], [0, 4], q=[[2, 0], [0, 1]], gamma=(1, 1, 1, 1))
+    for array in (rm.a_m, rm.b_m, cfg.a_m, cfg.b_m):
+        assert array.dtype == np.float64
+    np.testing.assert_allclose(cfg.p, lyapunov_p(np.array([[0.0, 1.0], [-4.0, -4.0]]), np.diag([2.0, 1.0])))
+    np.testing.assert_array_equal(lyapunov_p([[0, 1], [-4, -4]]), lyapunov_p(np.array([[0.0, 1.0], [-4.0, -4.0]])))
+    law = LeaderFollowerLaw(cfg, theta0=[0, 0, 1, 0])
+    law.reset_bias(0.25)
+    assert law.theta[-1] == 0.25 and law.theta.dtype == np.float64
+    np.testing.assert_allclose(rm.step([0, 0], 1, DT), ReferenceModel([[0.0, 1.0], [-4.0, -4.0]],
+                                                                      [0.0, 4.0]).step([0.0, 0.0], 1.0, DT))
+    with pytest.raises(ValueError):  # a word for a number: refused as a ValueError, like every bad value
+        AdaptiveConfig(A_M, B_M, gamma="fast")
+
+
+def test_second_order_defaults_are_the_documented_ones():
+    """wn 10 rad/s, zeta 0.8, q = diag(wn^2, 1), DEFAULT_GAMMA (the docstring)."""
+    from swarmctl.control.dmrac import DEFAULT_GAMMA
+    cfg = AdaptiveConfig.second_order()
+    np.testing.assert_array_equal(cfg.a_m, [[0.0, 1.0], [-100.0, -16.0]])
+    np.testing.assert_array_equal(cfg.b_m, [0.0, 100.0])
+    np.testing.assert_array_equal(cfg.q, np.diag([100.0, 1.0]))
+    assert cfg.gamma == dict(DEFAULT_GAMMA)
+    np.testing.assert_array_equal(AdaptiveConfig.second_order(2.0, 0.5).q, np.diag([4.0, 1.0]))
+
+
+def test_reference_model_discretizes_once_per_sample_time_and_boundedly():
+    """The ZOH is computed once per model and sample time (not per step), and the cache stays
+    bounded when the sample time changes every step (``tick_on: data``)."""
+    from swarmctl.control import dmrac
+    dmrac._zoh.cache_clear()
+    model = ReferenceModel.second_order(7.0, 0.9)
+    x = np.zeros(2)
+    for _ in range(500):
+        x = model.step(x, 1.0, DT)
+    assert dmrac._zoh.cache_info().misses == 1
+    a_d, b_d = model.discretize(DT)
+    assert dmrac._zoh.cache_info().misses == 1
+    other = model.discretize(2 * DT)  # another sample time, another ZOH
+    assert not np.allclose(other[0], a_d)
+    np.testing.assert_allclose(other[0], a_d @ a_d, rtol=1e-12)  # exp(2 A dt) = exp(A dt)^2
+    for k in range(2000):  # a measured interval each tick
+        x = model.step(x, 1.0, DT * (0.5 + k / 2000))
+    assert dmrac._zoh.cache_info().currsize <= 256
+    with pytest.raises(ValueError):  # read-only: the cache cannot be corrupted by a caller
+        a_d[0, 0] = 1.0
+
+
+def test_laws_accept_integers_and_numpy_scalars_and_reject_wrong_shapes():
+    """A reference or sample time given as an int or a numpy scalar is a valid sample (the same
+    output as the float); a state of three elements is rejected, not half-read."""
+    cfg = AdaptiveConfig(A_M, B_M)
+    for r, dt_s in ((1, DT), (np.float32(1.0), np.float64(DT)), (1.0, np.float32(DT))):
+        law, ref = LeaderFollowerLaw(cfg, theta0=[0.1, 0.0, 1.0, 0.0]), LeaderFollowerLaw(cfg, theta0=[0.1, 0.0, 1.0, 0.0])
+        assert law.step(np.array([1, 0]), [0.5, 0.0], r, dt_s) == pytest.approx(
+            ref.step([1.0, 0.0], [0.5, 0.0], 1.0, float(dt_s)), rel=1e-6)
+        assert law.rejected_count == 0
+        np.testing.assert_allclose(law.theta, ref.theta, rtol=1e-6)
+    law = LeaderFollowerLaw(cfg, theta0=[0.1, 0.0, 1.0, 0.0])
+    for bad in (np.zeros(3), np.zeros((1, 2)) + 1e9, np.array([1.0]), np.zeros(3, dtype=np.float32)):
+        law.step(bad, [0.0, 0.0], 1.0, DT)
+        law.step([0.0, 0.0], bad, 1.0, DT)
+    assert law.rejected_count == 6  # (1, 2) is two values: accepted
+    ff = FollowerFollowerLaw(cfg)
+    assert ff.step(np.zeros(3), np.zeros(2), 0.0, DT) == 0.0 and ff.rejected_count == 1
+    ff.step(np.zeros(2), np.zeros(2), 1, np.float32(DT))
+    assert ff.rejected_count == 1
+
+
+@pytest.mark.parametrize("at", ["max", "min"])
+def test_saturated_with_zero_error_the_sigma_leak_still_acts(at):
+    """Adaptation freezes only when it would push further into the saturation (``s`` of the wrong
+    sign); with ``s = 0`` exactly the sigma leak still pulls theta toward its prior."""
+    cfg = AdaptiveConfig(A_M, B_M, guard="sigma", sigma=1.0, u_min_n=-1.0, u_max_n=1.0)
+    law = LeaderFollowerLaw(cfg, theta0=[0.0, 0.0, 0.0, 0.0])
+    law.theta = np.array([0.0, 0.0, 0.0, 5.0 if at == "max" else -5.0])  # far past the limit
+    u = law.step([0.2, 0.1], [0.2, 0.1], 0.0, 0.1)  # e = 0: s = 0
+    assert u == (1.0 if at == "max" else -1.0) and law.saturated
+    assert abs(law.theta[-1]) == pytest.approx(5.0 - 0.1 * 1.0 * 5.0)  # theta += dt (-sigma gamma theta)
+
+
+def test_an_update_that_overflows_any_gain_is_dropped():
+    """theta is replaced only if every new element is finite: one gain overflowing to inf (the
+    bias staying finite) leaves all of theta as it was."""
+    cfg = AdaptiveConfig(A_M, B_M, gamma=10.0)
+    law = LeaderFollowerLaw(cfg, theta0=[0.0, 0.0, 0.0, 0.5])
+    u = law.step([1.5e308, 0.0], [1.5e308, 1.0], 0.0, 0.1)  # e = [0, -1]: the v_z gain's update is inf
+    assert math.isfinite(u)
+    np.testing.assert_array_equal(law.theta, [0.0, 0.0, 0.0, 0.5])

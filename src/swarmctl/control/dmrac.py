@@ -137,11 +137,15 @@ def lyapunov_p(a_m, q=None) -> np.ndarray:
 
 
 @functools.lru_cache(maxsize=256)
-def _zoh(a_bytes: bytes, b_bytes: bytes, n: int, key: float, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
-    """``(A_d, B_d)`` (read-only, shapes (n, n) and (n,)) of the model ``(A, B)`` (float64 bytes)
-    held for ``dt_s`` [s], once per process for each model and ``key`` (``dt_s`` rounded): SciPy's
-    ``expm`` wakes OpenBLAS's threads, which then spin for ~0.1 s of CPU on the other cores --
-    once per fast-simulator run and per metric before this cache."""
+def _zoh(a_bytes: bytes, b_bytes: bytes, n: int, dt_s: float) -> tuple:
+    """ZOH of the model ``(A, B)`` (float64 bytes, shapes (n, n) and (n,)) held for ``dt_s`` [s]:
+    ``(A_d, B_d, A_d's rows, B_d)``, the arrays read-only, the last two as Python floats.
+
+    Once per process for each model and sample time, and bounded: with ``tick_on: data`` the
+    sample time changes every tick (then this is an ``expm`` per tick, ~20 us). SciPy's ``expm``
+    wakes OpenBLAS's threads, which then spin for ~0.1 s of CPU on the other cores -- once per
+    fast-simulator run and per metric before this cache.
+    """
     a_m = np.frombuffer(a_bytes).reshape(n, n)
     b_m = np.frombuffer(b_bytes)
     big = np.zeros((n + 1, n + 1))
@@ -150,7 +154,7 @@ def _zoh(a_bytes: bytes, b_bytes: bytes, n: int, key: float, dt_s: float) -> tup
     e = linalg.expm(big)
     a_d, b_d = e[:n, :n].copy(), e[:n, n].copy()
     a_d.flags.writeable = b_d.flags.writeable = False
-    return a_d, b_d
+    return a_d, b_d, a_d.tolist(), b_d.tolist()
 
 
 @dataclass(frozen=True)
@@ -165,11 +169,14 @@ class ReferenceModel:
 
     a_m: np.ndarray
     b_m: np.ndarray
-    _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
+    _key: tuple = field(default=(), init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
-        object.__setattr__(self, "a_m", np.atleast_2d(np.asarray(self.a_m, dtype=float)))
-        object.__setattr__(self, "b_m", np.asarray(self.b_m, dtype=float).ravel())
+        a_m = np.atleast_2d(np.asarray(self.a_m, dtype=float))
+        b_m = np.asarray(self.b_m, dtype=float).ravel()
+        object.__setattr__(self, "a_m", a_m)
+        object.__setattr__(self, "b_m", b_m)
+        object.__setattr__(self, "_key", (a_m.tobytes(), b_m.tobytes(), a_m.shape[0]))
 
     @classmethod
     def second_order(cls, wn_rps: float, zeta: float) -> ReferenceModel:
@@ -179,10 +186,7 @@ class ReferenceModel:
 
     def discretize(self, dt_s: float) -> tuple[np.ndarray, np.ndarray]:
         """``(A_d, B_d)`` with ``x_{k+1} = A_d x_k + B_d r_k`` (zero-order hold on ``r``)."""
-        key = round(float(dt_s), 12)
-        if key not in self._cache:
-            self._cache[key] = _zoh(self.a_m.tobytes(), self.b_m.tobytes(), self.a_m.shape[0], key, float(dt_s))
-        return self._cache[key]
+        return _zoh(*self._key, float(dt_s))[:2]
 
     def step(self, x_m, r: float, dt_s: float) -> np.ndarray:
         """Advance the model state ``x_m`` (shape (n,)) by ``dt_s`` [s] under ``r``.
@@ -190,11 +194,7 @@ class ReferenceModel:
         ``A_d x_m + B_d r`` on Python floats (each row's sum in index order): a 2x2 product in
         numpy costs microseconds of dispatch.
         """
-        lists = self._cache.get(("lists", dt_s))
-        if lists is None:
-            a_d, b_d = self.discretize(dt_s)
-            lists = self._cache[("lists", dt_s)] = (a_d.tolist(), b_d.tolist())
-        a_rows, b_list = lists
+        a_rows, b_list = _zoh(*self._key, float(dt_s))[2:]
         x = np.asarray(x_m, dtype=float).ravel().tolist()
         r = float(r)
         out = []
@@ -265,7 +265,7 @@ class AdaptiveConfig:
             unknown = set(self.gamma) - set(_PARAM_NAMES) - {"default"}
             if unknown:
                 raise ValueError(f"unknown gamma keys {sorted(unknown)}; known: {_PARAM_NAMES}")
-            gam = np.array([float(v) for v in self.gamma.values()] or [1.0])
+            gam = np.array([float(v) for v in self.gamma.values()])
         else:
             gam = np.atleast_1d(np.asarray(self.gamma, dtype=float))
         if np.any(~np.isfinite(gam)) or np.any(gam < 0.0):
@@ -369,7 +369,6 @@ class _AdaptiveLaw:
             raise ValueError(f"theta0 must be {n} finite values ({', '.join(self.names)})")
         self.theta = theta
         self.theta_ref = theta.copy()
-        self._gamma_inv = np.where(gam > 0.0, 1.0 / np.where(gam > 0.0, gam, 1.0), 0.0)
         self.rejected_count = 0
         self.saturated = False
         self.last_output_n = 0.0
@@ -379,7 +378,7 @@ class _AdaptiveLaw:
         # dominated the law); elementwise it is numpy's arithmetic, the sums are taken in order
         self._gamma_list = gam.tolist()
         self._neg_gamma = (-gam).tolist()
-        self._gamma_inv_list = self._gamma_inv[:-1].tolist()
+        self._gamma_inv_list = [1.0 / g if g > 0.0 else 0.0 for g in gam[:-1].tolist()]  # projection's weights
         self._pb0, self._pb1 = (float(v) for v in self._pb)
 
     @property
@@ -451,7 +450,7 @@ class _AdaptiveLaw:
         radius2 = 0.0
         for d_i, w_i in zip(d, self._gamma_inv_list, strict=True):
             radius2 += d_i * (w_i * d_i)
-        radius = math.sqrt(radius2) if radius2 >= 0.0 else math.nan
+        radius = math.sqrt(radius2)  # radius2 >= 0 or nan: the weights are >= 0
         if radius > cfg.theta_max:
             k = cfg.theta_max / radius
             theta = [r_i + d_i * k for r_i, d_i in zip(ref, d, strict=True)] + theta[-1:]
@@ -562,9 +561,11 @@ class LeaderFollowerLaw(_AdaptiveLaw):
         return self._advance(self._phi(vz, az, float(r)), vz - xmv[0], az - xmv[1], float(dt_s))
 
     def reset_bias(self, u0_n: float, x1=None, r: float | None = None) -> None:
-        """Set ``k_b`` so the output at state ``x1`` and reference ``r`` equals ``u0_n`` [N]."""
-        phi = None if x1 is None or r is None else self.regressor(np.asarray(x1, float), float(r))
-        super().reset_bias(u0_n, phi)
+        """Set ``k_b`` so the output at state ``x1`` and reference ``r`` equals ``u0_n`` [N]; with
+        neither given, at the last accepted sample's regressor (ValueError with one of them)."""
+        if (x1 is None) != (r is None):
+            raise ValueError("reset_bias needs both x1 and r, or neither")
+        super().reset_bias(u0_n, None if x1 is None else self.regressor(x1, r))
 
 
 class FollowerFollowerLaw(_AdaptiveLaw):
@@ -613,8 +614,9 @@ class FollowerFollowerLaw(_AdaptiveLaw):
         return self._advance(phi, phi[2], phi[3], float(dt_s))
 
     def reset_bias(self, u0_n: float, x2=None, x1=None, u1_n: float | None = None) -> None:
-        """Set ``k_b`` so the output at ``(x2, x1, u1)`` equals ``u0_n`` [N]."""
-        phi = None
-        if x2 is not None and x1 is not None and u1_n is not None:
-            phi = self.regressor(np.asarray(x2, float), np.asarray(x1, float), float(u1_n))
-        super().reset_bias(u0_n, phi)
+        """Set ``k_b`` so the output at ``(x2, x1, u1)`` equals ``u0_n`` [N]; with none of them given,
+        at the last accepted sample's regressor (ValueError with some of them)."""
+        missing = (x2 is None, x1 is None, u1_n is None)
+        if any(missing) and not all(missing):
+            raise ValueError("reset_bias needs all of x2, x1 and u1_n, or none")
+        super().reset_bias(u0_n, None if x2 is None else self.regressor(x2, x1, u1_n))
