@@ -664,7 +664,7 @@ def test_reference_model_discretizes_once_per_sample_time_and_boundedly():
     for _ in range(500):
         x = model.step(x, 1.0, DT)
     assert dmrac._zoh.cache_info().misses == 1
-    a_d, b_d = model.discretize(DT)
+    a_d, _ = model.discretize(DT)
     assert dmrac._zoh.cache_info().misses == 1
     other = model.discretize(2 * DT)  # another sample time, another ZOH
     assert not np.allclose(other[0], a_d)
@@ -681,7 +681,8 @@ def test_laws_accept_integers_and_numpy_scalars_and_reject_wrong_shapes():
     output as the float); a state of three elements is rejected, not half-read."""
     cfg = AdaptiveConfig(A_M, B_M)
     for r, dt_s in ((1, DT), (np.float32(1.0), np.float64(DT)), (1.0, np.float32(DT))):
-        law, ref = LeaderFollowerLaw(cfg, theta0=[0.1, 0.0, 1.0, 0.0]), LeaderFollowerLaw(cfg, theta0=[0.1, 0.0, 1.0, 0.0])
+        theta0 = [0.1, 0.0, 1.0, 0.0]
+        law, ref = LeaderFollowerLaw(cfg, theta0=theta0), LeaderFollowerLaw(cfg, theta0=theta0)
         assert law.step(np.array([1, 0]), [0.5, 0.0], r, dt_s) == pytest.approx(
             ref.step([1.0, 0.0], [0.5, 0.0], 1.0, float(dt_s)), rel=1e-6)
         assert law.rejected_count == 0
@@ -717,3 +718,15 @@ def test_an_update_that_overflows_any_gain_is_dropped():
     u = law.step([1.5e308, 0.0], [1.5e308, 1.0], 0.0, 0.1)  # e = [0, -1]: the v_z gain's update is inf
     assert math.isfinite(u)
     np.testing.assert_array_equal(law.theta, [0.0, 0.0, 0.0, 0.5])
+
+
+def test_a_gain_with_zero_rate_never_moves_and_the_projection_ignores_it():
+    """gamma = 0 on a gain switches its adaptation off; the projection's weight for it is 0 (no
+    division by zero), and the other gains are still projected onto the ellipsoid."""
+    cfg = AdaptiveConfig(A_M, B_M, guard="projection", theta_max=0.05, gamma={"default": 2.0, "k_x_az": 0.0})
+    law = LeaderFollowerLaw(cfg, theta0=[0.0, 0.3, 0.0, 0.0])
+    for _ in range(50):
+        law.step([0.5, 1.0], [0.0, 0.0], 1.0, 0.05)
+    assert law.theta[1] == 0.3
+    d = law.theta[[0, 2]]
+    assert math.sqrt(float(d @ d) / 2.0) == pytest.approx(0.05, rel=1e-9)  # on the boundary: (d^T Gamma^-1 d)^0.5
