@@ -730,3 +730,38 @@ def test_a_gain_with_zero_rate_never_moves_and_the_projection_ignores_it():
     assert law.theta[1] == 0.3
     d = law.theta[[0, 2]]
     assert math.sqrt(float(d @ d) / 2.0) == pytest.approx(0.05, rel=1e-9)  # on the boundary: (d^T Gamma^-1 d)^0.5
+
+
+@pytest.mark.parametrize("a", [
+    [[0.0, 1.0], [-100.0, -16.0]],  # the shipped reference model: a complex pair
+    [[0.0, 1.0], [-100.0, -20.0]],  # a double eigenvalue (zeta = 1)
+    [[0.0, 1.0], [-100.0, -20.000001]], [[0.0, 1.0], [-100.0, -19.999999]],  # either side of it
+    [[0.0, 1.0], [-3.1, -14.03]],  # real and far apart (the paper's nominal plant)
+    [[-2.0, 0.5], [0.3, -1.0]], [[-5.0, 0.0], [0.0, -5.0]], [[0.5, 0.0], [0.0, -5.0]],  # not companion form
+    [[0.0, 1.0], [-1e4, -1.0]],  # fast and lightly damped
+])
+def test_the_closed_form_zoh_is_scipys_expm(a):
+    """The 2x2 closed form (no SciPy on the tick) against ``expm`` of the augmented matrix, from
+    0.1 ms to 1 s (measured worst 1.0e-12 relative, B_d at 0.1 ms: the ``A_d - I`` cancellation)."""
+    from swarmctl.control import dmrac
+    for b in ([0.0, 100.0], [1.0, 2.0]):
+        for dt_s in (1e-4, 0.004, 0.01, 0.02, 0.1, 1.0):
+            big = np.zeros((3, 3))
+            big[:2, :2], big[:2, 2] = np.array(a) * dt_s, np.array(b) * dt_s
+            e = linalg.expm(big)
+            a_d, b_d = dmrac._zoh2(a, b, dt_s)
+            np.testing.assert_allclose(a_d, e[:2, :2], rtol=0, atol=2e-12 * max(1.0, np.abs(e[:2, :2]).max()))
+            np.testing.assert_allclose(b_d, e[:2, 2], rtol=0, atol=2e-12 * np.abs(e[:2, 2]).max())
+
+
+def test_a_singular_or_larger_model_is_discretized_by_expm():
+    """A singular 2x2 ``A`` (an integrator: no ``A^-1``) and a 3x3 model take the ``expm`` path."""
+    from swarmctl.control import dmrac
+    assert dmrac._zoh2([[0.0, 1.0], [0.0, 0.0]], [0.0, 1.0], 0.1) is None
+    a_d, b_d = ReferenceModel([[0.0, 1.0], [0.0, 0.0]], [0.0, 1.0]).discretize(0.1)
+    np.testing.assert_allclose(a_d, [[1.0, 0.1], [0.0, 1.0]], rtol=1e-14)
+    np.testing.assert_allclose(b_d, [0.005, 0.1], rtol=1e-12)  # a double integrator held 0.1 s
+    a3 = np.diag([-1.0, -2.0, -3.0])
+    a_d, b_d = ReferenceModel(a3, [1.0, 1.0, 1.0]).discretize(0.5)
+    np.testing.assert_allclose(np.diag(a_d), np.exp([-0.5, -1.0, -1.5]), rtol=1e-13)
+    np.testing.assert_allclose(b_d, (1.0 - np.exp([-0.5, -1.0, -1.5])) / [1.0, 2.0, 3.0], rtol=1e-12)

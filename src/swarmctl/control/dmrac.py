@@ -136,23 +136,60 @@ def lyapunov_p(a_m, q=None) -> np.ndarray:
     return 0.5 * (p + p.T)
 
 
+def _zoh2(a: list[list[float]], b: list[float], dt_s: float) -> tuple[list[list[float]], list[float]] | None:
+    """Exact ZOH of a 2x2 model in closed form on Python floats, or None if ``A`` is singular.
+
+    ``exp(A t) = exp(s t) (c I + f M)`` with ``s = tr(A) / 2``, ``M = A - s I`` and ``delta =
+    -det(M)``: ``c, f = cosh(q t), sinh(q t) / q`` for ``delta = q^2 > 0`` (computed from
+    ``exp((s - q) t)`` and ``expm1(2 q t)``), ``cos(q t), sin(q t) / q`` for ``delta = -q^2 < 0``,
+    ``1, t`` for ``delta = 0`` (the 2x2 case of Sylvester's formula);
+    ``B_d = A^-1 (A_d - I) B``. No SciPy ``expm`` on the tick: with ``tick_on: data`` every tick
+    has a new sample time, and an ``expm`` between 2-ms sleeps took 5.9 ms p50 / 18 ms p99 here
+    (its matrix products wake OpenBLAS's threads; 0.16 ms with one thread); a miss of
+    :func:`_zoh` in this closed form, 0.06 ms p50 (docs/performance.md).
+    """
+    (a11, a12), (a21, a22) = a
+    det = a11 * a22 - a12 * a21
+    if not abs(det) > 1e-9 * max(1.0, abs(a11), abs(a12), abs(a21), abs(a22)) ** 2:
+        return None
+    s = 0.5 * (a11 + a22)
+    m11, m22 = a11 - s, a22 - s
+    delta = m11 * m11 + a12 * a21
+    if delta > 0.0:  # real eigenvalues s +- q: from the smaller exponential, without cancellation
+        q = math.sqrt(delta)
+        low = math.exp((s - q) * dt_s)
+        gf = low * math.expm1(2.0 * q * dt_s) / (2.0 * q)  # exp(s t) sinh(q t) / q
+        gc = low + gf * q  # exp(s t) cosh(q t)
+    else:  # a complex pair s +- i q, or a double eigenvalue (q = 0)
+        g = math.exp(s * dt_s)
+        q = math.sqrt(-delta)
+        gc, gf = (g * math.cos(q * dt_s), g * math.sin(q * dt_s) / q) if q > 0.0 else (g, g * dt_s)
+    e11, e12, e21, e22 = gc + gf * m11, gf * a12, gf * a21, gc + gf * m22
+    r1 = (e11 - 1.0) * b[0] + e12 * b[1]
+    r2 = e21 * b[0] + (e22 - 1.0) * b[1]
+    return [[e11, e12], [e21, e22]], [(a22 * r1 - a12 * r2) / det, (a11 * r2 - a21 * r1) / det]
+
+
 @functools.lru_cache(maxsize=256)
 def _zoh(a_bytes: bytes, b_bytes: bytes, n: int, dt_s: float) -> tuple:
     """ZOH of the model ``(A, B)`` (float64 bytes, shapes (n, n) and (n,)) held for ``dt_s`` [s]:
     ``(A_d, B_d, A_d's rows, B_d)``, the arrays read-only, the last two as Python floats.
 
-    Once per process for each model and sample time, and bounded: with ``tick_on: data`` the
-    sample time changes every tick (then this is an ``expm`` per tick, ~20 us). SciPy's ``expm``
-    wakes OpenBLAS's threads, which then spin for ~0.1 s of CPU on the other cores -- once per
-    fast-simulator run and per metric before this cache.
+    Once per model and sample time, and bounded (with ``tick_on: data`` the sample time changes
+    every tick). A 2x2 model in closed form (:func:`_zoh2`); otherwise SciPy's ``expm`` of the
+    augmented matrix.
     """
     a_m = np.frombuffer(a_bytes).reshape(n, n)
     b_m = np.frombuffer(b_bytes)
-    big = np.zeros((n + 1, n + 1))
-    big[:n, :n] = a_m * dt_s
-    big[:n, n] = b_m * dt_s
-    e = linalg.expm(big)
-    a_d, b_d = e[:n, :n].copy(), e[:n, n].copy()
+    closed = _zoh2(a_m.tolist(), b_m.tolist(), dt_s) if n == 2 else None
+    if closed is not None:
+        a_d, b_d = np.array(closed[0]), np.array(closed[1])
+    else:
+        big = np.zeros((n + 1, n + 1))
+        big[:n, :n] = a_m * dt_s
+        big[:n, n] = b_m * dt_s
+        e = linalg.expm(big)
+        a_d, b_d = e[:n, :n].copy(), e[:n, n].copy()
     a_d.flags.writeable = b_d.flags.writeable = False
     return a_d, b_d, a_d.tolist(), b_d.tolist()
 
