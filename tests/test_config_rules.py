@@ -38,7 +38,6 @@ REFUSED = [
     (("control", "thrust", "thrust_min"), 0.9, "control.thrust.thrust_min", "expected thrust_min < thrust_max"),
     (("failsafe", "neighbour_stale_s"), 10.0, "failsafe.neighbour_stale_s",
      "expected less than failsafe.neighbour_lost_s (10 s), got 10 s"),
-    (("broker",), "http://host:1883", "broker", None),
     (("profile", "start_altitude_m"), 0.3, "profile.start_altitude_m",
      "expected between failsafe.min_altitude_m (0.3) and failsafe.max_altitude_m (10), got 0.3"),
     (("profile", "start_altitude_m"), 10.0, "profile.start_altitude_m",
@@ -54,6 +53,21 @@ REFUSED = [
      "expected a PX4 parameter name (A-Z, 0-9, _; at most 16 characters)"),
     (("px4_params",), {"MPC_THR_HOVER": "half"}, "px4_params.MPC_THR_HOVER", "expected a finite number, got 'half'"),
     (("px4_params",), {"MPC_THR_HOVER": math.nan}, "px4_params.MPC_THR_HOVER", "expected a finite number, got nan"),
+    (("edges",), ["leader f1"], "edges[0]", "expected an edge 'from -> to', got 'leader f1'"),
+    (("control", "dmrac", "a_m"), [[0.0, 1.0]], "control.dmrac.a_m",
+     "expected a finite numeric array of shape (2, 2), got [[0.0, 1.0]]"),
+    (("control", "dmrac", "a_m"), [[0.0, 1.0], [-1.0, math.nan]], "control.dmrac.a_m",
+     "expected a finite numeric array of shape (2, 2), got [[0.0, 1.0], [-1.0, nan]]"),
+    (("control", "dmrac", "b_m"), [1.0], "control.dmrac.b_m",
+     "expected a finite numeric array of shape (2,), got [1.0]"),
+    (("control", "dmrac", "q"), [[1, "x"], [0, 1]], "control.dmrac.q",
+     "expected a numeric array of shape (2, 2), got [[1, 'x'], [0, 1]]"),
+    (("broker",), "http://host:1883", "broker",
+     "expected mqtt://host:port or mqtts://host:port, got 'http://host:1883' (scheme must be mqtt:// or mqtts://)"),
+    (("broker",), "http://host: 1883", "broker",  # a ': ' in the URL itself: the reason is still the last part
+     "expected mqtt://host:port or mqtts://host:port, got 'http://host: 1883' (scheme must be mqtt:// or mqtts://)"),
+    (("mocap", "dropout_warn_s"), 1.0, "mocap.dropout_warn_s",
+     "expected less than mocap.dropout_land_s (1 s), got 1 s"),
 ]
 
 
@@ -79,24 +93,58 @@ def test_matrix_and_broker_messages(tmp_path):
     assert why.startswith("expected a Hurwitz matrix (eigenvalues [")
     (why,) = [w for k, w in _problems(tmp_path, ("broker",), "http://user:secret@host:1883") if k == "broker"]
     assert why.startswith("expected mqtt://host:port or mqtts://host:port, got ") and "secret" not in why
-    problems = _problems_with_broker_tls(tmp_path)
+    problems = _problems_with(tmp_path, {("broker",): "mqtt://host:1883", ("security", "tls"): True})
     assert ("broker", "security.tls is true: expected an mqtts:// URL, got 'mqtt://host:1883'") in problems
 
 
-def _problems_with_broker_tls(tmp_path):
+DELETE = object()
+
+
+def _load_changed(tmp_path, changes: dict):
+    """The base config with several keys changed at once (path -> value, or DELETE to leave it out)."""
     import yaml
 
     from swarmctl.config import load_swarm
     from test_config_bounds import BASE
 
     data = yaml.safe_load(yaml.safe_dump(BASE))
-    data["broker"] = "mqtt://host:1883"
-    data.setdefault("security", {})["tls"] = True
-    p = tmp_path / "tls.yaml"
+    for path, value in changes.items():
+        node = data
+        for k in path[:-1]:
+            node = node[k] if isinstance(k, int) else node.setdefault(k, {})
+        if value is DELETE:
+            del node[path[-1]]
+        else:
+            node[path[-1]] = value
+    p = tmp_path / "changed.yaml"
     p.write_text(yaml.safe_dump(data))
+    return load_swarm(p)
+
+
+def _problems_with(tmp_path, changes: dict) -> list[tuple[str, str]]:
     with pytest.raises(ConfigError) as err:
-        load_swarm(p)
+        _load_changed(tmp_path, changes)
     return err.value.problems
+
+
+@pytest.mark.parametrize("key", ["drones", "edges"])
+def test_a_missing_drones_or_edges_list_is_reported_once_as_missing(tmp_path, key):
+    assert _problems_with(tmp_path, {(key,): DELETE}) == [(key, "missing required key (a list)")]
+
+
+def test_sections_left_out_take_their_defaults_and_skip_their_rules(tmp_path):
+    """No profile, failsafe or control section: nothing to cross-check, the defaults load."""
+    cfg = _load_changed(tmp_path, {("profile",): DELETE})
+    assert cfg.failsafe.min_altitude_m < cfg.profile.start_altitude_m < cfg.failsafe.max_altitude_m
+    _load_changed(tmp_path, {("failsafe",): DELETE, ("control",): DELETE})
+
+
+def test_sitl_backend_requires_each_drone_on_its_instance_port(tmp_path):
+    """PX4 SITL instance n (system_id n + 1) sends to UDP 14540 + n; the mock backend has no such rule
+    (the same URL loads there: test_the_edge_of_a_cross_field_rule_loads)."""
+    problems = _problems_with(tmp_path, {("backend",): "sitl", ("drones", 2, "url"): "udpin://0.0.0.0:14545"})
+    assert problems == [("drones[2].url", "SITL instance 2 (system_id 3) sends to UDP 14542: "
+                                          "expected udpin://0.0.0.0:14542, got 'udpin://0.0.0.0:14545'")]
 
 
 ACCEPTED = [
@@ -111,6 +159,7 @@ ACCEPTED = [
     (("drones", 1, "hold_ned_m"), None),
     (("px4_params",), {"MPC_THR_HOVER": 0.5, "COM_OF_LOSS_T": 1}),
     (("broker",), "mqtt://127.0.0.1:1883"),
+    (("drones", 2, "url"), "udpin://0.0.0.0:14545"),  # backend mock: no SITL port rule
 ]
 
 
