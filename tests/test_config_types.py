@@ -41,7 +41,7 @@ REFUSED = [
 
 
 @pytest.mark.parametrize(("path", "value", "why"), REFUSED,
-                         ids=[f"{'.'.join(map(str, c[0]))}={c[1]!r}"[:50] for c in REFUSED])
+                         ids=[f"{'.'.join(map(str, c[0]))}={c[1]!r}".replace("\\", "")[:50] for c in REFUSED])
 def test_a_wrong_type_is_refused_under_its_key(tmp_path, path, value, why):
     with pytest.raises(ConfigError) as err:
         load_with(tmp_path, path, value)
