@@ -399,6 +399,7 @@ def test_once_with_an_unreachable_broker():
     from swarmctl.bus.broker import free_tcp_port
 
     url = f"mqtt://127.0.0.1:{free_tcp_port()}"
+    prepare(load_swarm("three_chain.yaml"))  # its ground keys: not left to a flight run before on this worker
     proc = swarmctl("monitor", "--swarm", "s", "--graph", "three_chain.yaml", "--broker", url, "--once", "--json",
                     "--timeout", "1", timeout=30)
     assert proc.returncode == 1 and f"could not connect to the broker {url}" in proc.stderr

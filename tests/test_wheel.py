@@ -10,6 +10,7 @@ isolated: pip fetches the build backend from the index). Deselect with ``-m "not
 from __future__ import annotations
 
 import json
+import os
 import socket
 import subprocess
 import sys
@@ -50,16 +51,19 @@ def test_wheel_installs_into_a_fresh_venv_and_flies_three_chain_from_an_empty_fo
 
     env = tmp_path / "venv"
     venv.create(env, with_pip=False)
+    # neither pip nor the fresh environment gets the caller's PYTHONPATH (a checkout's src/): with it,
+    # the wheel was not installed ("No module named 'swarmctl'" in the venv)
+    clean = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     python = env / "bin" / "python"
     purelib = subprocess.run([str(python), "-c", "import sysconfig; print(sysconfig.get_paths()['purelib'])"],
-                             capture_output=True, text=True, check=True).stdout.strip()
+                             capture_output=True, text=True, check=True, env=clean).stdout.strip()
     deps = {sysconfig.get_paths()["purelib"], sysconfig.get_paths()["platlib"]}
     (Path(purelib) / "test-deps.pth").write_text("\n".join(sorted(deps)) + "\n")
     install = subprocess.run([sys.executable, "-m", "pip", "--python", str(python), "install", "--quiet", "--no-deps",
-                              "--no-index", str(wheel)], capture_output=True, text=True, timeout=300)
+                              "--no-index", str(wheel)], capture_output=True, text=True, timeout=300, env=clean)
     assert install.returncode == 0, install.stderr[-3000:]
     where = subprocess.run([str(python), "-c", "import swarmctl.config as c; print(c.SHIPPED_CONFIGS)"],
-                           capture_output=True, text=True, check=True, cwd=tmp_path).stdout.strip()
+                           capture_output=True, text=True, check=True, cwd=tmp_path, env=clean).stdout.strip()
     assert where.startswith(purelib), where  # the wheel's copy, not this checkout
 
     empty = tmp_path / "empty"
@@ -70,7 +74,7 @@ def test_wheel_installs_into_a_fresh_venv_and_flies_three_chain_from_an_empty_fo
             pytest.skip(f"UDP ports {SHIPPED_PORTS} stayed busy for 60 s (PX4 SITL running?)")
         time.sleep(5)
     fly = subprocess.run([str(env / "bin" / "swarmctl"), "fly", "--graph", "three_chain.yaml", "--json", "--quiet"],
-                         capture_output=True, text=True, cwd=empty, timeout=300)
+                         capture_output=True, text=True, cwd=empty, timeout=300, env=clean)
     assert fly.returncode == 0, f"exit {fly.returncode}\n{fly.stderr[-3000:]}"
     summary = json.loads(fly.stdout.strip().splitlines()[-1])
     assert summary["all_landed"] and summary["all_flew_profile"] and summary["exit_code"] == 0
