@@ -9,6 +9,8 @@ Parallel runs (``scripts/test.sh`` runs pytest-xdist workers, ``--dist loadgroup
   CLI subprocesses a test starts keep the kernel's choice);
 - a test that uses a module- or class-scoped fixture (one flight shared by a module's tests) is
   grouped with its module on one worker, so that the flight is flown once, not once per worker;
+  a test that uses a flight shared across modules (a session fixture of :data:`SHARED_FLIGHTS`)
+  is grouped with that flight's other tests;
 - the tests marked ``slow`` (real-time flights, mostly waiting) are collected first, so that the
   workers start on them and the fast tests fill the gaps instead of trailing behind.
 """
@@ -22,6 +24,7 @@ from hypothesis import HealthCheck, settings
 
 import swarmctl.bus.broker
 from free_ports import free_port
+from swarm_configs import fly_json, swarm_config
 from swarmctl.bus.broker import BrokerError, EmbeddedBroker, MosquittoBroker
 
 swarmctl.bus.broker.free_tcp_port = lambda host="127.0.0.1": free_port()  # before the test modules import it
@@ -38,11 +41,19 @@ settings.register_profile("mutation", derandomize=True, database=None, deadline=
 settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 
+#: Session fixtures that fly once for the tests of several modules (grouped on one xdist worker).
+SHARED_FLIGHTS = ("shipped_chain_flight",)
+
+
 def pytest_collection_modifyitems(config, items):
     for item in items:
         info = getattr(item, "_fixtureinfo", None)
+        names = info.names_closure if info is not None else ()
         defs = info.name2fixturedefs.values() if info is not None else ()
-        if any(fd and fd[-1].scope in ("module", "class", "package") for fd in defs):
+        shared = [name for name in SHARED_FLIGHTS if name in names]
+        if shared:
+            item.add_marker(pytest.mark.xdist_group(shared[0]))
+        elif any(fd and fd[-1].scope in ("module", "class", "package") for fd in defs):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: slow first
 
@@ -92,3 +103,15 @@ def any_broker(request):
     if request.param == "mosquitto":
         return request.getfixturevalue("mosquitto_broker")
     return request.getfixturevalue("amqtt_broker")
+
+
+@pytest.fixture(scope="session")
+def shipped_chain_flight(tmp_path_factory):
+    """One flight of the shipped three_chain.yaml as shipped, on free ports and its embedded broker, with
+    every figure format; yields ``(summary, run_dir)``. Shared by the shipped-chain check of
+    tests/test_fly_e2e.py and the run-folder tests (tests/test_run_folder.py): they check independent
+    things of the same flight, which then flies once instead of twice."""
+    tmp = tmp_path_factory.mktemp("shipped-chain")
+    summary, _ = fly_json(swarm_config(tmp, "three_chain.yaml"), tmp / "runs", figures="all")
+    (run_dir,) = [p for p in (tmp / "runs").iterdir() if p.is_dir()]
+    return summary, run_dir

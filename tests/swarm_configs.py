@@ -56,13 +56,14 @@ def swarmctl(*args: str, cwd: Path | None = None, timeout: float = 240.0, env: d
 
 
 def fly_json(config: Path, runs: Path, *extra: str, timeout: float = 240.0,
-             returncode: int = 0, figures: str = "png") -> tuple[dict, subprocess.CompletedProcess]:
+             returncode: int = 0, figures: str = "none") -> tuple[dict, subprocess.CompletedProcess]:
     """``swarmctl fly --graph CONFIG --runs RUNS --json --quiet --figures FIGURES``; the parsed
     summary and the process.
 
     ``returncode``: the expected exit status (1 when a drone is meant not to fly its whole profile).
-    ``figures``: PNG only by default (SVG and PDF add ~4 s of CPU to every flight; the run-folder
-    test writes and checks all three).
+    ``figures``: none by default, for the flights whose figures no test looks at (the five PNGs
+    cost ~2.4 s of CPU and 2.5 s of wall time per flight at load 3.7, SVG and PDF ~4 s more);
+    ``png`` where a test checks them (tests/test_fly_e2e.py), ``all`` for the run-folder tests.
     """
     proc = swarmctl("fly", "--graph", str(config), "--runs", str(runs), "--json", "--quiet", "--figures", figures,
                     *extra, timeout=timeout)

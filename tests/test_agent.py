@@ -73,7 +73,7 @@ async def leader_and_follower(tmp_path, broker_url: str, edit):
 
 async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, mosquitto_broker):
     def edit(data):
-        data["profile"]["duration_s"] = 14.0
+        data["profile"]["duration_s"] = 8.0  # 2 s of law, 0.5 s to go stale, 1 s of hold, resume: ~3.6 s
         data["failsafe"]["neighbour_stale_s"] = 0.5
 
     stack = contextlib.AsyncExitStack()

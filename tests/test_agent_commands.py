@@ -24,7 +24,7 @@ pytestmark = pytest.mark.slow
 
 async def test_leader_hold_then_resume_continues_its_profile(tmp_path, mosquitto_broker):
     def edit(data):
-        data["profile"]["duration_s"] = 14.0
+        data["profile"]["duration_s"] = 8.0  # held for >= 2 s: without the paused clock 6 s would be flown
 
     stack = contextlib.AsyncExitStack()
     cfg, _vehicles, leader, f1, run_dir = await stack.enter_async_context(
@@ -67,8 +67,8 @@ async def test_leader_hold_then_resume_continues_its_profile(tmp_path, mosquitto
     t, modes = cols["t_s"], cols["mode"]
     in_profile = sum(t[k + 1] - t[k] for k in range(len(t) - 1) if modes[k] == "profile")
     in_hold = sum(t[k + 1] - t[k] for k in range(len(t) - 1) if modes[k] == "hold")
-    # the whole profile besides the hold: its clock paused (without the shift it would be 14 s - the hold)
-    assert in_hold >= 1.5 and in_profile >= 14.0 - 1.0, (in_profile, in_hold)
+    # the whole profile besides the hold: its clock paused (without the shift it would be 8 s - the hold)
+    assert in_hold >= 1.5 and in_profile >= cfg.profile.duration_s - 1.0, (in_profile, in_hold)
     follower = read_events(run_dir / "f1.events.jsonl")
     refused = [(e["action"], e["reason"]) for e in follower if e["event"] == "refused"]
     assert refused == [("resume", "no commanded hold (mode profile)")]

@@ -25,7 +25,8 @@ def small_battery(capacity_ah: float):
 
 
 def test_endurance_ends_in_a_landing_at_critical_battery(tmp_path):
-    cfg = swarm_config(tmp_path, "leader_follower.yaml", edit=small_battery(0.03))
+    # 0.02 A h: critical battery after ~11 s of profile (0.03 A h: 17.3 s, measured at load 5)
+    cfg = swarm_config(tmp_path, "leader_follower.yaml", edit=small_battery(0.02))
     proc = swarmctl("endurance", "--graph", str(cfg), "--controller", "both", "--runs", str(tmp_path / "runs"),
                     "--json", "--quiet", timeout=240)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -79,13 +79,12 @@ def check_flight(summary: dict, run_dir: Path, drones=("leader", "f1", "f2")) ->
             assert entry["rms_sync_leader_mps"] < LEADER_SYNC_RMS_LIMIT_MPS, (d, entry)
 
 
-def test_fly_shipped_three_chain_on_embedded_broker(tmp_path):
+def test_fly_shipped_three_chain_on_embedded_broker(shipped_chain_flight):
     """The mission's command (the shipped chain, embedded amqtt broker) on free ports: the shipped ones
     (14540..) are PX4 SITL's, and a test that takes them fails beside a running SITL or another
-    flight (parallel workers). The bare name resolving to the shipped file: test_shipped_configs."""
-    runs = tmp_path / "runs"
-    summary, _proc = fly_json(swarm_config(tmp_path, "three_chain.yaml"), runs)
-    run_dir = only_run_dir(runs)
+    flight (parallel workers). The bare name resolving to the shipped file: test_shipped_configs.
+    The flight (tests/conftest.py) is the one the run-folder tests check too."""
+    summary, run_dir = shipped_chain_flight
     check_flight(summary, run_dir)
     assert json.loads((run_dir / "summary.json").read_text())["all_landed"] is True
     assert (run_dir / "broker.txt").read_text().startswith("mqtt://127.0.0.1:")
@@ -93,7 +92,7 @@ def test_fly_shipped_three_chain_on_embedded_broker(tmp_path):
 
 def test_fly_through_real_mosquitto(tmp_path, mosquitto_broker):
     cfg = swarm_config(tmp_path)
-    summary, _ = fly_json(cfg, tmp_path / "runs", "--broker", mosquitto_broker.url)
+    summary, _ = fly_json(cfg, tmp_path / "runs", "--broker", mosquitto_broker.url, figures="png")
     run_dir = only_run_dir(tmp_path / "runs")
     check_flight(summary, run_dir)
     assert (run_dir / "broker.txt").read_text().strip() == mosquitto_broker.url
@@ -125,7 +124,7 @@ def test_fly_ticking_on_data_on_uvloop_through_mosquitto(tmp_path, mosquitto_bro
 
 def test_fly_distributed_one_process_per_drone(tmp_path):
     cfg = swarm_config(tmp_path)
-    summary, _ = fly_json(cfg, tmp_path / "runs", "--distributed")
+    summary, _ = fly_json(cfg, tmp_path / "runs", "--distributed", figures="png")
     run_dir = only_run_dir(tmp_path / "runs")
     check_flight(summary, run_dir)
     for d in ("leader", "f1", "f2"):
@@ -141,7 +140,7 @@ def test_heterogeneous_chain_synchronizes(tmp_path):
         data["drones"][2]["sim"]["payload_kg"] = 0.08
 
     cfg = swarm_config(tmp_path, edit=edit)
-    summary, _ = fly_json(cfg, tmp_path / "runs")
+    summary, _ = fly_json(cfg, tmp_path / "runs", figures="png")
     check_flight(summary, only_run_dir(tmp_path / "runs"))
 
 
@@ -159,7 +158,7 @@ def test_ctrl_c_lands_every_drone(tmp_path):
 
     cfg = swarm_config(tmp_path, edit=edit)
     runs = tmp_path / "runs"
-    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "png",
+    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "none",
                              "--graph", str(cfg), "--runs", str(runs),
                              "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     try:

@@ -78,8 +78,11 @@ def test_three_chain_flies_on_mocap(tmp_path):
 
 
 def test_dropout_of_one_body_warns_then_lands_that_drone(tmp_path):
-    """f2's rigid body goes untracked for good 10 s into the stream (the swarm is flying by then)."""
-    summary, _ = fly_json(mocap_config(tmp_path, duration_s=12.0, dropouts=["f2:10:1e9"]), tmp_path / "runs",
+    """f2's rigid body goes untracked for good 10 s into the stream (the swarm is flying by then). The
+    stream starts with the mock fleet and the profile 5.3 s later (connect, health, climb: simulated
+    time, so no earlier on a quiet machine, later on a loaded one); f2 lands 1 s after the dropout,
+    5.7 s into the leader's 9-s profile (measured at load 3.5)."""
+    summary, _ = fly_json(mocap_config(tmp_path, duration_s=9.0, dropouts=["f2:10:1e9"]), tmp_path / "runs",
                           returncode=3)  # f2 landed before the end of the profile (FAILSAFE)
     run_dir = only_run_dir(tmp_path / "runs")
     assert summary["all_landed"] is True and summary["all_flew_profile"] is False

@@ -197,7 +197,7 @@ def _cfg(tmp_path: Path, duration_s: float = 40.0) -> Path:
 def start_fly(cfg: Path, broker_url: str, runs: Path, *extra: str) -> subprocess.Popen:
     """``swarmctl fly ... --json --quiet`` in the background; stderr goes to ``<cfg>.fly.log``."""
     err = open(cfg.with_suffix(".fly.log"), "w")  # noqa: SIM115 - the child owns it
-    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "png",
+    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "none",
                              "--graph", str(cfg), "--broker", broker_url,
                              "--runs", str(runs), "--json", "--quiet", *extra],
                             stdout=subprocess.PIPE, stderr=err, text=True)

@@ -135,7 +135,7 @@ async def test_fly_prints_its_broker_and_monitor_and_bus_dump_attach(tmp_path):
     runs = tmp_path / "runs"
     err_path = tmp_path / "fly.err"
     with open(err_path, "w") as err:
-        fly = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "png",
+        fly = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "none",
                                 "--graph", str(cfg_path), "--runs",
                                 str(runs), "--json", "--quiet"], stdout=subprocess.PIPE, stderr=err, text=True)
     fly.log_path = err_path

@@ -69,7 +69,7 @@ def test_killed_leader_agent_its_follower_acts_on_the_last_will(tmp_path):
 
     cfg = swarm_config(tmp_path, edit=edit)
     runs = tmp_path / "runs"
-    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "png",
+    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "none",
                              "--graph", str(cfg), "--runs", str(runs),
                              "--distributed", "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
@@ -103,7 +103,7 @@ def test_fly_with_an_unreachable_broker_fails(tmp_path):
         data["failsafe"]["connect_timeout_s"] = 3.0
 
     cfg = swarm_config(tmp_path, edit=edit)
-    proc = swarmctl("fly", "--figures", "png",
+    proc = swarmctl("fly", "--figures", "none",
                     "--graph", str(cfg), "--runs", str(tmp_path / "runs"), "--json", "--quiet",
                     "--broker", f"mqtt://127.0.0.1:{free_tcp_port()}", timeout=180)
     assert proc.returncode == 2, proc.stderr[-2000:]  # outcome.SETUP: nothing took off
@@ -123,10 +123,10 @@ def test_broker_password_never_leaks(tmp_path):
     broker = MosquittoBroker(extra_config=f"password_file {pw}\nallow_anonymous false\n")
     broker.start()
     try:
-        cfg = swarm_config(tmp_path, edit=lambda d: d["profile"].update(duration_s=6.0))
+        cfg = swarm_config(tmp_path, edit=lambda d: d["profile"].update(duration_s=4.0))
         runs = tmp_path / "runs"
         url = f"mqtt://lab:{secret}@127.0.0.1:{broker.port}"
-        proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "png",
+        proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "none",
                                  "--graph", str(cfg), "--runs",
                                  str(runs), "--distributed", "--broker", url], stdout=subprocess.PIPE,
                                 stderr=subprocess.PIPE, text=True)
@@ -233,7 +233,7 @@ async def test_attacker_changes_no_drones_behaviour(tmp_path, secure, mosquitto_
     # the swarm in its own process (the attacker is another machine: it must not share the agents' loop)
     broker = [] if secure else ["--broker", mosquitto_broker.url]
     fly = await asyncio.create_subprocess_exec(
-        sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "png",
+        sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "none",
         "--graph", str(cfg_path), "--runs", str(runs), "--json",
         "--quiet", *broker, stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
     stop, sent = asyncio.Event(), {"n": 0}
@@ -265,7 +265,7 @@ def test_shipped_secure_config_flies_through_the_secure_bus(tmp_path):
     """``swarmctl fly --graph three_chain_secure.yaml``: secrets made, TLS mosquitto with passwords and
     ACL started, every drone flies its profile over it."""
     cfg = swarm_config(tmp_path, "three_chain_secure.yaml",
-                       edit=lambda d: (d["profile"].update(duration_s=6.0),
+                       edit=lambda d: (d["profile"].update(duration_s=4.0),
                                        d["security"].update(secrets=str(tmp_path / "secrets"))))
     summary, _ = fly_json(cfg, tmp_path / "runs")
     assert summary["all_landed"] and summary["all_flew_profile"]

@@ -14,7 +14,7 @@ from pathlib import Path
 
 import pytest
 
-from swarm_configs import fly_json, swarm_config, swarmctl
+from swarm_configs import swarmctl
 from swarmctl import __version__
 from swarmctl.agent import GAIN_COLUMN_PREFIX, gain_names
 from swarmctl.config import load_swarm
@@ -27,16 +27,11 @@ ROOT = Path(__file__).resolve().parents[1]
 
 
 @pytest.fixture(scope="module")
-def run_dir(tmp_path_factory) -> Path:
-    """One short three_chain flight on the mock fleet (free ports, embedded broker)."""
-    tmp = tmp_path_factory.mktemp("flight")
-
-    def edit(data):
-        data["profile"]["duration_s"] = 8.0
-
-    summary, _ = fly_json(swarm_config(tmp, edit=edit), tmp / "runs", figures="all")
+def run_dir(shipped_chain_flight) -> Path:
+    """The folder of one three_chain flight on the mock fleet (free ports, embedded broker, every figure
+    format): the shipped chain's flight of tests/test_fly_e2e.py (tests/conftest.py), flown once."""
+    summary, folder = shipped_chain_flight
     assert summary["exit_code"] == 0 and summary["all_landed"], summary
-    (folder,) = (tmp / "runs").iterdir()
     return folder
 
 
