@@ -35,6 +35,7 @@ async def status_texts(tel: TelemetryAsync):
             await task
 
 
+@pytest.mark.slow  # a real-time flight: scheduled with the others, first
 async def test_voltage_sags_in_flight_then_critical_battery_lands_and_blocks_arming():
     port = free_udp_port()
     v = MockVehicle(VehicleOptions(

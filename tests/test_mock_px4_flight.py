@@ -52,6 +52,7 @@ async def stream_attitude(offboard: OffboardAsync, thrust_fn, stop: asyncio.Even
         await asyncio.sleep(0.02)
 
 
+@pytest.mark.slow  # a real-time flight: scheduled with the others, first
 async def test_offboard_attitude_flight_hold_land_disarm():
     async with flight_setup(system_id=3, COM_OBL_RC_ACT=5, COM_OF_LOSS_T=1.0) as (v, system):
         tel, action, offboard = TelemetryAsync(system), ActionAsync(system), OffboardAsync(system)

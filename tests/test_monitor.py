@@ -352,6 +352,7 @@ async def test_app_shows_a_killed_agent_offline(tmp_path, mosquitto_broker):
         landed_on_command(run_dir, d, app.link.bus.drone)
 
 
+@pytest.mark.slow  # a real-time flight: scheduled with the others, first
 def test_once_json_during_a_flight(tmp_path, mosquitto_broker):
     cfg = _cfg(tmp_path)
     prepare(load_swarm(cfg))  # the ground keys exist before the first snapshot (else fly races to make them)
