@@ -197,7 +197,7 @@ def _cfg(tmp_path: Path, duration_s: float = 40.0) -> Path:
 def start_fly(cfg: Path, broker_url: str, runs: Path, *extra: str) -> subprocess.Popen:
     """``swarmctl fly ... --json --quiet`` in the background; stderr goes to ``<cfg>.fly.log``."""
     err = open(cfg.with_suffix(".fly.log"), "w")  # noqa: SIM115 - the child owns it
-    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "png",
+    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "none",
                              "--graph", str(cfg), "--broker", broker_url,
                              "--runs", str(runs), "--json", "--quiet", *extra],
                             stdout=subprocess.PIPE, stderr=err, text=True)
@@ -352,6 +352,7 @@ async def test_app_shows_a_killed_agent_offline(tmp_path, mosquitto_broker):
         landed_on_command(run_dir, d, app.link.bus.drone)
 
 
+@pytest.mark.slow  # a real-time flight: scheduled with the others, first
 def test_once_json_during_a_flight(tmp_path, mosquitto_broker):
     cfg = _cfg(tmp_path)
     prepare(load_swarm(cfg))  # the ground keys exist before the first snapshot (else fly races to make them)
@@ -399,6 +400,7 @@ def test_once_with_an_unreachable_broker():
     from swarmctl.bus.broker import free_tcp_port
 
     url = f"mqtt://127.0.0.1:{free_tcp_port()}"
+    prepare(load_swarm("three_chain.yaml"))  # its ground keys: not left to a flight run before on this worker
     proc = swarmctl("monitor", "--swarm", "s", "--graph", "three_chain.yaml", "--broker", url, "--once", "--json",
                     "--timeout", "1", timeout=30)
     assert proc.returncode == 1 and f"could not connect to the broker {url}" in proc.stderr
