@@ -16,7 +16,14 @@ ROOT=$PWD
 OUT=${MUTATION_DIR:-$ROOT/.mutation}
 JOBS=${JOBS:-$(nproc)}
 export HYPOTHESIS_PROFILE=mutation  # tests/conftest.py: derandomized, no timing health checks
-command -v mutmut >/dev/null || pip install -q -e '.[mutation]'
+# mutmut runs the tests in this Python, and some tests start swarmctl in a subprocess: both must be
+# the environment swarmctl is installed in (a mutmut of another Python fails at its first step there)
+if ! python -c "import swarmctl" >/dev/null 2>&1; then
+  echo "scripts/mutation.sh: $(command -v python) cannot import swarmctl: activate the venv it is installed in" \
+       "(pip install -e '.[mutation]')" >&2
+  exit 2
+fi
+python -c "import mutmut" >/dev/null 2>&1 || python -m pip install -q -e '.[mutation]'
 
 # name | source file | its fast tests | mutant-name globs (empty: the whole file) | pytest -k (empty: all)
 # Tests that run the CLI in a subprocess are left out (-k): the subprocess imports the unmutated package.
@@ -69,8 +76,8 @@ for entry in "${MODULES[@]}"; do
   start=$(date +%s)
   echo "== $name: $src against ${existing%, }"
   # shellcheck disable=SC2086
-  (set -f; cd "$dir" && mutmut run --max-children "$JOBS" $glob > run.log 2>&1) || { echo "   mutmut failed, see $dir/run.log"; tail -5 "$dir/run.log"; continue; }
-  (cd "$dir" && mutmut results --all true > results.txt 2>&1)
+  (set -f; cd "$dir" && python -m mutmut run --max-children "$JOBS" $glob > run.log 2>&1) || { echo "   mutmut failed, see $dir/run.log"; tail -5 "$dir/run.log"; continue; }
+  (cd "$dir" && python -m mutmut results --all true > results.txt 2>&1)
   secs=$(( $(date +%s) - start ))
   python3 - "$dir/results.txt" "$name" "$glob" "$secs" "$OUT/scores.tsv" "$dir/survived.txt" <<'PY'
 import fnmatch, sys
