@@ -180,9 +180,16 @@ async def test_fly_prints_its_broker_and_monitor_and_bus_dump_attach(tmp_path):
         assert [r["msg"]["x"] for r in mine] == [[9.0, 0.0], [9.0, 0.0]]  # shown, as what it is
         ok = [r for r in readings if r["auth"] == "ok"]
         assert len(ok) == len(readings) - 2
-        # a retained copy of a status already seen live is a replay, as it is for every receiver
-        assert all(r["guard"] == "ok" or (r["kind"] == "status" and r["retained"]) for r in ok), [
-            (r["topic"], r["guard"], r["error"], r["retained"]) for r in ok if r["guard"] != "ok"]
+        # a retained copy of a status already seen live is a replay, as it is for every receiver; so is
+        # the live copy of a status published as the dump subscribed, after its retained copy (the
+        # same epoch and seq arrive twice: seen once in a clean-clone suite run)
+        seen, not_ok = set(), []
+        for r in ok:
+            key = (r["topic"], r["envelope"]["epoch"], r["envelope"]["seq"])
+            if not (r["guard"] == "ok" or (r["kind"] == "status" and (r["retained"] or key in seen))):
+                not_ok.append((r["topic"], r["guard"], r["error"], r["retained"]))
+            seen.add(key)
+        assert not not_ok, not_ok
         states = [r for r in ok if r["kind"] == "state"]
         assert {r["drone"] for r in states} == set(DRONES)
         for r in states:
