@@ -73,6 +73,11 @@ for entry in "${MODULES[@]}"; do
       printf 'pytest_add_cli_args = ["-p", "no:cacheprovider", "-q"]\n'
     fi
   } > "$dir/pyproject.toml"
+  # pytest's tmp_path dirs of this module's runs, apart: mutmut ends each mutant's test process with
+  # os._exit, so its tmp dir stays locked (for 3 days) and every later mutant's pytest scanned all of
+  # them at exit -- 0.47 s of a config mutant's 1.5 s after 7,000 mutants in /tmp/pytest-of-<user>
+  mkdir -p "$dir/tmp"
+  export PYTEST_DEBUG_TEMPROOT="$dir/tmp"
   start=$(date +%s)
   echo "== $name: $src against ${existing%, }"
   # shellcheck disable=SC2086

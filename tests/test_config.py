@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import copy
 import subprocess
 import sys
 from pathlib import Path
@@ -11,6 +12,7 @@ import yaml
 
 from swarmctl.config import SHIPPED_CONFIGS, ConfigError, load_swarm, resolve_config_path
 from swarmctl.graph import SwarmGraph
+from test_config_bounds import dump_yaml
 
 BASE = yaml.safe_load((SHIPPED_CONFIGS / "three_chain.yaml").read_text())
 BASE["control"]["leader"]["gains"] = {"kp": 1.0, "ki": 2.0, "kd": 0.01, "tau_f_s": 0.022}
@@ -18,12 +20,12 @@ BASE["control"]["leader"]["gains"] = {"kp": 1.0, "ki": 2.0, "kd": 0.01, "tau_f_s
 
 def write(tmp_path: Path, data: dict, name: str = "swarm.yaml") -> Path:
     p = tmp_path / name
-    p.write_text(yaml.safe_dump(data))
+    p.write_text(dump_yaml(data))
     return p
 
 
 def mutated(**changes) -> dict:
-    data = yaml.safe_load(yaml.safe_dump(BASE))
+    data = copy.deepcopy(BASE)
     for path, value in changes.items():
         node = data
         keys = path.split("__")

@@ -14,6 +14,7 @@ without touching this file. For every bounded field at its YAML key path:
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import math
 import typing
@@ -25,6 +26,13 @@ import yaml
 from swarmctl.config import SHIPPED_CONFIGS, ConfigError, DroneConfig, SwarmConfig, load_swarm
 
 BASE = yaml.safe_load((SHIPPED_CONFIGS / "three_chain.yaml").read_text())
+_DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
+
+
+def dump_yaml(data) -> str:
+    """``data`` as YAML text, through libyaml's emitter where PyYAML has it (the config tests write
+    ~400 files; PyYAML's Python emitter was half of their time, and of every config mutant's)."""
+    return yaml.dump(data, Dumper=_DUMPER)
 BASE["control"]["leader"]["gains"] = {"kp": 1.0, "ki": 2.0, "kd": 0.01, "tau_f_s": 0.022}
 BASE["drones"][1]["sim"] = {**(BASE["drones"][1].get("sim") or {}), "truth": {}}
 
@@ -101,13 +109,13 @@ CROSS_FIELD = {"control.thrust.thrust_min", "profile.start_altitude_m", "failsaf
 
 
 def load_with(tmp_path: Path, path: tuple, value):
-    data = yaml.safe_load(yaml.safe_dump(BASE))
+    data = copy.deepcopy(BASE)
     node = data
     for k in path[:-1]:
         node = node[k] if isinstance(k, int) else node.setdefault(k, {})
     node[path[-1]] = value
     p = tmp_path / "swarm.yaml"
-    p.write_text(yaml.safe_dump(data))
+    p.write_text(dump_yaml(data))
     return load_swarm(p)
 
 

@@ -102,12 +102,12 @@ DELETE = object()
 
 def _load_changed(tmp_path, changes: dict):
     """The base config with several keys changed at once (path -> value, or DELETE to leave it out)."""
-    import yaml
+    import copy
 
     from swarmctl.config import load_swarm
-    from test_config_bounds import BASE
+    from test_config_bounds import BASE, dump_yaml
 
-    data = yaml.safe_load(yaml.safe_dump(BASE))
+    data = copy.deepcopy(BASE)
     for path, value in changes.items():
         node = data
         for k in path[:-1]:
@@ -117,7 +117,7 @@ def _load_changed(tmp_path, changes: dict):
         else:
             node[path[-1]] = value
     p = tmp_path / "changed.yaml"
-    p.write_text(yaml.safe_dump(data))
+    p.write_text(dump_yaml(data))
     return load_swarm(p)
 
 
