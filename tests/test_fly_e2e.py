@@ -42,6 +42,15 @@ LEADER_SYNC_RMS_LIMIT_MPS = 0.08
 ALTITUDE_SPREAD_M = 0.25
 #: Below this RMS [m/s] the error is the bus-delay transient and estimate noise: no trend to judge.
 SYNC_NOISE_FLOOR_MPS = 0.03
+#: A follower whose law starts from zero parameters (``control.dmrac.theta0: zeros``) follows only
+#: once it has learned to: measured (leader_follower.yaml, gamma 0.5, the 24 s profile; 14 flights,
+#: alone, three at once and in the suite) RMS to the leader 0.12-0.21 m/s in the first half and
+#: 0.029-0.155 in the second (median 0.04; second / first 0.23-0.73: the feed-forward gain k_r learns
+#: slowly on a +-0.3 m/s square wave and trades with the bias, so a flight's figure depends on its
+#: noise). The same flight with the update switched off (gamma 1e-12): 0.300 / 0.323, and the
+#: follower sinks into its min-altitude failsafe (exit 3); with the update's sign flipped it
+#: diverges (exit 3). The limit sits between learned (1.3 x the worst) and frozen (0.65 x).
+LEARNED_SYNC_RMS_LIMIT_MPS = 0.20
 RUN_FILES = ["summary.json", "summary.md", "vz.png", "sync_error.png", "thrust.png", "gains.png", "config.yaml"]
 
 pytestmark = pytest.mark.slow
@@ -142,6 +151,22 @@ def test_heterogeneous_chain_synchronizes(tmp_path):
     cfg = swarm_config(tmp_path, edit=edit)
     summary, _ = fly_json(cfg, tmp_path / "runs", figures="png")
     check_flight(summary, only_run_dir(tmp_path / "runs"))
+
+
+def test_a_follower_starting_from_zero_gains_learns_to_follow_in_flight(tmp_path):
+    """The adaptation, in flight: a follower whose parameters start at zero has nothing to follow with
+    but its adaptive law. Fails if the update is switched off (``dtheta = 0``: it never leaves zero,
+    ~0.3 m/s, and lands early), has its sign flipped, or learns too slowly to follow by mid-profile."""
+    def edit(data):
+        data["control"]["dmrac"].update(theta0="zeros", gamma=0.5)
+
+    cfg = swarm_config(tmp_path, "leader_follower.yaml", edit=edit)
+    summary, _ = fly_json(cfg, tmp_path / "runs")  # exit 0: frozen or sign-flipped, f1 lands early (3)
+    assert summary["all_landed"] and summary["all_flew_profile"], summary
+    f1 = summary["drones"]["f1"]
+    first, second = f1["rms_sync_neighbour_first_half_mps"], f1["rms_sync_neighbour_second_half_mps"]
+    assert second < LEARNED_SYNC_RMS_LIMIT_MPS, f1
+    assert second < 0.9 * first, f1  # measured 0.23-0.73 (frozen: 1.08): it learned in this flight
 
 
 def test_fly_bad_config_exits_2(tmp_path):

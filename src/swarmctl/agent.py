@@ -392,7 +392,8 @@ class Agent:
                                        kz_per_s=lc.altitude_kp_1ps, vz_limit_mps=lc.vz_limit_mps)
         if self.law_kind in FOLLOWER_LAWS:
             self.law = make_follower_law(self.law_kind, adaptive_config(self.cfg, u_lo, u_hi), u_lo, u_hi,
-                                         nominal=nominal_companion_model(*self.cfg.nominal_model()))
+                                         nominal=nominal_companion_model(*self.cfg.nominal_model()),
+                                         theta0=self.cfg.control.dmrac.theta0)
         st = self.link.state
         if math.isfinite(st.battery_remaining) and st.battery_remaining < self.cfg.failsafe.battery_land_remaining:
             raise LinkError(f"{self.drone.id}: battery at {st.battery_remaining:.0%}, below "

@@ -303,6 +303,10 @@ class DmracConfig:
         The airframe the followers' initial gains are matched to: a model YAML (``swarmctl tune``
         format; found as :meth:`SwarmConfig.find_file` says), or inline ``{num, den}``; "" = the
         paper's identified G_vz.
+    theta0 : {'nominal', 'zeros'}
+        The parameters a follower starts its law with: the matching gains of ``nominal_model``
+        (eq. 2 solved on it), or zeros, which only adaptation can leave (a follower that learns from
+        nothing; the test that the adaptation works in flight).
     """
 
     a_m: list = _f([[0.0, 1.0], [-100.0, -16.0]], "[[-, 1/s], [1/s^2, 1/s]]")
@@ -319,6 +323,7 @@ class DmracConfig:
     u_min_n: float = _f(-4.0, "N", -100.0, 0.0)
     u_max_n: float = _f(4.0, "N", 0.0, 100.0)
     nominal_model: str | TransferFunction = _f("")
+    theta0: Literal["nominal", "zeros"] = _f("nominal")
 
 
 @dataclass(frozen=True)

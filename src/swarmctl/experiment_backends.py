@@ -133,7 +133,8 @@ def fly_fast(flight: Flight, out_dir: Path | None = None) -> dict[str, DroneTrac
     ctrl = ControllerParams(pid=PIDGains(g.kp, g.ki, g.kd, g.tau_f_s),
                             adaptive=adaptive_config(cfg, -math.inf, math.inf),
                             nominal=nominal_companion_model(*cfg.nominal_model()),
-                            thrust_min=t.thrust_min, thrust_max=t.thrust_max, mass_nominal_kg=t.mass_nominal_kg,
+                            theta0=cfg.control.dmrac.theta0, thrust_min=t.thrust_min, thrust_max=t.thrust_max,
+                            mass_nominal_kg=t.mass_nominal_kg,
                             voltage_compensation=t.voltage_compensation, altitude_kp_1ps=lc.altitude_kp_1ps,
                             vz_limit_mps=lc.vz_limit_mps)
     graph = SwarmGraph.from_config(cfg)
