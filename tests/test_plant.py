@@ -436,3 +436,154 @@ def test_drag_opposes_each_velocity_component():
     plant.step(0.001, plant.hover_thrust_norm())
     np.testing.assert_allclose(plant.acceleration_ned_mps2[:2], [-0.5 / p.total_mass_kg, 1.0 / p.total_mass_kg],
                                rtol=1e-9)
+
+
+# ------------------------------------------------- boundaries and edges (mutation survivors, issue 15)
+POSITIVE = ("mass_kg", "motor_tau_s", "lead_zero_rps", "max_thrust_n", "attitude_tau_s", "rotor_area_m2",
+            "propulsion_efficiency")
+NON_NEGATIVE = ("payload_kg", "drag_n_per_mps", "delay_s", "motor_lag_s", "voltage_exponent",
+                "ground_effect_radius_m")
+
+
+@pytest.mark.parametrize("name", POSITIVE)
+def test_a_positive_parameter_refuses_zero_and_non_finite_and_takes_the_smallest_float(name):
+    for bad in (0.0, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError) as err:
+            PlantParams(**{name: bad})
+        assert str(err.value) == f"PlantParams.{name} must be a finite number > 0, got {bad!r}"
+    assert getattr(PlantParams(**{name: 5e-324}), name) == 5e-324
+
+
+@pytest.mark.parametrize("name", NON_NEGATIVE)
+def test_a_non_negative_parameter_takes_zero_and_refuses_below_it_and_non_finite(name):
+    for bad in (-5e-324, -1.0, math.nan, math.inf):
+        with pytest.raises(ValueError) as err:
+            PlantParams(**{name: bad})
+        assert str(err.value) == f"PlantParams.{name} must be a finite number >= 0, got {bad!r}"
+    assert getattr(PlantParams(**{name: 0.0}), name) == 0.0
+
+
+def test_the_thrust_curve_is_in_minus_one_to_one_open_at_one():
+    assert PlantParams(thrust_curve=-1.0).thrust_curve == -1.0
+    assert PlantParams(thrust_curve=math.nextafter(1.0, 0.0)).thrust_curve < 1.0
+    for bad in (1.0, 1.5, 2.0, math.nextafter(-1.0, -2.0), -1.5, math.nan, math.inf, -math.inf):
+        with pytest.raises(ValueError) as err:
+            PlantParams(thrust_curve=bad)
+        assert str(err.value) == f"PlantParams.thrust_curve must be in [-1, 1), got {bad!r}"
+
+
+def test_from_model_normalizes_a_denominator_that_is_not_monic():
+    scaled = PlantParams.from_model(num=[2.0 * v for v in PAPER_VZ_NUM], den=[2.0 * v for v in PAPER_VZ_DEN])
+    reference = PlantParams.from_model()
+    for name in ("mass_kg", "drag_n_per_mps", "motor_tau_s", "lead_zero_rps", "max_thrust_n"):
+        assert getattr(scaled, name) == pytest.approx(getattr(reference, name), rel=1e-12), name
+
+
+def test_motor_current_below_one_volt_and_below_one_newton_is_still_drawn():
+    p = PlantParams(rotor_area_m2=0.04, propulsion_efficiency=0.5)
+    assert motor_current_a(p, 4.0, 0.5) == pytest.approx(8.0 / math.sqrt(2 * 1.225 * 0.04) / 0.5 / 0.5, rel=1e-12)
+    assert motor_current_a(p, 0.5, 16.0) == pytest.approx(0.5 ** 1.5 / math.sqrt(2 * 1.225 * 0.04) / 0.5 / 16.0,
+                                                          rel=1e-12)
+
+
+def test_a_new_plant_is_at_rest_with_no_thrust_in_floats():
+    plant = Plant(PlantParams(delay_s=0.02), position_ned_m=(0, 0, -5))  # integers given
+    assert plant.position_ned_m.dtype == np.float64
+    assert plant.thrust_n == 0.0 and not plant.on_ground
+    plant.step(0.01, 1.0)  # full thrust asked, but it arrives after the 20 ms delay: nothing yet
+    assert plant.thrust_n == 0.0
+    assert plant.position_ned_m[2] == pytest.approx(-5.0 + 0.5 * GRAVITY_MPS2 * 0.01 ** 2, rel=0.2)  # free fall
+    assert plant.position_ned_m[2] != -5.0
+
+
+def test_hovering_passes_its_keywords_to_the_plant():
+    assert Plant.hovering(PlantParams(), 2.0, max_substep_s=0.004).max_substep_s == 0.004
+
+
+def test_hover_thrust_below_one_newton_is_finite():
+    plant = Plant(PlantParams(mass_kg=0.05, max_thrust_n=0.9), position_ned_m=(0.0, 0.0, -5.0))
+    assert plant.hover_thrust_norm() == pytest.approx(0.05 * GRAVITY_MPS2 / 0.9, rel=1e-12)
+
+
+def test_disarming_cuts_the_thrust_at_once_not_after_the_delay():
+    plant = Plant.hovering(PlantParams(delay_s=0.02), 5.0)
+    plant.step(0.1, plant.hover_thrust_norm())
+    assert plant.thrust_n > 1.0
+    plant.step(0.002, 0.9, armed=False)  # the queue still holds 20 ms of armed commands
+    assert plant.thrust_n == 0.0
+
+
+def test_one_substep_of_the_attitude_lag_by_hand():
+    p = PlantParams()
+    plant = Plant.hovering(p, 5.0, max_substep_s=0.002)
+    plant.step(0.002, plant.hover_thrust_norm(), roll_rad=0.2)
+    assert plant.attitude_rad[0] == pytest.approx(0.2 * (1.0 - math.exp(-0.002 / p.attitude_tau_s)), rel=1e-12)
+
+
+@pytest.mark.parametrize("axis", [0, 1, 2])
+@pytest.mark.parametrize("angle", [1.0, 0.5])
+def test_a_setpoint_on_one_axis_is_followed_and_a_level_one_holds_level(axis, angle):
+    """Setpoints of exactly 1 rad are not level, and a level step keeps a level vehicle level."""
+    plant = Plant.hovering(PlantParams(), 5.0)
+    sp = [0.0, 0.0, 0.0]
+    sp[axis] = angle
+    plant.step(0.1, plant.hover_thrust_norm(), *sp)
+    assert plant.attitude_rad[axis] == pytest.approx(angle * (1.0 - math.exp(-0.1 / plant.params.attitude_tau_s)),
+                                                     rel=1e-9)
+    level = Plant.hovering(PlantParams(), 5.0)
+    level.step(0.1, level.hover_thrust_norm())
+    np.testing.assert_array_equal(level.attitude_rad, [0.0, 0.0, 0.0])
+
+
+@pytest.mark.parametrize(("velocity", "attitude"), [
+    ((0.3, 0.0, 0.0), (0.0, 0.0, 0.0)), ((0.0, -0.3, 0.0), (0.0, 0.0, 0.0)), ((1.0, 0.0, 0.0), (0.0, 0.0, 0.0)),
+    ((0.0, 1.0, 0.0), (0.0, 0.0, 0.0)), ((0.0, 0.0, 0.0), (1.0, 0.0, 0.0)), ((0.0, 0.0, 0.0), (0.0, 1.0, 0.0)),
+    ((0.0, 0.0, 0.0), (0.0, 0.0, 1.0)), ((0.0, 0.0, 0.0), (0.2, 0.0, 0.0)),
+])
+def test_horizontal_motion_or_a_tilt_takes_the_general_substep(velocity, attitude):
+    """The vertical fast path only for a vehicle without horizontal velocity or tilt: otherwise a level
+    step is the general substep's, bit for bit (drag decelerates it, the attitude decays)."""
+    fast, ref = (Plant.hovering(PlantParams(drag_n_per_mps=0.2), 5.0) for _ in range(2))
+    for plant in (fast, ref):
+        plant.velocity_ned_mps[:] = velocity
+        plant.attitude_rad[:] = attitude
+    fast.step(0.02, 0.5)
+    _general_step(ref, 0.02, 0.5)
+    for name in ("position_ned_m", "velocity_ned_mps", "acceleration_ned_mps2", "attitude_rad"):
+        np.testing.assert_array_equal(getattr(fast, name), getattr(ref, name), err_msg=name)
+
+
+def test_the_step_constants_are_computed_once_for_steps_of_one_length():
+    plant = Plant.hovering(PlantParams(), 5.0, battery=Battery())
+    plant.step(0.02, 0.5)
+    constants = plant._vertical_cache
+    plant.step(0.02, 0.5)
+    assert plant._vertical_cache is constants
+    plant.step(0.01, 0.5)
+    assert plant._vertical_cache is not constants and plant._vertical_cache[0] == 0.01
+
+
+def test_free_fall_and_low_thrust_with_a_battery_on_the_fast_path_bit_for_bit():
+    """Zero and sub-newton thrust draw no current and a little current, the same on both paths."""
+    params = PlantParams(delay_s=0.0, max_thrust_n=8.0)
+    fast, ref = (Plant(params, Battery(), position_ned_m=(0.0, 0.0, -50.0)) for _ in range(2))
+    for u in [0.0] * 5 + [0.05] * 20:
+        fast.step(0.02, u)
+        _general_step(ref, 0.02, u)
+        assert (fast.battery.soc, fast.battery.voltage_v) == (ref.battery.soc, ref.battery.voltage_v)
+        np.testing.assert_array_equal(fast.velocity_ned_mps, ref.velocity_ned_mps)
+    assert 0.0 < fast.thrust_n < 1.0
+
+
+def test_on_the_ground_below_the_weight_nothing_moves():
+    """Thrust just under the weight (a_z 0.5 m/s^2 down, less than 1): the ground holds it exactly."""
+    p = PlantParams(delay_s=0.0)
+    plant = Plant(p)
+    u = p.thrust_command_for((1.0 - 0.5 / GRAVITY_MPS2) * p.total_mass_kg * GRAVITY_MPS2 / p.max_thrust_n)
+    for _ in range(200):
+        plant.step(0.01, u)
+    assert plant.thrust_n == pytest.approx((1.0 - 0.5 / GRAVITY_MPS2) * p.total_mass_kg * GRAVITY_MPS2, rel=1e-6)
+    assert plant.on_ground
+    np.testing.assert_array_equal(plant.acceleration_ned_mps2, [0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(plant.velocity_ned_mps, [0.0, 0.0, 0.0])
+    np.testing.assert_array_equal(plant.position_ned_m, [0.0, 0.0, 0.0])
