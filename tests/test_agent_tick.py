@@ -242,3 +242,20 @@ def test_a_fast_descent_is_a_tracking_failure(tmp_path):
     agent._tick(clock.t_s, agent.dt_s)
     assert agent.mode in (AgentMode.HOLD, AgentMode.LAND), agent.mode
     assert "v_z" in agent.reason or "vz" in agent.reason, agent.reason
+
+
+@pytest.mark.parametrize("theta0", ["nominal", "zeros"])
+def test_a_follower_starts_its_law_from_the_configured_parameters(tmp_path, theta0):
+    """``control.dmrac.theta0``: the nominal model's matching gains (eq. 2), or zeros."""
+    from swarmctl.control.followers import make_follower_law
+
+    def edit(data):
+        data["control"]["dmrac"]["theta0"] = theta0
+
+    agent, _link, _bus, _clock = make_agent(tmp_path, "f1", edit)
+    theta = agent.law.theta.tolist()
+    nominal = make_follower_law("eq6a", agent.law.config, agent.law.config.u_min_n, agent.law.config.u_max_n).theta
+    if theta0 == "zeros":
+        assert theta == [0.0] * len(theta)
+    else:
+        assert theta == nominal.tolist() and any(v != 0.0 for v in theta)

@@ -366,6 +366,7 @@ def test_the_float_path_is_the_numpy_law_to_round_off(guard, kind):
     oracle = (FollowerFollowerLaw if kind == "eq10" else LeaderFollowerLaw)(cfg, theta0=law.theta)
     rng = np.random.default_rng(4)
     saturated = 0
+    got, want = [], []  # per sample: (u, theta...) of the law and of the oracle, compared at the end
     for _ in range(2000):
         x, x_n = rng.normal(0.0, 0.5, 2), rng.normal(0.0, 0.5, 2)
         other = float(rng.normal(0.0, 1.0))
@@ -376,8 +377,9 @@ def test_the_float_path_is_the_numpy_law_to_round_off(guard, kind):
             u = law.step(x, x_n, other, DT)
             u_ref = _numpy_step(oracle, oracle.regressor(x, other), x - x_n, DT)
         saturated += law.saturated
-        assert u == pytest.approx(u_ref, rel=1e-12, abs=1e-12)
-        np.testing.assert_allclose(law.theta, oracle.theta, rtol=1e-12, atol=1e-12)
+        got.append([u, *law.theta.tolist()])
+        want.append([u_ref, *oracle.theta.tolist()])
+    np.testing.assert_allclose(np.array(got), np.array(want), rtol=1e-12, atol=1e-12)
     assert 0 < saturated < 2000 and law.rejected_count == 0
 
 
