@@ -492,8 +492,8 @@ def test_a_new_plant_is_at_rest_with_no_thrust_in_floats():
     assert plant.thrust_n == 0.0 and not plant.on_ground
     plant.step(0.01, 1.0)  # full thrust asked, but it arrives after the 20 ms delay: nothing yet
     assert plant.thrust_n == 0.0
-    assert plant.position_ned_m[2] == pytest.approx(-5.0 + 0.5 * GRAVITY_MPS2 * 0.01 ** 2, rel=0.2)  # free fall
-    assert plant.position_ned_m[2] != -5.0
+    # free fall, semi-implicit Euler over 5 substeps of 2 ms: z = z0 + g h^2 n (n + 1) / 2 (less a little drag)
+    assert plant.position_ned_m[2] == pytest.approx(-5.0 + GRAVITY_MPS2 * 0.002 ** 2 * 15, abs=2e-5)
 
 
 def test_hovering_passes_its_keywords_to_the_plant():
