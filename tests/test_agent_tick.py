@@ -19,6 +19,7 @@ from swarm_configs import swarm_config
 from swarmctl.agent import Agent
 from swarmctl.bus.schema import SCHEMA_VERSION, StateMsg, StatusMsg
 from swarmctl.config import load_swarm
+from swarmctl.control.followers import make_follower_law
 from swarmctl.link.drone_link import LinkError
 from swarmctl.modes import AgentMode
 from swarmctl.sim.plant import GRAVITY_MPS2, Plant
@@ -247,8 +248,6 @@ def test_a_fast_descent_is_a_tracking_failure(tmp_path):
 @pytest.mark.parametrize("theta0", ["nominal", "zeros"])
 def test_a_follower_starts_its_law_from_the_configured_parameters(tmp_path, theta0):
     """``control.dmrac.theta0``: the nominal model's matching gains (eq. 2), or zeros."""
-    from swarmctl.control.followers import make_follower_law
-
     def edit(data):
         data["control"]["dmrac"]["theta0"] = theta0
 

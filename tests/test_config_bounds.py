@@ -26,6 +26,9 @@ import yaml
 from swarmctl.config import SHIPPED_CONFIGS, ConfigError, DroneConfig, SwarmConfig, load_swarm
 
 BASE = yaml.safe_load((SHIPPED_CONFIGS / "three_chain.yaml").read_text())
+BASE["control"]["leader"]["gains"] = {"kp": 1.0, "ki": 2.0, "kd": 0.01, "tau_f_s": 0.022}
+BASE["drones"][1]["sim"] = {**(BASE["drones"][1].get("sim") or {}), "truth": {}}
+
 _DUMPER = getattr(yaml, "CSafeDumper", yaml.SafeDumper)
 
 
@@ -33,8 +36,6 @@ def dump_yaml(data) -> str:
     """``data`` as YAML text, through libyaml's emitter where PyYAML has it (the config tests write
     ~400 files; PyYAML's Python emitter was half of their time, and of every config mutant's)."""
     return yaml.dump(data, Dumper=_DUMPER)
-BASE["control"]["leader"]["gains"] = {"kp": 1.0, "ki": 2.0, "kd": 0.01, "tau_f_s": 0.022}
-BASE["drones"][1]["sim"] = {**(BASE["drones"][1].get("sim") or {}), "truth": {}}
 
 
 def _dataclass_of(tp):
