@@ -1,0 +1,44 @@
+#!/usr/bin/env bash
+# The whole suite N times in a row, and every test that failed in any run, with its count
+# (docs/testing.md, "flakiness"). Outside the default suite: it takes N x the suite's time.
+#
+#   bash scripts/repeat_suite.sh 10                   # 10 runs of bash scripts/test.sh
+#   REPEAT_DIR=/tmp/rep bash scripts/repeat_suite.sh 5 -k fly   # pytest arguments after N
+#
+# Each run's JUnit XML, its output and the load average at its start and end go to $REPEAT_DIR
+# (default .repeat/, git-ignored). A run that fails does not stop the next one. Exit 0 only if every
+# run passed.
+set -uo pipefail
+cd "$(dirname "$0")/.."
+runs=${1:?usage: bash scripts/repeat_suite.sh N [pytest arguments]}
+shift
+OUT=${REPEAT_DIR:-$PWD/.repeat}
+mkdir -p "$OUT"
+failed_runs=0
+for i in $(seq 1 "$runs"); do
+  start=$(date +%s)
+  load0=$(cut -d' ' -f1-3 /proc/loadavg)
+  bash scripts/test.sh -p no:cacheprovider --junitxml="$OUT/run-$i.xml" "$@" > "$OUT/run-$i.log" 2>&1
+  rc=$?
+  load1=$(cut -d' ' -f1-3 /proc/loadavg)
+  [[ $rc -ne 0 ]] && failed_runs=$((failed_runs + 1))
+  echo "run $i/$runs: exit $rc in $(( $(date +%s) - start )) s, load average $load0 -> $load1," \
+       "$(tail -1 "$OUT/run-$i.log")" | tee -a "$OUT/runs.txt"
+done
+python3 - "$OUT" "$runs" <<'PY'
+import glob, sys
+import xml.etree.ElementTree as ET
+out, runs = sys.argv[1], int(sys.argv[2])
+failures, seen = {}, {}
+for path in sorted(glob.glob(f"{out}/run-*.xml")):
+    for case in ET.parse(path).getroot().iter("testcase"):
+        name = f"{case.get('classname')}::{case.get('name')}"
+        seen[name] = seen.get(name, 0) + 1
+        if case.find("failure") is not None or case.find("error") is not None:
+            failures[name] = failures.get(name, 0) + 1
+print(f"{runs} runs, {len(seen)} tests, {sum(seen.values())} test runs; failed in some run: {len(failures)}")
+for name, n in sorted(failures.items(), key=lambda kv: -kv[1]):
+    print(f"  {n}/{seen[name]}  {name}")
+PY
+echo "$failed_runs of $runs runs failed (details: $OUT/runs.txt, $OUT/run-N.log)"
+[[ $failed_runs -eq 0 ]]
