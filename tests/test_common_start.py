@@ -61,10 +61,13 @@ def modes(run_dir, drone):
     return [e["new"] for e in read_events(run_dir / f"{drone}.events.jsonl") if e["event"] == "mode"]
 
 
-async def test_nothing_arms_before_the_signed_go_then_all_fly(tmp_path, mosquitto_broker):
+async def test_nothing_arms_before_the_signed_go_then_all_fly(tmp_path, mosquitto_broker, monkeypatch):
     def edit(data):
         data["profile"]["duration_s"] = 4.0
 
+    frozen_while = []  # each agent freezes the heap (swarmctl.heap) at its go, before arming
+    monkeypatch.setattr("swarmctl.agent.freeze_before_flight",
+                        lambda: frozen_while.append([(a.mode, a.link.state.armed) for a in agents]) or 0)
     async with swarm(tmp_path, mosquitto_broker.url, edit) as (cfg, agents, ground, tasks):
         await until(lambda: all(a.mode == "standby" for a in agents), 60, "every agent in standby")
         # a go without the ground station's signature (anyone on the broker can publish this)
@@ -79,6 +82,7 @@ async def test_nothing_arms_before_the_signed_go_then_all_fly(tmp_path, mosquitt
         assert result.sent and set(result.modes.values()) <= {"arm", "climb", "standby"}, result
         outcomes = await asyncio.wait_for(asyncio.gather(*tasks), 120)
     assert [r.mode for r in outcomes] == ["landed", "landed"]
+    assert len(frozen_while) == 2 and not any(armed for seen in frozen_while for _, armed in seen), frozen_while
     for d in ("leader", "f1"):
         m = modes(tmp_path / "run", d)
         assert m[m.index("standby") + 1] == "arm" and "profile" in m, m

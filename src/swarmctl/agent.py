@@ -49,6 +49,7 @@ from swarmctl.control.thrust import ThrustMap
 from swarmctl.failsafe import disarmed_reason, land_reason, released_reason
 from swarmctl.flight_log import FlightLog
 from swarmctl.graph import SwarmGraph
+from swarmctl.heap import freeze_before_flight
 from swarmctl.link.drone_link import DroneLink, LinkError
 from swarmctl.model import nominal_companion_model
 from swarmctl.modes import FLYING_MODES, AgentMode
@@ -439,6 +440,8 @@ class Agent:
             self.bus.update_status(**self._vehicle_status())
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._go.wait(), 1.0)
+        frozen = freeze_before_flight()  # full GC passes out of the flight (swarmctl.heap)
+        log.debug("%s: %d objects frozen out of the garbage collector", self.drone.id, frozen)
         await self.link.wait_healthy(self.cfg.failsafe.connect_timeout_s)
         st = self.link.state
         if math.isfinite(st.battery_remaining) and st.battery_remaining < self.cfg.failsafe.battery_land_remaining:

@@ -30,6 +30,7 @@ from collections.abc import Callable, Iterable, Sequence
 from dataclasses import replace
 from typing import Any, TypeVar
 
+from swarmctl.heap import freeze_before_flight
 from swarmctl.sim.px4_estimator import EstimatorOptions
 from swarmctl.sim.px4_params import ParamStore
 from swarmctl.sim.vehicle import Counters, MockVehicle, VehicleOptions
@@ -296,6 +297,7 @@ async def _serve(args: argparse.Namespace) -> int:
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.add_signal_handler(sig, stop.set)
     async with Fleet(options) as fleet:
+        freeze_before_flight()  # full GC passes out of the vehicles' loops (swarmctl.heap)
         for line in fleet.describe():
             print(line, flush=True)
         if args.duration_s is None:
