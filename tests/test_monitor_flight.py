@@ -162,9 +162,12 @@ async def test_fly_prints_its_broker_and_monitor_and_bus_dump_attach(tmp_path):
         address = parse_broker_url(url)
         topic = "swarm/three_chain/f1/state"
         forged = encode(StateMsg(SCHEMA_VERSION, "f1", 10**9, time.time(), (9.0, 0.0), -50.0, 0.0, 0.0, "profile"))
-        async with aiomqtt.Client(address.host, address.port) as intruder:  # no keys: another key, and none at all
-            await intruder.publish(topic, Sealer(MessageKeys.generate()).seal(topic, forged, time.time()))
-            await intruder.publish(topic, forged)
+        # no keys: another key, and none at all. QoS 1: the publish returns once the broker has the message
+        # (at QoS 0 the embedded broker lost one of the two when the intruder disconnected at once:
+        # 1 run of 10 of the suite)
+        async with aiomqtt.Client(address.host, address.port) as intruder:
+            await intruder.publish(topic, Sealer(MessageKeys.generate()).seal(topic, forged, time.time()), qos=1)
+            await intruder.publish(topic, forged, qos=1)
         code, out, err = await swarmctl("monitor", "--broker", url, "--swarm", "three_chain", "--once", "--json",
                                         "--timeout", "60")
         assert code == 0, err

@@ -117,14 +117,15 @@ async def test_malformed_forged_and_old_are_counted_and_dropped(any_broker):
                encode(state("leader", 5, vz=float("nan"))),
                b"\x00" * 4096]
     try:
+        # QoS 1: each publish returns once the broker has it, so none is lost when the attacker disconnects
         async with aiomqtt.Client(addr.host, addr.port, identifier="raw-attacker", timeout=5) as raw:
             for payload in garbage:
-                await raw.publish(topic, payload)
-            await raw.publish(topic, encode(state("intruder", 1)))  # forged sender
-            await raw.publish(topic, good)
-            await raw.publish(topic, encode(state("leader", 99)))  # seq backwards
-            await raw.publish(topic, good)  # duplicate
-            await raw.publish(topic, encode(state("leader", 101)))
+                await raw.publish(topic, payload, qos=1)
+            await raw.publish(topic, encode(state("intruder", 1)), qos=1)  # forged sender
+            await raw.publish(topic, good, qos=1)
+            await raw.publish(topic, encode(state("leader", 99)), qos=1)  # seq backwards
+            await raw.publish(topic, good, qos=1)  # duplicate
+            await raw.publish(topic, encode(state("leader", 101)), qos=1)
         await until(lambda: f1.counters.received == 2, "two good states")
         await until(lambda: f1.counters.dropped_old == 2, "two old states")
         c = f1.counters
