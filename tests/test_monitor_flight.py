@@ -130,6 +130,13 @@ async def test_at_80x24_a_per_drone_land_lands_only_that_drone(tmp_path, mosquit
         assert next(r for m, r in own if m == "land").startswith("land command"), own
 
 
+# The dump stops after this many messages (~150 a second from the flying chain): the intruder's two must
+# come before it stops. With 300 (~2 s) one suite run of 10 saw only one of them: the intruder's
+# connection and publishes, on a loaded machine, outlasted the dump (or the broker dropped a QoS-0 one;
+# 100 connect-publish-disconnect rounds at QoS 0 on the embedded broker lost none).
+DUMP_COUNT = 1000
+
+
 async def test_fly_prints_its_broker_and_monitor_and_bus_dump_attach(tmp_path):
     cfg_path = chain(tmp_path, 60.0)
     runs = tmp_path / "runs"
@@ -157,14 +164,12 @@ async def test_fly_prints_its_broker_and_monitor_and_bus_dump_attach(tmp_path):
 
         dump = await asyncio.create_subprocess_exec(
             sys.executable, "-m", "swarmctl.cli", "bus", "dump", "--broker", url, "--swarm", "three_chain",
-            "--count", "300", stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
+            "--count", str(DUMP_COUNT), stdout=asyncio.subprocess.PIPE, stderr=asyncio.subprocess.PIPE)
         assert b"listening on" in await asyncio.wait_for(dump.stderr.readline(), 60)
         address = parse_broker_url(url)
         topic = "swarm/three_chain/f1/state"
         forged = encode(StateMsg(SCHEMA_VERSION, "f1", 10**9, time.time(), (9.0, 0.0), -50.0, 0.0, 0.0, "profile"))
-        # no keys: another key, and none at all. QoS 1: the publish returns once the broker has the message
-        # (at QoS 0 the embedded broker lost one of the two when the intruder disconnected at once:
-        # 1 run of 10 of the suite)
+        # no keys: another key, and none at all; QoS 1: each publish returns once the broker has it
         async with aiomqtt.Client(address.host, address.port) as intruder:
             await intruder.publish(topic, Sealer(MessageKeys.generate()).seal(topic, forged, time.time()), qos=1)
             await intruder.publish(topic, forged, qos=1)
@@ -177,9 +182,10 @@ async def test_fly_prints_its_broker_and_monitor_and_bus_dump_attach(tmp_path):
         lines, _ = await asyncio.wait_for(dump.communicate(), 120)
         assert dump.returncode == 0
         readings = [json.loads(line) for line in lines.decode().splitlines()]
-        assert len(readings) == 300
+        assert len(readings) == DUMP_COUNT
         mine = [r for r in readings if r["auth"] == "forged"]
-        assert len(mine) == 2 and {r["topic"] for r in mine} == {topic}
+        where = [i for i, r in enumerate(readings) if r["auth"] == "forged"]
+        assert len(mine) == 2 and {r["topic"] for r in mine} == {topic}, where
         assert [r["msg"]["x"] for r in mine] == [[9.0, 0.0], [9.0, 0.0]]  # shown, as what it is
         ok = [r for r in readings if r["auth"] == "ok"]
         assert len(ok) == len(readings) - 2
