@@ -407,6 +407,8 @@ class Agent:
             return
         if self.wait_for_go:
             await self._standby(f"healthy, MPC_THR_HOVER={hover:.3f}, battery {st.battery_v:.2f} V")
+        frozen = freeze_before_flight()  # full GC passes out of the flight (swarmctl.heap)
+        log.debug("%s: %d objects frozen out of the garbage collector", self.drone.id, frozen)
         st = self.link.state
         self.set_mode(AgentMode.ARM, f"healthy, MPC_THR_HOVER={hover:.3f}, battery {st.battery_v:.2f} V")
         self.z_hold_m = -self.cfg.profile.start_altitude_m
@@ -440,8 +442,6 @@ class Agent:
             self.bus.update_status(**self._vehicle_status())
             with contextlib.suppress(TimeoutError):
                 await asyncio.wait_for(self._go.wait(), 1.0)
-        frozen = freeze_before_flight()  # full GC passes out of the flight (swarmctl.heap)
-        log.debug("%s: %d objects frozen out of the garbage collector", self.drone.id, frozen)
         await self.link.wait_healthy(self.cfg.failsafe.connect_timeout_s)
         st = self.link.state
         if math.isfinite(st.battery_remaining) and st.battery_remaining < self.cfg.failsafe.battery_land_remaining:

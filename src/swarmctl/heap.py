@@ -9,8 +9,8 @@ those objects live until the process ends, so scanning them finds nothing. :func
 collects once and moves every survivor into the collector's permanent generation (:func:`gc.freeze`),
 which no later pass scans: full passes then cost what the flight itself allocated.
 
-Called where a process is about to fly: an agent when its go arrives (before it arms), the mock
-fleet once its vehicles run. Harmless to call again: a second call collects and freezes only what
+Called where a process is about to fly: an agent just before it arms (after the go, when it waits
+for one), the mock fleet once its vehicles run. Harmless to call again: a second call collects and freezes only what
 appeared since.
 """
 
