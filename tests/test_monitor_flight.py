@@ -131,7 +131,7 @@ async def test_at_80x24_a_per_drone_land_lands_only_that_drone(tmp_path, mosquit
 
 
 # The dump stops after this many messages (~150 a second from the flying chain): the intruder's two must
-# come before it stops. With 300 (~2 s) one suite run of 10 saw only one of them: the intruder's
+# come before it stops. With 300 (~2 s) one suite run saw only one of them: the intruder's
 # connection and publishes, on a loaded machine, outlasted the dump (or the broker dropped a QoS-0 one;
 # 100 connect-publish-disconnect rounds at QoS 0 on the embedded broker lost none).
 DUMP_COUNT = 1000
