@@ -113,6 +113,9 @@ mkdir -p "$OUT"
 # (mutant generation, the stats and clean-test runs: 15-30 s each, one core) then overlap another
 # module's mutants. The longest modules come first in MODULES, so the lanes end close together.
 children=$(( JOBS / LANES > 0 ? JOBS / LANES : 1 ))
+# the lanes are background jobs, which a non-interactive shell leaves running on Ctrl-C: stop the
+# whole process group (the lanes, their mutmut runs and its forked test processes) with the script
+trap 'trap - INT TERM; echo "scripts/mutation.sh: stopped" >&2; kill 0' INT TERM
 selected=()
 for entry in "${MODULES[@]}"; do
   IFS='|' read -r name src tests glob kexpr <<<"$entry"
