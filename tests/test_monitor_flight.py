@@ -183,8 +183,8 @@ async def test_fly_prints_its_broker_and_monitor_and_bus_dump_attach(tmp_path):
         assert dump.returncode == 0
         readings = [json.loads(line) for line in lines.decode().splitlines()]
         assert len(readings) == DUMP_COUNT
-        mine = [r for r in readings if r["auth"] == "forged"]
         where = [i for i, r in enumerate(readings) if r["auth"] == "forged"]
+        mine = [readings[i] for i in where]
         assert len(mine) == 2 and {r["topic"] for r in mine} == {topic}, where
         assert [r["msg"]["x"] for r in mine] == [[9.0, 0.0], [9.0, 0.0]]  # shown, as what it is
         ok = [r for r in readings if r["auth"] == "ok"]
