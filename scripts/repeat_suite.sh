@@ -6,8 +6,9 @@
 #   REPEAT_DIR=/tmp/rep bash scripts/repeat_suite.sh 5 -k fly   # pytest arguments after N
 #
 # Each run's JUnit XML, its output and the load average at its start and end go to $REPEAT_DIR
-# (default .repeat/, git-ignored). A run that fails does not stop the next one. Exit 0 only if every
-# run passed.
+# (default .repeat/, git-ignored), and every flight's summary.json to summaries/run-N/ there. A run
+# that fails keeps its whole pytest folder (tmp-N/: the failed flights' logs and CSVs); a run that
+# passes has it removed, unless REPEAT_KEEP=1 (about 40 MB a run). A run that fails does not stop the next one. Exit 0 only if every run passed.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 runs=${1:?usage: bash scripts/repeat_suite.sh N [pytest arguments]}
@@ -18,8 +19,15 @@ failed_runs=0
 for i in $(seq 1 "$runs"); do
   start=$(date +%s)
   load0=$(cut -d' ' -f1-3 /proc/loadavg)
-  bash scripts/test.sh -p no:cacheprovider --junitxml="$OUT/run-$i.xml" "$@" > "$OUT/run-$i.log" 2>&1
+  tmp="$OUT/tmp-$i"
+  bash scripts/test.sh -p no:cacheprovider --basetemp="$tmp" --junitxml="$OUT/run-$i.xml" "$@" \
+    > "$OUT/run-$i.log" 2>&1
   rc=$?
+  mkdir -p "$OUT/summaries/run-$i"
+  find "$tmp" -name summary.json 2>/dev/null | while read -r f; do
+    rel=${f#"$tmp"/}; cp "$f" "$OUT/summaries/run-$i/${rel//\//__}"
+  done
+  [[ $rc -eq 0 && ${REPEAT_KEEP:-0} != 1 ]] && rm -rf "$tmp"
   load1=$(cut -d' ' -f1-3 /proc/loadavg)
   [[ $rc -ne 0 ]] && failed_runs=$((failed_runs + 1))
   echo "run $i/$runs: exit $rc in $(( $(date +%s) - start )) s, load average $load0 -> $load1," \
