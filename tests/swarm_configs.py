@@ -15,8 +15,8 @@ import pytest
 import yaml
 
 from free_ports import free_ports
-from swarmctl.agent import adaptive_config
 from swarmctl.config import SHIPPED_CONFIGS, load_swarm
+from swarmctl.control.followers import adaptive_config
 from swarmctl.control.pid import PIDGains
 from swarmctl.flight_log import read_events
 from swarmctl.sim.fastsim import ControllerParams

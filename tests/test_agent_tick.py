@@ -247,9 +247,11 @@ def test_a_fast_descent_is_a_tracking_failure(tmp_path):
 
 @pytest.mark.parametrize("theta0", ["nominal", "zeros"])
 def test_a_follower_starts_its_law_from_the_configured_parameters(tmp_path, theta0):
-    """``control.dmrac.theta0``: the nominal model's matching gains (eq. 2), or zeros."""
+    """``control.dmrac.theta0``: the nominal model's matching gains (eq. 2), or zeros (with the gamma
+    that puts zero inside the projection's ellipsoid); the drift guards' prior is the matching gains
+    either way."""
     def edit(data):
-        data["control"]["dmrac"]["theta0"] = theta0
+        data["control"]["dmrac"].update(theta0=theta0, gamma=0.5)
 
     agent, _link, _bus, _clock = make_agent(tmp_path, "f1", edit)
     theta = agent.law.theta.tolist()
@@ -258,3 +260,4 @@ def test_a_follower_starts_its_law_from_the_configured_parameters(tmp_path, thet
         assert theta == [0.0] * len(theta)
     else:
         assert theta == nominal.tolist() and any(v != 0.0 for v in theta)
+    assert agent.law.theta_ref.tolist() == nominal.tolist()

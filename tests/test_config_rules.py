@@ -8,12 +8,13 @@ neighbouring accepted case (a limit exactly met, a port at the end of its range)
 
 from __future__ import annotations
 
+import copy
 import math
 
 import pytest
 
-from swarmctl.config import ConfigError
-from test_config_bounds import load_with
+from swarmctl.config import ConfigError, load_swarm
+from test_config_bounds import BASE, dump_yaml, load_with
 
 REFUSED = [
     (("drones",), [], "drones", "expected at least one drone"),
@@ -166,3 +167,30 @@ ACCEPTED = [
 @pytest.mark.parametrize(("path", "value"), ACCEPTED, ids=[f"{c[0][-1]}={c[1]!r}" for c in ACCEPTED])
 def test_the_edge_of_a_cross_field_rule_loads(tmp_path, path, value):
     load_with(tmp_path, path, value)
+
+
+def test_a_zero_start_must_lie_inside_the_projection(tmp_path):
+    """theta0: zeros with drift_guard: projection: at the default gamma 0.05 zero lies 20.92 from the
+    eq. 6a followers' nominal matching gains (15.3 for eq. 10), outside theta_max 7, and the projection
+    would move it at the first step; at gamma 0.5 (6.903) it loads, as it does with another guard."""
+    problems = _problems(tmp_path, ("control", "dmrac", "theta0"), "zeros")
+    assert problems == [("control.dmrac.theta_max", (
+        "with theta0: zeros, the eq6a followers start 20.92 from the nominal matching gains in the projection's "
+        "metric (Gamma^-1), outside theta_max = 7, where the projection would cut their learning short: "
+        "raise theta_max above 20.92, or gamma"))]
+
+    def load(edges=None, **dmrac):
+        data = copy.deepcopy(BASE)
+        data["control"]["dmrac"].update(theta0="zeros", **dmrac)
+        data["edges"] = edges or data["edges"]
+        (tmp_path / "zero.yaml").write_text(dump_yaml(data))
+        return load_swarm(tmp_path / "zero.yaml")
+
+    load(gamma=0.5, theta_max=6.904)
+    with pytest.raises(ConfigError, match=r"start 6\.903 from"):
+        load(gamma=0.5, theta_max=6.902)
+    load(drift_guard="sigma")
+    leader_only = ["leader -> f1", "leader -> f2"]  # eq. 6a followers only
+    with pytest.raises(ConfigError, match=r"the eq6a followers start 20\.92 "):
+        load(leader_only, theta_max=20.0)
+    load(leader_only, theta_max=21.0)

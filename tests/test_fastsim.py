@@ -200,10 +200,10 @@ def test_adaptation_beats_the_frozen_law_on_a_heavier_follower():
     assert all(b <= a + 1e-4 for a, b in itertools.pairwise(adaptive))  # monotone, measured
 
 
-def zero_start_halves(gamma: float) -> tuple[float, float]:
+def zero_start_halves(gamma: float, **dmrac) -> tuple[float, float]:
     """RMS sync error [m/s] of a follower whose law starts from zero parameters, over the halves of a
     24 s profile (test_fly_e2e's learning flight, in simulated time)."""
-    ctrl = dataclasses.replace(shipped_controller(gamma=gamma, gamma_az=0.001), theta0="zeros")
+    ctrl = dataclasses.replace(shipped_controller(gamma=gamma, gamma_az=0.001, **dmrac), theta0="zeros")
     drones = [SimDrone("L", "leader", seed=1), SimDrone("F1", "follower", "L", seed=2)]
     res = simulate(drones, ctrl, SquareWave(-0.3, 4.0), duration_s=24.0, delay_ticks=1, altitude_m=100.0,
                    hover_s=5.0)
@@ -213,13 +213,13 @@ def zero_start_halves(gamma: float) -> tuple[float, float]:
 
 
 def test_a_follower_from_zero_gains_learns_within_the_profile():
-    """Measured: adaptive (gamma 0.5) 0.1238 then 0.0375 m/s; frozen (gamma 1e-12) 0.2965 / 0.2969 --
+    """Measured: adaptive (gamma 0.5) 0.1234 then 0.0384 m/s; frozen (gamma 1e-12) 0.2965 / 0.2969 --
     a follower with nothing to follow with but its law. Fails with the update off or sign-flipped."""
     first, second = zero_start_halves(0.5)
-    frozen = zero_start_halves(1e-12)
+    frozen = zero_start_halves(1e-12, drift_guard="none")  # zero lies outside any projection at gamma 1e-12
     assert frozen[1] > 0.25  # measured 0.2969: zero gains do not follow
-    assert second < 0.05  # measured 0.0375
-    assert second < 0.5 * first  # measured 0.30
+    assert second < 0.05  # measured 0.0384
+    assert second < 0.5 * first  # measured 0.31
 
 
 def test_leader_step_response_is_the_shipped_tuning():

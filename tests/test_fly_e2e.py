@@ -43,17 +43,16 @@ ALTITUDE_SPREAD_M = 0.25
 #: Below this RMS [m/s] the error is the bus-delay transient and estimate noise: no trend to judge.
 SYNC_NOISE_FLOOR_MPS = 0.03
 #: A follower whose law starts from zero parameters (``control.dmrac.theta0: zeros``) follows only
-#: once it has learned to: measured (leader_follower.yaml, gamma 0.5, the 24 s profile; 23 flights,
-#: alone, three at once and in the suite, two sessions) RMS to the leader 0.12-0.31 m/s in the first
-#: half and 0.026-0.236 in the second (median 0.04; second / first 0.21-0.75). The tail is real: in
-#: 3 of the 23 the law settled early into a poor set (k_x ~ -4.2..-4.5, k_r swinging +0.6 / -0.1 and
-#: the bias -2.9 / -0.3 N every half period, the follower overshooting each descent 0.7 m/s for
-#: 0.31), 0.128, 0.173 and 0.236 m/s. The same flight with the update switched off (gamma 1e-12): 0.300 /
-#: 0.323, and the follower sinks into its min-altitude failsafe (exit 3); with the update's sign
-#: flipped it diverges (exit 3). So exit 0 with the whole profile flown is what catches a law that does
-#: not learn; the RMS limit is the frozen law's figure (a follower no better than zero gains fails),
-#: 1.27 x the worst learned, and second < 0.9 x first says it learned in this flight (0.75 worst).
-LEARNED_SYNC_RMS_LIMIT_MPS = 0.30
+#: once it has learned to: measured (leader_follower.yaml, gamma 0.5, the 24 s profile; 8 flights
+#: beside a running suite, load average 1.7-3.6) RMS to the leader 0.125-0.167 m/s in the first half
+#: and 0.049-0.094 in the second (second / first 0.39-0.58). The drift guards' prior is the nominal
+#: matching gains (before, it was the start, zero: the projection's ellipsoid then barely held theta*,
+#: and 3 flights of 23 stuck on its edge at 0.128-0.236 m/s). The same flight with the update switched
+#: off (``dtheta = 0``): 0.303 / 0.317, and the follower sinks into its min-altitude failsafe (exit 3);
+#: with the update's sign flipped it diverges (|v_z| 3.15 m/s, exit 3). So exit 0 with the whole
+#: profile flown is what catches a law that does not learn; the RMS limit is 2.1 x the worst learned,
+#: and second < 0.9 x first says it learned in this flight (0.58 worst).
+LEARNED_SYNC_RMS_LIMIT_MPS = 0.20
 RUN_FILES = ["summary.json", "summary.md", "vz.png", "sync_error.png", "thrust.png", "gains.png", "config.yaml"]
 
 pytestmark = pytest.mark.slow
@@ -169,7 +168,7 @@ def test_a_follower_starting_from_zero_gains_learns_to_follow_in_flight(tmp_path
     f1 = summary["drones"]["f1"]
     first, second = f1["rms_sync_neighbour_first_half_mps"], f1["rms_sync_neighbour_second_half_mps"]
     assert second < LEARNED_SYNC_RMS_LIMIT_MPS, f1
-    assert second < 0.9 * first, f1  # measured 0.21-0.75 (frozen: 1.08): it learned in this flight
+    assert second < 0.9 * first, f1  # measured 0.39-0.58 (frozen: 1.05): it learned in this flight
 
 
 def test_fly_bad_config_exits_2(tmp_path):

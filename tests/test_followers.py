@@ -58,3 +58,35 @@ def test_bumpless_start_eq6a_and_eq10():
     assert ff.theta @ ff.regressor(x, x, -1.1) == pytest.approx(-0.7)  # zero error, neighbour's hover u
     with pytest.raises(ValueError, match="u1_hover_n"):
         start_follower_law(ff, -0.7, x)
+
+
+def test_a_zero_start_keeps_the_nominal_gains_as_the_guards_prior():
+    """theta0 zeros: the law starts at zero, but what the drift guards bound or pull towards is the
+    nominal matching gains, and the start must lie inside the projection's ellipsoid about them:
+    sqrt(2 (3.2387^2 + 3.3422^2) + 1000 * 0.06584^2) = 6.903 at gamma 0.5 (0.001 on a_z)."""
+    a, b = nominal_companion_model()
+    gamma = {"default": 0.5, "k_x_az": 0.001}
+    cfg = AdaptiveConfig.second_order(gamma=gamma, guard="projection", theta_max=7.0, u_min_n=-4.0, u_max_n=4.0)
+    law = make_follower_law("eq6a", cfg, -4.0, 4.0, theta0="zeros")
+    nominal = leader_follower_matching_gains(cfg, a, b)
+    assert np.all(law.theta == 0.0)
+    np.testing.assert_allclose(law.theta_ref, nominal)
+    assert law.prior_distance() == pytest.approx(6.903, abs=1e-3)
+    assert make_follower_law("eq6a", cfg, -4.0, 4.0).prior_distance() == 0.0
+    # the edge in both directions: a radius of exactly the distance holds the start, a hair less does not
+    edge = law.prior_distance()
+    make_follower_law("eq6a", AdaptiveConfig.second_order(gamma=gamma, guard="projection", theta_max=edge), -4, 4,
+                      theta0="zeros")
+    with pytest.raises(ValueError, match=r"^theta0 'zeros' lies 6\.903 from the nominal matching gains in the "
+                                         r"projection's metric \(Gamma\^-1\), outside its radius theta_max = 6\.90\d+: "
+                                         r"raise theta_max above 6\.903, or gamma$"):
+        make_follower_law("eq6a", AdaptiveConfig.second_order(gamma=gamma, guard="projection",
+                                                              theta_max=edge * (1 - 1e-9)), -4, 4, theta0="zeros")
+    with pytest.raises(ValueError, match=r"lies 20\.92 "):  # the default gamma 0.05
+        make_follower_law("eq6a", AdaptiveConfig.second_order(guard="projection", theta_max=7.0), -4, 4,
+                          theta0="zeros")
+    # sigma-modification from a zero start leaks towards the nominal gains, not back to zero
+    leaky = make_follower_law("eq6a", AdaptiveConfig.second_order(gamma=gamma, guard="sigma", sigma=1.0), -4, 4,
+                              theta0="zeros")
+    leaky.step(np.zeros(2), np.zeros(2), 0.0, 0.02)  # no error: only the leakage moves theta
+    np.testing.assert_allclose(leaky.theta[:3], 0.02 * np.array([0.5, 0.001, 0.5]) * nominal[:3])

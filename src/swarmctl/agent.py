@@ -39,9 +39,9 @@ import numpy as np
 
 from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg
 from swarmctl.config import SwarmConfig
-from swarmctl.control.dmrac import AdaptiveConfig, FollowerFollowerLaw, LeaderFollowerLaw, ReferenceModel
+from swarmctl.control.dmrac import FollowerFollowerLaw, LeaderFollowerLaw, ReferenceModel
 from swarmctl.control.estimator import VerticalStateEstimator
-from swarmctl.control.followers import FOLLOWER_LAWS, make_follower_law, start_follower_law
+from swarmctl.control.followers import FOLLOWER_LAWS, adaptive_config, make_follower_law, start_follower_law
 from swarmctl.control.horizontal import PositionHold, tilt_cosine
 from swarmctl.control.pid import PID, AltitudeCascade, PIDGains
 from swarmctl.control.reference import PRBS, SquareWave
@@ -158,15 +158,6 @@ def make_reference(cfg: SwarmConfig, endless: bool = False):
     if p.kind == "steps":  # one up-step then one down-step of the amplitude
         return SquareWave(amplitude_mps=-p.amplitude_mps, period_s=p.duration_s, duration_s=duration)
     return SquareWave(amplitude_mps=-p.amplitude_mps, period_s=p.period_s, duration_s=duration)
-
-
-def adaptive_config(cfg: SwarmConfig, u_min_n: float, u_max_n: float) -> AdaptiveConfig:
-    """The followers' :class:`AdaptiveConfig` from the swarm config, saturated at the thrust limits."""
-    d = cfg.control.dmrac
-    gamma = {"default": d.gamma, "k_x_az": d.gamma_az, "k_21_az": d.gamma_az, "k_m2_az": d.gamma_az}
-    return AdaptiveConfig(a_m=np.array(d.a_m), b_m=np.array(d.b_m), q=np.array(d.q), gamma=gamma,
-                          bias=d.bias, guard=d.drift_guard, sigma=d.sigma, e_mod=d.e_mod, theta_max=d.theta_max,
-                          dead_zone=d.dead_zone, u_min_n=max(d.u_min_n, u_min_n), u_max_n=min(d.u_max_n, u_max_n))
 
 
 class Agent:

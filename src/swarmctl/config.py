@@ -293,9 +293,9 @@ class DmracConfig:
     e_mod : float
         e-modification gain [1] (drift_guard: e_mod).
     theta_max : float
-        Radius of the projection ellipsoid (theta - theta_0)^T Gamma^-1 (theta - theta_0) <= theta_max^2
-        on the feedback and feed-forward gains (drift_guard: projection); the bias is kept in
-        [u_min_n, u_max_n].
+        Radius of the projection ellipsoid (theta - theta_ref)^T Gamma^-1 (theta - theta_ref) <= theta_max^2
+        on the feedback and feed-forward gains, theta_ref the nominal matching gains (drift_guard:
+        projection); the bias is kept in [u_min_n, u_max_n].
     dead_zone : float
         No adaptation while |B_m^T P e| is below this (drift_guard: dead_zone).
     u_min_n, u_max_n : float
@@ -307,7 +307,9 @@ class DmracConfig:
     theta0 : {'nominal', 'zeros'}
         The parameters a follower starts its law with: the matching gains of ``nominal_model``
         (eq. 2 solved on it), or zeros, which only adaptation can leave (a follower that learns from
-        nothing; the test that the adaptation works in flight).
+        nothing; the test that the adaptation works in flight). The drift guards' prior is the
+        matching gains either way; with drift_guard: projection, zero must lie inside the ellipsoid
+        (20.9 from the paper's model's gains at gamma 0.05, 6.90 at gamma 0.5: checked at load).
     """
 
     a_m: list = _f([[0.0, 1.0], [-100.0, -16.0]], "[[-, 1/s], [1/s^2, 1/s]]")
@@ -1334,6 +1336,7 @@ def _validate(raw: Any, p: Path, check_graph: bool) -> SwarmConfig:
     if isinstance(cfg.control.leader.gains, str):
         cfg.leader_gains()  # fail now, naming the key, if the gains file is missing or bad
     cfg.nominal_model()  # likewise for the followers' nominal model
+    _check_start_inside_projection(cfg)
     if check_graph:
         from swarmctl.graph import SwarmGraph
 
@@ -1341,6 +1344,30 @@ def _validate(raw: Any, p: Path, check_graph: bool) -> SwarmConfig:
         if problems:
             raise ConfigError(problems, path=p)
     return cfg
+
+
+def _check_start_inside_projection(cfg: SwarmConfig) -> None:
+    """``theta0: zeros`` with ``drift_guard: projection``: every follower law's start must lie inside
+    the projection's ellipsoid about the nominal matching gains, or the projection would cut the
+    learning short at once (:func:`swarmctl.control.followers.make_follower_law` refuses it too)."""
+    dm = cfg.control.dmrac
+    if dm.theta0 != "zeros" or dm.drift_guard != "projection":
+        return
+    from swarmctl.control.followers import adaptive_config, make_follower_law
+    from swarmctl.model import nominal_companion_model
+
+    roles = {d.id: d.role for d in cfg.drones}
+    kinds = {"eq6a" if roles.get(parse_edge(e)[0]) == "leader" else "eq10" for e in cfg.edges}
+    unguarded = dataclasses.replace(adaptive_config(cfg, dm.u_min_n, dm.u_max_n), guard="none")
+    nominal = nominal_companion_model(*cfg.nominal_model())
+    far = {k: make_follower_law(k, unguarded, dm.u_min_n, dm.u_max_n, nominal=nominal,
+                                theta0="zeros").prior_distance() for k in kinds}
+    kind = max(far, key=far.get, default=None)
+    if kind is not None and far[kind] > dm.theta_max:
+        raise ConfigError([("control.dmrac.theta_max", (
+            f"with theta0: zeros, the {kind} followers start {far[kind]:.4g} from the nominal matching gains in "
+            f"the projection's metric (Gamma^-1), outside theta_max = {dm.theta_max:g}, where the projection "
+            f"would cut their learning short: raise theta_max above {far[kind]:.4g}, or gamma"))], path=cfg.path)
 
 
 def load_gains(path: Path, key: str = "gains", config_path: str | None = None) -> PidGains:

@@ -120,7 +120,8 @@ def fly_fast(flight: Flight, out_dir: Path | None = None) -> dict[str, DroneTrac
     battery (its ``sim:`` cells and capacity, full); messages arrive one control tick late.
     Drones in ``flight.solo`` are simulated one at a time (they do not hear each other).
     """
-    from swarmctl.agent import adaptive_config, make_reference
+    from swarmctl.agent import make_reference
+    from swarmctl.control.followers import adaptive_config
     from swarmctl.control.pid import PIDGains
     from swarmctl.graph import SwarmGraph
     from swarmctl.model import nominal_companion_model

@@ -51,8 +51,8 @@ Additions that the paper does not print (all optional):
   with it disabled ``k_b`` stays at its initial value (a fixed offset, 0 by default);
 * drift guard (robust modification of the adaptive law against unmodelled dynamics, delay and
   noise; Ioannou & Sun, *Robust Adaptive Control*, 1996, ch. 8.5; Lavretsky & Wise, *Robust and
-  Adaptive Control*, 2013, ch. 11), each about the prior ``theta_ref`` (the initial parameters,
-  i.e. the nominal model's matching gains, and the bias set by the bumpless switch):
+  Adaptive Control*, 2013, ch. 11), each about the prior ``theta_ref`` (the nominal model's
+  matching gains, whatever the start, and the bias set by the bumpless switch):
 
   - ``'none'``: the paper's law;
   - ``'sigma'``: sigma-modification, ``theta' += -sigma Gamma (theta - theta_ref)``
@@ -384,7 +384,7 @@ class _AdaptiveLaw:
 
     names: tuple[str, ...] = ()
 
-    def __init__(self, config: AdaptiveConfig, theta0=None) -> None:
+    def __init__(self, config: AdaptiveConfig, theta0=None, prior=None) -> None:
         self.config = config
         n = len(self.names)
         self._pb = config.p @ config.b_m  # P B_m, shape (2,)
@@ -405,7 +405,10 @@ class _AdaptiveLaw:
         if theta.shape != (n,) or not np.all(np.isfinite(theta)):
             raise ValueError(f"theta0 must be {n} finite values ({', '.join(self.names)})")
         self.theta = theta
-        self.theta_ref = theta.copy()
+        ref = theta.copy() if prior is None else np.asarray(prior, dtype=float).copy()
+        if ref.shape != (n,) or not np.all(np.isfinite(ref)):
+            raise ValueError(f"prior must be {n} finite values ({', '.join(self.names)})")
+        self.theta_ref = ref
         self.rejected_count = 0
         self.saturated = False
         self.last_output_n = 0.0
@@ -434,6 +437,15 @@ class _AdaptiveLaw:
         total = 0.0
         for v in self.theta.tolist():
             total += v * v
+        return math.sqrt(total)
+
+    def prior_distance(self) -> float:
+        """Distance of the gains (bias excluded) from the prior in the projection's metric:
+        ``sqrt((theta - theta_ref)^T Gamma^-1 (theta - theta_ref))`` (parameters with gamma 0 count 0)."""
+        total = 0.0
+        for t_i, r_i, w_i in zip(self.theta.tolist()[:-1], self.theta_ref.tolist()[:-1], self._gamma_inv_list,
+                                 strict=True):
+            total += (t_i - r_i) * w_i * (t_i - r_i)
         return math.sqrt(total)
 
     def _advance(self, phi: list[float], e0: float, e1: float, dt_s: float) -> float:
@@ -549,13 +561,15 @@ class LeaderFollowerLaw(_AdaptiveLaw):
     theta0 : array_like, shape (4,), optional
         Initial ``[k_x_vz, k_x_az, k_r, k_b]``; zeros by default (see
         :func:`leader_follower_matching_gains` for a nominal-model start).
+    prior : array_like, shape (4,), optional
+        The drift guards' prior ``theta_ref`` (the nominal model's matching gains); ``theta0`` by default.
 
     Attributes
     ----------
     theta : ndarray, shape (4,)
         Current parameters.
     theta_ref : ndarray, shape (4,)
-        Prior of the drift guards: ``theta0``, with the bias replaced at each :meth:`reset_bias`.
+        Prior of the drift guards: ``prior``, with the bias replaced at each :meth:`reset_bias`.
     rejected_count : int
         ``step`` calls rejected because of non-finite input.
     saturated : bool
@@ -613,6 +627,8 @@ class FollowerFollowerLaw(_AdaptiveLaw):
     config : AdaptiveConfig
     theta0 : array_like, shape (6,), optional
         Initial ``[k_21_vz, k_21_az, k_m2_vz, k_m2_az, k_r21, k_b]``; zeros by default.
+    prior : array_like, shape (6,), optional
+        The drift guards' prior ``theta_ref``; ``theta0`` by default.
     """
 
     names = _FF_NAMES

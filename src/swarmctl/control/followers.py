@@ -7,7 +7,8 @@ so a simulation flies exactly what a drone flies:
 * :func:`make_follower_law` -- eq. 6a (``'eq6a'``: hears the leader; ``'mrac'``: flies alone against
   an on-board reference model, Experiments 1 and 4) or eq. 10 (``'eq10'``: hears a follower), with
   its output saturated at the intersection of the configured limits and what the thrust map can
-  reach, and its parameters starting at the nominal model's matching gains (Assumptions 2-3);
+  reach, its parameters starting at the nominal model's matching gains (Assumptions 2-3) or at
+  zero, and its drift guards' prior at those matching gains either way;
 * :func:`start_follower_law` -- the bumpless switch from the local PID's hover to the law: the bias
   is set so the law's output at the hover being left equals the PID's hover control, evaluated at
   reference 0 (eq. 6a) or at zero error with the in-neighbour's control *while it hovered*
@@ -32,10 +33,20 @@ from swarmctl.control.dmrac import (
 )
 from swarmctl.model import nominal_companion_model
 
-__all__ = ["FOLLOWER_LAWS", "make_follower_law", "start_follower_law"]
+__all__ = ["FOLLOWER_LAWS", "adaptive_config", "make_follower_law", "start_follower_law"]
 
 #: Law kinds a follower (or a solo MRAC drone) can fly.
 FOLLOWER_LAWS = ("eq6a", "eq10", "mrac")
+
+
+def adaptive_config(cfg, u_min_n: float, u_max_n: float) -> AdaptiveConfig:
+    """The followers' :class:`AdaptiveConfig` from a swarm config (``cfg.control.dmrac``, a
+    :class:`swarmctl.config.DmracConfig`), saturated at ``[u_min_n, u_max_n]`` [N] too."""
+    d = cfg.control.dmrac
+    gamma = {"default": d.gamma, "k_x_az": d.gamma_az, "k_21_az": d.gamma_az, "k_m2_az": d.gamma_az}
+    return AdaptiveConfig(a_m=np.array(d.a_m), b_m=np.array(d.b_m), q=np.array(d.q), gamma=gamma,
+                          bias=d.bias, guard=d.drift_guard, sigma=d.sigma, e_mod=d.e_mod, theta_max=d.theta_max,
+                          dead_zone=d.dead_zone, u_min_n=max(d.u_min_n, u_min_n), u_max_n=min(d.u_max_n, u_max_n))
 
 
 def make_follower_law(kind: str, config: AdaptiveConfig, u_min_n: float, u_max_n: float,
@@ -58,11 +69,20 @@ def make_follower_law(kind: str, config: AdaptiveConfig, u_min_n: float, u_max_n
         Companion form ``(A, B)`` of the followers' nominal airframe
         (:func:`swarmctl.model.nominal_companion_model`); the paper's identified model by default.
     theta0 : {'nominal', 'zeros'}
-        Initial parameters: matching gains of the nominal model, or zeros.
+        Initial parameters: matching gains of the nominal model, or zeros. The drift guards' prior
+        is the matching gains in both cases: what the guards bound or pull towards is the
+        distance from the model, not from the start.
 
     Returns
     -------
     LeaderFollowerLaw or FollowerFollowerLaw
+
+    Raises
+    ------
+    ValueError
+        Unknown ``kind`` or ``theta0``, an empty saturation range, or (guard ``'projection'``) a
+        start outside the projection's ellipsoid: zeros lie ``sqrt(theta*^T Gamma^-1 theta*)`` from
+        the matching gains, which the projection would cut short at once.
     """
     if kind not in FOLLOWER_LAWS:
         raise ValueError(f"kind must be one of {FOLLOWER_LAWS}, got {kind!r}")
@@ -75,9 +95,15 @@ def make_follower_law(kind: str, config: AdaptiveConfig, u_min_n: float, u_max_n
     a_nom, b_nom = nominal if nominal is not None else nominal_companion_model()
     if kind == "eq10":
         th = follower_follower_matching_gains(config, a_nom, b_nom, a_nom, b_nom)
-        return FollowerFollowerLaw(config, theta0=th if theta0 == "nominal" else None)
-    th = leader_follower_matching_gains(config, a_nom, b_nom)
-    return LeaderFollowerLaw(config, theta0=th if theta0 == "nominal" else None)
+        law = FollowerFollowerLaw(config, theta0=th if theta0 == "nominal" else None, prior=th)
+    else:
+        th = leader_follower_matching_gains(config, a_nom, b_nom)
+        law = LeaderFollowerLaw(config, theta0=th if theta0 == "nominal" else None, prior=th)
+    if config.guard == "projection" and (d := law.prior_distance()) > config.theta_max:
+        raise ValueError(f"theta0 {theta0!r} lies {d:.4g} from the nominal matching gains in the projection's "
+                         f"metric (Gamma^-1), outside its radius theta_max = {config.theta_max:g}: raise "
+                         f"theta_max above {d:.4g}, or gamma")
+    return law
 
 
 def start_follower_law(law: LeaderFollowerLaw | FollowerFollowerLaw, u_hover_n: float, x,
