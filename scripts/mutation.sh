@@ -33,7 +33,7 @@ python -c "import mutmut" >/dev/null 2>&1 || python -m pip install -q -e '.[muta
 # only they caught has its own test now (docs/testing.md). They still run in the default suite.
 NOCLI="not test_check_cli and not test_check_exits"
 MODULES=(
-  "config|src/swarmctl/config.py|tests/test_config.py tests/test_config_bounds.py tests/test_config_types.py tests/test_config_rules.py|swarmctl.config.xǁ_Loaderǁvalue* swarmctl.config.x__check_swarm*|$NOCLI"
+  "config|src/swarmctl/config.py|tests/test_config.py tests/test_config_bounds.py tests/test_config_types.py tests/test_config_rules.py|swarmctl.config.xǁ_Loaderǁvalue* swarmctl.config.x__check_swarm* swarmctl.config.x__check_start_inside_projection*|$NOCLI"
   "dmrac|src/swarmctl/control/dmrac.py|tests/test_dmrac.py||"
   "plant|src/swarmctl/sim/plant.py|tests/test_plant.py||"
   "tuning|src/swarmctl/control/tuning.py|tests/test_tuning.py||"

@@ -74,7 +74,9 @@ async def test_neighbour_state_arrives_and_non_neighbour_does_not(any_broker):
         msg, age_s = f1.latest("leader")
         assert msg.seq == 19 and msg.sender == "leader" and age_s >= 0.0
         assert f1.latency_s("leader") is not None
-        assert leader.counters.sent == 20 and other.counters.sent == 20
+        # counted when its publish returns, in each bus's own send task: waited for, not assumed
+        # (asserted at once, x9's 20th was once still on its way on a loaded machine: 19 == 20)
+        await until(lambda: leader.counters.sent == 20 and other.counters.sent == 20, "every state sent")
         assert f1.counters.dropped_unexpected == 0  # x9 was never subscribed
         with pytest.raises(KeyError):
             f1.latest("x9")
