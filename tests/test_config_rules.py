@@ -14,6 +14,8 @@ import math
 import pytest
 
 from swarmctl.config import ConfigError, load_swarm
+from swarmctl.control.followers import adaptive_config, make_follower_law
+from swarmctl.model import nominal_companion_model
 from test_config_bounds import BASE, dump_yaml, load_with
 
 REFUSED = [
@@ -194,3 +196,33 @@ def test_a_zero_start_must_lie_inside_the_projection(tmp_path):
     with pytest.raises(ConfigError, match=r"the eq6a followers start 20\.92 "):
         load(leader_only, theta_max=20.0)
     load(leader_only, theta_max=21.0)
+
+
+def test_a_zero_start_is_checked_on_the_configs_own_model_for_every_law_in_its_graph(tmp_path):
+    """On a model whose thrust is 10x the paper's (b = 300 > b_m), eq. 10's start is the farther
+    (k_r21* = 1 against k_r* = 1/3): 4.70 against eq. 6a's 2.09 at gamma 0.05, and it is eq. 10 that
+    the error names. The radius exactly at the distance loads (the start on the ellipsoid's edge)."""
+    data = copy.deepcopy(BASE)
+    data["control"]["dmrac"].update(theta0="zeros", theta_max=3.0,
+                                    nominal_model={"num": [0.0, 300.0], "den": [1.0, 14.03, 3.099]})
+    path = tmp_path / "strong.yaml"
+    path.write_text(dump_yaml(data))
+    with pytest.raises(ConfigError) as err:
+        load_swarm(path)
+    assert err.value.problems == [("control.dmrac.theta_max", (
+        "with theta0: zeros, the eq10 followers start 4.704 from the nominal matching gains in the projection's "
+        "metric (Gamma^-1), outside theta_max = 3, where the projection would cut their learning short: "
+        "raise theta_max above 4.704, or gamma"))]
+    assert str(err.value).startswith(f"{path}: control.dmrac.theta_max: ")
+    data["control"]["dmrac"]["drift_guard"] = "none"
+    path.write_text(dump_yaml(data))
+    cfg = load_swarm(path)
+    edge = make_follower_law("eq10", adaptive_config(cfg, -4.0, 4.0), -4.0, 4.0, theta0="zeros",
+                             nominal=nominal_companion_model(*cfg.nominal_model())).prior_distance()
+    data["control"]["dmrac"].update(drift_guard="projection", theta_max=edge)
+    path.write_text(dump_yaml(data))
+    load_swarm(path)  # exactly on the edge: inside
+    data["drones"], data["edges"] = data["drones"][:1], []  # a leader alone: no follower law to check
+    data["control"]["dmrac"]["theta_max"] = 1.0
+    path.write_text(dump_yaml(data))
+    load_swarm(path)
