@@ -502,15 +502,15 @@ def test_the_prior_is_checked_copied_and_measured_in_the_projections_metric():
     for bad in ([1.0, 2.0, 3.0], [1.0, 2.0, 3.0, math.inf]):
         with pytest.raises(ValueError, match=r"^prior must be 4 finite values \(k_x_vz, k_x_az, k_r, k_b\)$"):
             LeaderFollowerLaw(AdaptiveConfig(A_M, B_M), prior=bad)
-    prior = np.array([1.0, 2.0, 3.0, 4.0])
+    prior = [1, 2, 3, 4]  # integers: the prior is still float
     law = LeaderFollowerLaw(AdaptiveConfig(A_M, B_M, gamma=(1.0, 4.0, 0.0, 9.0)), theta0=[0.0, 0.0, 5.0, 0.0],
                             prior=prior)
-    prior[0] = 9.0
+    prior[0] = 9
     np.testing.assert_array_equal(law.theta_ref, [1.0, 2.0, 3.0, 4.0])
     # (0-1)^2 / 1 + (0-2)^2 / 4, k_r (gamma 0: it never moves) and the bias left out
     assert law.prior_distance() == pytest.approx(math.sqrt(2.0))
-    law.reset_bias(-1.0, np.zeros(2), 0.0)
-    assert law.theta_ref[-1] == law.theta[-1] == -1.0  # the bias's prior is the hover left
+    law.reset_bias(-1.25, np.zeros(2), 0.0)
+    assert law.theta_ref[-1] == law.theta[-1] == -1.25  # the bias's prior is the hover left
 
 
 def test_one_adaptive_step_by_hand():

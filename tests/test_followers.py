@@ -12,7 +12,7 @@ from swarmctl.control.dmrac import (
     follower_follower_matching_gains,
     leader_follower_matching_gains,
 )
-from swarmctl.control.followers import make_follower_law, start_follower_law
+from swarmctl.control.followers import adaptive_config, make_follower_law, start_follower_law
 from swarmctl.control.thrust import ThrustMap
 from swarmctl.model import nominal_companion_model
 
@@ -90,3 +90,47 @@ def test_a_zero_start_keeps_the_nominal_gains_as_the_guards_prior():
                               theta0="zeros")
     leaky.step(np.zeros(2), np.zeros(2), 0.0, 0.02)  # no error: only the leakage moves theta
     np.testing.assert_allclose(leaky.theta[:3], 0.02 * np.array([0.5, 0.001, 0.5]) * nominal[:3])
+
+
+def test_adaptive_config_maps_every_key_of_the_dmrac_section():
+    """control.dmrac -> AdaptiveConfig, each key to its field, the saturation the intersection of the
+    configured range and the one given (the thrust map's)."""
+    from types import SimpleNamespace
+
+    dm = SimpleNamespace(a_m=[[0.0, 1.0], [-4.0, -3.0]], b_m=[0.0, 4.0], q=[[2.0, 0.0], [0.0, 3.0]], gamma=0.25,
+                         gamma_az=0.002, bias=False, drift_guard="e_mod", sigma=0.5, e_mod=1.5, theta_max=9.0,
+                         dead_zone=0.125, u_min_n=-3.0, u_max_n=2.0)
+    cfg = adaptive_config(SimpleNamespace(control=SimpleNamespace(dmrac=dm)), -2.5, 3.5)
+    np.testing.assert_array_equal(cfg.a_m, dm.a_m)
+    np.testing.assert_array_equal(cfg.b_m, dm.b_m)
+    np.testing.assert_array_equal(cfg.q, dm.q)
+    assert cfg.gamma == {"default": 0.25, "k_x_az": 0.002, "k_21_az": 0.002, "k_m2_az": 0.002}
+    assert (cfg.bias, cfg.guard, cfg.sigma, cfg.e_mod, cfg.theta_max, cfg.dead_zone) == (
+        False, "e_mod", 0.5, 1.5, 9.0, 0.125)
+    assert (cfg.u_min_n, cfg.u_max_n) == (-2.5, 2.0)  # the tighter end of each
+    cfg = adaptive_config(SimpleNamespace(control=SimpleNamespace(dmrac=dm)), -3.5, 1.5)
+    assert (cfg.u_min_n, cfg.u_max_n) == (-3.0, 1.5)
+
+
+def test_the_builder_refuses_what_it_cannot_fly_and_saturates_at_the_tighter_limit():
+    unbounded = AdaptiveConfig.second_order()
+    with pytest.raises(ValueError, match=r"^theta0 must be 'nominal' or 'zeros', got 'ones'$"):
+        make_follower_law("eq6a", CFG, -4.0, 4.0, theta0="ones")
+    for lo, hi in ((-4.0, np.inf), (-np.inf, 4.0), (1.0, 1.0), (2.0, 1.0)):
+        with pytest.raises(ValueError, match=r"^need a finite saturation range"):
+            make_follower_law("eq6a", unbounded, lo, hi)
+    law = make_follower_law("eq10", CFG, -3.0, 3.0)  # the thrust map's range inside the configured +-4 N
+    assert (law.config.u_min_n, law.config.u_max_n) == (-3.0, 3.0)
+    with pytest.raises(ValueError, match=r"^eq\. 10 needs the in-neighbour's hover control u1_hover_n$"):
+        start_follower_law(law, -0.7, np.zeros(2))
+
+
+def test_an_eq10_zero_start_keeps_the_nominal_gains_as_the_guards_prior():
+    a, b = nominal_companion_model()
+    law = make_follower_law("eq10", AdaptiveConfig.second_order(gamma=0.5, guard="projection", theta_max=7.0),
+                            -4.0, 4.0, theta0="zeros")
+    nominal = follower_follower_matching_gains(CFG, a, b, a, b)
+    assert np.all(law.theta == 0.0)
+    np.testing.assert_allclose(law.theta_ref, nominal)
+    # sqrt((3.2387^2 + 1) / 0.5 + 0.06584^2 / 0.5): k_m2_az at gamma 0.5 here (no per-name gamma)
+    assert law.prior_distance() == pytest.approx(np.sqrt((nominal[2] ** 2 + nominal[3] ** 2 + 1.0) / 0.5))
