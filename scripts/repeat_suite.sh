@@ -8,7 +8,8 @@
 # Each run's JUnit XML, its output and the load average at its start and end go to $REPEAT_DIR
 # (default .repeat/, git-ignored), and every flight's summary.json to summaries/run-N/ there. A run
 # that fails keeps its whole pytest folder (tmp-N/: the failed flights' logs and CSVs); a run that
-# passes has it removed, unless REPEAT_KEEP=1 (about 40 MB a run). A run that fails does not stop the next one. Exit 0 only if every run passed.
+# passes has it removed, unless REPEAT_KEEP=1 (about 40 MB a run). A run that fails does not stop
+# the next one. Exit 0 only if every run passed.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 runs=${1:?usage: bash scripts/repeat_suite.sh N [pytest arguments]}
