@@ -131,9 +131,13 @@ async def test_at_80x24_a_per_drone_land_lands_only_that_drone(tmp_path, mosquit
 
 
 # The dump stops after this many messages (~150 a second from the flying chain): the intruder's two must
-# come before it stops. With 300 (~2 s) one suite run saw only one of them: the intruder's
-# connection and publishes, on a loaded machine, outlasted the dump (or the broker dropped a QoS-0 one;
-# 100 connect-publish-disconnect rounds at QoS 0 on the embedded broker lost none).
+# come before it stops. Twice in ~45 suite runs the dump held only one of them, the first time with 300
+# messages and QoS 0, the second (repeat run 5 at ff0feb2) with 1000 and QoS 1, the missing one early in
+# the dump's window (the one seen at reading 6 of 1000): not the window, then. Both times the intruder
+# disconnected right after its second publish (acknowledged, the second time); the embedded amqtt broker's per-client
+# loop ends on a DISCONNECT without draining that client's queue of acknowledged messages still to route
+# (amqtt 0.12.1 broker.py `_client_message_loop`) -- a candidate cause, not reproduced (1000 publishes in
+# 500 such rounds on a busy broker lost none). So the intruder stays connected until the dump is done.
 DUMP_COUNT = 1000
 
 
@@ -173,13 +177,13 @@ async def test_fly_prints_its_broker_and_monitor_and_bus_dump_attach(tmp_path):
         async with aiomqtt.Client(address.host, address.port) as intruder:
             await intruder.publish(topic, Sealer(MessageKeys.generate()).seal(topic, forged, time.time()), qos=1)
             await intruder.publish(topic, forged, qos=1)
-        code, out, err = await swarmctl("monitor", "--broker", url, "--swarm", "three_chain", "--once", "--json",
-                                        "--timeout", "60")
-        assert code == 0, err
-        snap = json.loads(out)
-        assert set(snap["drones"]) == set(DRONES) and all(r["online"] for r in snap["drones"].values()), snap
-        assert snap["drones"]["f1"]["drops"]["forged"] == 0  # the intruder came before this monitor
-        lines, _ = await asyncio.wait_for(dump.communicate(), 120)
+            code, out, err = await swarmctl("monitor", "--broker", url, "--swarm", "three_chain", "--once",
+                                            "--json", "--timeout", "60")
+            assert code == 0, err
+            snap = json.loads(out)
+            assert set(snap["drones"]) == set(DRONES) and all(r["online"] for r in snap["drones"].values()), snap
+            assert snap["drones"]["f1"]["drops"]["forged"] == 0  # the intruder came before this monitor
+            lines, _ = await asyncio.wait_for(dump.communicate(), 120)  # connected until the dump is done
         assert dump.returncode == 0
         readings = [json.loads(line) for line in lines.decode().splitlines()]
         assert len(readings) == DUMP_COUNT
