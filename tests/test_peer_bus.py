@@ -87,6 +87,97 @@ async def test_neighbour_state_arrives_and_non_neighbour_does_not(any_broker):
             await b.close()
 
 
+async def test_a_state_is_written_to_the_socket_before_publish_state_returns(any_broker):
+    """The direct path (docs/performance.md, "The bus's hot path") is what the installed aiomqtt
+    and paho give: once connected, a state leaves in the publishing tick itself, no event-loop
+    turn later, and the follower reads it in the socket's reader callback, past aiomqtt's queue."""
+    url = any_broker.url
+    leader, f1 = bus(url, "leader", role="leader"), bus(url, "f1", ["leader"])
+    await connected(leader, f1)
+    try:
+        await until(lambda: leader.direct_io and f1.direct_io, "the direct path on")
+        for i in range(20):
+            leader.publish_state(state("leader", i))
+            # no await since the call: counted, and nothing left for the MQTT client's writer
+            assert leader.counters.sent == i + 1 and leader.outbound_pending == 0
+            assert not leader._paho.want_write()
+            await asyncio.sleep(0.005)
+        await until(lambda: f1.counters.received == 20, "20 states at f1")
+        assert f1.latest("leader")[0].seq == 19 and f1.counters.dropped_old == 0
+    finally:
+        for b in (leader, f1):
+            await b.close()
+
+
+async def test_a_full_socket_buffer_leaves_the_rest_to_the_writer(mosquitto_broker):
+    """When the socket takes nothing (EAGAIN), the state stays in paho's queue and aiomqtt's
+    writer sends it as soon as the socket is writable: not lost, and the order kept."""
+    leader, f1 = bus(mosquitto_broker.url, "leader"), bus(mosquitto_broker.url, "f1", ["leader"])
+    await connected(leader, f1)
+    try:
+        await until(lambda: leader.direct_io, "the direct path on")
+        paho = leader._paho
+        real_send = paho._sock_send
+        refusals = []
+
+        def full_once(data):
+            if not refusals:
+                refusals.append(len(data))
+                raise BlockingIOError
+            return real_send(data)
+
+        paho._sock_send = full_once
+        leader.publish_state(state("leader", 0))
+        assert refusals and leader.counters.sent == 1
+        assert paho.want_write()  # left to the writer, which aiomqtt has been asked to schedule
+        leader.publish_state(state("leader", 1))  # behind it in the bus's bounded deque, not past it
+        assert leader.outbound_pending == 1
+        await until(lambda: f1.counters.received == 2, "both states at f1")
+        assert f1.latest("leader")[0].seq == 1 and f1.counters.dropped_old == 0
+        assert not paho.want_write()
+    finally:
+        for b in (leader, f1):
+            await b.close()
+
+
+async def test_a_callback_that_publishes_on_its_own_bus_does_not_deadlock(any_broker):
+    """on_state runs inside paho's on_message, under a lock paho's on_publish takes again: a
+    state published from there goes through the deque and the transmit task, not the direct
+    write (which would hang the event loop for good)."""
+    url = any_broker.url
+    leader = bus(url, "leader", role="leader")
+    echo = bus(url, "echo", ["leader"])
+    echo.on_state = lambda _drone, msg: echo.publish_state(state("echo", msg.seq))
+    f1 = bus(url, "f1", ["echo"])
+    await connected(leader, echo, f1)
+    try:
+        await until(lambda: leader.direct_io and echo.direct_io, "the direct path on")
+        await pump(leader, 10)
+        await until(lambda: f1.counters.received == 10, "10 echoed states at f1")
+        assert f1.latest("echo")[0].seq == 9
+    finally:
+        for b in (leader, echo, f1):
+            await b.close()
+
+
+async def test_without_the_direct_path_the_bus_falls_back_to_aiomqtt(monkeypatch, any_broker):
+    """Another aiomqtt or paho version without the names the direct path uses: aiomqtt's own queue
+    and writer carry everything, slower but the same."""
+    monkeypatch.setattr("swarmctl.bus.peer_bus._direct_io", lambda client: None)
+    url = any_broker.url
+    leader, f1 = bus(url, "leader", role="leader"), bus(url, "f1", ["leader"])
+    await connected(leader, f1)
+    try:
+        await until(lambda: f1.status_of("leader") is not None, "the leader's retained status")
+        await pump(leader, 20)
+        await until(lambda: f1.counters.received == 20 and leader.counters.sent == 20, "20 states")
+        assert not leader.direct_io and not f1.direct_io
+        assert f1.latest("leader")[0].seq == 19
+    finally:
+        for b in (leader, f1):
+            await b.close()
+
+
 async def test_a_status_only_peer_brings_its_mode_and_none_of_its_states(any_broker):
     """A leader subscribes its followers' status (their mode: ready?), not their states."""
     url = any_broker.url
