@@ -42,7 +42,6 @@ import yaml
 
 from swarmctl.agent import Agent
 from swarmctl.bus.broker import EmbeddedBroker, MosquittoBroker
-from swarmctl.bus.peer_bus import PeerBus
 from swarmctl.config import SHIPPED_CONFIGS, load_swarm
 from swarmctl.fly import fly_swarm
 from swarmctl.link.drone_link import DroneLink
@@ -100,11 +99,10 @@ class Probe:
 
     def install(self) -> None:
         probe = self
-        orig_tick, orig_publish, orig_set = Agent._tick, PeerBus.publish_state, DroneLink.set_attitude
+        orig_tick, orig_publish, orig_set = Agent._tick, Agent._publish_state, DroneLink.set_attitude
 
         def tick(agent, now, tick_dt_s):
             probe.tick_start[agent.drone.id] = now
-            agent._probe_pv = agent.link.state.pv_time_s  # the sample this tick reads
             agent._probe_nb = None
             if agent.neighbour is not None and agent.mode == "profile":
                 nb = agent.bus.latest(agent.neighbour)
@@ -112,11 +110,10 @@ class Probe:
                     agent._probe_nb = (nb[0].seq, agent.bus._slots[agent.neighbour].recv_s)
             orig_tick(agent, now, tick_dt_s)
 
-        def publish(bus, msg):
-            orig_publish(bus, msg)  # the agent's loop publishes its tick's state once the setpoint is out
-            agent = getattr(bus, "_probe_agent", None)
-            if agent is not None and agent.neighbour is None and agent.mode == "profile":
-                probe.published[msg.seq] = (agent._probe_pv, time.monotonic())
+        def publish(agent, st, x, gain_norm):
+            orig_publish(agent, st, x, gain_norm)
+            if agent.neighbour is None and agent.mode == "profile":
+                probe.published[agent.seq] = (st.pv_time_s, time.monotonic())
 
         async def set_attitude(link, *a):
             await orig_set(link, *a)
@@ -135,9 +132,9 @@ class Probe:
 
         def init(agent, *a, **kw):
             orig_init(agent, *a, **kw)
-            agent.link._probe_agent = agent.bus._probe_agent = agent
+            agent.link._probe_agent = agent
 
-        Agent.__init__, Agent._tick, PeerBus.publish_state, DroneLink.set_attitude = init, tick, publish, set_attitude
+        Agent.__init__, Agent._tick, Agent._publish_state, DroneLink.set_attitude = init, tick, publish, set_attitude
 
 
 def star_config(n: int, rate_hz: float, duration_s: float, tmp: Path, tick_on: str = "clock") -> Path:

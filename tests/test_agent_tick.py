@@ -152,7 +152,6 @@ def fly(agent: Agent, link: FakeLink, clock: Clock, seconds: float, each_tick=No
         if each_tick is not None:
             each_tick(clock.t_s - t0)
         agent._tick(clock.t_s, dt)
-        agent.bus.publish_state(agent.state_out)  # as the loop does once the setpoint is out
         if agent.mode != before:
             changes.append((round(clock.t_s - t0, 6), str(agent.mode)))
         if agent.mode not in (AgentMode.CLIMB, AgentMode.READY, AgentMode.PROFILE, AgentMode.HOLD):

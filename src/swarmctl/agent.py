@@ -221,7 +221,6 @@ class Agent:
             raise ValueError("solo='excite' needs an excitation, and only it")
         self.exc_n = 0.0
         self.tick_row: list = []  # the last tick's log row, in LOG_COLUMNS order
-        self.state_out: StateMsg | None = None  # the last tick's state, published once its setpoint is out
         self.is_leader = self.drone.role == "leader" and solo is None
         if solo is not None:
             self.neighbour, self.law_kind, self.followers = None, solo, []
@@ -507,7 +506,6 @@ class Agent:
             self._tick(now, now - last_t)
             last_t = now
             await self.link.set_attitude(self.roll_deg, self.pitch_deg, self.yaw_hold_deg, self.thrust)
-            self.bus.publish_state(self.state_out)  # after the setpoint: the bus writes it to its socket
             self.flog.row(self.tick_row)
             if data_driven:
                 await self._wait_for_input(now)
@@ -617,7 +615,7 @@ class Agent:
         thrust = self.thrust_map.to_thrust_norm(self.u_n, v_now, tilt)
         self.thrust = thrust if math.isfinite(thrust) else self.thrust_map.to_thrust_norm(0.0, v_now)
         gain_norm = self.law.gain_norm if self.law is not None else 0.0
-        self.state_out = self._state_msg(st, x, gain_norm)  # published by the loop once the setpoint is out
+        self._publish_state(st, x, gain_norm)
         px4_seen = (st.flight_mode, st.last_status_text)
         if self.ticks % max(1, round(self.cfg.loop_rate_hz)) == 0 or px4_seen != self._px4_seen:
             self._px4_seen = px4_seen  # the retained status: once a second, and at once on PX4 news
@@ -679,16 +677,16 @@ class Agent:
         else:
             self._track_bad_since = None
 
-    def _state_msg(self, st, x, gain_norm: float) -> StateMsg:
-        """The next state to broadcast: what the laws compare on (x = [v_z, a_z]), u, r, the mode."""
+    def _publish_state(self, st, x, gain_norm: float) -> None:
+        """Broadcast the state the laws compare on (x = [v_z, a_z]), u, r and the mode."""
         self.seq += 1
-        return StateMsg(
+        self.bus.publish_state(StateMsg(
             SCHEMA_VERSION, self.drone.id, self.seq, time.time(), (float(x[0]), float(x[1])),
             float(st.z_m) if math.isfinite(st.z_m) else 0.0, float(self.u_n), float(self.r_mps), self.mode,
             battery_v=float(st.battery_v) if math.isfinite(st.battery_v) else None,
             thrust_norm=float(self.thrust),
             sync_err=float(self.sync_err_mps) if math.isfinite(self.sync_err_mps) else None,
-            gain_norm=float(gain_norm))
+            gain_norm=float(gain_norm)))
 
     def _publish_descent(self) -> None:
         """While PX4 lands or holds the vehicle: its telemetry at 10 Hz, so the ground station sees it."""
@@ -696,8 +694,7 @@ class Agent:
         self.bus.update_status(**self._vehicle_status())
         if math.isfinite(st.vz_mps):
             self.u_n, self.r_mps, self.sync_err_mps = 0.0, 0.0, math.nan
-            gain_norm = self.law.gain_norm if self.law is not None else 0.0
-            self.bus.publish_state(self._state_msg(st, (st.vz_mps, 0.0), gain_norm))
+            self._publish_state(st, (st.vz_mps, 0.0), self.law.gain_norm if self.law is not None else 0.0)
 
     def _maybe_ready(self, now: float, st) -> None:
         near = abs(st.z_m - self.z_hold_m) < 0.15 and abs(st.vz_mps) < 0.15

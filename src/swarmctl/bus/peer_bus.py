@@ -1,15 +1,13 @@
 """PeerBus: one drone's MQTT edge — with :mod:`swarmctl.bus.tap`, the only module that imports aiomqtt.
 
-The control tick never waits on the network: :meth:`PeerBus.publish_state` hands the message to
-the MQTT client's non-blocking socket at once while connected (see :func:`_direct_io`), else
-appends it to a bounded outbound deque (drop-oldest) drained by a background task; and
-:meth:`PeerBus.latest` reads a latest-value slot filled as each message is read off the socket.
-A supervisor task owns the connection: it connects, registers the last will (offline
-:class:`~swarmctl.bus.schema.StatusMsg`, retained), publishes the retained online status,
-subscribes only to the in-neighbours' state and status topics plus the swarm command topic (a
-ground station with ``discover=True`` subscribes to every drone of the swarm through two
-wildcards instead), and on any connection loss leaves the aiomqtt context and re-enters it after
-an exponential backoff (aiomqtt 2.x has no automatic reconnect).
+The control tick never waits on the network: :meth:`PeerBus.publish_state` appends to a bounded
+outbound deque (drop-oldest) drained by a background task, and :meth:`PeerBus.latest` reads a
+latest-value slot filled by the receive task. A supervisor task owns the connection: it connects,
+registers the last will (offline :class:`~swarmctl.bus.schema.StatusMsg`, retained), publishes the
+retained online status, subscribes only to the in-neighbours' state and status topics plus the
+swarm command topic (a ground station with ``discover=True`` subscribes to every drone of the
+swarm through two wildcards instead), and on any connection loss leaves the aiomqtt context and
+re-enters it after an exponential backoff (aiomqtt 2.x has no automatic reconnect).
 
 Everything that arrives is validated (:mod:`swarmctl.bus.schema`); malformed, forged (sender
 differs from the topic's drone id), duplicate or reordered (seq not increasing) messages are
@@ -197,31 +195,6 @@ class BusCounters:
 
 
 _COUNTER_NAMES = tuple(f.name for f in dataclasses.fields(BusCounters))
-
-
-def _direct_io(client: aiomqtt.Client) -> object | None:
-    """The paho client under ``client`` when the bus can do its hot I/O on it directly, else None.
-
-    aiomqtt delivers every message through an ``asyncio.Queue`` read by a task that it creates per
-    message, and completes a QoS 0 publish only after two more event-loop turns (it schedules the
-    socket writer with ``call_soon_threadsafe``, then the writer runs) and a wait for paho's
-    ``on_publish``. With a handful of agents in one event loop every such turn queues behind
-    the others' ticks, and the leader-to-follower latency is a chain of them
-    (docs/performance.md, "The bus's hot path"). So while connected the bus reads each message in
-    paho's ``on_message`` (called in the socket's reader callback) and writes a state message
-    straight to the non-blocking socket (:meth:`PeerBus._publish_direct`).
-
-    This uses two names that are not aiomqtt's or paho's public API: ``aiomqtt.Client._client``
-    (the paho client) and paho's ``_registered_write`` flag (whether the writer is scheduled).
-    When either is missing (another version) the bus falls back to aiomqtt's own path, which is
-    correct, only slower; ``tests/test_peer_bus.py`` checks that the installed versions take the
-    direct one.
-    """
-    paho = getattr(client, "_client", None)
-    needed = ("_registered_write", "publish", "loop_write", "want_write", "on_message")
-    if paho is None or not all(hasattr(paho, name) for name in needed):
-        return None
-    return paho
 
 
 _REASON_MAX = 160
@@ -441,8 +414,6 @@ class PeerBus:
         self._closing = asyncio.Event()
         self._supervisor: asyncio.Task[None] | None = None
         self._callback_tasks: set[asyncio.Task[None]] = set()
-        self._paho: object | None = None  # the connected paho client while the direct path is on
-        self._receiving = False  # inside _paho_message (paho's on_message)
 
     # ------------------------------------------------------------------ lifecycle
 
@@ -490,12 +461,10 @@ class PeerBus:
     # ------------------------------------------------------------------ hot path (sync)
 
     def publish_state(self, msg: StateMsg) -> None:
-        """Publish one state message (QoS 0); never blocks, never raises on I/O.
+        """Queue one state message for publishing (QoS 0); never blocks, never raises on I/O.
 
-        ``msg.sender`` must be this drone. Connected, the message is written to the socket before
-        this returns (or, when the socket's buffer is full, queued in the MQTT client for its
-        writer); otherwise it is queued for the transmit task, and when that queue is full the
-        oldest queued message is evicted and counted in ``dropped_outbound``.
+        ``msg.sender`` must be this drone. When the outbound queue is full the oldest queued
+        message is evicted and counted in ``dropped_outbound``.
         """
         if msg.sender != self.drone:
             raise ValueError(f"state sender {msg.sender!r} is not this drone {self.drone!r}")
@@ -503,47 +472,10 @@ class PeerBus:
             self._counts["dropped_outbound"] += 1
             return
         out = self._outbound
-        payload = encode(msg)
-        paho = self._paho
-        # direct when nothing is queued before it (the order) and the socket took everything so
-        # far: otherwise the bounded deque below, not paho's unbounded queue, holds what waits.
-        # Not from inside our own on_message (an on_state or on_command callback publishing):
-        # paho holds a non-reentrant lock there that its on_publish takes again -- a deadlock.
-        if paho is not None and not out and not paho._registered_write and not self._receiving:
-            self._publish_direct(paho, payload)
-            return
         if len(out) == out.maxlen:
             self._counts["dropped_outbound"] += 1
-        out.append(payload)
+        out.append(encode(msg))
         self._wake.set()
-
-    def _publish_direct(self, paho, payload: bytes) -> None:
-        """Write one state message to the connected socket now (see :func:`_direct_io`).
-
-        Called with no write pending (``_registered_write`` false). paho queues the packet; with
-        that flag held set during ``publish()`` it does not schedule aiomqtt's writer, and
-        ``loop_write()`` then sends it. What the socket does not take (its buffer full) stays in
-        paho's queue, ``loop_write()`` schedules the writer for it as usual, and the states after
-        it wait in the bus's own bounded deque. A failed send closes the connection (paho's
-        ``on_disconnect``), which the supervisor sees and reconnects.
-        """
-        counts = self._counts
-        try:
-            paho._registered_write = True
-            try:
-                info = paho.publish(self.state_topic, self._wire(self.state_topic, payload), 0)
-            finally:
-                paho._registered_write = False
-            if info.rc == 0:
-                paho.loop_write()
-        except Exception:  # the tick must never see the network fail
-            _log.debug("%s: direct publish failed", self.drone, exc_info=True)
-            counts["dropped_outbound"] += 1
-            return
-        if info.rc != 0:
-            counts["dropped_outbound"] += 1
-            return
-        counts["sent"] += 1
 
     def latest(self, neighbour: str) -> tuple[StateMsg, float] | None:
         """Latest accepted state of an in-neighbour and its age [s] on the receiver clock.
@@ -657,12 +589,6 @@ class PeerBus:
         return {kind: self._drops[drone, kind] for kind in ("forged", "replayed", "stale", "malformed")}
 
     @property
-    def direct_io(self) -> bool:
-        """Whether states are written and messages read on the direct path (:func:`_direct_io`):
-        connected, announced, and the installed aiomqtt / paho allow it."""
-        return self._paho is not None
-
-    @property
     def outbound_pending(self) -> int:
         """State messages waiting in the outbound queue."""
         return len(self._outbound)
@@ -707,21 +633,6 @@ class PeerBus:
             counts[f"dropped_{kind}"] += 1
             self._drops[drone, kind] += 1
             _log.debug("%s: dropped %s on %s: %s", self.drone, exc.kind, topic, exc)
-
-    def _paho_message(self, _client: object, _userdata: object, message) -> None:
-        """paho's ``on_message`` while the direct path is on: every message, as it is read."""
-        try:
-            topic = message.topic
-        except UnicodeDecodeError:  # MQTT topics are UTF-8; a broker should never deliver this
-            self._counts["dropped_unexpected"] += 1
-            return
-        self._receiving = True
-        try:
-            self._on_message(topic, message.payload)
-        except Exception:  # defensive: a bug here must not kill the connection
-            _log.exception("%s: error handling message on %s", self.drone, topic)
-        finally:
-            self._receiving = False
 
     def _discovered_route(self, topic: str) -> tuple[str, str | None] | None:
         """discover mode: the first message of a drone of our swarm gives it a slot and routes."""
@@ -852,15 +763,6 @@ class PeerBus:
 
     async def _serve(self, client: aiomqtt.Client) -> None:
         """One connected session: subscribe, announce, run rx/tx until loss or close."""
-        paho = _direct_io(client)
-        if paho is not None:  # before subscribing: every message, retained ones too, takes one path
-            paho.on_message = self._paho_message
-        try:
-            await self._serve_connected(client, paho)
-        finally:
-            self._paho = None
-
-    async def _serve_connected(self, client: aiomqtt.Client, paho) -> None:
         if self.discover:  # wildcards only: exact topics as well would deliver duplicates
             wild = f"swarm/{self.swarm}/+"
             topics = [(self.cmd_topic, 1), (f"{wild}/state", 0), (f"{wild}/status", 1)]
@@ -874,7 +776,7 @@ class PeerBus:
         self._connected_evt.set()
         self._wake.set()
         rx = asyncio.create_task(self._rx_loop(client))
-        tx = asyncio.create_task(self._tx_loop(client, paho))
+        tx = asyncio.create_task(self._tx_loop(client))
         try:
             done, _ = await asyncio.wait({rx, tx}, return_when=asyncio.FIRST_COMPLETED)
         finally:
@@ -897,17 +799,13 @@ class PeerBus:
             self._connected_evt.clear()
 
     async def _rx_loop(self, client: aiomqtt.Client) -> None:
-        """aiomqtt's message queue; on the direct path it stays empty, and this task only ends
-        (MqttError) when the connection is lost."""
         async for message in client.messages:
             try:
                 self._on_message(message.topic.value, message.payload)
             except Exception:  # defensive: a bug here must not kill the connection
                 _log.exception("%s: error handling message on %s", self.drone, message.topic)
 
-    async def _tx_loop(self, client: aiomqtt.Client, paho=None) -> None:
-        """Status, commands and the states queued while not connected, in that order; then, with
-        ``paho`` (:func:`_direct_io`), :meth:`publish_state` writes the states itself."""
+    async def _tx_loop(self, client: aiomqtt.Client) -> None:
         counts = self._counts
         out = self._outbound
         cmds = self._outbound_cmds
@@ -938,6 +836,4 @@ class PeerBus:
                     counts["dropped_outbound"] += 1
                     raise
                 counts["sent"] += 1
-            if paho is not None and self._paho is None:  # announced, backlog sent: states go direct
-                self._paho = paho
             await wake.wait()
