@@ -131,13 +131,9 @@ async def test_at_80x24_a_per_drone_land_lands_only_that_drone(tmp_path, mosquit
 
 
 # The dump stops after this many messages (~150 a second from the flying chain): the intruder's two must
-# come before it stops. Twice in ~45 suite runs the dump held only one of them, the first time with 300
-# messages and QoS 0, the second (repeat run 5 at ff0feb2) with 1000 and QoS 1, the missing one early in
-# the dump's window (the one seen at reading 6 of 1000): not the window, then. Both times the intruder
-# disconnected right after its second publish (acknowledged, the second time); the embedded amqtt broker's per-client
-# loop ends on a DISCONNECT without draining that client's queue of acknowledged messages still to route
-# (amqtt 0.12.1 broker.py `_client_message_loop`) -- a candidate cause, not reproduced (1000 publishes in
-# 500 such rounds on a busy broker lost none). So the intruder stays connected until the dump is done.
+# come before it stops. The intruder stays connected until the dump is done: twice in ~45 suite runs,
+# with it disconnecting right after its second publish, the dump held only one of the two, early in its
+# window (docs/testing.md, "Flakiness": a candidate cause in the embedded amqtt broker, not reproduced).
 DUMP_COUNT = 1000
 
 
