@@ -198,12 +198,12 @@ _COUNTER_NAMES = tuple(f.name for f in dataclasses.fields(BusCounters))
 
 
 _REASON_MAX = 160
+_PX4_MODE_RE = re.compile(r"^[A-Za-z0-9_.-]{1,24}$")
+_STATUS_RANGES = {"battery_v": (0.0, 100.0), "battery_pct": (0.0, 100.0)}
 
 #: Longest wait at a clean close for the bus's own offline status to come back from the broker [s]
 #: (:meth:`PeerBus._sign_off`); a broker that never echoes it only delays the close by this much.
 SIGN_OFF_TIMEOUT_S = 1.0
-_PX4_MODE_RE = re.compile(r"^[A-Za-z0-9_.-]{1,24}$")
-_STATUS_RANGES = {"battery_v": (0.0, 100.0), "battery_pct": (0.0, 100.0)}
 
 
 def _short_reason(reason: object) -> str:
