@@ -17,6 +17,7 @@ import sys
 import time
 from pathlib import Path
 
+import msgspec
 import psutil
 import pytest
 
@@ -64,6 +65,25 @@ def test_view_waits_then_rows_from_state_and_status():
     assert row.thrust_norm == 0.42 and row.gain_norm == 1.5
     view.ingest_status(status("leader", role="leader", mode="land", reason="land command"), 2.0)
     assert view.snapshot(2.0).row("leader").mode == "land"  # now the status is the newer message
+
+
+def test_view_mode_is_the_one_the_drone_sent_last_by_its_stamps():
+    """Statuses are ingested at poll() time, states as they arrive: the last state (mode land) sent
+    before the landed status can be ingested after it, and must not hide it; a will stamped at
+    connect time does not hide the mode the drone flew in when it vanished."""
+    view = SwarmView("s", {"f1": "follower"})
+    t0 = time.time()
+    sent_last = msgspec.structs.replace(status("f1", mode="landed"), t_s=t0 + 0.001)
+    view.ingest_status(sent_last, 10.0)
+    view.ingest_state(msgspec.structs.replace(state("f1", 7, mode="land"), t_s=t0), 10.001)
+    assert view.snapshot(10.1).row("f1").mode == "landed"
+    view.ingest_state(msgspec.structs.replace(state("f1", 8, mode="profile"), t_s=t0 + 0.002), 10.2)
+    assert view.snapshot(10.3).row("f1").mode == "profile"  # sent after the status
+    will = msgspec.structs.replace(status("f1", online=False, mode="connect", reason="connection lost"), t_s=t0 - 30)
+    view.ingest_status(will, 12.0)
+    row = view.snapshot(12.1).row("f1")
+    assert row.online is False and row.mode == "profile"
+    assert "f1 OFFLINE in mode profile: connection lost" in warnings_text(view.snapshot(12.1)).plain
 
 
 def test_view_staleness_on_the_monitor_clock():

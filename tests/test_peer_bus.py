@@ -254,6 +254,46 @@ async def test_commands_delivered_filtered_and_deduplicated(any_broker):
         await f1.close()
 
 
+@pytest.mark.parametrize("delay_s", [0.0, 0.05])
+async def test_a_close_right_after_commands_loses_none_of_them(delay_s, monkeypatch):
+    """The embedded amqtt broker drops what a client published but it had not yet routed when the
+    client's DISCONNECT arrived (docs/bus.md; ``scripts/broker_disconnect_loss.py``); its routing
+    delayed 50 ms is its busy shared loop. A ground station that queues three commands and closes
+    at once: all three arrive, then its retained offline status, and its counters say so."""
+    from amqtt.broker import Broker
+
+    route = Broker._handle_message_delivery
+
+    async def slow(self, *args, **kwargs):
+        await asyncio.sleep(delay_s)
+        return await route(self, *args, **kwargs)
+
+    monkeypatch.setattr(Broker, "_handle_message_delivery", slow)
+    got: list[CommandMsg] = []
+
+    async def on_cmd(cmd: CommandMsg) -> None:
+        got.append(cmd)
+
+    async with EmbeddedBroker() as broker:
+        gs = bus(broker.url, "gs", role="ground")
+        f1 = bus(broker.url, "f1", ["gs"], on_command=on_cmd)
+        await connected(gs, f1)
+        try:
+            t = time.time()
+            actions = (CommandAction.HOLD, CommandAction.RESUME, CommandAction.LAND)
+            for nonce, action in enumerate(actions):
+                gs.publish_command(CommandMsg(SCHEMA_VERSION, "gs", action, t, nonce, "f1"))
+            await gs.close()
+            assert gs.counters.sent_commands == 3
+            await until(lambda: len(got) == 3, "the three commands")
+            assert [c.action for c in got] == list(actions)
+            await until(lambda: f1.status_of("gs") is not None and not f1.status_of("gs").online,
+                        "the ground station's offline status")
+        finally:
+            await gs.close()
+            await f1.close()
+
+
 async def test_outbound_queue_drops_oldest_while_disconnected():
     dead = f"mqtt://127.0.0.1:{free_tcp_port()}"  # nothing listens here
     b = bus(dead, "f1", outbound_maxlen=4)

@@ -159,11 +159,9 @@ def run(args: argparse.Namespace) -> int:
             if not await bus.wait_connected(cfg.failsafe.connect_timeout_s):
                 return GoResult(False, f"broker {bus.address} not reachable", {})
             ask = None if args.yes or cfg.backend != "hardware" else _confirmation(cfg)
-            result = await go_when_ready(bus, drones, args.timeout, progress=show, confirm=ask)
-            await asyncio.sleep(0.5)  # let the last command leave
-            return result
+            return await go_when_ready(bus, drones, args.timeout, progress=show, confirm=ask)
         finally:
-            await bus.close()
+            await bus.close()  # sends the last command first, and waits until the broker routed it
 
     result = asyncio.run(main())
     print(file=sys.stderr)

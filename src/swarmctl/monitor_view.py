@@ -139,7 +139,8 @@ class DroneRow:
     stale : bool
         Not done, and nothing received for longer than :attr:`MonitorLimits.stale_s` (or never).
     mode : str or None
-        Agent mode label of the most recently received message (state or status).
+        Agent mode label of the message (state or status) the drone sent last, by the sender's
+        stamps (``t_s``).
     armed : bool or None
         Armed flag of the latest status.
     alt_m : float or None
@@ -430,7 +431,9 @@ class SwarmView:
         st, status = track.state, track.status
         last_recv_s = max(track.state_recv_s, track.status_recv_s)
         age = now_s - last_recv_s if math.isfinite(last_recv_s) else None
-        if status is not None and (st is None or track.status_recv_s >= track.state_recv_s):
+        # the mode of the message the drone sent last, by its own stamps: the statuses are taken at
+        # poll() time, not when they arrive, so the monitor's receive times cannot order the two
+        if status is not None and (st is None or status.t_s >= st.t_s):
             mode = status.mode
         else:
             mode = st.mode if st is not None else None

@@ -201,6 +201,10 @@ _REASON_MAX = 160
 _PX4_MODE_RE = re.compile(r"^[A-Za-z0-9_.-]{1,24}$")
 _STATUS_RANGES = {"battery_v": (0.0, 100.0), "battery_pct": (0.0, 100.0)}
 
+#: Longest wait at a clean close for the bus's own offline status to come back from the broker [s]
+#: (:meth:`PeerBus._sign_off`); a broker that never echoes it only delays the close by this much.
+SIGN_OFF_TIMEOUT_S = 1.0
+
 
 def _short_reason(reason: object) -> str:
     text = str(reason)
@@ -787,16 +791,35 @@ class PeerBus:
             if not task.cancelled() and task.exception() is not None:
                 raise task.exception()  # type: ignore[misc]
         if self._closing.is_set():
-            # graceful: DISCONNECT discards the will, so say offline ourselves first
             with contextlib.suppress(aiomqtt.MqttError, TimeoutError):
-                await client.publish(
-                    self.status_topic,
-                    self._wire(self.status_topic, encode(msgspec.structs.replace(self._status, t_s=self.wall_clock()))),
-                    qos=1,
-                    retain=True,
-                )
-                self._counts["sent_status"] += 1
+                await self._sign_off(client)
             self._connected_evt.clear()
+
+    async def _sign_off(self, client: aiomqtt.Client) -> None:
+        """A clean close: the commands still queued, then the retained offline status (a clean
+        DISCONNECT discards the will), then wait until that status comes back to us.
+
+        The wait is a barrier: a broker routes one client's messages in order, so once our own last
+        message has been routed back, every earlier one has been routed too. Without it the
+        embedded amqtt broker drops what it acknowledged but had not routed when the DISCONNECT
+        arrived (docs/bus.md, "The embedded broker loses a client's last messages"). Bounded by
+        :data:`SIGN_OFF_TIMEOUT_S`.
+        """
+        counts = self._counts
+        await client.subscribe(self.status_topic, qos=1)  # before the publish: its echo is the barrier
+        while self._outbound_cmds:
+            await client.publish(self.cmd_topic, self._wire(self.cmd_topic, self._outbound_cmds.popleft()), qos=1)
+            counts["sent_commands"] += 1
+        offline = self._wire(self.status_topic, encode(msgspec.structs.replace(self._status, t_s=self.wall_clock())))
+        await client.publish(self.status_topic, offline, qos=1, retain=True)
+        counts["sent_status"] += 1
+
+        async def echoed() -> None:
+            async for message in client.messages:  # the retained status of before comes first
+                if message.topic.matches(self.status_topic) and bytes(message.payload) == offline:
+                    return
+
+        await asyncio.wait_for(echoed(), SIGN_OFF_TIMEOUT_S)
 
     async def _rx_loop(self, client: aiomqtt.Client) -> None:
         async for message in client.messages:
