@@ -42,6 +42,10 @@ LEADER_SYNC_RMS_LIMIT_MPS = 0.08
 ALTITUDE_SPREAD_M = 0.25
 #: Below this RMS [m/s] the error is the bus-delay transient and estimate noise: no trend to judge.
 SYNC_NOISE_FLOOR_MPS = 0.03
+#: Median age [s] of the in-neighbour state a follower flew on, from its sender's stamp: ~4 x the
+#: worst measured (10-22 ms at 50 Hz: up to a tick of waiting plus the relay). The median, not the
+#: tail: the embedded broker's intermittent late episodes (docs/testing.md, "Flakiness") are not fixed.
+NB_DELAY_P50_LIMIT_S = 0.08
 #: A follower whose law starts from zero parameters (``control.dmrac.theta0: zeros``) follows only
 #: once it has learned to: measured (leader_follower.yaml, gamma 0.5, the 24 s profile; 8 flights
 #: beside a running suite, load average 1.7-3.6) RMS to the leader 0.125-0.167 m/s in the first half
@@ -88,6 +92,7 @@ def check_flight(summary: dict, run_dir: Path, drones=("leader", "f1", "f2")) ->
             assert second < SYNC_RMS_LIMIT_MPS, (d, entry)
             assert second <= max(first * 1.05, SYNC_NOISE_FLOOR_MPS), (d, entry)  # 5 %: one flight's noise
             assert entry["rms_sync_leader_mps"] < LEADER_SYNC_RMS_LIMIT_MPS, (d, entry)
+            assert 0.0 < entry["nb_delay_p50_s"] < NB_DELAY_P50_LIMIT_S, (d, entry)
 
 
 def test_fly_shipped_three_chain_on_embedded_broker(shipped_chain_flight):

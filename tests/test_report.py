@@ -12,7 +12,16 @@ import math
 import numpy as np
 import pytest
 
-from swarmctl.report import PROFILE_SLACK_S, SETTLING_BAND, _halves, _rms, flew_whole_profile, step_metrics
+from swarmctl.report import (
+    PROFILE_SLACK_S,
+    SETTLING_BAND,
+    _delay_quantiles,
+    _halves,
+    _rms,
+    flew_whole_profile,
+    markdown,
+    step_metrics,
+)
 
 DT = 0.25
 
@@ -149,6 +158,20 @@ def test_rms_skips_non_finite_samples_and_halves_split_at_mid_time():
     assert _halves(t, e) == (pytest.approx(1.0), pytest.approx(math.sqrt(17.0)))
     assert _halves(np.array([10.0, 11.0]), np.array([2.0, 4.0])) == (2.0, 4.0)  # two samples: one each
     assert all(math.isnan(v) for v in _halves(np.array([0.0]), np.array([1.0])))
+
+
+def test_neighbour_delay_quantiles_by_hand_and_in_the_markdown():
+    # 101 samples 0, 1, ..., 100 ms: numpy's linear quantiles p50 = 50 ms, p99 = 99 ms exactly
+    q = _delay_quantiles(np.arange(101) * 1e-3)
+    assert q == {"nb_delay_p50_s": pytest.approx(0.050), "nb_delay_p99_s": pytest.approx(0.099),
+                 "nb_delay_max_s": pytest.approx(0.100)}
+    assert all(math.isnan(v) for v in _delay_quantiles(np.array([])).values())  # an older log: no column
+    summary = {"swarm": "s", "config": "c.yaml", "loop_rate_hz": 50.0, "settling_band": 0.1,
+               "profile": {"kind": "square", "amplitude_mps": 0.3, "period_s": 4.0, "duration_s": 24.0},
+               "drones": {"leader": {"role": "leader", "law": "pid"},
+                          "f1": {"role": "follower", "law": "eq6a", **q}}}
+    text = markdown(summary)
+    assert "- f1: p50 50 / p99 99 / max 100 ms" in text and "- leader: p50" not in text
 
 
 # ------------------------------------------------------------------ flew_whole_profile

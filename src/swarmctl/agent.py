@@ -72,12 +72,15 @@ DESCENT_PERIOD_S = 0.1
 #: Columns of every tick log; a drone flying an adaptive law appends one column per adaptive
 #: parameter (:func:`log_columns`). Rows go on at 10 Hz while PX4 lands the vehicle (mode ``land``,
 #: ``released``), until the ``landed`` row after touchdown and disarm; the agent commands nothing
-#: then, so its control columns are empty.
+#: then, so its control columns are empty. ``nb_age_s`` is the in-neighbour state's age since it
+#: was received (the receiver's clock); ``nb_delay_s`` its age since it was sent (the receiver's
+#: wall clock minus the sender's stamp: the relay's delay plus ``nb_age_s``, offset by the two
+#: clocks' difference on different machines).
 LOG_COLUMNS = [
     "t_s", "mode", "z_m", "vz_mps", "az_mps2", "r_mps", "vz_ref_mps", "nb_vz_mps", "nb_az_mps2", "nb_u_n",
     "nb_age_s", "sync_err_mps", "u_n", "thrust_norm", "gain_norm", "battery_v", "battery_remaining",
     "battery_current_a", "px4_mode", "armed", "tick_dt_s", "xm_vz_mps", "mocap_age_s",
-    "north_m", "east_m", "roll_sp_deg", "pitch_sp_deg", "exc_n",
+    "north_m", "east_m", "roll_sp_deg", "pitch_sp_deg", "exc_n", "nb_delay_s",
 ]
 
 #: Prefix of the adaptive-parameter columns, e.g. ``theta_k_x_vz`` (docs/control.md names them).
@@ -620,15 +623,17 @@ class Agent:
         if self.ticks % max(1, round(self.cfg.loop_rate_hz)) == 0 or px4_seen != self._px4_seen:
             self._px4_seen = px4_seen  # the retained status: once a second, and at once on PX4 news
             self.bus.update_status(**self._vehicle_status())
+        wall_s = time.time()
         self.tick_row = [  # written by the loop once the setpoint is out (formatting: ~15 us)
-            time.time(), self.mode, st.z_m, st.vz_mps, float(x[1]), self.r_mps, vz_ref,
+            wall_s, self.mode, st.z_m, st.vz_mps, float(x[1]), self.r_mps, vz_ref,
             nb_msg.x[0] if nb_msg else math.nan, nb_msg.x[1] if nb_msg else math.nan,
             nb_msg.u_n if nb_msg else math.nan, nb_age if nb_msg else math.nan, self.sync_err_mps,
             float(self.u_n), float(self.thrust), float(gain_norm), st.battery_v, st.battery_remaining,
             st.battery_current_a, st.flight_mode, int(st.armed), tick_dt_s,
             float(self.x_m[0]) if self.profile_t0 is not None and self.neighbour is None else math.nan,
             self.mocap.age_s(now) if self.mocap is not None else math.nan,
-            st.north_m, st.east_m, self.roll_deg, self.pitch_deg, self.exc_n, *self._gain_values(),
+            st.north_m, st.east_m, self.roll_deg, self.pitch_deg, self.exc_n,
+            wall_s - nb_msg.t_s if nb_msg else math.nan, *self._gain_values(),
         ]
 
     def _gain_values(self) -> list[float]:
@@ -648,7 +653,7 @@ class Agent:
             float(self.law.gain_norm) if self.law is not None else nan, st.battery_v, st.battery_remaining,
             st.battery_current_a, st.flight_mode, int(st.armed), dt_s, nan,
             self.mocap.age_s(time.monotonic()) if self.mocap is not None else nan,
-            st.north_m, st.east_m, nan, nan, nan, *self._gain_values(),
+            st.north_m, st.east_m, nan, nan, nan, nan, *self._gain_values(),
         ])
 
     def _hold_position(self, st, dt_s: float) -> None:

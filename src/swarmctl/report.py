@@ -37,6 +37,15 @@ def _arr(cols: dict, name: str) -> np.ndarray:
     return np.asarray(cols.get(name, []), dtype=float)
 
 
+def _delay_quantiles(delay_s: np.ndarray) -> dict:
+    """``nb_delay_p50_s``, ``nb_delay_p99_s``, ``nb_delay_max_s`` of the in-neighbour state a
+    follower flew on, tick by tick [s] (NaN without samples)."""
+    if not len(delay_s):
+        return {"nb_delay_p50_s": math.nan, "nb_delay_p99_s": math.nan, "nb_delay_max_s": math.nan}
+    p50, p99 = np.quantile(delay_s, [0.5, 0.99])
+    return {"nb_delay_p50_s": float(p50), "nb_delay_p99_s": float(p99), "nb_delay_max_s": float(np.max(delay_s))}
+
+
 def step_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray) -> tuple[float, float, int]:
     """Mean overshoot [%], mean settling time [s] and number of steps of ``y`` tracking ``r``.
 
@@ -132,6 +141,8 @@ def summarize(run_dir: Path, cfg, results: dict | None = None, formats: tuple[st
             "hold_ticks": int(np.sum(mode == "hold")),
         })
         if d.role == "follower":
+            delay = _arr(cols, "nb_delay_s")[prof] if "nb_delay_s" in cols else np.array([])  # older logs: none
+            entry.update(_delay_quantiles(delay[np.isfinite(delay)]))
             e_nb = _arr(cols, "sync_err_mps")[prof]
             entry["rms_sync_neighbour_mps"] = _rms(e_nb)
             entry["rms_sync_neighbour_first_half_mps"], entry["rms_sync_neighbour_second_half_mps"] = _halves(t, e_nb)
@@ -159,6 +170,10 @@ def summarize(run_dir: Path, cfg, results: dict | None = None, formats: tuple[st
     if formats:
         plot_run(run_dir, cfg, logs, formats)
     return _clean(summary)
+
+
+def _ms(seconds: float | None) -> float | None:
+    return None if seconds is None else 1e3 * seconds
 
 
 def _clean(obj):
@@ -192,6 +207,12 @@ def markdown(summary: dict) -> str:
                      f"{f(d.get('rms_sync_leader_mps'), '.3f')} | {f(d.get('thrust_variance'), '.5f')} | "
                      f"{f(d.get('min_battery_v'), '.2f')} |")
     reasons = [f"- {n}: {d.get('mode', '?')} — {d.get('reason', '')}" for n, d in summary["drones"].items()]
+    delays = [f"- {n}: p50 {f(_ms(d.get('nb_delay_p50_s')), '.0f')} / p99 {f(_ms(d.get('nb_delay_p99_s')), '.0f')} / "
+              f"max {f(_ms(d.get('nb_delay_max_s')), '.0f')} ms" for n, d in summary["drones"].items()
+              if d.get("nb_delay_p50_s") is not None]
+    if delays:
+        reasons += ["", "## Age of the in-neighbour state flown on (receiver's wall clock minus sender's stamp)", "",
+                    *delays]
     truth = []
     if summary.get("ground_truth"):
         truth = ["", "## Ground truth (SIH, not what the agents measured)", "",
