@@ -275,7 +275,8 @@ async def test_bridge_forwards_into_the_mock_vehicle_which_switches_to_mocap():
         stats = mocap.bridge.stats("cf1")
         received = mocap.bridge.client.stats.frames_received
         assert stats.errors == 0 and 0 < stats.forwarded <= received
-        assert vehicle.estimator.mocap_samples <= stats.forwarded
+        # + 1: a send is counted once its await returns, which can be after the vehicle took it
+        assert vehicle.estimator.mocap_samples <= stats.forwarded + 1
         assert mocap.check(asyncio.get_running_loop().time()) == ()
 
         tracked["on"] = False  # the body goes untracked: nothing more is forwarded

@@ -55,8 +55,13 @@ def events_of(run_dir: Path, drone: str) -> list[dict]:
     return read_events(run_dir / f"{drone}.events.jsonl")
 
 
-def test_three_chain_flies_on_mocap(tmp_path):
-    summary, _ = fly_json(mocap_config(tmp_path, duration_s=12.0), tmp_path / "runs")
+def test_three_chain_flies_on_mocap(tmp_path, mosquitto_broker):
+    # Through mosquitto, not the embedded broker: on a 2-core machine short of CPU the embedded
+    # broker's routing falls behind the agents it shares a loop with, and this flight flew on
+    # states up to 0.48 s old (2 of ~8 suite runs, 2026-12-21; docs/bus.md, "The embedded broker
+    # falls behind"). That fault is documented and measured by bench/bench_broker_backlog.py; this
+    # test is about flying on mocap.
+    summary, _ = fly_json(mocap_config(tmp_path, duration_s=12.0), tmp_path / "runs", "--broker", mosquitto_broker.url)
     run_dir = only_run_dir(tmp_path / "runs")
     assert summary["all_landed"] is True
     assert "natnet emulator: true poses of 3 vehicles" in (run_dir / "mock_fleet.log").read_text()
