@@ -417,3 +417,48 @@ async def test_forged_server_info_from_a_foreign_source_is_ignored():
             assert client.stats.parse_errors == 0
         finally:
             await client.close()
+
+
+@pytest.mark.parametrize(("next_index", "elapsed_s", "expected"), [
+    (5, 5 / 120 + 0.025, 5),       # exactly max_late_s late: still the frame in order
+    (5, 5 / 120 + 0.0251, 8),      # later: frames 5..7 dropped, 8 is the latest due (8/120 <= t < 9/120)
+    (5, 0.0, 5),                   # early (the loop woke before its time): never backwards
+    (0, 10.0, 1200),               # a 10-s suspension: on at the frame of now
+])
+def test_frame_to_send_drops_the_frames_the_stream_is_too_late_for(next_index, elapsed_s, expected):
+    from swarmctl.mocap.emulator import frame_to_send
+
+    assert frame_to_send(next_index, elapsed_s, 1 / 120, 0.025) == expected
+
+
+async def test_a_stalled_pose_source_drops_frames_and_keeps_every_stamp_on_its_number():
+    """A pose source that blocks the loop for 0.15 s once (an overloaded machine): the frames the
+    stream is then more than ``max_late_s`` late for are dropped, not built late with a pose taken
+    long after their timestamps (a finite-difference v_z would see the lag as motion: before the
+    drop, three mocap flights at once on 2 cores climbed at 3-5 m/s into the |v_z| failsafe)."""
+    import time
+
+    stall = {"armed": False}
+
+    def stalling_truth():
+        if stall.pop("armed", False):  # once, when the test arms it
+            time.sleep(0.15)
+        return TRUTH
+
+    seen = []
+    async with NatNetEmulator(BODIES, stalling_truth, cfg()) as emu:
+        host, port = emu.command_address
+        client = NatNetClient(host, command_port=port, keepalive_interval_s=0.2,
+                              on_frame=lambda frame, _: seen.append((frame.frame_number, frame.timestamp_s)))
+        await client.start()
+        try:
+            await client.connect(timeout_s=5)
+            await client.wait_frames(5, timeout_s=10)
+            stall["armed"] = True
+            await client.wait_frames(40, timeout_s=10)
+        finally:
+            await client.close()
+    assert emu.frames_dropped >= 0.15 * RATE_HZ - 0.025 * RATE_HZ - 2  # ~25 frames due in the stall
+    numbers = [n for n, _ in seen]
+    assert max(b - a for a, b in itertools.pairwise(numbers)) >= 2  # the gap reaches the client
+    assert all(t == pytest.approx(n / RATE_HZ, abs=1e-9) for n, t in seen)

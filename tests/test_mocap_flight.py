@@ -24,7 +24,11 @@ from swarmctl.flight_log import read_events, read_log
 from swarmctl.mocap import frames
 from swarmctl.mocap.client import NatNetClient
 
-pytestmark = pytest.mark.slow
+# One worker flies these one after another: a mocap flight takes 1.1 cores of 2 (fly 0.9 in its main
+# thread + the mock fleet with its emulator 0.45; `/usr/bin/time swarmctl fly --graph
+# three_chain_mocap.yaml`: 56 s of CPU in 49 s, a plain three_chain 42 s), and two at once starved
+# both (f2 0.091 m/s to the leader against 0.034 alone, states 0.26 s late through mosquitto).
+pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mocap_flights")]
 
 #: RMS [m/s] to the in-neighbour, second half of the profile: the margin of tests/test_fly_e2e.py
 #: (2.4 x) over what a mocap flight measures (three_chain_mocap.yaml, 2026-12-15: f1 0.021, f2 0.019;
@@ -64,7 +68,9 @@ def test_three_chain_flies_on_mocap(tmp_path, mosquitto_broker):
     summary, _ = fly_json(mocap_config(tmp_path, duration_s=12.0), tmp_path / "runs", "--broker", mosquitto_broker.url)
     run_dir = only_run_dir(tmp_path / "runs")
     assert summary["all_landed"] is True
-    assert "natnet emulator: true poses of 3 vehicles" in (run_dir / "mock_fleet.log").read_text()
+    fleet_log = (run_dir / "mock_fleet.log").read_text()
+    assert "natnet emulator: true poses of 3 vehicles" in fleet_log
+    assert "natnet emulator: sent " in fleet_log  # the fleet's output after its start reaches the log too
     for d in ("leader", "f1", "f2"):
         entry = summary["drones"][d]
         assert entry["mode"] == "landed" and entry["landed"] is True, entry

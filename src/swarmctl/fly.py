@@ -21,6 +21,7 @@ import shutil
 import signal
 import subprocess
 import sys
+import threading
 import time
 from pathlib import Path
 
@@ -234,6 +235,7 @@ class SimFleetProcess:
         self.log_path = log_path
         self.workdir = workdir
         self.proc: subprocess.Popen | None = None
+        self._copier: threading.Thread | None = None
 
     def start(self, timeout_s: float | None = None) -> None:
         """Start and wait until every vehicle is listed as up (SITL: ``sitl.boot_timeout_s`` + 10 s)."""
@@ -259,6 +261,15 @@ class SimFleetProcess:
             if line.startswith("vehicle "):
                 up += 1
         self._log.flush()
+        # The rest of its output goes on into the log: unread, it would be lost at exit (the
+        # emulator's frame counts), and 64 KiB of it would block the child on a full pipe.
+        self._copier = threading.Thread(target=self._copy_output, name="sim-fleet-output", daemon=True)
+        self._copier.start()
+
+    def _copy_output(self) -> None:
+        for line in self.proc.stdout:
+            self._log.write(line)
+            self._log.flush()
 
     def stop(self) -> None:
         """Ctrl-C the fleet, then make sure it is gone."""
@@ -269,6 +280,8 @@ class SimFleetProcess:
             except subprocess.TimeoutExpired:
                 self.proc.kill()
                 self.proc.wait()
+        if self._copier is not None:
+            self._copier.join(5.0)  # EOF once the child is gone
         if getattr(self, "_log", None):
             self._log.close()
 

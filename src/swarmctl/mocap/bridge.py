@@ -229,11 +229,11 @@ class MocapBridge:
             try:  # a pose the client let through but the conversion rejects must not end this task
                 pose = frames.pose_motive_to_ned(sample.pose.position_m, sample.pose.quaternion_xyzw, self.frame)
                 if self.config.forward_as == "odometry" and all(math.isfinite(v) for v in velocity):
-                    await plugin.mavlink_direct.send_message(odometry_message(
+                    await _send(plugin.mavlink_direct, "send_message", odometry_message(
                         pose.position_ned_m, pose.quaternion_wxyz, velocity, stamp, self._covariance,
                         self.config.velocity_std_mps, resets))
                 else:
-                    await plugin.mocap.set_vision_position_estimate(vision_position_estimate(
+                    await _send(plugin.mocap, "set_vision_position_estimate", vision_position_estimate(
                         pose.position_ned_m, frames.quaternion_to_euler(pose.quaternion_wxyz), stamp,
                         self._covariance, resets))
                 forwarded += 1
@@ -244,6 +244,22 @@ class MocapBridge:
                 if errors == 1:
                     log.warning("%s: mocap forwarding to PX4 failed: %s", drone_id, err)
             self._stats[drone_id] = ForwardStats(forwarded, errors, resets)
+
+
+async def _send(plugin, method: str, message) -> None:
+    """``plugin.method(message)``, on the loop when the plugin is MAVSDK's asyncio wrapper.
+
+    The wrapper (``MocapAsync``, ``MavlinkDirectAsync``) runs every call in the default thread
+    pool: a thread hop, a future and a loop wake-up per pose, 150 a second for three drones at
+    50 Hz. The C call behind it only queues one datagram, so it is made directly, as
+    :meth:`swarmctl.link.drone_link.DroneLink.set_attitude` does. A plugin without the wrapper's
+    ``_plugin`` (a test double) is awaited.
+    """
+    sync = getattr(plugin, "_plugin", None)
+    if sync is not None:
+        getattr(sync, method)(message)
+    else:
+        await getattr(plugin, method)(message)
 
 
 class DroneMocap:

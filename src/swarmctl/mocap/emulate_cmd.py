@@ -150,7 +150,8 @@ async def serve(
         for sig in (signal.SIGINT, signal.SIGTERM):
             with contextlib.suppress(NotImplementedError, RuntimeError):
                 loop.remove_signal_handler(sig)
-    print(f"natnet emulator: sent {emu.frames_sent} frames", flush=True)
+    print(f"natnet emulator: sent {emu.frames_sent} frames, dropped {emu.frames_dropped} (more than "
+          f"{emu.config.max_late_s * 1e3:g} ms late)", flush=True)
     return 0
 
 

@@ -316,6 +316,11 @@ class EmulatorConfig:
         Add a marker set and labeled markers per body, as Motive does.
     client_timeout_s : float or None
         Forget a unicast client silent (no keep-alive) for this long [s]; None keeps it forever.
+    max_late_s : float
+        A frame not built within this long after its exposure time is dropped, its number too
+        [s] (:func:`frame_to_send`): the stream goes on at the latest frame due, as a Motive
+        whose frames are lost on the way, so that every frame's timestamp stays within this of
+        the instant its pose was taken.
     """
 
     rate_hz: float = 120.0
@@ -336,14 +341,42 @@ class EmulatorConfig:
     app_version: tuple[int, int, int, int] = (3, 1, 0, 0)
     include_markers: bool = True
     client_timeout_s: float | None = None
+    max_late_s: float = 0.025
 
     def __post_init__(self) -> None:
+        if not (self.max_late_s > 0 and math.isfinite(self.max_late_s)):
+            raise ValueError(f"max_late_s must be positive, got {self.max_late_s}")
         if not (self.rate_hz > 0 and math.isfinite(self.rate_hz)):
             raise ValueError(f"rate_hz must be positive, got {self.rate_hz}")
         if tuple(self.natnet_version) < (3, 0):
             raise ValueError(f"natnet_version must be >= (3, 0), got {self.natnet_version}")
         if self.position_noise_std_m < 0 or self.angle_noise_std_rad < 0:
             raise ValueError("noise standard deviations must be >= 0")
+
+
+def frame_to_send(next_index: int, elapsed_s: float, period_s: float, max_late_s: float) -> int:
+    """The number of the frame to build now (pure).
+
+    Frame ``k``'s exposure time is ``k * period_s`` after the stream started. The next frame in
+    order is built unless the stream is more than ``max_late_s`` behind it (an overloaded or
+    suspended process); then the frames already due are dropped and the latest of them is built,
+    so that a frame's pose is never taken long after its timestamp (a finite-difference velocity
+    over the timestamps would otherwise see the lag as motion).
+
+    Parameters
+    ----------
+    next_index : int
+        The next frame in order.
+    elapsed_s : float
+        Time since the stream started [s].
+    period_s : float
+        Frame period [s].
+    max_late_s : float
+        Largest lateness at which the frame in order is still built [s].
+    """
+    if elapsed_s - next_index * period_s <= max_late_s:
+        return next_index
+    return max(next_index, int(elapsed_s / period_s))
 
 
 def _small_rotation_wxyz(rotvec: np.ndarray) -> np.ndarray:
@@ -407,6 +440,8 @@ class NatNetEmulator:
         self._last_pose_motive: dict[str, tuple[Vec3, tuple[float, float, float, float]]] = {}
         self.frames_sent = 0
         """Frames streamed (one count per frame, whatever the number of destinations)."""
+        self.frames_dropped = 0
+        """Frames never built because the stream was more than ``max_late_s`` behind them."""
         self.bad_requests = 0
         """Malformed or unknown datagrams received on the command port."""
         self.source_errors = 0
@@ -544,7 +579,8 @@ class NatNetEmulator:
         period = 1.0 / self.config.rate_hz
         t0 = time.monotonic()
         while True:
-            k = self._frame_index
+            k = frame_to_send(self._frame_index, time.monotonic() - t0, period, self.config.max_late_s)
+            self.frames_dropped += k - self._frame_index
             self._frame_time_s = t0 + k * period
             try:
                 packet = self.build_frame(k)
@@ -558,11 +594,7 @@ class NatNetEmulator:
                 self._send_frame(packet)
                 self.frames_sent += 1
             self._frame_index = k + 1
-            delay = t0 + (k + 1) * period - time.monotonic()
-            if delay < -10 * period:  # far behind (suspended, overloaded): re-anchor
-                t0 = time.monotonic() - (k + 1) * period
-                delay = 0.0
-            await asyncio.sleep(max(0.0, delay))
+            await asyncio.sleep(max(0.0, t0 + (k + 1) * period - time.monotonic()))
 
     def _send_frame(self, packet: bytes) -> None:
         cfg = self.config

@@ -92,7 +92,7 @@ def normalize_quaternion(q_wxyz: np.ndarray) -> np.ndarray:
         Norm zero or not finite.
     """
     q = np.asarray(q_wxyz, dtype=float).reshape(4)
-    n = float(np.linalg.norm(q))
+    n = math.sqrt(float(q @ q))  # what np.linalg.norm computes for a vector, without its overhead
     if not math.isfinite(n) or n < 1e-9:
         raise ValueError(f"not a rotation quaternion: {q}")
     q = q / n

@@ -130,6 +130,8 @@ def run(args: argparse.Namespace) -> int:
         finally:
             if emulator is not None:
                 await emulator.stop()
+                print(f"natnet emulator: sent {emulator.frames_sent} frames, dropped {emulator.frames_dropped} "
+                      f"(more than {mocap.max_late_s * 1e3:g} ms late: this process was short of CPU)", flush=True)
             for v in vehicles:
                 await v.stop()
         print("mock fleet stopped", file=sys.stderr)
