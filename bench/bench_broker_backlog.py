@@ -3,12 +3,14 @@
 Flies a config (default: the shipped mocap chain with a 12-s profile) once per case, each case a
 broker and a number of CPU hogs (busy processes, one core each) running beside the flight, and
 prints per follower the age of the in-neighbour state it flew on (``nb_delay_s``: its receiver's
-wall clock minus its sender's stamp) and its RMS to the leader. With the embedded broker the fly
-process is sampled every 20 ms from inside: the length of amqtt's broadcast queue (states waiting
-to be routed) and how late a 20-ms sleep wakes (the event loop's own lag, what the ticks see).
+wall clock minus its sender's stamp) and its RMS to the leader. Brokers: ``embedded`` (fly's
+default, amqtt in a child process), ``inloop`` (amqtt in the agents' own loop, the layout before
+2026-12-22) and ``mosquitto``. In the ``inloop`` case the fly process is sampled every 20 ms from
+inside: the length of amqtt's broadcast queue (states waiting to be routed) and how late a 20-ms
+sleep wakes (the event loop's own lag, what the ticks see).
 
-    python bench/bench_broker_backlog.py                          # embedded with 0, 2, 3 hogs; mosquitto with 3
-    python bench/bench_broker_backlog.py --cases embedded:3 mosquitto:0 --duration 24
+    python bench/bench_broker_backlog.py                          # embedded 0 and 2 hogs, inloop 2, mosquitto 2
+    python bench/bench_broker_backlog.py --cases inloop:3 embedded:3 --duration 24
 
 Each flight is a child process (``python bench/bench_broker_backlog.py --fly ...``), so the
 sampler patches only its own copy of swarmctl; mosquitto is started per case on a free port.
@@ -62,6 +64,8 @@ def _fly_sampled(argv: list[str], samples_path: str) -> int:
         return started
 
     broker_module.EmbeddedBroker.start = sampled_start
+    # the layout before 2026-12-22: amqtt in the agents' process and loop, where it can be sampled
+    broker_module.AmqttProcess = lambda **_: broker_module.EmbeddedBroker()
     return main(argv)
 
 
@@ -78,6 +82,8 @@ def fly_case(cfg: Path, broker: str, hogs: int, workdir: Path) -> dict:
     name = f"{broker}-{hogs}"
     runs, samples = workdir / f"runs-{name}", workdir / f"samples-{name}.txt"
     argv = ["fly", "--graph", str(cfg), "--figures", "none", "--runs", str(runs), "--json", "--quiet"]
+    if broker not in ("embedded", "inloop", "mosquitto"):
+        raise SystemExit(f"unknown broker {broker!r}: expected embedded, inloop or mosquitto")
     mosquitto = MosquittoBroker().start() if broker == "mosquitto" else None
     if mosquitto is not None:
         argv += ["--broker", mosquitto.url]
@@ -85,8 +91,8 @@ def fly_case(cfg: Path, broker: str, hogs: int, workdir: Path) -> dict:
     for p in procs:
         p.start()
     try:
-        out = subprocess.run([sys.executable, __file__, "--fly", str(samples), *argv],
-                             capture_output=True, text=True, timeout=300)
+        sampled = ["--fly", str(samples)] if broker == "inloop" else []
+        out = subprocess.run([sys.executable, __file__, *sampled, *argv], capture_output=True, text=True, timeout=300)
     finally:
         for p in procs:
             p.terminate()
@@ -114,11 +120,16 @@ def fly_case(cfg: Path, broker: str, hogs: int, workdir: Path) -> dict:
 def main() -> None:
     if len(sys.argv) > 2 and sys.argv[1] == "--fly":
         raise SystemExit(_fly_sampled(sys.argv[3:], sys.argv[2]))
+    if len(sys.argv) > 1 and sys.argv[1] == "fly":  # the embedded and mosquitto cases: fly as shipped
+        from swarmctl.cli import main as cli_main
+
+        raise SystemExit(cli_main(sys.argv[1:]))
     ap = argparse.ArgumentParser(description=__doc__.split("\n\n")[0])
     ap.add_argument("--config", default=None, help="swarm config (default: the shipped three_chain_mocap.yaml)")
     ap.add_argument("--duration", type=float, default=12.0, help="profile length [s]")
-    ap.add_argument("--cases", nargs="+", default=["embedded:0", "embedded:2", "embedded:3", "mosquitto:3"],
-                    help="BROKER:HOGS, BROKER embedded or mosquitto")
+    ap.add_argument("--cases", nargs="+", default=["embedded:0", "embedded:2", "inloop:2", "mosquitto:2"],
+                    help="BROKER:HOGS; BROKER embedded (fly's default: amqtt in a child process), inloop "
+                         "(amqtt in the agents' loop, as before 2026-12-22, sampled) or mosquitto")
     args = ap.parse_args()
     load = os.getloadavg()
     print(f"machine: {platform.platform()}, cpu_count={os.cpu_count()}, Python {platform.python_version()}, "

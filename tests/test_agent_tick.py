@@ -118,9 +118,11 @@ class FakeBus:
     def update_status(self, **changes) -> None:
         self.status.update(changes)
 
-    def receive(self, sender: str, mode: str, vz_mps: float = 0.0, r_mps: float = 0.0, u_n: float = 0.0) -> None:
-        msg = StateMsg(SCHEMA_VERSION, sender, len(self.published) + 1, self.clock(), (vz_mps, 0.0), -1.5, u_n,
-                       r_mps, mode)
+    def receive(self, sender: str, mode: str, vz_mps: float = 0.0, r_mps: float = 0.0, u_n: float = 0.0,
+                sent_ago_s: float = 0.0) -> None:
+        """A state arrives now; its sender stamped it ``sent_ago_s`` earlier (a relay that lags)."""
+        msg = StateMsg(SCHEMA_VERSION, sender, len(self.published) + 1, self.clock() - sent_ago_s, (vz_mps, 0.0),
+                       -1.5, u_n, r_mps, mode)
         self.states[sender] = (msg, self.clock())
 
 
@@ -135,7 +137,7 @@ def make_agent(tmp_path, drone_id: str, edit=None, lift_to_weight: float | None 
     clock = Clock()
     link = FakeLink(Plant(params), clock, hover_thrust=cfg.drone(drone_id).sim.truth.mpc_thr_hover or 0.5)
     bus = FakeBus(clock)
-    agent = Agent(cfg, drone_id, "mqtt://fake", tmp_path / "run", link=link, bus=bus, clock=clock)
+    agent = Agent(cfg, drone_id, "mqtt://fake", tmp_path / "run", link=link, bus=bus, clock=clock, wall_clock=clock)
     asyncio.run(agent._preflight())
     assert agent.mode == AgentMode.CLIMB, (agent.mode, agent.reason)
     return agent, link, bus, clock
@@ -229,6 +231,33 @@ def test_a_follower_holds_on_a_stale_neighbour_resumes_and_lands_when_it_stays_s
     assert at[3] == pytest.approx(13.0, abs=1.5 * agent.dt_s)  # fresh again: the law resumes
     assert at[5] == pytest.approx(16.0 + 0.5 + 2.0, abs=2.5 * agent.dt_s)  # stale, then lost
     assert "silent for" in agent.reason
+
+
+@pytest.mark.parametrize("neighbour_age", ["sent", "received"])
+def test_states_that_arrive_on_time_but_were_sent_long_ago_hold_the_follower(tmp_path, neighbour_age):
+    """A broker short of CPU relays every state, each fresh on receipt but 0.8 s after its sender
+    stamped it (10-12 s of the profile): judged by the stamp (``failsafe.neighbour_age: sent``, the
+    default) the follower holds and resumes once the delay is gone; judged by receipt it flies on."""
+    def edit(data):
+        data["failsafe"]["neighbour_stale_s"] = 0.5
+        data["failsafe"]["neighbour_age"] = neighbour_age
+
+    agent, link, bus, clock = make_agent(tmp_path, "f1", edit)
+
+    def leader(t_s):
+        mode = "ready" if t_s < 8.0 else "profile"
+        r = 0.0 if t_s < 8.0 else (-0.3 if (t_s - 8.0) % 4.0 < 2.0 else 0.3)
+        bus.receive("leader", mode, vz_mps=r, r_mps=r, sent_ago_s=0.8 if 10.0 <= t_s < 12.0 else 0.02)
+
+    changes = fly(agent, link, clock, 16.0, leader)
+    modes = [m for _, m in changes]
+    if neighbour_age == "received":
+        assert modes == ["ready", "profile"], changes
+        return
+    assert modes == ["ready", "profile", "hold", "profile"], changes
+    at = [t for t, _ in changes]
+    assert at[2] == pytest.approx(10.0, abs=1.5 * agent.dt_s)  # the first late state holds at once
+    assert at[3] == pytest.approx(12.0, abs=1.5 * agent.dt_s)  # the first timely one resumes
 
 
 def test_a_fast_descent_is_a_tracking_failure(tmp_path):

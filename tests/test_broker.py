@@ -2,14 +2,18 @@
 
 from __future__ import annotations
 
+import asyncio
 import os
 import pwd
+import signal
 import socket
+import subprocess
+import sys
 
 import aiomqtt
 import pytest
 
-from swarmctl.bus.broker import BrokerError, EmbeddedBroker, MosquittoBroker, free_tcp_port
+from swarmctl.bus.broker import AmqttProcess, BrokerError, EmbeddedBroker, MosquittoBroker, free_tcp_port
 
 
 def accepts(port: int) -> bool:
@@ -113,3 +117,60 @@ async def test_embedded_broker_refuses_mqtt5():
             async with aiomqtt.Client("127.0.0.1", broker.port, timeout=5,
                                       protocol=aiomqtt.ProtocolVersion.V5):
                 pass
+
+
+async def test_amqtt_process_serves_from_another_process_and_stops(tmp_path):
+    """``swarmctl fly``'s default broker: amqtt in a child process, off the agents' event loop."""
+    broker = AmqttProcess(log_path=tmp_path / "broker.log")
+    await broker.start()
+    try:
+        assert broker.running and broker.pid != os.getpid()
+        assert broker.url == f"mqtt://127.0.0.1:{broker.port}"
+        assert await pub_sub_once(broker.port) == b"hello"
+        pid = broker.pid
+    finally:
+        await broker.stop()
+    assert not broker.running and not accepts(broker.port)
+    with pytest.raises(ProcessLookupError):
+        os.kill(pid, 0)  # reaped, not left behind
+    await broker.stop()  # idempotent
+
+
+async def test_amqtt_process_port_in_use_names_the_port():
+    async with AmqttProcess() as broker:
+        with pytest.raises(BrokerError, match=f"amqtt could not start on mqtt://127.0.0.1:{broker.port}"):
+            await AmqttProcess(port=broker.port).start()
+        assert await pub_sub_once(broker.port) == b"hello"  # the first one still serves
+
+
+async def test_amqtt_process_ignores_ctrl_c_of_the_terminal_and_ends_with_its_parent(tmp_path):
+    """A Ctrl-C at the terminal goes to swarmctl's process group, not to the broker (the agents say
+    goodbye through it first); when the process that started it dies, the broker goes too."""
+    script = tmp_path / "parent.py"
+    script.write_text(
+        "import asyncio, sys\n"
+        "from swarmctl.bus.broker import AmqttProcess\n"
+        "async def main():\n"
+        "    b = await AmqttProcess().start()\n"
+        "    print(b.pid, b.port, flush=True)\n"
+        "    await asyncio.sleep(60)\n"
+        "asyncio.run(main())\n")
+    parent = subprocess.Popen([sys.executable, str(script)], stdout=subprocess.PIPE, text=True)
+    try:
+        pid, port = (int(x) for x in (await asyncio.to_thread(parent.stdout.readline)).split())
+        assert os.getpgid(pid) != os.getpgid(parent.pid)  # its own session: the terminal's Ctrl-C misses it
+        assert accepts(port)
+        parent.kill()  # SIGKILL: no cleanup code runs in the parent
+        parent.wait(timeout=10)
+        for _ in range(100):
+            try:
+                os.kill(pid, 0)
+            except ProcessLookupError:
+                break
+            await asyncio.sleep(0.1)
+        else:
+            os.kill(pid, signal.SIGKILL)
+            pytest.fail("the broker outlived the process that started it by 10 s")
+    finally:
+        if parent.poll() is None:
+            parent.kill()

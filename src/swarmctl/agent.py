@@ -204,12 +204,15 @@ class Agent:
     clock : callable, optional
         The monotonic clock [s] that stamps mode changes (default ``time.monotonic``, the clock of
         the tick's ``now``); the tick's tests give their simulated time.
+    wall_clock : callable, optional
+        The wall clock [s] that stamps the states it sends and the log rows, and against which the
+        in-neighbour's stamps are judged (default ``time.time``); the tick's tests give theirs.
     """
 
     def __init__(self, cfg: SwarmConfig, drone_id: str, broker_url: str, run_dir: Path,
                  solo: str | None = None, endurance: EnduranceLimits | None = None, dry_run: bool = False,
                  excitation=None, wait_for_go: bool = False, go_timeout_s: float | None = None,
-                 link=None, bus=None, clock=time.monotonic) -> None:
+                 link=None, bus=None, clock=time.monotonic, wall_clock=time.time) -> None:
         self.cfg = cfg
         self.wait_for_go = wait_for_go
         self.go_timeout_s = go_timeout_s
@@ -247,6 +250,7 @@ class Agent:
         self.mode = AgentMode.INIT
         self.reason = ""
         self._clock = clock
+        self._wall_clock = wall_clock
         self._mode_since = clock()  # when the current mode began [s, monotonic]
         self.ticks = 0
         self.seq = 0
@@ -567,7 +571,8 @@ class Agent:
             self._last_pv_t = sample_t
         x = self.estimator.state
         nb = self.bus.latest(self.neighbour) if self.neighbour else None
-        nb_msg, nb_age = (nb if nb is not None else (None, math.inf))
+        nb_msg, nb_rx_age = (nb if nb is not None else (None, math.inf))
+        nb_age = self._neighbour_age(nb)  # what the failsafes judge
         self._last_nb_msg = nb_msg
         if nb_msg is not None and nb_msg.mode == AgentMode.READY:
             self._nb_hover_u_n = nb_msg.u_n
@@ -623,11 +628,11 @@ class Agent:
         if self.ticks % max(1, round(self.cfg.loop_rate_hz)) == 0 or px4_seen != self._px4_seen:
             self._px4_seen = px4_seen  # the retained status: once a second, and at once on PX4 news
             self.bus.update_status(**self._vehicle_status())
-        wall_s = time.time()
+        wall_s = self._wall_clock()
         self.tick_row = [  # written by the loop once the setpoint is out (formatting: ~15 us)
             wall_s, self.mode, st.z_m, st.vz_mps, float(x[1]), self.r_mps, vz_ref,
             nb_msg.x[0] if nb_msg else math.nan, nb_msg.x[1] if nb_msg else math.nan,
-            nb_msg.u_n if nb_msg else math.nan, nb_age if nb_msg else math.nan, self.sync_err_mps,
+            nb_msg.u_n if nb_msg else math.nan, nb_rx_age if nb_msg else math.nan, self.sync_err_mps,
             float(self.u_n), float(self.thrust), float(gain_norm), st.battery_v, st.battery_remaining,
             st.battery_current_a, st.flight_mode, int(st.armed), tick_dt_s,
             float(self.x_m[0]) if self.profile_t0 is not None and self.neighbour is None else math.nan,
@@ -649,7 +654,7 @@ class Agent:
         st = self.link.state
         nan = math.nan
         self.flog.row([
-            time.time(), self.mode, st.z_m, st.vz_mps, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan,
+            self._wall_clock(), self.mode, st.z_m, st.vz_mps, nan, nan, nan, nan, nan, nan, nan, nan, nan, nan,
             float(self.law.gain_norm) if self.law is not None else nan, st.battery_v, st.battery_remaining,
             st.battery_current_a, st.flight_mode, int(st.armed), dt_s, nan,
             self.mocap.age_s(time.monotonic()) if self.mocap is not None else nan,
@@ -686,7 +691,7 @@ class Agent:
         """Broadcast the state the laws compare on (x = [v_z, a_z]), u, r and the mode."""
         self.seq += 1
         self.bus.publish_state(StateMsg(
-            SCHEMA_VERSION, self.drone.id, self.seq, time.time(), (float(x[0]), float(x[1])),
+            SCHEMA_VERSION, self.drone.id, self.seq, self._wall_clock(), (float(x[0]), float(x[1])),
             float(st.z_m) if math.isfinite(st.z_m) else 0.0, float(self.u_n), float(self.r_mps), self.mode,
             battery_v=float(st.battery_v) if math.isfinite(st.battery_v) else None,
             thrust_norm=float(self.thrust),
@@ -726,8 +731,21 @@ class Agent:
                 self.set_mode(AgentMode.PROFILE, why)
         else:
             nb = self.bus.latest(self.neighbour)
-            if nb is not None and nb[0].mode == AgentMode.PROFILE and nb[1] < self.cfg.failsafe.neighbour_stale_s:
+            if nb is not None and nb[0].mode == AgentMode.PROFILE \
+                    and self._neighbour_age(nb) < self.cfg.failsafe.neighbour_stale_s:
                 self._enter_law(nb[0], "in-neighbour started the profile")
+
+    def _neighbour_age(self, latest) -> float:
+        """The age [s] the failsafes judge of the in-neighbour's latest state (``bus.latest``: the
+        state and its age since received; ``None``: never heard, inf). With ``failsafe.neighbour_age:
+        sent`` it is the larger of that and the time since the sender stamped it, so that a relay
+        that lags shows (a broker short of CPU delivered states seconds old, each fresh on receipt)."""
+        if latest is None:
+            return math.inf
+        msg, received_age_s = latest
+        if self.cfg.failsafe.neighbour_age == "received":
+            return received_age_s
+        return max(received_age_s, self._wall_clock() - msg.t_s)
 
     def _enter_law(self, nb_msg, why: str) -> None:
         """Switch to the DMRAC law. The first time, its bias is set so that the law's output at the

@@ -432,6 +432,13 @@ class FailsafeConfig:
     ----------
     neighbour_stale_s : float
         A follower whose in-neighbour's latest message is older holds v_z = 0 [s].
+    neighbour_age : {'sent', 'received'}
+        What that age is counted from. 'sent' (default): the larger of the time since the state
+        was received and the time since its sender stamped it, so that a relay that lags (a broker
+        short of CPU) is seen too; a clock of the receiver that runs ahead of the sender's then
+        causes holds, never the opposite. Needs the drones' clocks to agree within a fraction of
+        ``neighbour_stale_s``: one machine (``swarmctl fly``), or NTP / chrony. 'received': since
+        it was received only (clocks that cannot be trusted to agree).
     neighbour_lost_s : float
         ... and lands when it stays stale this long [s].
     telemetry_timeout_s : float
@@ -450,6 +457,7 @@ class FailsafeConfig:
     """
 
     neighbour_stale_s: float = _f(0.5, "s", 0.0, 60.0, lo_open=True)
+    neighbour_age: Literal["sent", "received"] = _f("sent")
     neighbour_lost_s: float = _f(10.0, "s", 0.0, 600.0, lo_open=True)
     telemetry_timeout_s: float = _f(1.0, "s", 0.0, 60.0, lo_open=True)
     min_altitude_m: float = _f(0.3, "m", 0.0, 100.0)
@@ -658,7 +666,8 @@ class SwarmConfig:
         What flies: swarmctl's mock PX4 (one per drone, started by ``fly``), PX4 SITL
         (``sitl`` section) or real vehicles (never armed without a confirmation).
     broker : str
-        MQTT broker URL (``mqtt://host:port``); empty = embedded broker in-process.
+        MQTT broker URL (``mqtt://host:port``); empty = the embedded broker (``swarmctl fly``
+        starts it in a process of its own).
     loop_rate_hz : float
         Control loop rate of every agent [Hz] (50 default, up to 250).
     tick_on : {'clock', 'data'}

@@ -317,11 +317,11 @@ async def flight_environment(cfg: SwarmConfig, run_dir: Path, broker: str | None
                              mosquitto: bool = False):
     """What a flight needs around its agents; yields the broker URL.
 
-    The broker is ``broker``, else the config's, else one started here (in-process amqtt, or a
-    mosquitto subprocess with ``mosquitto=True``); with ``sim: true`` the mock fleet runs in a
+    The broker is ``broker``, else the config's, else one started here (amqtt in a child process,
+    or a mosquitto subprocess with ``mosquitto=True``); with ``sim: true`` the mock fleet runs in a
     child process. Everything started here is stopped on exit, in reverse order.
     """
-    from swarmctl.bus.broker import EmbeddedBroker, MosquittoBroker
+    from swarmctl.bus.broker import AmqttProcess, MosquittoBroker
     from swarmctl.bus.peer_bus import redact_url
     from swarmctl.security.join import prepare, secure_broker
 
@@ -341,10 +341,10 @@ async def flight_environment(cfg: SwarmConfig, run_dir: Path, broker: str | None
                 stack.push_async_callback(b.astop)
             else:
                 if cfg.loop_rate_hz > 100:
-                    log.warning("the embedded broker shares the agents' event loop and lags above 100 Hz "
-                                "(docs/performance.md: relay p99 289 ms at 250 Hz); use --broker mqtt://... "
-                                "or --distributed at %g Hz", cfg.loop_rate_hz)
-                b = EmbeddedBroker()
+                    log.warning("the embedded broker (amqtt, pure Python) lags above 100 Hz (docs/performance.md: "
+                                "relay p99 289 ms at 250 Hz, measured in the agents' process); use --broker "
+                                "mqtt://... or --distributed at %g Hz", cfg.loop_rate_hz)
+                b = AmqttProcess(log_path=run_dir / "broker.log")  # off the agents' loop (docs/bus.md)
                 await b.start()
                 stack.push_async_callback(b.stop)
             url = b.url

@@ -2,10 +2,10 @@
 
 See docs/bus.md. aiomqtt is imported only by :mod:`swarmctl.bus.peer_bus` and :mod:`swarmctl.bus.tap`
 (the read-only listener of ``bus dump`` and the monitor's swarm picker); amqtt only inside
-:meth:`swarmctl.bus.broker.EmbeddedBroker.start`.
+:meth:`swarmctl.bus.broker.EmbeddedBroker.start` (in the child of ``AmqttProcess`` for a flight).
 """
 
-from swarmctl.bus.broker import BrokerError, EmbeddedBroker, MosquittoBroker, free_tcp_port
+from swarmctl.bus.broker import AmqttProcess, BrokerError, EmbeddedBroker, MosquittoBroker, free_tcp_port
 from swarmctl.bus.peer_bus import BrokerAddress, BusCounters, PeerBus, parse_broker_url
 from swarmctl.bus.schema import (
     SCHEMA_VERSION,
@@ -21,6 +21,7 @@ from swarmctl.bus.schema import (
 
 __all__ = [
     "SCHEMA_VERSION",
+    "AmqttProcess",
     "BrokerAddress",
     "BrokerError",
     "BusCounters",

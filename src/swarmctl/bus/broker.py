@@ -1,4 +1,4 @@
-"""MQTT brokers the swarm can start itself: amqtt in-process, or mosquitto as a subprocess.
+"""MQTT brokers the swarm can start itself: amqtt (in a child process or in the caller's loop), or mosquitto.
 
 Both bind 127.0.0.1 by default and expose :attr:`url` (``mqtt://127.0.0.1:PORT``) for
 :class:`swarmctl.bus.peer_bus.PeerBus`. A :class:`MosquittoBroker` given the swarm's broker files
@@ -6,8 +6,13 @@ Both bind 127.0.0.1 by default and expose :attr:`url` (``mqtt://127.0.0.1:PORT``
 signed by the swarm CA required), no anonymous clients, the password file and the ACL; its
 :attr:`~MosquittoBroker.url` is then ``mqtts://``.
 
+* :class:`AmqttProcess` — amqtt in a child process (:func:`serve_amqtt`),
+  off the agents' event loop and GIL; starts in ~1 s. The default of ``swarmctl fly`` when the
+  user gives no broker URL. Async only: ``async with``.
 * :class:`EmbeddedBroker` — amqtt inside the current event loop (MQTT 3.1.1 only; starts in
-  ~20 ms). The default when the user gives no broker URL. Async only: ``async with``.
+  ~20 ms): the child's broker, and the tests' that reach into amqtt. Sharing a loop with agents,
+  its routing falls behind them when the machine is short of CPU (docs/bus.md, "The embedded
+  broker falls behind"). Async only: ``async with``.
 * :class:`MosquittoBroker` — ``/usr/sbin/mosquitto -c <generated config>`` in a private temporary
   directory. Sync (``with``) and async (``async with``) use; :meth:`MosquittoBroker.restart` keeps
   the port, for reconnect tests and for ``swarmctl fly --distributed``.
@@ -28,6 +33,7 @@ import ctypes
 import logging
 import os
 import pwd
+import select
 import shutil
 import signal
 import socket
@@ -42,7 +48,7 @@ from typing import TYPE_CHECKING
 if TYPE_CHECKING:
     from swarmctl.security.store import BrokerFiles
 
-__all__ = ["BrokerError", "EmbeddedBroker", "MosquittoBroker", "free_tcp_port"]
+__all__ = ["AmqttProcess", "BrokerError", "EmbeddedBroker", "MosquittoBroker", "free_tcp_port"]
 
 _log = logging.getLogger(__name__)
 
@@ -158,6 +164,149 @@ class EmbeddedBroker:
 
     async def __aexit__(self, *exc_info: object) -> None:
         await self.stop()
+
+
+_SERVE_AMQTT = "import sys; from swarmctl.bus.broker import serve_amqtt; sys.exit(serve_amqtt(int(sys.argv[1])))"
+
+
+class AmqttProcess:
+    """The embedded amqtt broker in a child process of its own.
+
+    In the caller's event loop (:class:`EmbeddedBroker`) amqtt routes one message per task, a few
+    loop turns each, between the agents' ticks: on a machine short of CPU the loop stays on time
+    while the states queue in the broker, and followers flew on states seconds old
+    (bench/bench_broker_backlog.py). In its own process it has its own loop and its own share of
+    the CPU. The child serves until it is told to stop, its stdin closes (this process died) or,
+    on Linux, this process dies; it is in a session of its own, so a Ctrl-C aimed at ``swarmctl``
+    does not end it before the agents have said goodbye.
+
+    Parameters
+    ----------
+    port : int or None
+        TCP port on 127.0.0.1; ``None`` picks a free one.
+    log_path : Path or None
+        The child's stderr (amqtt's warnings); ``None``: a temporary file, deleted on stop.
+    start_timeout_s : float
+        How long :meth:`start` waits for the child to listen [s].
+
+    Attributes
+    ----------
+    host : str
+        Always ``"127.0.0.1"``.
+    port : int
+        The listener port.
+    """
+
+    def __init__(self, port: int | None = None, log_path: Path | None = None,
+                 start_timeout_s: float = 20.0) -> None:
+        self.host = "127.0.0.1"
+        self.port = port if port is not None else free_tcp_port(self.host)
+        self.log_path = log_path
+        self.start_timeout_s = start_timeout_s
+        self._proc: subprocess.Popen[str] | None = None
+        self._log = None
+
+    @property
+    def url(self) -> str:
+        """Broker URL for PeerBus, ``mqtt://127.0.0.1:PORT``."""
+        return f"mqtt://{self.host}:{self.port}"
+
+    @property
+    def running(self) -> bool:
+        """True while the child is alive."""
+        return self._proc is not None and self._proc.poll() is None
+
+    @property
+    def pid(self) -> int | None:
+        """Process id of the child, or None."""
+        return self._proc.pid if self._proc is not None else None
+
+    async def start(self) -> AmqttProcess:
+        """Start the child and wait until it listens.
+
+        Raises
+        ------
+        BrokerError
+            The child exited first (e.g. the port is taken; its stderr is included) or did not
+            listen within ``start_timeout_s``.
+        """
+        if self.running:
+            return self
+        if self.log_path is not None:
+            self._log = open(self.log_path, "w+")  # noqa: SIM115 - closed in stop()
+        else:
+            self._log = tempfile.TemporaryFile("w+")  # noqa: SIM115
+        # spawned from the calling thread: the parent-death signal is tied to the spawning thread
+        self._proc = subprocess.Popen(
+            [sys.executable, "-c", _SERVE_AMQTT, str(self.port)],
+            stdin=subprocess.PIPE, stdout=subprocess.PIPE, stderr=self._log, text=True,
+            start_new_session=True, preexec_fn=_die_with_parent)
+        line = await asyncio.to_thread(self._first_line)
+        if not line.startswith("listening"):
+            self._log.seek(0)
+            err = self._log.read()[-2000:]
+            await self.stop()
+            raise BrokerError(f"amqtt could not start on {self.url} ({line or 'exited'}):\n{err}")
+        return self
+
+    def _first_line(self) -> str:
+        assert self._proc is not None and self._proc.stdout is not None
+        ready = select.select([self._proc.stdout], [], [], self.start_timeout_s)[0]
+        return self._proc.stdout.readline().strip() if ready else f"no answer within {self.start_timeout_s:g} s"
+
+    async def stop(self) -> None:
+        """Tell the child to stop (its stdin closes) and wait for it; SIGKILL after 5 s.
+        Idempotent."""
+        proc, self._proc = self._proc, None
+        if proc is not None:
+            await asyncio.to_thread(self._end, proc)
+        if self._log is not None:
+            self._log.close()
+            self._log = None
+
+    @staticmethod
+    def _end(proc: subprocess.Popen[str]) -> None:
+        with contextlib.suppress(OSError):
+            proc.stdin.close()
+        try:
+            proc.wait(timeout=5.0)
+        except subprocess.TimeoutExpired:
+            proc.kill()
+            proc.wait(timeout=10)
+        proc.stdout.close()
+
+    async def __aenter__(self) -> AmqttProcess:
+        return await self.start()
+
+    async def __aexit__(self, *exc_info: object) -> None:
+        await self.stop()
+
+
+def serve_amqtt(port: int) -> int:
+    """The child of :class:`AmqttProcess`: an :class:`EmbeddedBroker` on ``port`` until stdin
+    closes or SIGTERM; prints ``listening on URL`` once it accepts connections. Exit 2 when
+    amqtt cannot start (the reason on stderr)."""
+    logging.basicConfig(level=logging.WARNING, format="%(asctime)s %(name)s %(levelname)s %(message)s")
+
+    async def main() -> int:
+        loop = asyncio.get_running_loop()
+        stop = asyncio.Event()
+        for sig in (signal.SIGTERM, signal.SIGINT):
+            loop.add_signal_handler(sig, stop.set)
+        loop.add_reader(sys.stdin.fileno(), stop.set)  # EOF: the parent closed it, or died
+        try:
+            broker = await EmbeddedBroker(port).start()
+        except BrokerError as err:
+            print(err, file=sys.stderr, flush=True)
+            return 2
+        try:
+            print(f"listening on {broker.url}", flush=True)
+            await stop.wait()
+        finally:
+            await broker.stop()
+        return 0
+
+    return asyncio.run(main())
 
 
 # ------------------------------------------------------------------------------------ mosquitto

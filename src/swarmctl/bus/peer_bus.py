@@ -807,9 +807,7 @@ class PeerBus:
         """
         counts = self._counts
         await client.subscribe(self.status_topic, qos=1)  # before the publish: its echo is the barrier
-        while self._outbound_cmds:
-            await client.publish(self.cmd_topic, self._wire(self.cmd_topic, self._outbound_cmds.popleft()), qos=1)
-            counts["sent_commands"] += 1
+        await self._send_commands(client, until_closing=False)
         offline = self._wire(self.status_topic, encode(msgspec.structs.replace(self._status, t_s=self.wall_clock())))
         await client.publish(self.status_topic, offline, qos=1, retain=True)
         counts["sent_status"] += 1
@@ -828,10 +826,23 @@ class PeerBus:
             except Exception:  # defensive: a bug here must not kill the connection
                 _log.exception("%s: error handling message on %s", self.drone, message.topic)
 
+    async def _send_commands(self, client: aiomqtt.Client, until_closing: bool) -> None:
+        """Publish the queued commands in order (QoS 1); ``until_closing``: stop once a close began
+        (the sign-off sends the rest). A command the broker connection fails on is counted in
+        ``dropped_outbound``."""
+        cmds = self._outbound_cmds
+        while cmds and not (until_closing and self._closing.is_set()):
+            payload = cmds.popleft()
+            try:
+                await client.publish(self.cmd_topic, self._wire(self.cmd_topic, payload), qos=1)
+            except aiomqtt.MqttError:
+                self._counts["dropped_outbound"] += 1
+                raise
+            self._counts["sent_commands"] += 1
+
     async def _tx_loop(self, client: aiomqtt.Client) -> None:
         counts = self._counts
         out = self._outbound
-        cmds = self._outbound_cmds
         wake = self._wake
         while not self._closing.is_set():
             # Clear first, then look: a publish_state() during one of the awaits below sets the
@@ -843,14 +854,7 @@ class PeerBus:
                 await client.publish(self.status_topic, self._wire(self.status_topic, encode(status)),
                                      qos=1, retain=True)
                 counts["sent_status"] += 1
-            while cmds and not self._closing.is_set():
-                payload = cmds.popleft()
-                try:
-                    await client.publish(self.cmd_topic, self._wire(self.cmd_topic, payload), qos=1)
-                except aiomqtt.MqttError:
-                    counts["dropped_outbound"] += 1
-                    raise
-                counts["sent_commands"] += 1
+            await self._send_commands(client, until_closing=True)
             while out and not self._closing.is_set():
                 payload = out.popleft()
                 try:
