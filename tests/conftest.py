@@ -12,11 +12,17 @@ Parallel runs (``scripts/test.sh`` runs pytest-xdist workers, ``--dist loadgroup
   a test that uses a flight shared across modules (a session fixture of :data:`SHARED_FLIGHTS`)
   is grouped with that flight's other tests;
 - the tests marked ``slow`` (real-time flights, mostly waiting) are collected first, so that the
-  workers start on them and the fast tests fill the gaps instead of trailing behind.
+  workers start on them and the fast tests fill the gaps instead of trailing behind;
+- the flights share the machine (:func:`cpu_share`): a ``slow`` test (and the shared flight) flies
+  beside the other worker's flight, an ``alone`` test waits until no other flight runs and keeps
+  any from starting until it is done (a mocap flight takes 1.1 of the 2 cores; beside another
+  flight its sync checks failed, docs/performance.md).
 """
 
 from __future__ import annotations
 
+import contextlib
+import fcntl
 import os
 
 import pytest
@@ -56,6 +62,32 @@ def pytest_collection_modifyitems(config, items):
         elif any(fd and fd[-1].scope in ("module", "class", "package") for fd in defs):
             item.add_marker(pytest.mark.xdist_group(item.module.__name__))
     items.sort(key=lambda item: item.get_closest_marker("slow") is None)  # stable: slow first
+
+
+@contextlib.contextmanager
+def cpu_share(tmp_path_factory, alone: bool):
+    """Fly beside the other workers' flights (a shared lock), or ``alone`` (an exclusive one).
+
+    The locks are files beside the workers' base folders, so one pytest run's workers share them.
+    A gate lock, held while a test waits for its share, makes a waiting ``alone`` test stop new
+    flights from starting; otherwise the two workers' flights could keep it out for good.
+    """
+    root = tmp_path_factory.getbasetemp().parent
+    with open(root / "flights-gate.lock", "a") as gate, open(root / "flights.lock", "a") as share:
+        fcntl.flock(gate, fcntl.LOCK_EX)
+        fcntl.flock(share, fcntl.LOCK_EX if alone else fcntl.LOCK_SH)
+        fcntl.flock(gate, fcntl.LOCK_UN)
+        yield  # closing the files releases the share
+
+
+@pytest.fixture(autouse=True)
+def _flights_share_the_machine(request, tmp_path_factory):
+    alone = request.node.get_closest_marker("alone") is not None
+    if not alone and request.node.get_closest_marker("slow") is None:
+        yield
+        return
+    with cpu_share(tmp_path_factory, alone):
+        yield
 
 
 @pytest.fixture(autouse=True, scope="session")
@@ -112,6 +144,7 @@ def shipped_chain_flight(tmp_path_factory):
     tests/test_fly_e2e.py and the run-folder tests (tests/test_run_folder.py): they check independent
     things of the same flight, which then flies once instead of twice."""
     tmp = tmp_path_factory.mktemp("shipped-chain")
-    summary, _ = fly_json(swarm_config(tmp, "three_chain.yaml"), tmp / "runs", figures="all")
+    with cpu_share(tmp_path_factory, alone=False):
+        summary, _ = fly_json(swarm_config(tmp, "three_chain.yaml"), tmp / "runs", figures="all")
     (run_dir,) = [p for p in (tmp / "runs").iterdir() if p.is_dir()]
     return summary, run_dir

@@ -24,11 +24,12 @@ from swarmctl.flight_log import read_events, read_log
 from swarmctl.mocap import frames
 from swarmctl.mocap.client import NatNetClient
 
-# One worker flies these one after another: a mocap flight takes 1.1 cores of 2 (fly 0.9 in its main
-# thread + the mock fleet with its emulator 0.45; `/usr/bin/time swarmctl fly --graph
-# three_chain_mocap.yaml`: 56 s of CPU in 49 s, a plain three_chain 42 s), and two at once starved
-# both (f2 0.091 m/s to the leader against 0.034 alone, states 0.26 s late through mosquitto).
-pytestmark = [pytest.mark.slow, pytest.mark.xdist_group("mocap_flights")]
+# No other flight beside these: a mocap flight takes 1.1 cores of 2 (fly 0.9 in its main thread + the
+# mock fleet with its emulator 0.45; `/usr/bin/time swarmctl fly --graph three_chain_mocap.yaml`:
+# 56 s of CPU in 49 s, a plain three_chain 42 s). Two at once starved both (f2 0.091 m/s to the
+# leader against 0.034 alone, states 0.26 s late through mosquitto), and one beside a plain flight
+# still failed the leader check (f2 0.086, states 0.13 s late; 2026-12-22).
+pytestmark = [pytest.mark.slow, pytest.mark.alone]
 
 #: RMS [m/s] to the in-neighbour, second half of the profile: the margin of tests/test_fly_e2e.py
 #: (2.4 x) over what a mocap flight measures (three_chain_mocap.yaml, 2026-12-15: f1 0.021, f2 0.019;
