@@ -72,7 +72,7 @@ class FakeLink:
     async def read_version(self):
         raise LinkError("fake vehicle: no AUTOPILOT_VERSION")
 
-    async def set_rates(self, position_hz: float, battery_hz: float) -> None:
+    async def set_rates(self, position_hz: float, battery_hz: float, attitude_hz: float = 10.0) -> None:
         return None
 
     async def read_param(self, name: str) -> float:

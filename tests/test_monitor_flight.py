@@ -137,6 +137,10 @@ async def test_at_80x24_a_per_drone_land_lands_only_that_drone(tmp_path, mosquit
 DUMP_COUNT = 1000
 
 
+# Alone: besides its flight it runs a bus dump decoding every message, a monitor and an intruder. Beside
+# another worker's flight its drones climbed into the |v_z| failsafe (the vehicles answered their
+# setpoints ~0.4 s late; a suite run at 0634a12, 2026-12-22), and the dump never got its messages.
+@pytest.mark.alone
 async def test_fly_prints_its_broker_and_monitor_and_bus_dump_attach(tmp_path):
     cfg_path = chain(tmp_path, 60.0)
     runs = tmp_path / "runs"

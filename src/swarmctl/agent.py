@@ -14,7 +14,8 @@ Lifecycle (every transition logged with a reason)::
 * A follower switches to its DMRAC law (eq. 6a when it hears the leader, eq. 10 when it
   hears a follower) when its in-neighbour is in ``profile``; the adaptive bias is reset so
   the switch is bumpless. When the in-neighbour's message is older than
-  ``failsafe.neighbour_stale_s`` it holds v_z = 0 with its local PID, resumes when fresh data
+  ``failsafe.neighbour_stale_s`` (since received, or since sent by its stamp:
+  ``failsafe.neighbour_age``) it holds v_z = 0 with its local PID, resumes when fresh data
   returns, and lands when it stays stale for ``failsafe.neighbour_lost_s``.
 * When the in-neighbour lands, so does the follower.
 

@@ -10,8 +10,8 @@ collects once and moves every survivor into the collector's permanent generation
 which no later pass scans: full passes then cost what the flight itself allocated.
 
 Called where a process is about to fly: an agent just before it arms (after the go, when it waits
-for one), the mock fleet once its vehicles run. Harmless to call again: a second call collects and
-freezes only what appeared since.
+for one), the mock fleet once its vehicles run, the embedded broker's process once it listens.
+Harmless to call again: a second call collects and freezes only what appeared since.
 """
 
 from __future__ import annotations

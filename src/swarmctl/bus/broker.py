@@ -300,6 +300,9 @@ def serve_amqtt(port: int) -> int:
             print(err, file=sys.stderr, flush=True)
             return 2
         try:
+            from swarmctl.heap import freeze_before_flight
+
+            freeze_before_flight()  # amqtt's imports out of the full GC passes, as in the agents
             print(f"listening on {broker.url}", flush=True)
             await stop.wait()
         finally:

@@ -403,10 +403,16 @@ class DroneLink:
         except Exception as err:
             raise LinkError(f"{self._where()}: cannot set parameter {name} = {value:g}: {err}") from None
 
-    async def set_rates(self, position_hz: float, battery_hz: float) -> None:
-        """Ask for telemetry rates (a vehicle that refuses keeps its defaults; logged)."""
+    async def set_rates(self, position_hz: float, battery_hz: float, attitude_hz: float = 10.0) -> None:
+        """Ask for telemetry rates [Hz] (a vehicle that refuses keeps its defaults; logged).
+
+        ``attitude_hz``: ATTITUDE, which PX4 streams at 100 Hz and of which the agent reads only the
+        heading at arming: each message costs a decode and a callback on the agent's loop, and, on
+        the mock fleet, an encode in its process (docs/performance.md, "The CPU of one flight").
+        """
         for setter, hz in ((self.telemetry.set_rate_position_velocity_ned, position_hz),
-                           (self.telemetry.set_rate_battery, battery_hz)):
+                           (self.telemetry.set_rate_battery, battery_hz),
+                           (self.telemetry.set_rate_attitude_euler, attitude_hz)):
             try:
                 await setter(hz)
             except Exception as err:
