@@ -166,10 +166,26 @@ class EmbeddedBroker:
         await self.stop()
 
 
+class _ChildProcess:
+    """What the brokers that run as a child process have in common: ``_proc``, ``running``, ``pid``."""
+
+    _proc: subprocess.Popen | None = None
+
+    @property
+    def running(self) -> bool:
+        """True while the child process is alive."""
+        return self._proc is not None and self._proc.poll() is None
+
+    @property
+    def pid(self) -> int | None:
+        """Process id of the child, or None."""
+        return self._proc.pid if self._proc is not None else None
+
+
 _SERVE_AMQTT = "import sys; from swarmctl.bus.broker import serve_amqtt; sys.exit(serve_amqtt(int(sys.argv[1])))"
 
 
-class AmqttProcess:
+class AmqttProcess(_ChildProcess):
     """The embedded amqtt broker in a child process of its own.
 
     In the caller's event loop (:class:`EmbeddedBroker`) amqtt routes one message per task, a few
@@ -210,16 +226,6 @@ class AmqttProcess:
     def url(self) -> str:
         """Broker URL for PeerBus, ``mqtt://127.0.0.1:PORT``."""
         return f"mqtt://{self.host}:{self.port}"
-
-    @property
-    def running(self) -> bool:
-        """True while the child is alive."""
-        return self._proc is not None and self._proc.poll() is None
-
-    @property
-    def pid(self) -> int | None:
-        """Process id of the child, or None."""
-        return self._proc.pid if self._proc is not None else None
 
     async def start(self) -> AmqttProcess:
         """Start the child and wait until it listens.
@@ -315,7 +321,7 @@ def serve_amqtt(port: int) -> int:
 # ------------------------------------------------------------------------------------ mosquitto
 
 
-class MosquittoBroker:
+class MosquittoBroker(_ChildProcess):
     """A mosquitto subprocess with a generated config on 127.0.0.1.
 
     Parameters
@@ -376,16 +382,6 @@ class MosquittoBroker:
     def url(self) -> str:
         """Broker URL for PeerBus, ``mqtt://HOST:PORT`` (``mqtts://`` when secure)."""
         return f"{'mqtts' if self.secure is not None else 'mqtt'}://{self.host}:{self.port}"
-
-    @property
-    def running(self) -> bool:
-        """True while the subprocess is alive."""
-        return self._proc is not None and self._proc.poll() is None
-
-    @property
-    def pid(self) -> int | None:
-        """Process id of the broker, or None."""
-        return self._proc.pid if self._proc is not None else None
 
     @property
     def log_path(self) -> Path | None:
