@@ -14,9 +14,9 @@ Parallel runs (``scripts/test.sh`` runs pytest-xdist workers, ``--dist loadgroup
 - the tests marked ``slow`` (real-time flights, mostly waiting) are collected first, so that the
   workers start on them and the fast tests fill the gaps instead of trailing behind;
 - the flights share the machine (:func:`cpu_share`): a ``slow`` test (and the shared flight) flies
-  beside the other worker's flight, an ``alone`` test waits until no other flight runs and keeps
-  any from starting until it is done (a mocap flight takes 1.1 of the 2 cores; beside another
-  flight its sync checks failed, docs/performance.md).
+  beside the other worker's flight, an ``alone`` test -- one that fills a core or more for seconds:
+  a mocap flight (1.1 of the 2 cores), a process pool, a wheel build -- waits until no other flight
+  runs and keeps any from starting until it is done (docs/performance.md).
 """
 
 from __future__ import annotations

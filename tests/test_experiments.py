@@ -98,6 +98,7 @@ def test_cli_experiment_2_writes_report_and_figures(tmp_path):
     assert json.loads((out / "report.json").read_text())["table_1"]["2"]["pid_overshoot_pct"]["mean"] > 0
 
 
+@pytest.mark.alone  # two simulator processes: both cores, which a flight beside it would miss
 def test_cli_all_with_seeds_in_parallel(tmp_path):
     """Every experiment, two seeds, two processes; a small battery keeps Experiment 4 short."""
     def small_battery(data):

@@ -106,6 +106,7 @@ def test_tick_log_goes_through_touchdown_and_disarm(run_dir):
     assert climb[0] < -0.5  # the reference of the climb is the altitude loop's command, not 0
 
 
+@pytest.mark.alone  # renders every figure in a subprocess: a core for seconds (a flight beside it starved, 2026-12-22)
 def test_report_rebuilds_the_folder_into_one_html_with_every_figure(run_dir, tmp_path):
     folder = tmp_path / run_dir.name
     shutil.copytree(run_dir, folder)

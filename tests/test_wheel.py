@@ -39,6 +39,7 @@ def ports_free(ports) -> bool:
 
 
 @pytest.mark.skipif(not (ROOT / "pyproject.toml").exists(), reason="not a source checkout")
+@pytest.mark.alone  # builds a wheel and installs it into a venv before it flies: a core for tens of seconds
 def test_wheel_installs_into_a_fresh_venv_and_flies_three_chain_from_an_empty_folder(tmp_path):
     wheels = tmp_path / "wheels"
     build = subprocess.run([sys.executable, "-m", "pip", "wheel", "--no-deps", "--quiet", "-w", str(wheels), str(ROOT)],
