@@ -42,9 +42,11 @@ def build_parser(only: str | None = None) -> argparse.ArgumentParser:
     """The argument parser with every available sub-command.
 
     ``only``: import and fully build that sub-command alone (the others are listed with their help
-    but not imported). Every ``swarmctl`` process — a flight, its mock fleet, each agent of
+    but not imported); ``""``: none of them (``swarmctl --help``, ``--version``, a mistyped
+    command). Every ``swarmctl`` process — a flight, its mock fleet, each agent of
     ``--distributed``, every CLI call of the test suite — otherwise imported all the commands'
-    modules first: ~1 s of CPU at start, most of it SciPy for ``identify``.
+    modules first: ~1 s of CPU at start, most of it SciPy for ``identify`` (``swarmctl --help``
+    took 3-5 s).
     """
     parser = argparse.ArgumentParser(
         prog="swarmctl", description="Fly a network of PX4 drones whose vertical velocities synchronize: the leader "
@@ -136,7 +138,7 @@ def _main(argv: list[str] | None) -> int:
         faulthandler.enable()
     words = sys.argv[1:] if argv is None else argv
     command = next((w for w in words if not w.startswith("-")), None)
-    parser = build_parser(command if command in COMMANDS else None)
+    parser = build_parser(command if command in COMMANDS else "")  # "": the list, nothing imported
     args = parser.parse_args(argv)
     configure_logging(getattr(args, "verbose", False))
     if not getattr(args, "_run", None):
