@@ -17,7 +17,7 @@ import pytest
 
 from swarm_configs import swarm_config
 from swarmctl.agent import Agent
-from swarmctl.bus.schema import SCHEMA_VERSION, StateMsg, StatusMsg
+from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg, StatusMsg
 from swarmctl.config import load_swarm
 from swarmctl.control.followers import make_follower_law
 from swarmctl.link.drone_link import LinkError
@@ -90,6 +90,19 @@ class FakeLink:
         self.armed = True
         self.sample()
 
+    async def land(self) -> None:  # PX4's AUTO.LAND; the test steps (or does not step) the descent
+        self.commands.append("land")
+        self.flight_mode = "LAND"
+        self.sample()
+
+    async def kill(self) -> None:
+        self.commands.append("kill")
+        self.armed = False
+        self.sample()
+
+    async def close(self) -> None:
+        return None
+
 
 class FakeBus:
     """The in-neighbours' latest states and statuses; what the agent publishes is kept."""
@@ -117,6 +130,9 @@ class FakeBus:
 
     def update_status(self, **changes) -> None:
         self.status.update(changes)
+
+    async def close(self, reason: str = "") -> None:
+        return None
 
     def receive(self, sender: str, mode: str, vz_mps: float = 0.0, r_mps: float = 0.0, u_n: float = 0.0,
                 sent_ago_s: float = 0.0) -> None:
@@ -290,3 +306,27 @@ def test_a_follower_starts_its_law_from_the_configured_parameters(tmp_path, thet
     else:
         assert theta == nominal.tolist() and any(v != 0.0 for v in theta)
     assert agent.law.theta_ref.tolist() == nominal.tolist()
+
+
+def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path):
+    """The operator's kill works while PX4 lands the vehicle, too: here a vehicle that does not come
+    down (the test does not step its descent) is killed by the ground's kill during the landing,
+    which the agent otherwise follows until touchdown (before: the kill was ignored until then)."""
+    agent, link, _bus, clock = make_agent(tmp_path, "leader")
+    fly(agent, link, clock, 3.0)  # climbing
+    agent.request_stop(CommandAction.LAND, "from gcs")
+    fly(agent, link, clock, 1.0)
+    assert agent.mode == AgentMode.LAND, agent.mode
+
+    async def scenario() -> None:
+        landing = asyncio.create_task(agent._finish())
+        while "land" not in link.commands:  # PX4 has been told to land
+            await asyncio.sleep(0)
+        agent.request_stop(CommandAction.KILL, "from gcs")
+        await asyncio.wait_for(landing, 5.0)
+
+    asyncio.run(scenario())
+    assert link.commands == ["land", "kill"] and not link.armed, link.commands
+    assert agent.mode == AgentMode.KILLED, (agent.mode, agent.reason)
+    events = (tmp_path / "run" / "leader.events.jsonl").read_text()
+    assert "kill command (from gcs) while landing" in events

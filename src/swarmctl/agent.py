@@ -859,6 +859,10 @@ class Agent:
     # ------------------------------------------------------------------ ending
 
     async def _land(self, timeout_s: float = 60.0) -> None:
+        """PX4's landing (AUTO.LAND), followed until the vehicle is on the ground and disarmed. A
+        ``kill`` command on the way ends it in mode ``kill`` (:meth:`_finish` cuts the motors): the
+        operator's last resort must work while PX4 lands too (a vehicle descending onto something,
+        or drifting on a bad estimate after a mocap loss)."""
         try:
             await self.link.land()
         except LinkError as err:
@@ -871,6 +875,10 @@ class Agent:
             if st.landed_state == "ON_GROUND" and not st.armed:
                 self.set_mode(AgentMode.LANDED, f"on ground and disarmed ({self.reason})")
                 self._log_descent_row(DESCENT_PERIOD_S)
+                return
+            if self._pending_cmd is CommandAction.KILL:
+                self._pending_cmd = None
+                self.set_mode(AgentMode.KILL, f"kill command ({self._pending_why}) while landing")
                 return
             await asyncio.sleep(DESCENT_PERIOD_S)
         self.set_mode(AgentMode.FAILED, f"not landed {timeout_s:g} s after the land command")
@@ -908,15 +916,15 @@ class Agent:
         self.set_mode(AgentMode.FAILED, f"still flying {timeout_s:g} s after PX4 took over")
 
     async def _finish(self) -> None:
-        if self.mode == AgentMode.KILL:
-            with contextlib.suppress(LinkError):
-                await self.link.kill()
-            self.set_mode(AgentMode.KILLED, "motors cut by kill command")
-        elif self.mode in FLYING_MODES or self.mode == AgentMode.LAND or (
-                self.link.state.armed and self.mode not in (AgentMode.KILLED, AgentMode.RELEASED)):
+        if self.mode != AgentMode.KILL and (self.mode in FLYING_MODES or self.mode == AgentMode.LAND or (
+                self.link.state.armed and self.mode not in (AgentMode.KILLED, AgentMode.RELEASED))):
             if self.mode != AgentMode.LAND:
                 self.set_mode(AgentMode.LAND, self.reason or "agent stopping")
             await self._land()
+        if self.mode == AgentMode.KILL:  # commanded in flight, while landing, or while released
+            with contextlib.suppress(LinkError):
+                await self.link.kill()
+            self.set_mode(AgentMode.KILLED, "motors cut by kill command")
         self.bus.update_status(mode=self.mode, reason=self.reason, **self._vehicle_status())
         if self.cfg.ulog.download and self.ticks and self.mode == AgentMode.LANDED:
             await self._download_ulog()
