@@ -444,9 +444,10 @@ class FailsafeConfig:
     telemetry_timeout_s : float
         Own-vehicle telemetry older than this lands the drone (via PX4) [s].
     min_altitude_m, max_altitude_m : float
-        Altitude envelope during the profile [m]; outside it the drone holds, then lands.
+        Altitude envelope [m]: above ``max_altitude_m`` (in every flying mode) or below
+        ``min_altitude_m`` (during the profile) the drone lands (PX4 AUTO.LAND).
     max_abs_vz_mps : float
-        |v_z| above this is a tracking failure: the drone holds [m/s].
+        |v_z| above this (climb or descent) is a tracking failure: the drone lands [m/s].
     battery_land_remaining : float
         Land when the remaining charge falls below this fraction.
     connect_timeout_s : float

@@ -130,7 +130,7 @@ failsafe:                     # failsafe thresholds
   telemetry_timeout_s: 1.0    # own telemetry older than this: land [s]
   min_altitude_m: 0.3         # altitude envelope during the profile [m]
   max_altitude_m: 10.0        # [m]
-  max_abs_vz_mps: 3.0         # |v_z| above this is a tracking failure: hold [m/s]
+  max_abs_vz_mps: 3.0         # |v_z| above this is a tracking failure: land [m/s]
   battery_land_remaining: 0.10  # land below this remaining charge [0..1]
   connect_timeout_s: 60.0     # time allowed to connect, become healthy and arm [s] (SITL: ~5-10 s to ready)
   climb_timeout_s: 30.0       # still climbing this long after takeoff (not settled at the start altitude): land [s]
