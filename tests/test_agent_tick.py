@@ -46,6 +46,7 @@ class FakeLink:
         self.flight_mode = "HOLD"
         self.armed = False
         self.commands: list[str] = []
+        self.kill_fails = False  # True: the kill command is not acknowledged (a lost link)
         self.state = VehicleState()
         self.sample()
 
@@ -97,6 +98,8 @@ class FakeLink:
 
     async def kill(self) -> None:
         self.commands.append("kill")
+        if self.kill_fails:
+            raise LinkError("fake vehicle: kill failed: TIMEOUT")
         self.armed = False
         self.sample()
 
@@ -308,11 +311,14 @@ def test_a_follower_starts_its_law_from_the_configured_parameters(tmp_path, thet
     assert agent.law.theta_ref.tolist() == nominal.tolist()
 
 
-def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path):
+@pytest.mark.parametrize("kill_fails", [False, True])
+def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path, kill_fails):
     """The operator's kill works while PX4 lands the vehicle, too: here a vehicle that does not come
     down (the test does not step its descent) is killed by the ground's kill during the landing,
-    which the agent otherwise follows until touchdown (before: the kill was ignored until then)."""
+    which the agent otherwise follows until touchdown (before: the kill was ignored until then).
+    A kill PX4 does not acknowledge is logged as such, not as motors cut."""
     agent, link, _bus, clock = make_agent(tmp_path, "leader")
+    link.kill_fails = kill_fails
     fly(agent, link, clock, 3.0)  # climbing
     agent.request_stop(CommandAction.LAND, "from gcs")
     fly(agent, link, clock, 1.0)
@@ -326,7 +332,12 @@ def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path):
         await asyncio.wait_for(landing, 5.0)
 
     asyncio.run(scenario())
-    assert link.commands == ["land", "kill"] and not link.armed, link.commands
+    assert link.commands == ["land", "kill"] and link.armed == kill_fails, link.commands
     assert agent.mode == AgentMode.KILLED, (agent.mode, agent.reason)
     events = (tmp_path / "run" / "leader.events.jsonl").read_text()
     assert "kill command (from gcs) while landing" in events
+    if kill_fails:
+        assert agent.reason == ("kill command not confirmed by PX4, the motors may still run "
+                                "(fake vehicle: kill failed: TIMEOUT)")
+    else:
+        assert agent.reason == "motors cut by kill command"

@@ -922,9 +922,12 @@ class Agent:
                 self.set_mode(AgentMode.LAND, self.reason or "agent stopping")
             await self._land()
         if self.mode == AgentMode.KILL:  # commanded in flight, while landing, or while released
-            with contextlib.suppress(LinkError):
+            try:
                 await self.link.kill()
-            self.set_mode(AgentMode.KILLED, "motors cut by kill command")
+                why = "motors cut by kill command"
+            except LinkError as err:  # the log must not say the motors are off when PX4 did not confirm it
+                why = f"kill command not confirmed by PX4, the motors may still run ({err})"
+            self.set_mode(AgentMode.KILLED, why)
         self.bus.update_status(mode=self.mode, reason=self.reason, **self._vehicle_status())
         if self.cfg.ulog.download and self.ticks and self.mode == AgentMode.LANDED:
             await self._download_ulog()
