@@ -341,3 +341,31 @@ def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path, kill_fails):
                                 "(fake vehicle: kill failed: TIMEOUT)")
     else:
         assert agent.reason == "motors cut by kill command"
+
+
+def test_a_follower_that_cannot_follow_its_neighbour_lands_on_sync_lost(tmp_path):
+    """The in-neighbour's v_z swings +-1.2 m/s at 2 Hz from 16 s of the profile on (as a neighbour
+    oscillating with delay in its loop does): the follower's running RMS error passes
+    ``sync_lost_rms_mps`` and it lands, saying why. Before, on the normal +-0.3 m/s square wave,
+    it flies on; before this rule nothing landed it."""
+    agent, link, bus, clock = make_agent(tmp_path, "f1")
+    fs = agent.cfg.failsafe
+    worst = {"rms": 0.0}
+
+    def leader(t_s):
+        mode = "ready" if t_s < 8.0 else "profile"
+        if t_s < 16.0:
+            r = 0.0 if t_s < 8.0 else (-0.3 if (t_s - 8.0) % 4.0 < 2.0 else 0.3)
+        else:
+            r = -1.2 if (t_s - 16.0) % 0.5 < 0.25 else 1.2
+        bus.receive("leader", mode, vz_mps=r, r_mps=r)
+        if 8.0 < t_s < 16.0:
+            worst["rms"] = max(worst["rms"], math.sqrt(agent._sync_ms))
+
+    changes = fly(agent, link, clock, 30.0, leader)
+    assert [m for _, m in changes] == ["ready", "profile", "land"], changes
+    assert worst["rms"] < 0.4 * fs.sync_lost_rms_mps, worst  # an ideal +-0.3 m/s square wave: 0.16
+    t_land = changes[-1][0]
+    assert 16.0 < t_land < 20.0, changes
+    assert agent.reason.startswith("sync lost: v_z error to in-neighbour leader ") and \
+        f"above failsafe.sync_lost_rms_mps ({fs.sync_lost_rms_mps:g} m/s)" in agent.reason, agent.reason

@@ -8,7 +8,13 @@ from dataclasses import replace
 import pytest
 
 from swarmctl.config import FailsafeConfig
-from swarmctl.failsafe import RELEASE_CONFIRM_S, land_reason, released_reason
+from swarmctl.failsafe import (
+    RELEASE_CONFIRM_S,
+    land_reason,
+    released_reason,
+    sync_lost_reason,
+    sync_mean_square,
+)
 from swarmctl.vehicle_state import VehicleState
 
 LIMITS = FailsafeConfig()
@@ -176,3 +182,28 @@ def test_a_vehicle_disarmed_under_a_flying_agent_lands_it_once_confirmed():
     why = disarmed_reason(replace(armed, armed=False), 10.0 + RELEASE_CONFIRM_S)
     assert "disarmed (no report of armed motors for 1.5 s)" in why
     assert disarmed_reason(replace(HEALTHY, armed=False, armed_seen_s=0.0), 50.0) is None  # never armed yet
+
+
+def test_sync_mean_square_is_an_exponential_mean_by_hand():
+    # weight dt / window = 0.02 / 2.0 = 0.01 a tick: after n ticks of a constant error e, e^2 (1 - 0.99^n)
+    ms = 0.0
+    for _ in range(100):
+        ms = sync_mean_square(ms, 0.5, 0.02, 2.0)
+    assert ms == pytest.approx(0.25 * (1.0 - 0.99 ** 100), rel=1e-12)
+    # the sign does not matter
+    assert sync_mean_square(0.3, -1.0, 0.02, 2.0) == pytest.approx(0.3 + (1.0 - 0.3) * 0.01, rel=1e-12)
+    assert sync_mean_square(0.3, 1.0, 5.0, 2.0) == 1.0  # the weight is capped at 1: never past the sample
+    for bad in (math.nan, math.inf, -math.inf):
+        assert sync_mean_square(0.3, bad, 0.02, 2.0) == 0.3
+    assert sync_mean_square(0.3, 1.0, 0.0, 2.0) == 0.3 and sync_mean_square(0.3, 1.0, -0.02, 2.0) == 0.3
+
+
+def test_sync_lost_exactly_past_the_limit_not_at_it():
+    limits = replace(LIMITS, sync_lost_rms_mps=0.75, sync_window_s=4.0)  # 0.75^2 = 0.5625, exact in binary
+    assert sync_lost_reason(0.5625, limits, "f1") is None
+    assert sync_lost_reason(0.0, limits, "f1") is None
+    assert sync_lost_reason(math.nan, limits, "f1") is None  # never computed from an error: nothing to judge
+    why = sync_lost_reason(math.nextafter(0.5625, 1.0), limits, "f1")
+    assert why == ("sync lost: v_z error to in-neighbour f1 0.75 m/s RMS (over ~4 s) above "
+                   "failsafe.sync_lost_rms_mps (0.75 m/s)")
+    assert "1.00 m/s RMS" in sync_lost_reason(1.0, limits, "f1")

@@ -47,7 +47,7 @@ from swarmctl.control.horizontal import PositionHold, tilt_cosine
 from swarmctl.control.pid import PID, AltitudeCascade, PIDGains
 from swarmctl.control.reference import PRBS, SquareWave
 from swarmctl.control.thrust import ThrustMap
-from swarmctl.failsafe import disarmed_reason, land_reason, released_reason
+from swarmctl.failsafe import disarmed_reason, land_reason, released_reason, sync_lost_reason, sync_mean_square
 from swarmctl.flight_log import FlightLog
 from swarmctl.graph import SwarmGraph
 from swarmctl.heap import freeze_before_flight
@@ -281,6 +281,7 @@ class Agent:
         self._trigger = DataTickTrigger(self.dt_s)  # tick_on data: when the next tick runs
         self._last_nb_msg = None  # the in-neighbour message the last tick read
         self._law_started = False
+        self._sync_ms = 0.0  # running mean square of the v_z error to the in-neighbour in the law [m^2/s^2]
         self._nb_hover_u_n: float | None = None  # in-neighbour's control while it hovered (ready) [N]
         self._pending_cmd: CommandAction | None = None
         self._pending_why = ""
@@ -618,6 +619,8 @@ class Agent:
                 self.u_n = self.law.step(x, np.array(nb_msg.x), nb_msg.u_n, dt)
         if nb_msg is not None:
             self.sync_err_mps = x[0] - nb_msg.x[0]
+            if self.mode == AgentMode.PROFILE:  # a follower flying its law (the leader hears nobody)
+                self._sync_ms = sync_mean_square(self._sync_ms, self.sync_err_mps, dt, fs.sync_window_s)
         self._hold_position(st, dt)
         v_now = st.battery_v if math.isfinite(st.battery_v) else None
         tilt = tilt_cosine(math.radians(self.roll_deg), math.radians(self.pitch_deg))
@@ -758,6 +761,7 @@ class Agent:
             u1 = self._nb_hover_u_n if self._nb_hover_u_n is not None else nb_msg.u_n
             start_follower_law(self.law, self.u_n, self.estimator.state, u1)
             self._law_started = True
+        self._sync_ms = 0.0  # judged from the law's (re)start: a hold's v_z = 0 is not the law's error
         self.set_mode(AgentMode.PROFILE, why)
 
     def _check_failsafes(self, now: float, st, fs, nb_msg, nb_age: float) -> None:
@@ -794,6 +798,8 @@ class Agent:
                           f"v_z {st.vz_mps:+.2f} m/s, thrust {self.thrust:.2f})")
         elif self.neighbour is not None and self.mode in (AgentMode.READY, AgentMode.PROFILE, AgentMode.HOLD):
             self._check_neighbour(now, nb_msg, nb_age, fs)
+            if self.mode == AgentMode.PROFILE and (lost := sync_lost_reason(self._sync_ms, fs, self.neighbour)):
+                self.set_mode(AgentMode.LAND, lost)
 
     def _check_mocap(self, now: float) -> bool:
         """Mocap dropout watchdog: a warning once per dropout, land when lost; True when it landed."""

@@ -455,6 +455,12 @@ class FailsafeConfig:
     climb_timeout_s : float
         A drone still climbing this long after takeoff (not settled within 0.15 m and 0.15 m/s of
         the start altitude: a wrong hover thrust, a height estimate without a reference) lands [s].
+    sync_lost_rms_mps : float
+        A follower flying its law whose v_z error to its in-neighbour, as a running RMS over
+        ``sync_window_s``, passes this has lost synchronization (its adaptive law oscillating with
+        delay in the loop) and lands [m/s] (:func:`swarmctl.failsafe.sync_lost_reason`).
+    sync_window_s : float
+        Time constant of that running RMS [s].
     """
 
     neighbour_stale_s: float = _f(0.5, "s", 0.0, 60.0, lo_open=True)
@@ -467,6 +473,8 @@ class FailsafeConfig:
     battery_land_remaining: float = _f(0.10, "1", 0.0, 1.0)
     connect_timeout_s: float = _f(30.0, "s", 0.0, 600.0, lo_open=True)
     climb_timeout_s: float = _f(30.0, "s", 0.0, 600.0, lo_open=True)
+    sync_lost_rms_mps: float = _f(0.5, "m/s", 0.0, 10.0, lo_open=True)
+    sync_window_s: float = _f(3.0, "s", 0.0, 60.0, lo_open=True)
 
 
 @dataclass(frozen=True)

@@ -6,7 +6,8 @@ thresholds, so every rule is unit-tested without a vehicle. The agent calls
 vehicle over to PX4 (no more commands), the second lands it (PX4 AUTO.LAND) with the reason.
 Failures of the *peers* (a stale or landing in-neighbour) are decided in the agent, because they
 have a hold state in between; the table of all failures and their states is in
-docs/architecture.md.
+docs/architecture.md. A follower's lost synchronization (:func:`sync_mean_square`,
+:func:`sync_lost_reason`) is judged here from a running mean the agent keeps.
 """
 
 from __future__ import annotations
@@ -95,3 +96,32 @@ def land_reason(state: VehicleState, now_s: float, limits: FailsafeConfig, *, in
         return (f"battery {state.battery_remaining:.0%} below failsafe.battery_land_remaining "
                 f"({limits.battery_land_remaining:.0%})")
     return None
+
+
+def sync_mean_square(previous: float, error_mps: float, dt_s: float, window_s: float) -> float:
+    """One tick of a follower's running mean square of its v_z error to its in-neighbour [m^2/s^2].
+
+    An exponentially weighted mean with time constant ``window_s`` [s]: ``ms + (e^2 - ms) dt / window``
+    (the weight capped at 1), O(1) per tick. A non-finite error or ``dt_s <= 0`` leaves it as it was.
+    """
+    if not (math.isfinite(error_mps) and dt_s > 0.0):
+        return previous
+    return previous + (error_mps * error_mps - previous) * min(dt_s / window_s, 1.0)
+
+
+def sync_lost_reason(mean_square: float, limits: FailsafeConfig, neighbour: str) -> str | None:
+    """Why a follower flying its law must land because it no longer follows ``neighbour``, or None.
+
+    Measured in the fast simulator (``bench/bench_delay_tolerance.py``, docs/control.md): with extra
+    delay in the loop (a radio, Wi-Fi, a starved computer) the followers' adaptive laws are the
+    first to go -- at 75 ms on the ``lab`` truth they oscillate at up to 1.6 m/s with the thrust
+    at a limit a quarter of the time, while no other rule fires. Their RMS error (the square root
+    of :func:`sync_mean_square`) then passes 0.5 m/s; in healthy flights it stays below 0.14, and a
+    law learning from zero parameters peaks at 0.20-0.32. Landing hands the vehicle to PX4's own
+    controller, which the delay does not reach.
+    """
+    limit = limits.sync_lost_rms_mps
+    if not mean_square > limit * limit:
+        return None
+    return (f"sync lost: v_z error to in-neighbour {neighbour} {math.sqrt(mean_square):.2f} m/s RMS "
+            f"(over ~{limits.sync_window_s:g} s) above failsafe.sync_lost_rms_mps ({limit:g} m/s)")

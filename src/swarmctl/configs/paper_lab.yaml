@@ -94,6 +94,8 @@ failsafe:                     # failsafe thresholds
   battery_land_remaining: 0.10  # land below this remaining charge [0..1]
   connect_timeout_s: 30.0     # time allowed to connect and become healthy [s]
   climb_timeout_s: 30.0       # still climbing this long after takeoff (not settled at the start altitude): land [s]
+  sync_lost_rms_mps: 0.5      # follower's running RMS v_z error to its in-neighbour above this: sync lost (e.g. delay in the loop): land [m/s]
+  sync_window_s: 3.0          # time constant of that running RMS [s]
 
 security:                     # who may talk on the bus (docs/security.md)
   message_auth: true          # MAC/signature, epoch, seq, timestamp on every message; forged/replayed/stale dropped [true|false]
