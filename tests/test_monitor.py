@@ -364,7 +364,11 @@ async def test_app_shows_a_killed_agent_offline(tmp_path, mosquitto_broker):
             await until(pilot, lambda: cell(app, "f2", "online") == "OFFLINE", 30, "f2 offline")
             assert app.snapshot.row("f2").reason == "connection lost"
             assert "f2 OFFLINE" in str(app.query_one("#warnings").render())
-            assert cell(app, "leader", "online") == "online" and cell(app, "f1", "online") == "online"
+            # the others stay connected; waited for, not read once: the monitor runs in this worker's
+            # loop, and a stall of it past --stale (1 s) shows a live drone 'stale' for a refresh
+            # (seen once in 2 suite runs, 2026-12-22: the leader's ticks were all on time)
+            await until(pilot, lambda: [cell(app, d, "online") for d in ("leader", "f1")] == ["online"] * 2,
+                        10, "leader and f1 online")
             await pilot.press("l")  # land the two that are left
             await until(pilot, lambda: fly.poll() is not None, 60, "fly to exit after the land command")
     run_dir = only_run_dir(runs)
