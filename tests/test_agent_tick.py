@@ -17,7 +17,7 @@ import pytest
 
 from swarm_configs import swarm_config
 from swarmctl.agent import Agent
-from swarmctl.bus.schema import SCHEMA_VERSION, StateMsg, StatusMsg
+from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg, StatusMsg
 from swarmctl.config import load_swarm
 from swarmctl.control.followers import make_follower_law
 from swarmctl.link.drone_link import LinkError
@@ -46,6 +46,7 @@ class FakeLink:
         self.flight_mode = "HOLD"
         self.armed = False
         self.commands: list[str] = []
+        self.kill_fails = False  # True: the kill command is not acknowledged (a lost link)
         self.state = VehicleState()
         self.sample()
 
@@ -90,6 +91,21 @@ class FakeLink:
         self.armed = True
         self.sample()
 
+    async def land(self) -> None:  # PX4's AUTO.LAND; the test steps (or does not step) the descent
+        self.commands.append("land")
+        self.flight_mode = "LAND"
+        self.sample()
+
+    async def kill(self) -> None:
+        self.commands.append("kill")
+        if self.kill_fails:
+            raise LinkError("fake vehicle: kill failed: TIMEOUT")
+        self.armed = False
+        self.sample()
+
+    async def close(self) -> None:
+        return None
+
 
 class FakeBus:
     """The in-neighbours' latest states and statuses; what the agent publishes is kept."""
@@ -117,6 +133,9 @@ class FakeBus:
 
     def update_status(self, **changes) -> None:
         self.status.update(changes)
+
+    async def close(self, reason: str = "") -> None:
+        return None
 
     def receive(self, sender: str, mode: str, vz_mps: float = 0.0, r_mps: float = 0.0, u_n: float = 0.0,
                 sent_ago_s: float = 0.0) -> None:
@@ -290,3 +309,63 @@ def test_a_follower_starts_its_law_from_the_configured_parameters(tmp_path, thet
     else:
         assert theta == nominal.tolist() and any(v != 0.0 for v in theta)
     assert agent.law.theta_ref.tolist() == nominal.tolist()
+
+
+@pytest.mark.parametrize("kill_fails", [False, True])
+def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path, kill_fails):
+    """The operator's kill works while PX4 lands the vehicle, too: here a vehicle that does not come
+    down (the test does not step its descent) is killed by the ground's kill during the landing,
+    which the agent otherwise follows until touchdown (before: the kill was ignored until then).
+    A kill PX4 does not acknowledge is logged as such, not as motors cut."""
+    agent, link, _bus, clock = make_agent(tmp_path, "leader")
+    link.kill_fails = kill_fails
+    fly(agent, link, clock, 3.0)  # climbing
+    agent.request_stop(CommandAction.LAND, "from gcs")
+    fly(agent, link, clock, 1.0)
+    assert agent.mode == AgentMode.LAND, agent.mode
+
+    async def scenario() -> None:
+        landing = asyncio.create_task(agent._finish())
+        while "land" not in link.commands:  # PX4 has been told to land
+            await asyncio.sleep(0)
+        agent.request_stop(CommandAction.KILL, "from gcs")
+        await asyncio.wait_for(landing, 5.0)
+
+    asyncio.run(scenario())
+    assert link.commands == ["land", "kill"] and link.armed == kill_fails, link.commands
+    assert agent.mode == AgentMode.KILLED, (agent.mode, agent.reason)
+    events = (tmp_path / "run" / "leader.events.jsonl").read_text()
+    assert "kill command (from gcs) while landing" in events
+    if kill_fails:
+        assert agent.reason == ("kill command not confirmed by PX4, the motors may still run "
+                                "(fake vehicle: kill failed: TIMEOUT)")
+    else:
+        assert agent.reason == "motors cut by kill command"
+
+
+def test_a_follower_that_cannot_follow_its_neighbour_lands_on_sync_lost(tmp_path):
+    """The in-neighbour's v_z swings +-1.2 m/s at 2 Hz from 16 s of the profile on (as a neighbour
+    oscillating with delay in its loop does): the follower's running RMS error passes
+    ``sync_lost_rms_mps`` and it lands, saying why. Before, on the normal +-0.3 m/s square wave,
+    it flies on; before this rule nothing landed it."""
+    agent, link, bus, clock = make_agent(tmp_path, "f1")
+    fs = agent.cfg.failsafe
+    worst = {"rms": 0.0}
+
+    def leader(t_s):
+        mode = "ready" if t_s < 8.0 else "profile"
+        if t_s < 16.0:
+            r = 0.0 if t_s < 8.0 else (-0.3 if (t_s - 8.0) % 4.0 < 2.0 else 0.3)
+        else:
+            r = -1.2 if (t_s - 16.0) % 0.5 < 0.25 else 1.2
+        bus.receive("leader", mode, vz_mps=r, r_mps=r)
+        if 8.0 < t_s < 16.0:
+            worst["rms"] = max(worst["rms"], math.sqrt(agent._sync_ms))
+
+    changes = fly(agent, link, clock, 30.0, leader)
+    assert [m for _, m in changes] == ["ready", "profile", "land"], changes
+    assert worst["rms"] < 0.4 * fs.sync_lost_rms_mps, worst  # an ideal +-0.3 m/s square wave: 0.16
+    t_land = changes[-1][0]
+    assert 16.0 < t_land < 20.0, changes
+    assert agent.reason.startswith("sync lost: v_z error to in-neighbour leader ") and \
+        f"above failsafe.sync_lost_rms_mps ({fs.sync_lost_rms_mps:g} m/s)" in agent.reason, agent.reason

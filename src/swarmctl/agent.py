@@ -47,7 +47,7 @@ from swarmctl.control.horizontal import PositionHold, tilt_cosine
 from swarmctl.control.pid import PID, AltitudeCascade, PIDGains
 from swarmctl.control.reference import PRBS, SquareWave
 from swarmctl.control.thrust import ThrustMap
-from swarmctl.failsafe import disarmed_reason, land_reason, released_reason
+from swarmctl.failsafe import disarmed_reason, land_reason, released_reason, sync_lost_reason, sync_mean_square
 from swarmctl.flight_log import FlightLog
 from swarmctl.graph import SwarmGraph
 from swarmctl.heap import freeze_before_flight
@@ -281,6 +281,7 @@ class Agent:
         self._trigger = DataTickTrigger(self.dt_s)  # tick_on data: when the next tick runs
         self._last_nb_msg = None  # the in-neighbour message the last tick read
         self._law_started = False
+        self._sync_ms = 0.0  # running mean square of the v_z error to the in-neighbour in the law [m^2/s^2]
         self._nb_hover_u_n: float | None = None  # in-neighbour's control while it hovered (ready) [N]
         self._pending_cmd: CommandAction | None = None
         self._pending_why = ""
@@ -618,6 +619,8 @@ class Agent:
                 self.u_n = self.law.step(x, np.array(nb_msg.x), nb_msg.u_n, dt)
         if nb_msg is not None:
             self.sync_err_mps = x[0] - nb_msg.x[0]
+            if self.mode == AgentMode.PROFILE:  # a follower flying its law (the leader hears nobody)
+                self._sync_ms = sync_mean_square(self._sync_ms, self.sync_err_mps, dt, fs.sync_window_s)
         self._hold_position(st, dt)
         v_now = st.battery_v if math.isfinite(st.battery_v) else None
         tilt = tilt_cosine(math.radians(self.roll_deg), math.radians(self.pitch_deg))
@@ -758,6 +761,7 @@ class Agent:
             u1 = self._nb_hover_u_n if self._nb_hover_u_n is not None else nb_msg.u_n
             start_follower_law(self.law, self.u_n, self.estimator.state, u1)
             self._law_started = True
+        self._sync_ms = 0.0  # judged from the law's (re)start: a hold's v_z = 0 is not the law's error
         self.set_mode(AgentMode.PROFILE, why)
 
     def _check_failsafes(self, now: float, st, fs, nb_msg, nb_age: float) -> None:
@@ -794,6 +798,8 @@ class Agent:
                           f"v_z {st.vz_mps:+.2f} m/s, thrust {self.thrust:.2f})")
         elif self.neighbour is not None and self.mode in (AgentMode.READY, AgentMode.PROFILE, AgentMode.HOLD):
             self._check_neighbour(now, nb_msg, nb_age, fs)
+            if self.mode == AgentMode.PROFILE and (lost := sync_lost_reason(self._sync_ms, fs, self.neighbour)):
+                self.set_mode(AgentMode.LAND, lost)
 
     def _check_mocap(self, now: float) -> bool:
         """Mocap dropout watchdog: a warning once per dropout, land when lost; True when it landed."""
@@ -859,6 +865,10 @@ class Agent:
     # ------------------------------------------------------------------ ending
 
     async def _land(self, timeout_s: float = 60.0) -> None:
+        """PX4's landing (AUTO.LAND), followed until the vehicle is on the ground and disarmed. A
+        ``kill`` command on the way ends it in mode ``kill`` (:meth:`_finish` cuts the motors): the
+        operator's last resort must work while PX4 lands too (a vehicle descending onto something,
+        or drifting on a bad estimate after a mocap loss)."""
         try:
             await self.link.land()
         except LinkError as err:
@@ -871,6 +881,10 @@ class Agent:
             if st.landed_state == "ON_GROUND" and not st.armed:
                 self.set_mode(AgentMode.LANDED, f"on ground and disarmed ({self.reason})")
                 self._log_descent_row(DESCENT_PERIOD_S)
+                return
+            if self._pending_cmd is CommandAction.KILL:
+                self._pending_cmd = None
+                self.set_mode(AgentMode.KILL, f"kill command ({self._pending_why}) while landing")
                 return
             await asyncio.sleep(DESCENT_PERIOD_S)
         self.set_mode(AgentMode.FAILED, f"not landed {timeout_s:g} s after the land command")
@@ -908,15 +922,18 @@ class Agent:
         self.set_mode(AgentMode.FAILED, f"still flying {timeout_s:g} s after PX4 took over")
 
     async def _finish(self) -> None:
-        if self.mode == AgentMode.KILL:
-            with contextlib.suppress(LinkError):
-                await self.link.kill()
-            self.set_mode(AgentMode.KILLED, "motors cut by kill command")
-        elif self.mode in FLYING_MODES or self.mode == AgentMode.LAND or (
-                self.link.state.armed and self.mode not in (AgentMode.KILLED, AgentMode.RELEASED)):
+        if self.mode != AgentMode.KILL and (self.mode in FLYING_MODES or self.mode == AgentMode.LAND or (
+                self.link.state.armed and self.mode not in (AgentMode.KILLED, AgentMode.RELEASED))):
             if self.mode != AgentMode.LAND:
                 self.set_mode(AgentMode.LAND, self.reason or "agent stopping")
             await self._land()
+        if self.mode == AgentMode.KILL:  # commanded in flight, while landing, or while released
+            try:
+                await self.link.kill()
+                why = "motors cut by kill command"
+            except LinkError as err:  # the log must not say the motors are off when PX4 did not confirm it
+                why = f"kill command not confirmed by PX4, the motors may still run ({err})"
+            self.set_mode(AgentMode.KILLED, why)
         self.bus.update_status(mode=self.mode, reason=self.reason, **self._vehicle_status())
         if self.cfg.ulog.download and self.ticks and self.mode == AgentMode.LANDED:
             await self._download_ulog()
