@@ -305,7 +305,14 @@ def only_run_dir(runs: Path) -> Path:
     return run_dir
 
 
+#: A textual monitor app in this worker's loop beside a real-time flight: these tests never run two at
+#: once (one xdist worker, one after another). Two at once failed twice in 3 suite runs (2026-12-22):
+#: started within 2 s of each other, the killed-agent test's monitor stopped hearing a live leader
+#: for 10 s and the other's `l` came after its profile had ended (exit 0, not 3).
+MONITOR_APP_FLIGHT = pytest.mark.xdist_group("monitor_app_flight")
+
 @pytest.mark.slow
+@MONITOR_APP_FLIGHT
 async def test_app_rows_then_l_lands_every_vehicle(tmp_path, mosquitto_broker):
     cfg = _cfg(tmp_path)
     runs = tmp_path / "runs"
@@ -339,6 +346,7 @@ async def test_app_rows_then_l_lands_every_vehicle(tmp_path, mosquitto_broker):
 
 
 @pytest.mark.slow
+@MONITOR_APP_FLIGHT
 async def test_app_shows_a_killed_agent_offline(tmp_path, mosquitto_broker):
     """Without --graph: the drones are discovered through the wildcard subscription."""
     cfg = _cfg(tmp_path)

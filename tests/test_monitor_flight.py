@@ -72,6 +72,7 @@ def commands(run_dir: Path, drone: str) -> list[tuple[str, str | None]]:
             if e["event"] == "command" and "sender" in e]
 
 
+@pytest.mark.xdist_group("monitor_app_flight")  # with test_monitor.py's app flights: never two at once
 async def test_at_80x24_a_per_drone_land_lands_only_that_drone(tmp_path, mosquitto_broker):
     cfg_path = chain(tmp_path, 90.0)  # the swarm-wide land ends it long before
     cfg = load_swarm(cfg_path)
