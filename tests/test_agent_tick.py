@@ -324,10 +324,13 @@ def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path, kill_fails):
     fly(agent, link, clock, 1.0)
     assert agent.mode == AgentMode.LAND, agent.mode
 
+    async def told_to_land() -> None:
+        while "land" not in link.commands:
+            await asyncio.sleep(0)
+
     async def scenario() -> None:
         landing = asyncio.create_task(agent._finish())
-        while "land" not in link.commands:  # PX4 has been told to land
-            await asyncio.sleep(0)
+        await asyncio.wait_for(told_to_land(), 5.0)  # PX4 has been told to land
         agent.request_stop(CommandAction.KILL, "from gcs")
         await asyncio.wait_for(landing, 5.0)
 
@@ -346,8 +349,8 @@ def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path, kill_fails):
 def test_a_follower_that_cannot_follow_its_neighbour_lands_on_sync_lost(tmp_path):
     """The in-neighbour's v_z swings +-1.2 m/s at 2 Hz from 16 s of the profile on (as a neighbour
     oscillating with delay in its loop does): the follower's running RMS error passes
-    ``sync_lost_rms_mps`` and it lands, saying why. Before, on the normal +-0.3 m/s square wave,
-    it flies on; before this rule nothing landed it."""
+    ``sync_lost_rms_mps`` and it lands, saying why. Until then, on the normal +-0.3 m/s square
+    wave, it flies on (running RMS peak 0.16). Before this rule nothing landed it."""
     agent, link, bus, clock = make_agent(tmp_path, "f1")
     fs = agent.cfg.failsafe
     worst = {"rms": 0.0}

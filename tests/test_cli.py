@@ -2,6 +2,9 @@
 
 from __future__ import annotations
 
+import subprocess
+import sys
+
 from swarm_configs import swarmctl
 
 
@@ -25,9 +28,6 @@ def test_help_version_and_a_mistyped_command_import_no_command_module():
             "        main(argv)\n"
             "loaded = sorted(m for m, _ in COMMANDS.values() if m in sys.modules)\n"
             "print('LOADED', loaded, 'scipy' in sys.modules)\n")
-    import subprocess
-    import sys
-
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=120)
     assert "LOADED [] False" in proc.stdout, (proc.stdout, proc.stderr)
     assert "invalid choice: 'flyy'" in proc.stderr and "identify" in proc.stdout  # the list is still there
