@@ -54,7 +54,7 @@ def row(config: Path, delay_s: float, folder: Path) -> list[str]:
     for drone_id, tr in traces.items():
         half = tr.t_s >= tr.t_s[-1] / 2
         if tr.law == "pid":
-            err, what = tr.vz_mps - tr.r_mps, "to r"
+            err, what = tr.vz_mps - tr.r_mps, "to r, 2nd half"
         else:
             err, what = tr.vz_mps - tr.nb_vz_mps, "to nb, 2nd half"
         rms = float(np.sqrt(np.nanmean(err[half] ** 2)))
