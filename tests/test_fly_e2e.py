@@ -138,6 +138,7 @@ def test_fly_ticking_on_data_on_uvloop_through_mosquitto(tmp_path, mosquitto_bro
         assert ages[len(ages) // 2] < 0.25 * period_s, (d, ages[len(ages) // 2])
 
 
+@pytest.mark.alone  # five processes (3 agents, mosquitto, the fleet): beside other flights all failed (2026-12-22)
 def test_fly_distributed_one_process_per_drone(tmp_path):
     cfg = swarm_config(tmp_path)
     summary, _ = fly_json(cfg, tmp_path / "runs", "--distributed", figures="png")
