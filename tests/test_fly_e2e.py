@@ -41,8 +41,8 @@ LEADER_SYNC_RMS_LIMIT_MPS = 0.08
 #: Largest altitude difference [m] between a follower and the leader at the end of the profile.
 ALTITUDE_SPREAD_M = 0.25
 #: Below this RMS [m/s] the error is the bus-delay transient and estimate noise: no trend to judge.
-#: 0.03 until 2026-12-22, when three flights of 5 suite runs failed on it alone at 0.0314-0.0319
-#: (halves 0.013 -> 0.032: one relay episode of 150 ms in the second half, or a flight starved beside
+#: 0.03 until 2026-12-22, when two flights of 5 suite runs failed on it alone, at 0.0314 and 0.0319
+#: (halves 0.013 -> 0.032: one relay episode of 150 ms in the second half; a flight starved beside
 #: a --distributed one), as one had at 0.035 under load 9; healthy second halves measure 0.006-0.025.
 #: A 24-s flight cannot show the law's drift anyway (the docstring above): that is judged over
 #: simulated hours in tests/test_robust_adaptation.py and tests/test_fastsim.py.
