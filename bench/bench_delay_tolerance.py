@@ -20,36 +20,30 @@ Run: ``python bench/bench_delay_tolerance.py [--config three_chain.yaml] [--dela
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import os
 import platform
 import sys
-import tempfile
 import time
-from pathlib import Path
 
 import numpy as np
-import yaml
 
-from swarmctl.config import load_swarm, resolve_config_path
+from swarmctl.config import SwarmConfig, load_swarm, resolve_config_path
 from swarmctl.experiment_backends import Flight, fly_fast
 from swarmctl.failsafe import sync_lost_reason, sync_mean_square
 
 
-def with_extra_delay(config: Path, delay_s: float, folder: Path) -> Path:
-    """A copy of ``config`` (in ``folder``) whose every drone has ``sim.truth.extra_delay_s = delay_s``."""
-    data = yaml.safe_load(config.read_text())
-    for d in data["drones"]:
-        d.setdefault("sim", {}).setdefault("truth", {})["extra_delay_s"] = delay_s
-    out = folder / f"delay_{round(delay_s * 1000)}ms.yaml"
-    out.write_text(yaml.safe_dump(data, sort_keys=False))
-    return out
+def with_extra_delay(cfg: SwarmConfig, delay_s: float) -> SwarmConfig:
+    """``cfg`` with every drone's ``sim.truth.extra_delay_s = delay_s`` [s]."""
+    r = dataclasses.replace
+    return r(cfg, drones=[r(d, sim=r(d.sim, truth=r(d.sim.truth, extra_delay_s=delay_s))) for d in cfg.drones])
 
 
-def row(config: Path, delay_s: float, folder: Path) -> list[str]:
-    """Fly the delayed copy; one line per drone."""
-    cfg = load_swarm(with_extra_delay(config, delay_s, folder))
+def row(base: SwarmConfig, delay_s: float) -> list[str]:
+    """Fly ``base`` with ``delay_s`` of extra delay on every drone; one line per drone."""
+    cfg = with_extra_delay(base, delay_s)
     traces = fly_fast(Flight(f"delay-{delay_s:g}", cfg))
-    limit = cfg.failsafe.max_abs_vz_mps
+    limit, thrust = cfg.failsafe.max_abs_vz_mps, cfg.control.thrust
     lines = []
     for drone_id, tr in traces.items():
         half = tr.t_s >= tr.t_s[-1] / 2
@@ -59,8 +53,8 @@ def row(config: Path, delay_s: float, folder: Path) -> list[str]:
             err, what = tr.vz_mps - tr.nb_vz_mps, "to nb, 2nd half"
         rms = float(np.sqrt(np.nanmean(err[half] ** 2)))
         peak = float(np.nanmax(np.abs(tr.vz_mps)))
-        t = cfg.control.thrust
-        at_limit = float(np.mean((tr.thrust_norm <= t.thrust_min + 1e-9) | (tr.thrust_norm >= t.thrust_max - 1e-9)))
+        at_limit = float(np.mean((tr.thrust_norm <= thrust.thrust_min + 1e-9)
+                                 | (tr.thrust_norm >= thrust.thrust_max - 1e-9)))
         flag = "  |v_z| failsafe" if peak > limit else ""
         sync = ""
         if tr.law != "pid":
@@ -86,15 +80,15 @@ def main() -> int:
                     default=[0, 25, 50, 75, 100, 125, 150, 175, 200], help="extra delays to fly [ms]")
     args = ap.parse_args()
     config = resolve_config_path(args.config)
+    base = load_swarm(config)
     load = os.getloadavg()
     print(f"machine: {platform.machine()} {os.cpu_count()} cores, {platform.python_implementation()} "
           f"{platform.python_version()}, {platform.platform()}; load average {load[0]:.2f} {load[1]:.2f} {load[2]:.2f}")
     print(f"config: {config} (fast simulator; each drone's sim.truth.extra_delay_s set)")
     t0 = time.perf_counter()
-    with tempfile.TemporaryDirectory() as tmp:
-        for d_ms in args.delays_ms:
-            for line in row(config, d_ms / 1000.0, Path(tmp)):
-                print(line, flush=True)
+    for d_ms in args.delays_ms:
+        for line in row(base, d_ms / 1000.0):
+            print(line, flush=True)
     print(f"{len(args.delays_ms)} flights in {time.perf_counter() - t0:.1f} s")
     return 0
 

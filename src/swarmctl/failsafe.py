@@ -118,8 +118,8 @@ def sync_lost_reason(mean_square: float, limits: FailsafeConfig, neighbour: str)
     at a limit a quarter of the time, while no other rule fires. Their running RMS error (the
     square root of :func:`sync_mean_square`, 3-s window) then peaks at 0.56-1.5 m/s; in healthy
     flights it stays below 0.13 (the fast simulator up to 50 ms of delay on the ``lab`` truth), and
-    a law learning from zero parameters peaks at 0.17-0.30 (0-25 ms; 0.22 in the suite's mock
-    flight). Landing hands the vehicle to PX4's own controller, which the delay does not reach.
+    a law learning from zero parameters peaks at 0.17-0.30 (0-25 ms; at most 0.24 in the suite's
+    mock flights). Landing hands the vehicle to PX4's own controller, which the delay does not reach.
     """
     limit = limits.sync_lost_rms_mps
     if not mean_square > limit * limit:
