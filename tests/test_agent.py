@@ -118,9 +118,13 @@ async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, m
     cols = read_log(run_dir / "f1.csv")
     hold_rows = [k for k, m in enumerate(cols["mode"]) if m == "hold"]
     assert len(hold_rows) >= 25  # >= 0.5 s at 50 Hz
-    # while holding, the v_z reference is 0 and the drone does not run away
+    # while holding, the v_z reference is 0 and the drone stops: 0.5 s after the hold began its
+    # |v_z| stays under 0.1 m/s (measured 0.020-0.024, from 0.16-0.31 m/s at the start; the old
+    # bumpless start drifted 0.19-0.25 m/s there and failed this by the hold's phase in the wave)
     assert all(cols["vz_ref_mps"][k] == 0.0 for k in hold_rows)
-    assert max(abs(cols["vz_mps"][k]) for k in hold_rows[len(hold_rows) // 2:]) < 0.3
+    t_hold_s = cols["t_s"][hold_rows[0]]
+    settled = [abs(cols["vz_mps"][k]) for k in hold_rows if cols["t_s"][k] >= t_hold_s + 0.5]
+    assert len(settled) >= 10 and max(settled) < 0.1, settled
 
 
 async def test_pilot_takeover_releases_the_vehicle_and_is_not_fought(tmp_path, mosquitto_broker):

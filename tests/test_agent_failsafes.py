@@ -35,7 +35,9 @@ def follower(tmp_path):
     prepare(cfg)
     agent = Agent(cfg, "f1", "mqtt://127.0.0.1:1", tmp_path / "run")  # never connects
     resets = []
-    agent.cascade = SimpleNamespace(inner=SimpleNamespace(reset=lambda *a: resets.append(a)))
+    hover_pid = SimpleNamespace(integral=0.42)  # the v_z PID's integrator at the end of ready [N]
+    agent.cascade = SimpleNamespace(inner=SimpleNamespace(state=hover_pid, reset=lambda *a: resets.append(a)))
+    agent.law = SimpleNamespace()  # a follower flies a law (the object is not needed here)
     agent._law_started = True  # the law ran before: a resume keeps what it learned (no law object needed)
     agent.resets = resets
     return agent
@@ -59,7 +61,7 @@ def test_a_message_exactly_stale_s_old_is_fresh_a_hair_older_holds(follower):
     assert check(follower, T0, nb(), STALE_S) == "profile" and follower._stale_since is None
     assert check(follower, T0, nb(), math.nextafter(STALE_S, 1.0)) == "hold"
     assert follower.reason == "in-neighbour leader stale (0.25 s > 0.25 s): holding v_z = 0"
-    assert len(follower.resets) == 1  # bumpless: the v_z PID takes over from the law's output
+    assert follower.resets == [(0.42,)]  # the v_z PID takes over from its hover integrator (a step to 0)
 
 
 def test_stale_in_ready_only_starts_the_lost_timer(follower):

@@ -372,3 +372,35 @@ def test_a_follower_that_cannot_follow_its_neighbour_lands_on_sync_lost(tmp_path
     assert 16.0 < t_land < 20.0, changes
     assert agent.reason.startswith("sync lost: v_z error to in-neighbour leader ") and \
         f"above failsafe.sync_lost_rms_mps ({fs.sync_lost_rms_mps:g} m/s)" in agent.reason, agent.reason
+
+
+@pytest.mark.parametrize("cause", ["stale neighbour", "hold command"])
+def test_a_hold_stops_the_follower_within_half_a_second(tmp_path, cause):
+    """A hold that interrupts the law while the follower descends at 0.3 m/s brings v_z to 0 as the
+    v_z PID answers a step (under 0.05 m/s 0.5 s later; measured 0.017). The bumpless start it
+    replaced left the "hold" drifting: 0.25 m/s after 0.5 s, 0.19 after 1 s, 0.07 after 3 s."""
+    def edit(data):
+        data["failsafe"]["neighbour_stale_s"] = 0.5
+
+    agent, link, bus, clock = make_agent(tmp_path, "f1", edit)
+    vz_in_hold: list[tuple[float, float]] = []
+    sent = []
+
+    def leader(t_s):
+        if agent.mode == AgentMode.HOLD:
+            vz_in_hold.append((t_s, link.state.vz_mps))
+        if cause == "hold command" and t_s >= 11.98 and not sent:  # the hold at ~12 s, as a stale one
+            sent.append(agent.request_stop(CommandAction.HOLD, "test"))
+        if cause == "stale neighbour" and 11.5 <= t_s:
+            return
+        mode = "ready" if t_s < 8.0 else "profile"
+        r = 0.0 if t_s < 8.0 else (-0.3 if (t_s - 8.0) % 4.0 < 2.0 else 0.3)
+        bus.receive("leader", mode, vz_mps=r, r_mps=r)
+
+    changes = fly(agent, link, clock, 15.0, leader)
+    assert [m for _, m in changes] == ["ready", "profile", "hold"], changes
+    t0, vz0 = vz_in_hold[0]
+    assert t0 == pytest.approx(12.0, abs=2.5 * agent.dt_s) and vz0 > 0.25, vz_in_hold[:3]  # descending (NED)
+    after = [abs(v) for t, v in vz_in_hold if t >= t0 + 0.5]
+    assert len(after) > 100 and max(after) < 0.05, max(after)
+    assert max(abs(v) for _, v in vz_in_hold) <= abs(vz0) + 1e-3  # and it never sped up on the way

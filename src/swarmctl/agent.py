@@ -771,8 +771,8 @@ class Agent:
             if mode == AgentMode.HOLD and self.mode in FLYING_MODES:
                 if self._held_from is None:  # a failsafe hold only ever interrupts the profile
                     self._held_from = (AgentMode.PROFILE if self.mode == AgentMode.HOLD else self.mode, now)
-                if self.mode == AgentMode.PROFILE:  # bumpless: the v_z PID takes over from the law's output
-                    self.cascade.inner.reset(self.u_n, 0.0, self.estimator.state[0])
+                if self.mode == AgentMode.PROFILE:
+                    self._velocity_pid_takes_over()
             self.set_mode(mode, f"{cmd.value} command ({self._pending_why})")
             return
         if self._resume_why is not None:
@@ -801,6 +801,21 @@ class Agent:
             if self.mode == AgentMode.PROFILE and (lost := sync_lost_reason(self._sync_ms, fs, self.neighbour)):
                 self.set_mode(AgentMode.LAND, lost)
 
+    def _velocity_pid_takes_over(self) -> None:
+        """A hold interrupts the profile: the v_z PID (reference 0) takes over from the law.
+
+        Its integrator keeps the hover force it held at the end of ``ready`` (the PID does not run
+        while the law flies) and its derivative is primed: the PID answers as to a step of its
+        reference from the present v_z to 0 and the vehicle stops within ~0.5 s, as the leader
+        does at a square-wave step. A bumpless start (the integrator set so that the output stays
+        the law's) leaves the PI's slow closed-loop pole near ``ki / kp`` (~0.5 rad/s) to remove
+        the difference: the "hold" kept drifting, 0.19 m/s 1 s after leaving 0.3 m/s. The law's
+        output mid-transient is no better a start. The leader's PID law is this PID already: its
+        reference just steps."""
+        if self.law is not None:
+            pid = self.cascade.inner
+            pid.reset(pid.state.integral)
+
     def _check_mocap(self, now: float) -> bool:
         """Mocap dropout watchdog: a warning once per dropout, land when lost; True when it landed."""
         for ev in self.mocap.check(now):
@@ -828,7 +843,7 @@ class Agent:
                 self.set_mode(AgentMode.LAND,
                               f"in-neighbour {self.neighbour} silent for {now - self._stale_since:.1f} s")
             elif self.mode == AgentMode.PROFILE:
-                self.cascade.inner.reset(self.u_n, 0.0, self.estimator.state[0])
+                self._velocity_pid_takes_over()
                 why = (f"offline ({status.reason})" if offline else
                        f"stale ({nb_age:.2f} s > {fs.neighbour_stale_s:g} s)")
                 self.set_mode(AgentMode.HOLD, f"in-neighbour {self.neighbour} {why}: holding v_z = 0")
