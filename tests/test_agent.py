@@ -169,6 +169,51 @@ async def test_pilot_takeover_releases_the_vehicle_and_is_not_fought(tmp_path, m
     assert ("land", "in-neighbour leader is released") in fol
 
 
+async def test_a_pilot_who_takes_over_during_the_landing_gets_the_vehicle(tmp_path, mosquitto_broker):
+    """The operator lands the leader (Ctrl-C); while PX4 brings it down from 3 m a ground station
+    switches it to HOLD (real MAVLink from a second client). The agent lets go (``released``, no
+    second land command), the vehicle hovers where the pilot stopped it, and the pilot lands it.
+    Before, the agent waited 60 s for a touchdown that did not come, then ended ``failed``."""
+    from pymavlink import mavutil
+
+    def edit(data):
+        data["profile"]["duration_s"] = 60.0
+        data["profile"]["start_altitude_m"] = 3.0  # a ~4-s descent at MPC_LAND_SPEED
+
+    stack = contextlib.AsyncExitStack()
+    _cfg, vehicles, leader, f1, run_dir = await stack.enter_async_context(
+        leader_and_follower(tmp_path, mosquitto_broker.url, edit))
+    gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{vehicles[0].local_address[1]}", source_system=255,
+                                     source_component=190)
+    land = mavutil.mavlink.MAV_CMD_NAV_LAND
+    try:
+        tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
+        await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
+        leader.request_stop()  # Ctrl-C: PX4 lands it
+        await wait_for(lambda: leader.mode == "land" and leader.link.state.flight_mode == "LAND", 10,
+                       "the leader's landing reported by PX4")
+        gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0)  # AUTO.LOITER
+        await wait_for(lambda: leader.mode == "released", 10, "leader released")
+        assert vehicles[0].counters.commands[land] == 1  # the agent's own
+        stopped_at_m = -vehicles[0].last_estimate.position_ned_m[2]
+        assert stopped_at_m > 0.5, stopped_at_m  # caught on the way down
+        await sim_time_passes(vehicles[0], 2.0, invariant=lambda: (
+            vehicles[0].logic.mode.name == "AUTO_LOITER" and vehicles[0].counters.commands[land] == 1),
+            what="the agent leaves the vehicle to the pilot")
+        assert abs(-vehicles[0].last_estimate.position_ned_m[2] - stopped_at_m) < 0.5  # PX4 holds it there
+        gcs.mav.command_long_send(1, 1, land, 0, 0, 0, 0, 0, 0, 0, 0)  # the pilot lands
+        results = await asyncio.wait_for(asyncio.gather(*tasks), 90)
+    finally:
+        gcs.close()
+        await stack.aclose()
+    assert all(r.landed for r in results), results
+    lead = [(e["new"], e["reason"]) for e in read_events(run_dir / "leader.events.jsonl") if e["event"] == "mode"]
+    names = [m for m, _ in lead]
+    assert names[-3:] == ["land", "released", "landed"], lead
+    assert lead[-2][1].startswith("PX4 left its landing (now HOLD, no LAND report for "), lead
+    assert "under PX4's control" in lead[-1][1]
+
+
 async def test_a_forged_heartbeat_does_not_release_the_vehicle_and_a_released_one_still_lands(
         tmp_path, mosquitto_broker):
     """Issue 12: one spoofed HEARTBEAT (POSCTL, the leader's system id) put its agent in `released` for

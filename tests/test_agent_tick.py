@@ -16,10 +16,12 @@ from dataclasses import replace
 import pytest
 
 from swarm_configs import swarm_config
-from swarmctl.agent import Agent
+from swarmctl.agent import DESCENT_PERIOD_S, Agent
 from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg, StatusMsg
 from swarmctl.config import load_swarm
 from swarmctl.control.followers import make_follower_law
+from swarmctl.failsafe import RELEASE_CONFIRM_S
+from swarmctl.flight_log import read_events
 from swarmctl.link.drone_link import LinkError
 from swarmctl.modes import AgentMode
 from swarmctl.sim.plant import GRAVITY_MPS2, Plant
@@ -61,6 +63,7 @@ class FakeLink:
             ve_mps=float(v[1]), roll_deg=0.0, pitch_deg=0.0, yaw_deg=0.0, battery_v=16.0, battery_remaining=0.9,
             battery_current_a=10.0, flight_mode=self.flight_mode,
             offboard_seen_s=now if self.flight_mode == "OFFBOARD" else self.state.offboard_seen_s,
+            land_seen_s=now if self.flight_mode == "LAND" else self.state.land_seen_s,
             armed=self.armed, landed_state="ON_GROUND" if self.plant.on_ground else "IN_AIR", healthy=True,
             health="")
 
@@ -102,6 +105,9 @@ class FakeLink:
             raise LinkError("fake vehicle: kill failed: TIMEOUT")
         self.armed = False
         self.sample()
+
+    def release_offboard(self) -> None:
+        self.commands.append("release")
 
     async def close(self) -> None:
         return None
@@ -391,7 +397,7 @@ def test_a_hold_stops_the_follower_within_half_a_second(tmp_path, cause):
             vz_in_hold.append((t_s, link.state.vz_mps))
         if cause == "hold command" and t_s >= 11.98 and not sent:  # the hold at ~12 s, as a stale one
             sent.append(agent.request_stop(CommandAction.HOLD, "test"))
-        if cause == "stale neighbour" and 11.5 <= t_s:
+        if cause == "stale neighbour" and t_s >= 11.5:
             return
         mode = "ready" if t_s < 8.0 else "profile"
         r = 0.0 if t_s < 8.0 else (-0.3 if (t_s - 8.0) % 4.0 < 2.0 else 0.3)
@@ -404,3 +410,51 @@ def test_a_hold_stops_the_follower_within_half_a_second(tmp_path, cause):
     after = [abs(v) for t, v in vz_in_hold if t >= t0 + 0.5]
     assert len(after) > 100 and max(after) < 0.05, max(after)
     assert max(abs(v) for _, v in vz_in_hold) <= abs(vz0) + 1e-3  # and it never sped up on the way
+
+
+def test_a_pilot_who_takes_over_during_the_landing_gets_the_vehicle(tmp_path):
+    """PX4 lands the leader (a land command); on the way a pilot switches it to POSCTL. A forged
+    POSCTL HEARTBEAT (the vehicle reports LAND again within ``RELEASE_CONFIRM_S``) changes nothing;
+    the pilot's mode, confirmed, puts the agent in ``released``: it watches, sends nothing, and
+    the operator's kill still cuts the motors. Before, the agent waited for a touchdown that the
+    pilot did not make (60 s), then ended ``failed``."""
+    agent, link, _bus, clock = make_agent(tmp_path, "leader")
+    fly(agent, link, clock, 3.0)  # climbing
+    agent.request_stop(CommandAction.LAND, "from gcs")
+    fly(agent, link, clock, 0.1)
+    assert agent.mode == AgentMode.LAND, agent.mode
+
+    async def until(pred, what: str) -> None:
+        async with asyncio.timeout(5.0):
+            while not pred():
+                await asyncio.sleep(0.01)
+
+    async def px4_reports(mode: str, after_s: float) -> None:
+        clock.t_s += after_s
+        link.flight_mode = mode
+        link.sample()
+        await asyncio.sleep(3 * DESCENT_PERIOD_S)  # the landing loop looks at every report
+
+    async def scenario() -> None:
+        landing = asyncio.create_task(agent._finish())
+        await until(lambda: "land" in link.commands, "PX4 told to land")
+        await px4_reports("LAND", 0.5)
+        await px4_reports("POSCTL", 0.5)  # forged: the vehicle's next heartbeat says LAND
+        await px4_reports("POSCTL", RELEASE_CONFIRM_S - 0.6)
+        assert agent.mode == AgentMode.LAND, (agent.mode, agent.reason)
+        await px4_reports("LAND", 0.1)
+        await px4_reports("POSCTL", 1.0)  # the pilot
+        assert agent.mode == AgentMode.LAND, (agent.mode, agent.reason)
+        await px4_reports("POSCTL", RELEASE_CONFIRM_S - 1.0)
+        await until(lambda: agent.mode == AgentMode.RELEASED, "released")
+        agent.request_stop(CommandAction.KILL, "from gcs")
+        await asyncio.wait_for(landing, 5.0)
+
+    asyncio.run(scenario())
+    assert link.commands == ["land", "release", "kill"], link.commands
+    assert agent.mode == AgentMode.KILLED, (agent.mode, agent.reason)
+    modes = [(e["new"], e["reason"]) for e in read_events(tmp_path / "run" / "leader.events.jsonl")
+             if e["event"] == "mode"]
+    assert [m for m, _ in modes][-4:] == ["land", "released", "kill", "killed"], modes
+    assert modes[-3][1] == ("PX4 left its landing (now POSCTL, no LAND report for 1.5 s): control left to "
+                            "the pilot"), modes

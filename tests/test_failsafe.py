@@ -11,6 +11,7 @@ from swarmctl.config import FailsafeConfig
 from swarmctl.failsafe import (
     RELEASE_CONFIRM_S,
     land_reason,
+    landing_taken_over_reason,
     released_reason,
     sync_lost_reason,
     sync_mean_square,
@@ -69,6 +70,24 @@ def test_forged_heartbeats_do_not_release_a_vehicle_that_still_reports_offboard(
     assert released_reason(posctl, 10.0 + RELEASE_CONFIRM_S - 1e-3) is None
     assert released_reason(posctl, 10.0 + RELEASE_CONFIRM_S) is not None
     assert RELEASE_CONFIRM_S > 1.0  # PX4's HEARTBEAT period: its own next heartbeat decides
+
+
+def test_a_pilots_mode_during_the_landing_counts_once_confirmed_and_only_after_px4_reported_land():
+    """The landing was commanded at 10 s. Until PX4 reports LAND after that (its heartbeat just
+    after the command may still say OFFBOARD, or a LAND report from an earlier landing), nothing
+    counts; then another mode counts once no LAND report came for ``RELEASE_CONFIRM_S``, not a
+    hair before (forged HEARTBEATs between the vehicle's own)."""
+    landing = replace(HEALTHY, flight_mode="LAND", land_seen_s=10.5)
+    assert landing_taken_over_reason(landing, 30.0, 10.0) is None  # PX4 lands, however long
+    posctl = replace(landing, flight_mode="POSCTL")
+    assert landing_taken_over_reason(posctl, 10.5 + RELEASE_CONFIRM_S, 10.0) is not None
+    assert landing_taken_over_reason(posctl, math.nextafter(10.5 + RELEASE_CONFIRM_S, 0.0), 10.0) is None
+    assert landing_taken_over_reason(replace(posctl, flight_mode="UNKNOWN"), 30.0, 10.0) is None
+    not_yet = replace(HEALTHY, flight_mode="OFFBOARD", land_seen_s=0.0)  # the command's mode change not reported yet
+    assert landing_taken_over_reason(not_yet, 30.0, 10.0) is None
+    assert landing_taken_over_reason(replace(posctl, land_seen_s=9.9), 30.0, 10.0) is None  # an earlier landing
+    why = landing_taken_over_reason(posctl, 13.0, 10.0)
+    assert why == "PX4 left its landing (now POSCTL, no LAND report for 2.5 s): control left to the pilot"
 
 
 def test_endurance_mode_skips_the_general_battery_limit():

@@ -47,7 +47,14 @@ from swarmctl.control.horizontal import PositionHold, tilt_cosine
 from swarmctl.control.pid import PID, AltitudeCascade, PIDGains
 from swarmctl.control.reference import PRBS, SquareWave
 from swarmctl.control.thrust import ThrustMap
-from swarmctl.failsafe import disarmed_reason, land_reason, released_reason, sync_lost_reason, sync_mean_square
+from swarmctl.failsafe import (
+    disarmed_reason,
+    land_reason,
+    landing_taken_over_reason,
+    released_reason,
+    sync_lost_reason,
+    sync_mean_square,
+)
 from swarmctl.flight_log import FlightLog
 from swarmctl.graph import SwarmGraph
 from swarmctl.heap import freeze_before_flight
@@ -883,7 +890,9 @@ class Agent:
         """PX4's landing (AUTO.LAND), followed until the vehicle is on the ground and disarmed. A
         ``kill`` command on the way ends it in mode ``kill`` (:meth:`_finish` cuts the motors): the
         operator's last resort must work while PX4 lands too (a vehicle descending onto something,
-        or drifting on a bad estimate after a mocap loss)."""
+        or drifting on a bad estimate after a mocap loss). A pilot who takes over on the way (PX4
+        leaves LAND) gets the vehicle: the agent watches as in ``released``."""
+        land_sent_s = self._clock()
         try:
             await self.link.land()
         except LinkError as err:
@@ -900,6 +909,10 @@ class Agent:
             if self._pending_cmd is CommandAction.KILL:
                 self._pending_cmd = None
                 self.set_mode(AgentMode.KILL, f"kill command ({self._pending_why}) while landing")
+                return
+            if st.armed and (why := landing_taken_over_reason(st, self._clock(), land_sent_s)):
+                self.set_mode(AgentMode.RELEASED, why)
+                await self._watch_released()
                 return
             await asyncio.sleep(DESCENT_PERIOD_S)
         self.set_mode(AgentMode.FAILED, f"not landed {timeout_s:g} s after the land command")

@@ -3,7 +3,8 @@
 Pure: the decision is a function of the latest telemetry, the time and the configured
 thresholds, so every rule is unit-tested without a vehicle. The agent calls
 :func:`released_reason` and :func:`land_reason` every tick while it flies: the first hands the
-vehicle over to PX4 (no more commands), the second lands it (PX4 AUTO.LAND) with the reason.
+vehicle over to PX4 (no more commands), the second lands it (PX4 AUTO.LAND) with the reason;
+:func:`landing_taken_over_reason` while PX4 lands it.
 Failures of the *peers* (a stale or landing in-neighbour) are decided in the agent, because they
 have a hold state in between; the table of all failures and their states is in
 docs/architecture.md. A follower's lost synchronization (:func:`sync_mean_square`,
@@ -43,6 +44,27 @@ def released_reason(state: VehicleState, now_s: float, confirm_s: float = RELEAS
         return None
     return (f"PX4 left offboard on its own (now {state.flight_mode}, no OFFBOARD report for {quiet_s:.1f} s): "
             "control left to PX4 and the pilot")
+
+
+def landing_taken_over_reason(state: VehicleState, now_s: float, land_sent_s: float,
+                              confirm_s: float = RELEASE_CONFIRM_S) -> str | None:
+    """Why PX4's landing no longer flies the vehicle (a pilot took over), or None while it lands.
+
+    After the agent's land command PX4 reports LAND until the vehicle is down. A pilot who takes
+    over on the way (an RC switch, a ground station's mode change) puts it in another mode; the
+    agent must then stop following the landing (it sends nothing during it anyway) and watch the
+    pilot's flight as in ``released``, where the operator's land and kill still work. As in
+    :func:`released_reason`, another mode counts only once the vehicle has reported LAND since
+    ``land_sent_s`` (the heartbeat just after the command may still say OFFBOARD) and then no
+    report of LAND came for ``confirm_s`` [s]: forged HEARTBEATs do not end a landing.
+    """
+    if state.flight_mode in ("LAND", "UNKNOWN") or state.land_seen_s < land_sent_s:
+        return None
+    quiet_s = now_s - state.land_seen_s
+    if quiet_s < confirm_s:
+        return None
+    return (f"PX4 left its landing (now {state.flight_mode}, no LAND report for {quiet_s:.1f} s): "
+            "control left to the pilot")
 
 
 def disarmed_reason(state: VehicleState, now_s: float, confirm_s: float = RELEASE_CONFIRM_S) -> str | None:

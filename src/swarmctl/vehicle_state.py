@@ -43,6 +43,9 @@ class VehicleState:
         Receive time (``time.monotonic``) of the latest report of OFFBOARD [s]; 0 = never. Every
         HEARTBEAT with the vehicle's system id lands in ``flight_mode``, forged ones too; the
         vehicle's own keep reporting OFFBOARD at 1 Hz while it is in offboard.
+    land_seen_s : float
+        Receive time (``time.monotonic``) of the latest report of LAND (PX4's AUTO.LAND) [s]; 0 =
+        never. As ``offboard_seen_s``: what a pilot's takeover during the landing is judged by.
     armed : bool
         Motors armed.
     armed_seen_s : float
@@ -76,6 +79,7 @@ class VehicleState:
     battery_current_a: float = math.nan
     flight_mode: str = "UNKNOWN"
     offboard_seen_s: float = 0.0
+    land_seen_s: float = 0.0
     armed: bool = False
     armed_seen_s: float = 0.0
     landed_state: str = "UNKNOWN"

@@ -244,6 +244,8 @@ class DroneLink:
         mode = getattr(m, "name", str(m))
         if mode == "OFFBOARD":
             self._set(flight_mode=mode, offboard_seen_s=time.monotonic())
+        elif mode == "LAND":
+            self._set(flight_mode=mode, land_seen_s=time.monotonic())
         else:
             self._set(flight_mode=mode)
 
