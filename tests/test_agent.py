@@ -52,6 +52,11 @@ async def sim_time_passes(vehicle: MockVehicle, dt_s: float, timeout_s: float = 
             await asyncio.sleep(0.02)
 
 
+def mode_changes(run_dir, drone_id: str) -> list[tuple[str, str]]:
+    """The drone's mode changes from its event log: ``(new mode, reason)`` in order."""
+    return [(e["new"], e["reason"]) for e in read_events(run_dir / f"{drone_id}.events.jsonl") if e["event"] == "mode"]
+
+
 @contextlib.asynccontextmanager
 async def leader_and_follower(tmp_path, broker_url: str, edit):
     """leader_follower.yaml on free ports (edited), its mock vehicles started, one agent per drone.
@@ -108,7 +113,7 @@ async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, m
         await stack.aclose()
 
     assert all(r.landed and r.mode == "landed" for r in results), results
-    modes = [(e["new"], e["reason"]) for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "mode"]
+    modes = mode_changes(run_dir, "f1")
     names = [m for m, _ in modes]
     i_hold = names.index("hold")
     assert "in-neighbour leader stale" in modes[i_hold][1]
@@ -119,7 +124,7 @@ async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, m
     hold_rows = [k for k, m in enumerate(cols["mode"]) if m == "hold"]
     assert len(hold_rows) >= 25  # >= 0.5 s at 50 Hz
     # while holding, the v_z reference is 0 and the drone stops: 0.5 s after the hold began its
-    # |v_z| stays under 0.1 m/s (measured 0.020-0.024, from 0.16-0.31 m/s at the start; the old
+    # |v_z| stays under 0.1 m/s (measured 0.020-0.025, from 0.16-0.18 m/s at the start; the old
     # bumpless start drifted 0.19-0.25 m/s there and failed this by the hold's phase in the wave)
     assert all(cols["vz_ref_mps"][k] == 0.0 for k in hold_rows)
     t_hold_s = cols["t_s"][hold_rows[0]]
@@ -160,12 +165,12 @@ async def test_pilot_takeover_releases_the_vehicle_and_is_not_fought(tmp_path, m
         gcs.close()
         await stack.aclose()
     assert all(r.landed for r in results), results
-    lead = [(e["new"], e["reason"]) for e in read_events(run_dir / "leader.events.jsonl") if e["event"] == "mode"]
+    lead = mode_changes(run_dir, "leader")
     names = [m for m, _ in lead]
     assert "released" in names and "land" not in names, lead  # it never commanded a landing
     assert "PX4 left offboard on its own (now HOLD, no OFFBOARD report for" in lead[names.index("released")][1]
     assert names[-1] == "landed" and "under PX4's control" in lead[-1][1]
-    fol = [(e["new"], e["reason"]) for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "mode"]
+    fol = mode_changes(run_dir, "f1")
     assert ("land", "in-neighbour leader is released") in fol
 
 
@@ -207,7 +212,7 @@ async def test_a_pilot_who_takes_over_during_the_landing_gets_the_vehicle(tmp_pa
         gcs.close()
         await stack.aclose()
     assert all(r.landed for r in results), results
-    lead = [(e["new"], e["reason"]) for e in read_events(run_dir / "leader.events.jsonl") if e["event"] == "mode"]
+    lead = mode_changes(run_dir, "leader")
     names = [m for m, _ in lead]
     assert names[-3:] == ["land", "released", "landed"], lead
     assert lead[-2][1].startswith("PX4 left its landing (now HOLD, no LAND report for "), lead
@@ -254,7 +259,7 @@ async def test_a_forged_heartbeat_does_not_release_the_vehicle_and_a_released_on
         await stack.aclose()
     assert all(r.landed for r in results), results
     assert vehicles[0].counters.commands[mavutil.mavlink.MAV_CMD_NAV_LAND] >= 1  # the agent landed it
-    lead = [(e["new"], e["reason"]) for e in read_events(run_dir / "leader.events.jsonl") if e["event"] == "mode"]
+    lead = mode_changes(run_dir, "leader")
     assert [m for m, _ in lead].count("released") == 1, lead
     assert lead[-1][0] == "landed", lead
 
@@ -274,7 +279,7 @@ async def test_follower_waiting_in_ready_lands_when_its_neighbour_never_comes(tm
     finally:
         await stack.aclose()
     assert result.landed, result
-    modes = [(e["new"], e["reason"]) for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "mode"]
+    modes = mode_changes(run_dir, "f1")
     names = [m for m, _ in modes]
     assert "ready" in names and "profile" not in names, modes
     assert names.index("ready") < names.index("land")
@@ -300,7 +305,7 @@ async def test_follower_lands_when_neighbour_stays_silent(tmp_path, mosquitto_br
     finally:
         await stack.aclose()
     assert all(r.landed for r in results), results
-    modes = [(e["new"], e["reason"]) for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "mode"]
+    modes = mode_changes(run_dir, "f1")
     names = [m for m, _ in modes]
     assert names.index("hold") < names.index("land")  # first hold, then land
     assert "in-neighbour leader silent for" in modes[names.index("land")][1]
@@ -321,7 +326,7 @@ async def test_a_climb_that_does_not_settle_lands(tmp_path, mosquitto_broker):
     finally:
         await stack.aclose()
     assert result.landed, result
-    modes = [(e["new"], e["reason"]) for e in read_events(run_dir / "leader.events.jsonl") if e["event"] == "mode"]
+    modes = mode_changes(run_dir, "leader")
     names = [m for m, _ in modes]
     assert "ready" not in names, modes
     assert names[names.index("climb") + 1] == "land", modes

@@ -86,6 +86,7 @@ def test_a_pilots_mode_during_the_landing_counts_once_confirmed_and_only_after_p
     not_yet = replace(HEALTHY, flight_mode="OFFBOARD", land_seen_s=0.0)  # the command's mode change not reported yet
     assert landing_taken_over_reason(not_yet, 30.0, 10.0) is None
     assert landing_taken_over_reason(replace(posctl, land_seen_s=9.9), 30.0, 10.0) is None  # an earlier landing
+    assert landing_taken_over_reason(replace(posctl, land_seen_s=10.0), 11.5, 10.0) is not None  # reported at once
     why = landing_taken_over_reason(posctl, 13.0, 10.0)
     assert why == "PX4 left its landing (now POSCTL, no LAND report for 2.5 s): control left to the pilot"
 
