@@ -10,7 +10,7 @@
 # Ports, brokers and folders are per test; tests/conftest.py says how the work is split.
 set -euo pipefail
 cd "$(dirname "$0")/.."
-if ! python -c "import swarmctl, pytest, pytest_asyncio, pytest_timeout, xdist, hypothesis, uvloop" >/dev/null 2>&1 \
+if ! python -c "import swarmctl, pytest, pytest_asyncio, pytest_timeout, xdist, pytest_rerunfailures, hypothesis, uvloop" >/dev/null 2>&1 \
     || ! python -m ruff --version >/dev/null 2>&1; then
   echo "scripts/test.sh: installing swarmctl with its test extra (pip install -e '.[test]')" >&2
   python -m pip install --quiet -e '.[test]'

@@ -16,7 +16,11 @@ Parallel runs (``scripts/test.sh`` runs pytest-xdist workers, ``--dist loadgroup
 - the flights share the machine (:func:`cpu_share`): a ``slow`` test (and the shared flight) flies
   beside the other worker's flight, an ``alone`` test -- one that fills a core or more for seconds:
   a mocap flight (1.1 of the 2 cores), a process pool, a wheel build -- waits until no other flight
-  runs and keeps any from starting until it is done (docs/performance.md).
+  runs and keeps any from starting until it is done (docs/performance.md);
+- a ``slow`` test that fails in a flight whose own logs show it was starved of CPU (an agent's
+  tick 5 periods late, the NatNet emulator dropping late frames: :mod:`flight_starvation`) is
+  flown once more (pytest-rerunfailures); every such rerun is listed, with its evidence, at the
+  end of the run. A failure without that evidence, or a second one, fails the run.
 """
 
 from __future__ import annotations
@@ -24,11 +28,14 @@ from __future__ import annotations
 import contextlib
 import fcntl
 import os
+import tempfile
+from pathlib import Path
 
 import pytest
 from hypothesis import HealthCheck, settings
 
 import swarmctl.bus.broker
+from flight_starvation import starvation_evidence
 from free_ports import free_port
 from swarm_configs import fly_json, swarm_config
 from swarmctl.bus.broker import BrokerError, EmbeddedBroker, MosquittoBroker
@@ -49,10 +56,48 @@ settings.load_profile(os.environ.get("HYPOTHESIS_PROFILE", "ci"))
 
 #: Session fixtures that fly once for the tests of several modules (grouped on one xdist worker).
 SHARED_FLIGHTS = ("shipped_chain_flight",)
+#: The folder a flight test flies in (its ``tmp_path``), read when it fails.
+_FLIGHT_DIR = pytest.StashKey[Path]()
+#: File the workers append their starvation reruns to; the controller prints it at the end.
+_RERUN_LOG = "SWARMCTL_TEST_RERUN_LOG"
+
+
+def pytest_configure(config):
+    if not hasattr(config, "workerinput") and _RERUN_LOG not in os.environ:  # the controller: before its workers
+        fd, path = tempfile.mkstemp(prefix="swarmctl-reruns-", suffix=".txt")
+        os.close(fd)
+        os.environ[_RERUN_LOG] = path
+
+
+def _rerun_if_starved(item):
+    """pytest-rerunfailures' condition for ``item``: True (fly it again) when its flight folder shows
+    CPU starvation; the rerun is logged with the failure and the evidence."""
+    def condition(error) -> bool:
+        evidence = starvation_evidence(item.stash.get(_FLIGHT_DIR, None))
+        if evidence and (log := os.environ.get(_RERUN_LOG)):
+            again = getattr(item, "execution_count", 1) > 1  # the rerun failed too: it fails the run
+            with open(log, "a") as f:
+                f.write(f"{item.nodeid}{' (failed again, starved again)' if again else ''}\n"
+                        f"    failed: {type(error).__name__}: {str(error)[:400]!r}\n    starved: {evidence}\n")
+        return evidence is not None
+    return condition
+
+
+def pytest_terminal_summary(terminalreporter, config):
+    log = os.environ.get(_RERUN_LOG)
+    if hasattr(config, "workerinput") or not log or not os.path.exists(log):
+        return
+    text = Path(log).read_text()
+    if text:
+        terminalreporter.section("flights flown again: their first flight was starved of CPU")
+        terminalreporter.write(text)
+    os.unlink(log)
 
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
+        if item.get_closest_marker("slow") is not None or item.get_closest_marker("alone") is not None:
+            item.add_marker(pytest.mark.flaky(reruns=1, condition=_rerun_if_starved(item)))
         info = getattr(item, "_fixtureinfo", None)
         names = info.names_closure if info is not None else ()
         defs = info.name2fixturedefs.values() if info is not None else ()
@@ -86,6 +131,7 @@ def _flights_share_the_machine(request, tmp_path_factory):
     if not alone and request.node.get_closest_marker("slow") is None:
         yield
         return
+    request.node.stash[_FLIGHT_DIR] = request.getfixturevalue("tmp_path")
     with cpu_share(tmp_path_factory, alone):
         yield
 
