@@ -5,8 +5,9 @@ warnings) on the premise that its processes ran on time. On a 2-core machine run
 pytest workers that premise sometimes fails: two flights side by side, or a flight beside a
 CPU-heavy unit test, and one process waits 0.1-0.25 s for a core. Such a flight's quality
 checks then fail for the machine, not for the code. Its logs show it, where a healthy flight's
-never do (docs/testing.md, "Flakiness"; measured over one suite run's 60 flights: healthy agents'
-largest gap between two ticks 0.027-0.056 s at 50 Hz, the two starved flights 0.170-0.245 s):
+never do (docs/testing.md, "A flight starved of CPU is flown once more"; one suite run's 32 flight
+tests, 88 agent logs: the healthy agents' largest gap between two ticks 0.027-0.056 s at 50 Hz,
+the two starved flights' 0.170-0.245 s):
 
 * an agent's tick came more than ``TICK_GAP_PERIODS`` periods after the one before (its
   process did not run), in a flying mode;
@@ -26,10 +27,10 @@ import statistics
 from pathlib import Path
 
 from swarmctl.flight_log import read_log
+from swarmctl.modes import FLYING_MODES
 
 #: A tick this many median periods after the one before means the agent's process was not running.
 TICK_GAP_PERIODS = 5.0
-_FLYING = {"climb", "ready", "profile", "hold", "excite"}
 _DROPPED = re.compile(r"natnet emulator: sent \d+ frames, dropped (\d+) ")
 
 
@@ -42,7 +43,7 @@ def tick_gap_evidence(csv_path: Path) -> str | None:
     if "tick_dt_s" not in cols or "mode" not in cols:
         return None
     gaps = [dt for dt, mode in zip(cols["tick_dt_s"], cols["mode"], strict=True)
-            if mode in _FLYING and isinstance(dt, float) and math.isfinite(dt) and dt > 0.0]
+            if mode in FLYING_MODES and isinstance(dt, float) and math.isfinite(dt) and dt > 0.0]
     if len(gaps) < 50:
         return None
     period_s = statistics.median(gaps)
