@@ -96,7 +96,8 @@ def pytest_terminal_summary(terminalreporter, config):
 
 def pytest_collection_modifyitems(config, items):
     for item in items:
-        if item.get_closest_marker("slow") is not None or item.get_closest_marker("alone") is not None:
+        flight = item.get_closest_marker("slow") is not None or item.get_closest_marker("alone") is not None
+        if flight and item.get_closest_marker("flaky") is None:  # a test's own flaky(reruns=0) opts out
             item.add_marker(pytest.mark.flaky(reruns=1, condition=_rerun_if_starved(item)))
         info = getattr(item, "_fixtureinfo", None)
         names = info.names_closure if info is not None else ()

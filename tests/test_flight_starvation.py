@@ -75,9 +75,10 @@ def test_the_evidence_of_a_folder_names_every_starved_drone_once(tmp_path):
 
 
 def test_only_a_starved_failure_is_flown_again_and_it_is_listed(pytester, monkeypatch):
-    """The suite's own conftest, in a pytest run of three slow tests: one fails in a starved flight,
+    """The suite's own conftest, in a pytest run of four slow tests: one fails in a starved flight,
     then passes (flown again, listed with its evidence); one fails without evidence (not flown
-    again); one fails starved twice (fails)."""
+    again); one fails starved twice (fails); one that opted out (``flaky(reruns=0)``) is not flown
+    again."""
     monkeypatch.delenv("SWARMCTL_TEST_RERUN_LOG", raising=False)
     monkeypatch.setenv("PYTHONPATH", str(TESTS))
     pytester.makepyfile(test_inner=textwrap.dedent("""
@@ -102,13 +103,19 @@ def test_only_a_starved_failure_is_flown_again_and_it_is_listed(pytester, monkey
         def test_starved_twice(tmp_path):
             starved_flight(tmp_path)
             assert False, "still starved"
+
+        @pytest.mark.flaky(reruns=0)  # a test that stalls its own agents opts out
+        def test_opted_out(tmp_path):
+            starved_flight(tmp_path)
+            assert False, "stalled on purpose"
     """))
     result = pytester.runpytest_subprocess("-p", "conftest", "-p", "no:cacheprovider", "-q")
     outcomes = result.parseoutcomes()
-    assert (outcomes["passed"], outcomes["failed"], outcomes["rerun"]) == (1, 2, 2), outcomes
+    assert (outcomes["passed"], outcomes["failed"], outcomes["rerun"]) == (1, 3, 2), outcomes
     out = result.stdout.str()
     assert "flights flown again: their first flight was starved of CPU" in out
     assert "test_inner.py::test_starved_once\n    failed: AssertionError: 'sync 0.41 m apart" in out
     assert "starved: r/mock fleet: the NatNet emulator dropped 3 frames late (short of CPU)" in out
     listed = out.split("flights flown again")[1].split("short test summary")[0]
-    assert "test_a_real_failure" not in listed and "test_starved_twice (failed again, starved again)" in listed
+    assert "test_a_real_failure" not in listed and "test_opted_out" not in listed
+    assert "test_starved_twice (failed again, starved again)" in listed

@@ -347,6 +347,7 @@ async def test_app_rows_then_l_lands_every_vehicle(tmp_path, mosquitto_broker):
 
 @pytest.mark.slow
 @pytest.mark.alone  # a --distributed flight (five processes) and the app in this worker's loop
+@pytest.mark.flaky(reruns=0)  # it stops an agent (SIGSTOP): its tick gap is no sign of a starved machine
 @MONITOR_APP_FLIGHT
 async def test_app_shows_a_killed_agent_offline(tmp_path, mosquitto_broker):
     """Without --graph: the drones are discovered through the wildcard subscription."""
