@@ -73,6 +73,8 @@ def _rerun_if_starved(item):
     """pytest-rerunfailures' condition for ``item``: True (fly it again) when its flight folder shows
     CPU starvation; the rerun is logged with the failure and the evidence."""
     def condition(error) -> bool:
+        if error is None:  # asked after every attempt, a passing one too: nothing to fly again
+            return False
         evidence = starvation_evidence(item.stash.get(_FLIGHT_DIR, None))
         if evidence and (log := os.environ.get(_RERUN_LOG)):
             again = getattr(item, "execution_count", 1) > 1  # the rerun failed too: it fails the run

@@ -75,10 +75,10 @@ def test_the_evidence_of_a_folder_names_every_starved_drone_once(tmp_path):
 
 
 def test_only_a_starved_failure_is_flown_again_and_it_is_listed(pytester, monkeypatch):
-    """The suite's own conftest, in a pytest run of four slow tests: one fails in a starved flight,
+    """The suite's own conftest, in a pytest run of five slow tests: one fails in a starved flight,
     then passes (flown again, listed with its evidence); one fails without evidence (not flown
     again); one fails starved twice (fails); one that opted out (``flaky(reruns=0)``) is not flown
-    again."""
+    again; one passes in a starved flight (not listed)."""
     monkeypatch.delenv("SWARMCTL_TEST_RERUN_LOG", raising=False)
     monkeypatch.setenv("PYTHONPATH", str(TESTS))
     pytester.makepyfile(test_inner=textwrap.dedent("""
@@ -100,6 +100,9 @@ def test_only_a_starved_failure_is_flown_again_and_it_is_listed(pytester, monkey
         def test_a_real_failure(tmp_path):
             assert False, "wrong sign"
 
+        def test_starved_but_passing(tmp_path):
+            starved_flight(tmp_path)  # its logs show starvation, and it passed: not listed
+
         def test_starved_twice(tmp_path):
             starved_flight(tmp_path)
             assert False, "still starved"
@@ -111,11 +114,11 @@ def test_only_a_starved_failure_is_flown_again_and_it_is_listed(pytester, monkey
     """))
     result = pytester.runpytest_subprocess("-p", "conftest", "-p", "no:cacheprovider", "-q")
     outcomes = result.parseoutcomes()
-    assert (outcomes["passed"], outcomes["failed"], outcomes["rerun"]) == (1, 3, 2), outcomes
+    assert (outcomes["passed"], outcomes["failed"], outcomes["rerun"]) == (2, 3, 2), outcomes
     out = result.stdout.str()
     assert "flights flown again: their first flight was starved of CPU" in out
     assert "test_inner.py::test_starved_once\n    failed: AssertionError: 'sync 0.41 m apart" in out
     assert "starved: r/mock fleet: the NatNet emulator dropped 3 frames late (short of CPU)" in out
     listed = out.split("flights flown again")[1].split("short test summary")[0]
-    assert "test_a_real_failure" not in listed and "test_opted_out" not in listed
+    assert "test_a_real_failure" not in listed and "test_opted_out" not in listed and "passing" not in listed
     assert "test_starved_twice (failed again, starved again)" in listed
