@@ -11,6 +11,10 @@ the two starved flights' 0.170-0.245 s):
 
 * an agent's tick came more than ``TICK_GAP_PERIODS`` periods after the one before (its
   process did not run), in a flying mode;
+* an agent's vehicle telemetry (altitude and v_z) stayed the same for more than
+  ``TICK_GAP_PERIODS`` ticks in a row in a flying mode: the vehicle's process, or MAVSDK's receive
+  path, did not run (the failed wheel flight of docs/testing.md: 8-10 ticks, and a climb into the
+  |v_z| failsafe; healthy flights 4-5 at most);
 * the mock fleet's NatNet emulator dropped frames it was more than 25 ms late for (it says so
   itself: "this process was short of CPU").
 
@@ -54,6 +58,28 @@ def tick_gap_evidence(csv_path: Path) -> str | None:
             f"(> {TICK_GAP_PERIODS:g} x its median period {period_s * 1000:.1f} ms)")
 
 
+def stale_telemetry_evidence(csv_path: Path) -> str | None:
+    """The longest run of ticks on one telemetry sample (the same altitude and v_z, in a flying mode,
+    not resting on the ground) of one agent's log, if it passes ``TICK_GAP_PERIODS`` ticks."""
+    try:
+        cols = read_log(csv_path)
+    except (OSError, ValueError, KeyError):
+        return None
+    if not {"mode", "z_m", "vz_mps"} <= cols.keys():
+        return None
+    longest = run = 0
+    previous = None
+    for mode, z_m, vz_mps in zip(cols["mode"], cols["z_m"], cols["vz_mps"], strict=True):
+        resting = vz_mps == 0.0  # on the ground before the climb lifts it: the estimate is exactly still
+        sample = (z_m, vz_mps) if mode in FLYING_MODES and not resting else None
+        run = run + 1 if sample is not None and sample == previous else (1 if sample is not None else 0)
+        previous = sample
+        longest = max(longest, run)
+    if longest <= TICK_GAP_PERIODS:
+        return None
+    return f"{csv_path.stem}: {longest} ticks in a row on one telemetry sample (> {TICK_GAP_PERIODS:g})"
+
+
 def emulator_evidence(fleet_log: Path) -> str | None:
     """The emulator's own count of frames it dropped late, if any."""
     try:
@@ -72,8 +98,11 @@ def starvation_evidence(folder: Path | None) -> str | None:
     found: dict[Path, str] = {}  # by resolved path: a folder reached twice (a symlink) counts once
     for events in sorted(Path(folder).rglob("*.events.jsonl")):
         csv_path = events.with_name(events.name.removesuffix(".events.jsonl") + ".csv")
-        if csv_path.is_file() and (why := tick_gap_evidence(csv_path)):
-            found[csv_path.resolve()] = f"{csv_path.parent.name}/{why}"
+        if not csv_path.is_file():
+            continue
+        whys = [why for why in (tick_gap_evidence(csv_path), stale_telemetry_evidence(csv_path)) if why]
+        if whys:
+            found[csv_path.resolve()] = f"{csv_path.parent.name}/" + ", ".join(whys)
     for log in sorted(Path(folder).rglob("mock_fleet.log")):
         if why := emulator_evidence(log):
             found[log.resolve()] = f"{log.parent.name}/{why}"

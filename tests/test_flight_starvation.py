@@ -7,7 +7,13 @@ import math
 import textwrap
 from pathlib import Path
 
-from flight_starvation import TICK_GAP_PERIODS, emulator_evidence, starvation_evidence, tick_gap_evidence
+from flight_starvation import (
+    TICK_GAP_PERIODS,
+    emulator_evidence,
+    stale_telemetry_evidence,
+    starvation_evidence,
+    tick_gap_evidence,
+)
 from swarmctl.flight_log import FlightLog
 
 pytest_plugins = ["pytester"]
@@ -49,6 +55,29 @@ def test_the_gap_limit_is_five_median_periods_in_the_flying_modes_only(tmp_path)
     # the descent and the ground are not real time (the agent polls PX4 at 10 Hz there)
     assert tick_gap_evidence(agent_log(tmp_path, "c", [*flat, ("land", 0.3), ("landed", 2.0)])) is None
     assert tick_gap_evidence(agent_log(tmp_path, "d", [("profile", 0.02)] * 10 + [("profile", 1.0)])) is None  # < 50
+
+
+def telemetry_log(folder: Path, drone: str, samples: list[tuple[str, float, float]]) -> Path:
+    """A drone's log with one row per tick ``(mode, z_m, vz_mps)``, 50 Hz."""
+    log = FlightLog(folder / f"{drone}.csv", ["t_s", "mode", "z_m", "vz_mps", "tick_dt_s"])
+    for k, (mode, z, vz) in enumerate(samples):
+        log.row([0.02 * k, mode, z, vz, 0.02])
+    log.close()
+    return folder / f"{drone}.csv"
+
+
+def test_ticks_on_one_telemetry_sample_past_five_are_evidence(tmp_path):
+    moving = [("climb", -0.01 * k, -0.5) for k in range(100)]
+    assert stale_telemetry_evidence(telemetry_log(tmp_path, "a", moving)) is None
+    five = [*moving, *[("climb", -1.0, -0.5)] * 5, *moving]
+    assert stale_telemetry_evidence(telemetry_log(tmp_path, "b", five)) is None
+    six = [*moving, *[("profile", -1.0, -0.5)] * 6, *moving]
+    why = stale_telemetry_evidence(telemetry_log(tmp_path, "c", six))
+    assert why == "c: 6 ticks in a row on one telemetry sample (> 5)"
+    on_ground = [*[("climb", 0.0, 0.0)] * 20, *moving]  # at rest before the climb lifts it
+    assert stale_telemetry_evidence(telemetry_log(tmp_path, "d", on_ground)) is None
+    landing = [*moving, *[("land", -1.0, -0.5)] * 20]  # PX4 lands it: not the agent's real-time loop
+    assert stale_telemetry_evidence(telemetry_log(tmp_path, "e", landing)) is None
 
 
 def test_the_emulator_says_when_it_dropped_frames(tmp_path):
