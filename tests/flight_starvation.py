@@ -14,7 +14,7 @@ the two starved flights' 0.170-0.245 s):
 * an agent's vehicle telemetry (altitude and v_z) stayed the same for more than
   ``TICK_GAP_PERIODS`` ticks in a row in a flying mode: the vehicle's process, or MAVSDK's receive
   path, did not run (the failed wheel flight of docs/testing.md: 8-10 ticks, and a climb into the
-  |v_z| failsafe; healthy flights 4-5 at most);
+  |v_z| failsafe; the other flights of the kept runs 5 at most);
 * the mock fleet's NatNet emulator dropped frames it was more than 25 ms late for (it says so
   itself: "this process was short of CPU").
 
