@@ -18,7 +18,8 @@ Parallel runs (``scripts/test.sh`` runs pytest-xdist workers, ``--dist loadgroup
   a mocap flight (1.1 of the 2 cores), a process pool, a wheel build -- waits until no other flight
   runs and keeps any from starting until it is done (docs/performance.md);
 - a ``slow`` test that fails in a flight whose own logs show it was starved of CPU (an agent's
-  tick 5 periods late, the NatNet emulator dropping late frames: :mod:`flight_starvation`) is
+  tick 5 periods late, its telemetry stuck on one sample for more than 5 ticks, the NatNet
+  emulator dropping late frames: :mod:`flight_starvation`) is
   flown once more (pytest-rerunfailures); every such rerun is listed, with its evidence, at the
   end of the run. A failure without that evidence, or a second one, fails the run.
 """
