@@ -219,6 +219,57 @@ async def test_a_pilot_who_takes_over_during_the_landing_gets_the_vehicle(tmp_pa
     assert "under PX4's control" in lead[-1][1]
 
 
+async def test_a_refused_land_stops_the_setpoints_and_px4s_failsafe_then_the_retry_lands_it(
+        tmp_path, mosquitto_broker):
+    """PX4 refuses AUTO.LAND without a valid local position (its mode requirements: indoors after a
+    mocap loss). Before, the agent logged the error and went on as if landing, while MAVSDK re-sent
+    the last setpoint at 20 Hz: PX4 stayed in OFFBOARD, flying it, for as long as the agent ran.
+    Now the setpoints stop at the refusal, PX4's offboard-loss failsafe takes the vehicle (HOLD, no
+    RC), and the agent asks again every LAND_RETRY_S until PX4 accepts and lands it."""
+    from pymavlink import mavutil
+
+    from swarmctl.sim.px4_modes import FlightMode, Outcome
+
+    def edit(data):
+        data["profile"]["duration_s"] = 60.0
+        data["drones"][0].setdefault("sim", {})["offboard_loss_action"] = "hold"  # PX4 without RC
+
+    stack = contextlib.AsyncExitStack()
+    _cfg, vehicles, leader, f1, run_dir = await stack.enter_async_context(
+        leader_and_follower(tmp_path, mosquitto_broker.url, edit))
+    logic = vehicles[0].logic
+    accept_mode = logic.set_mode
+    refused = []
+
+    def refuse_land_until_held_once(t_s, mode):  # refuses in OFFBOARD, and once more in HOLD
+        if mode is FlightMode.AUTO_LAND and (
+                logic.mode is FlightMode.OFFBOARD or FlightMode.AUTO_LOITER not in refused):
+            refused.append(logic.mode)
+            return Outcome(mavutil.mavlink.MAV_RESULT_DENIED)
+        return accept_mode(t_s, mode)
+
+    try:
+        tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
+        await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
+        logic.set_mode = refuse_land_until_held_once
+        leader.request_stop()  # Ctrl-C: the agent asks PX4 to land
+        await wait_for(lambda: leader.mode == "released", 10, "leader released at the refusal")
+        setpoints = vehicles[0].counters.by_type["SET_ATTITUDE_TARGET"]
+        await wait_for(lambda: logic.mode is FlightMode.AUTO_LOITER, 10, "PX4's offboard-loss failsafe")
+        assert vehicles[0].counters.by_type["SET_ATTITUDE_TARGET"] <= setpoints + 2  # the stream stopped
+        results = await asyncio.wait_for(asyncio.gather(*tasks), 90)
+    finally:
+        await stack.aclose()
+    assert all(r.landed for r in results), results
+    assert refused[0] is FlightMode.OFFBOARD and refused[-1] is FlightMode.AUTO_LOITER, refused
+    assert vehicles[0].counters.commands[mavutil.mavlink.MAV_CMD_NAV_LAND] == len(refused) + 1
+    lead = mode_changes(run_dir, "leader")
+    assert [m for m, _ in lead][-3:] == ["land", "released", "landed"], lead
+    assert lead[-2][1].startswith("PX4 refused to land ("), lead
+    notes = [e.get("note", "") for e in read_events(run_dir / "leader.events.jsonl") if e["event"] == "command"]
+    assert f"accepted after {len(refused)} refusal(s)" in notes, notes
+
+
 async def test_a_forged_heartbeat_does_not_release_the_vehicle_and_a_released_one_still_lands(
         tmp_path, mosquitto_broker):
     """Issue 12: one spoofed HEARTBEAT (POSCTL, the leader's system id) put its agent in `released` for

@@ -20,7 +20,7 @@ from swarmctl.agent import DESCENT_PERIOD_S, Agent
 from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg, StatusMsg
 from swarmctl.config import load_swarm
 from swarmctl.control.followers import make_follower_law
-from swarmctl.failsafe import RELEASE_CONFIRM_S
+from swarmctl.failsafe import LAND_RETRY_S, RELEASE_CONFIRM_S
 from swarmctl.flight_log import read_events
 from swarmctl.link.drone_link import LinkError
 from swarmctl.modes import AgentMode
@@ -49,6 +49,8 @@ class FakeLink:
         self.armed = False
         self.commands: list[str] = []
         self.kill_fails = False  # True: the kill command is not acknowledged (a lost link)
+        self.land_refusals = 0  # land commands PX4 refuses before it accepts one (no local position)
+        self.land_hangs = False  # True: a land command is never answered
         self.state = VehicleState()
         self.sample()
 
@@ -96,6 +98,11 @@ class FakeLink:
 
     async def land(self) -> None:  # PX4's AUTO.LAND; the test steps (or does not step) the descent
         self.commands.append("land")
+        if self.land_hangs:
+            await asyncio.Event().wait()
+        if self.land_refusals > 0:
+            self.land_refusals -= 1
+            raise LinkError("fake vehicle: land refused: COMMAND_DENIED")
         self.flight_mode = "LAND"
         self.sample()
 
@@ -458,3 +465,91 @@ def test_a_pilot_who_takes_over_during_the_landing_gets_the_vehicle(tmp_path):
     assert [m for m, _ in modes][-4:] == ["land", "released", "kill", "killed"], modes
     assert modes[-3][1] == ("PX4 left its landing (now POSCTL, no LAND report for 1.5 s): control left to "
                             "the pilot"), modes
+
+
+def _told_to_land(agent: Agent, link: FakeLink, clock: Clock) -> None:
+    """The leader climbing, then told to land by the ground (mode ``land``, nothing sent yet)."""
+    fly(agent, link, clock, 3.0)
+    agent.request_stop(CommandAction.LAND, "from gcs")
+    fly(agent, link, clock, 0.1)
+    assert agent.mode == AgentMode.LAND, agent.mode
+
+
+async def _until(pred, what: str, timeout_s: float = 5.0) -> None:
+    try:
+        async with asyncio.timeout(timeout_s):
+            while not pred():
+                await asyncio.sleep(0.01)
+    except TimeoutError:
+        raise AssertionError(f"timed out waiting for: {what}") from None
+
+
+def test_a_refused_land_stops_the_setpoints_and_is_asked_again_until_px4_lands(tmp_path):
+    """PX4 refuses AUTO.LAND twice (as it does without a local position). The agent stops MAVSDK's
+    re-send of its last setpoint at once (before, the vehicle flew that setpoint on, in OFFBOARD,
+    while the agent waited 60 s for a touchdown), PX4's offboard-loss failsafe holds the vehicle,
+    and the land command goes again every ``LAND_RETRY_S`` of the agent's clock until accepted."""
+    agent, link, _bus, clock = make_agent(tmp_path, "leader")
+    _told_to_land(agent, link, clock)
+    link.land_refusals = 2
+
+    async def scenario() -> None:
+        landing = asyncio.create_task(agent._finish())
+        await _until(lambda: agent.mode == AgentMode.RELEASED, "released")
+        assert link.commands == ["land", "release"], link.commands  # the setpoints stop with the refusal
+        link.flight_mode = "HOLD"  # PX4's offboard-loss failsafe (no RC)
+        link.sample()
+        await asyncio.sleep(5 * DESCENT_PERIOD_S)
+        assert link.commands == ["land", "release"], link.commands  # not before LAND_RETRY_S
+        for n_land in (2, 3):
+            clock.t_s += LAND_RETRY_S
+            await _until(lambda n=n_land: link.commands.count("land") == n, f"land command {n_land}")
+        await _until(lambda: link.flight_mode == "LAND", "PX4 lands")
+        clock.t_s += 3 * LAND_RETRY_S
+        await asyncio.sleep(5 * DESCENT_PERIOD_S)
+        assert link.commands.count("land") == 3, link.commands  # accepted: asked no more
+        link.plant.position_ned_m[2] = 0.0  # touchdown, auto-disarm
+        link.plant.on_ground, link.armed = True, False
+        link.sample()
+        await asyncio.wait_for(landing, 5.0)
+
+    asyncio.run(scenario())
+    assert agent.mode == AgentMode.LANDED, (agent.mode, agent.reason)
+    events = read_events(tmp_path / "run" / "leader.events.jsonl")
+    modes = [(e["new"], e["reason"]) for e in events if e["event"] == "mode"]
+    assert [m for m, _ in modes][-3:] == ["land", "released", "landed"], modes
+    assert modes[-2][1] == ("PX4 refused to land (fake vehicle: land refused: COMMAND_DENIED): setpoints "
+                            "stopped, PX4's offboard-loss failsafe has the vehicle; land asked again every 1 s")
+    notes = [e.get("note") or e.get("message") for e in events if e["event"] in ("command", "error")]
+    assert "land refused (2 times): fake vehicle: land refused: COMMAND_DENIED" in notes, notes
+    assert "accepted after 2 refusal(s)" in notes, notes
+
+
+def test_a_refused_land_is_not_asked_again_once_a_pilot_flies_and_a_kill_is_not_held_up(tmp_path):
+    """PX4 refuses every land command. Once the vehicle reports a mode a pilot chose (POSCTL) the
+    agent stops asking (it would fight the pilot); the operator's kill still cuts the motors while
+    a land command hangs unanswered (a lossy link)."""
+    agent, link, _bus, clock = make_agent(tmp_path, "leader")
+    _told_to_land(agent, link, clock)
+    link.land_refusals = 10**6
+
+    async def scenario() -> None:
+        landing = asyncio.create_task(agent._finish())
+        await _until(lambda: agent.mode == AgentMode.RELEASED, "released")
+        link.flight_mode = "POSCTL"
+        link.sample()
+        clock.t_s += 5 * LAND_RETRY_S
+        await asyncio.sleep(5 * DESCENT_PERIOD_S)
+        assert link.commands == ["land", "release"], link.commands  # no retry in the pilot's mode
+        link.flight_mode, link.land_hangs = "HOLD", True  # the pilot hands over; the link degrades
+        link.sample()
+        await asyncio.sleep(3 * DESCENT_PERIOD_S)
+        assert link.commands == ["land", "release"], link.commands  # the retries ended for good
+        agent.request_stop(CommandAction.LAND, "from gcs")  # the operator's land: one more, it hangs
+        await _until(lambda: link.commands.count("land") == 2, "the operator's land")
+        agent.request_stop(CommandAction.KILL, "from gcs")
+        await asyncio.wait_for(landing, 5.0)
+
+    asyncio.run(scenario())
+    assert agent.mode == AgentMode.KILLED, (agent.mode, agent.reason)
+    assert link.commands == ["land", "release", "land", "kill"], link.commands

@@ -11,6 +11,7 @@ from swarmctl.config import FailsafeConfig
 from swarmctl.failsafe import (
     RELEASE_CONFIRM_S,
     land_reason,
+    land_retry_wanted,
     landing_taken_over_reason,
     released_reason,
     sync_lost_reason,
@@ -227,3 +228,15 @@ def test_sync_lost_exactly_past_the_limit_not_at_it():
     assert why == ("sync lost: v_z error to in-neighbour f1 0.75 m/s RMS (over ~4 s) above "
                    "failsafe.sync_lost_rms_mps (0.75 m/s)")
     assert "1.00 m/s RMS" in sync_lost_reason(1.0, limits, "f1")
+
+
+@pytest.mark.parametrize("mode, wanted", [
+    ("OFFBOARD", True),  # PX4 still flies the last setpoint until COM_OF_LOSS_T
+    ("HOLD", True),  # where the offboard-loss failsafe leaves a vehicle without RC
+    ("UNKNOWN", True),  # no report yet: the mode the agent left it in
+    ("LAND", False),  # PX4 lands it already
+    ("POSCTL", False), ("ALTCTL", False), ("MANUAL", False), ("STABILIZED", False),  # a pilot flies
+    ("RETURN_TO_LAUNCH", False), ("MISSION", False),  # someone chose PX4's own plan
+])
+def test_a_refused_landing_is_asked_again_only_where_no_one_else_chose_how_the_vehicle_flies(mode, wanted):
+    assert land_retry_wanted(replace(HEALTHY, flight_mode=mode)) is wanted

@@ -48,8 +48,10 @@ from swarmctl.control.pid import PID, AltitudeCascade, PIDGains
 from swarmctl.control.reference import PRBS, SquareWave
 from swarmctl.control.thrust import ThrustMap
 from swarmctl.failsafe import (
+    LAND_RETRY_S,
     disarmed_reason,
     land_reason,
+    land_retry_wanted,
     landing_taken_over_reason,
     released_reason,
     sync_lost_reason,
@@ -891,12 +893,19 @@ class Agent:
         ``kill`` command on the way ends it in mode ``kill`` (:meth:`_finish` cuts the motors): the
         operator's last resort must work while PX4 lands too (a vehicle descending onto something,
         or drifting on a bad estimate after a mocap loss). A pilot who takes over on the way (PX4
-        leaves LAND) gets the vehicle: the agent watches as in ``released``."""
+        leaves LAND) gets the vehicle: the agent watches as in ``released``. A land command PX4
+        refuses (no local position, or no acknowledgement) must not leave the vehicle flying the
+        last setpoint, which MAVSDK would re-send for as long as it runs: the agent stops the
+        setpoints, PX4's offboard-loss failsafe takes the vehicle (``released``), and the landing is
+        asked for again every ``LAND_RETRY_S`` (:meth:`_watch_released`)."""
         land_sent_s = self._clock()
         try:
             await self.link.land()
         except LinkError as err:
-            self.flog.event("error", message=str(err))
+            self.set_mode(AgentMode.RELEASED, f"PX4 refused to land ({err}): setpoints stopped, PX4's "
+                          f"offboard-loss failsafe has the vehicle; land asked again every {LAND_RETRY_S:g} s")
+            await self._watch_released(land_refused=True)
+            return
         deadline = time.monotonic() + timeout_s
         while time.monotonic() < deadline:
             st = self.link.state
@@ -918,35 +927,59 @@ class Agent:
         self.set_mode(AgentMode.FAILED, f"not landed {timeout_s:g} s after the land command")
         self._log_descent_row(DESCENT_PERIOD_S)
 
-    async def _watch_released(self, timeout_s: float = 600.0) -> None:
+    async def _watch_released(self, timeout_s: float = 600.0, land_refused: bool = False) -> None:
         """PX4 (or the pilot) has the vehicle: send nothing, wait until it is down and disarmed.
 
         A ground ``land`` or Ctrl-C still lands it (PX4 AUTO.LAND), a ``kill`` still cuts the motors:
-        the operator's stop always works, whoever flies the vehicle."""
+        the operator's stop always works, whoever flies the vehicle. ``land_refused``: PX4 refused
+        the agent's land command. A land command (the operator's, or the refused one) PX4 refuses
+        is sent again every ``LAND_RETRY_S`` (on the agent's clock) while
+        :func:`~swarmctl.failsafe.land_retry_wanted` says so; none holds up a kill."""
         self.link.release_offboard()
         deadline = time.monotonic() + timeout_s
-        landing = False
-        while time.monotonic() < deadline:
-            st = self.link.state
-            self._publish_descent()
-            self._log_descent_row(DESCENT_PERIOD_S)
-            if st.landed_state == "ON_GROUND" and not st.armed:
-                self.set_mode(AgentMode.LANDED, f"on ground and disarmed under PX4's control ({self.reason})")
+        asking, landing = land_refused, False  # PX4 is being asked to land / has accepted
+        send_now = False  # the operator's land goes out once whatever the vehicle's mode
+        attempt: asyncio.Future | None = None  # a land command sent, not answered yet
+        next_try_s = self._clock() + LAND_RETRY_S
+        refusals = int(land_refused)
+        try:
+            while time.monotonic() < deadline:
+                st = self.link.state
+                self._publish_descent()
                 self._log_descent_row(DESCENT_PERIOD_S)
-                return
-            if self._pending_cmd is CommandAction.KILL:
-                self.set_mode(AgentMode.KILL, f"kill command ({self._pending_why})")
-                return
-            if self._pending_cmd is not None and not landing:
-                why = f"{self._pending_cmd.value} command ({self._pending_why}) while released"
-                self._pending_cmd = None
-                try:
-                    await self.link.land()
-                    landing = True
-                    self.flog.event("command", action="land", note=why)
-                except LinkError as err:
-                    self.flog.event("error", message=f"{why}: {err}")
-            await asyncio.sleep(DESCENT_PERIOD_S)
+                if st.landed_state == "ON_GROUND" and not st.armed:
+                    self.set_mode(AgentMode.LANDED, f"on ground and disarmed under PX4's control ({self.reason})")
+                    self._log_descent_row(DESCENT_PERIOD_S)
+                    return
+                if self._pending_cmd is CommandAction.KILL:
+                    self.set_mode(AgentMode.KILL, f"kill command ({self._pending_why})")
+                    return
+                if self._pending_cmd is not None:
+                    self.flog.event("command", action="land", note=f"{self._pending_cmd.value} command "
+                                    f"({self._pending_why}) while released")
+                    self._pending_cmd = None
+                    if not landing and not asking:
+                        asking = send_now = True
+                if asking and attempt is not None and attempt.done():
+                    err, attempt = attempt.exception(), None
+                    if err is None:
+                        asking, landing = False, True
+                        self.flog.event("command", action="land", note=f"accepted after {refusals} refusal(s)")
+                    else:
+                        refusals += 1
+                        self.flog.event("error", message=f"land refused ({refusals} times): {err}")
+                if asking and attempt is None:
+                    if not send_now and not land_retry_wanted(st):
+                        asking = False
+                        self.flog.event("command", action="land",
+                                        note=f"asked no more: the vehicle reports {st.flight_mode}")
+                    elif send_now or self._clock() >= next_try_s:
+                        send_now, next_try_s = False, self._clock() + LAND_RETRY_S
+                        attempt = asyncio.ensure_future(self.link.land())
+                await asyncio.sleep(DESCENT_PERIOD_S)
+        finally:
+            if attempt is not None and not attempt.done():
+                attempt.cancel()
         self.set_mode(AgentMode.FAILED, f"still flying {timeout_s:g} s after PX4 took over")
 
     async def _finish(self) -> None:

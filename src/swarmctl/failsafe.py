@@ -4,7 +4,7 @@ Pure: the decision is a function of the latest telemetry, the time and the confi
 thresholds, so every rule is unit-tested without a vehicle. The agent calls
 :func:`released_reason` and :func:`land_reason` every tick while it flies: the first hands the
 vehicle over to PX4 (no more commands), the second lands it (PX4 AUTO.LAND) with the reason;
-:func:`landing_taken_over_reason` while PX4 lands it.
+:func:`landing_taken_over_reason` while PX4 lands it, :func:`land_retry_wanted` when PX4 refused to.
 Failures of the *peers* (a stale or landing in-neighbour) are decided in the agent, because they
 have a hold state in between; the table of all failures and their states is in
 docs/architecture.md. A follower's lost synchronization (:func:`sync_mean_square`,
@@ -65,6 +65,28 @@ def landing_taken_over_reason(state: VehicleState, now_s: float, land_sent_s: fl
         return None
     return (f"PX4 left its landing (now {state.flight_mode}, no LAND report for {quiet_s:.1f} s): "
             "control left to the pilot")
+
+
+#: How often a refused land command is sent again [s] (:func:`land_retry_wanted`).
+LAND_RETRY_S = 1.0
+
+#: The vehicle's modes in which a refused landing is asked for again: OFFBOARD (PX4 flies the last
+#: setpoint until its offboard-loss failsafe, ``COM_OF_LOSS_T``) and HOLD (where that failsafe leaves
+#: a vehicle without RC). In any other mode someone chose how it flies: a pilot, or PX4's own landing.
+LAND_RETRY_MODES = frozenset({"OFFBOARD", "HOLD"})
+
+
+def land_retry_wanted(state: VehicleState) -> bool:
+    """Whether to send a refused land command again, given the vehicle's latest report.
+
+    PX4 refuses AUTO.LAND without a valid local position (its mode requirements), and a command
+    can go unacknowledged on a lossy link while the setpoints still get through. The agent then
+    stops streaming setpoints (MAVSDK would re-send the last one for as long as it runs, and PX4,
+    still in OFFBOARD, would fly it) and asks again every :data:`LAND_RETRY_S` while the vehicle
+    reports a mode of :data:`LAND_RETRY_MODES`; a pilot's mode ends the retries, as does PX4's
+    LAND. ``UNKNOWN`` (no report yet) counts as OFFBOARD, the mode the agent left it in.
+    """
+    return state.flight_mode in LAND_RETRY_MODES or state.flight_mode == "UNKNOWN"
 
 
 def disarmed_reason(state: VehicleState, now_s: float, confirm_s: float = RELEASE_CONFIRM_S) -> str | None:
