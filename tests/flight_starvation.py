@@ -28,6 +28,7 @@ from __future__ import annotations
 import math
 import re
 import statistics
+from collections.abc import Mapping
 from pathlib import Path
 
 from swarmctl.flight_log import read_log
@@ -38,12 +39,9 @@ TICK_GAP_PERIODS = 5.0
 _DROPPED = re.compile(r"natnet emulator: sent \d+ frames, dropped (\d+) ")
 
 
-def tick_gap_evidence(csv_path: Path) -> str | None:
-    """The largest tick gap of one agent's log if it passes ``TICK_GAP_PERIODS`` median periods."""
-    try:
-        cols = read_log(csv_path)
-    except (OSError, ValueError, KeyError):
-        return None
+def tick_gap_evidence(name: str, cols: Mapping[str, list]) -> str | None:
+    """The largest tick gap of one agent's log (``cols``, as :func:`read_log` returns it) if it
+    passes ``TICK_GAP_PERIODS`` median periods; ``name`` starts the message."""
     if "tick_dt_s" not in cols or "mode" not in cols:
         return None
     gaps = [dt for dt, mode in zip(cols["tick_dt_s"], cols["mode"], strict=True)
@@ -54,17 +52,13 @@ def tick_gap_evidence(csv_path: Path) -> str | None:
     worst_s = max(gaps)
     if worst_s <= TICK_GAP_PERIODS * period_s:
         return None
-    return (f"{csv_path.stem}: a tick {worst_s:.3f} s after the one before "
+    return (f"{name}: a tick {worst_s:.3f} s after the one before "
             f"(> {TICK_GAP_PERIODS:g} x its median period {period_s * 1000:.1f} ms)")
 
 
-def stale_telemetry_evidence(csv_path: Path) -> str | None:
+def stale_telemetry_evidence(name: str, cols: Mapping[str, list]) -> str | None:
     """The longest run of ticks on one telemetry sample (the same altitude and v_z, in a flying mode,
-    not resting on the ground) of one agent's log, if it passes ``TICK_GAP_PERIODS`` ticks."""
-    try:
-        cols = read_log(csv_path)
-    except (OSError, ValueError, KeyError):
-        return None
+    not resting on the ground) of one agent's log (``cols``), if it passes ``TICK_GAP_PERIODS`` ticks."""
     if not {"mode", "z_m", "vz_mps"} <= cols.keys():
         return None
     longest = run = 0
@@ -77,7 +71,7 @@ def stale_telemetry_evidence(csv_path: Path) -> str | None:
         longest = max(longest, run)
     if longest <= TICK_GAP_PERIODS:
         return None
-    return f"{csv_path.stem}: {longest} ticks in a row on one telemetry sample (> {TICK_GAP_PERIODS:g})"
+    return f"{name}: {longest} ticks in a row on one telemetry sample (> {TICK_GAP_PERIODS:g})"
 
 
 def emulator_evidence(fleet_log: Path) -> str | None:
@@ -100,7 +94,11 @@ def starvation_evidence(folder: Path | None) -> str | None:
         csv_path = events.with_name(events.name.removesuffix(".events.jsonl") + ".csv")
         if not csv_path.is_file():
             continue
-        whys = [why for why in (tick_gap_evidence(csv_path), stale_telemetry_evidence(csv_path)) if why]
+        try:
+            cols = read_log(csv_path)
+        except (OSError, ValueError, KeyError):  # unreadable: no evidence from it
+            continue
+        whys = [why for rule in (tick_gap_evidence, stale_telemetry_evidence) if (why := rule(csv_path.stem, cols))]
         if whys:
             found[csv_path.resolve()] = f"{csv_path.parent.name}/" + ", ".join(whys)
     for log in sorted(Path(folder).rglob("mock_fleet.log")):

@@ -14,15 +14,15 @@ from flight_starvation import (
     starvation_evidence,
     tick_gap_evidence,
 )
-from swarmctl.flight_log import FlightLog
+from swarmctl.flight_log import FlightLog, read_log
 
 pytest_plugins = ["pytester"]
 TESTS = Path(__file__).parent
 
 
-def agent_log(folder: Path, drone: str, gaps_s: list[tuple[str, float]]) -> Path:
+def agent_log(folder: Path, drone: str, gaps_s: list[tuple[str, float]]) -> tuple[str, dict]:
     """A drone's tick log and event log as the agent writes them (FlightLog): one row per
-    ``(mode, tick_dt_s)``."""
+    ``(mode, tick_dt_s)``; returns ``(drone, the log read back)``."""
     log = FlightLog(folder / f"{drone}.csv", ["t_s", "mode", "tick_dt_s"])
     t = 0.0
     for mode, dt in gaps_s:
@@ -30,7 +30,7 @@ def agent_log(folder: Path, drone: str, gaps_s: list[tuple[str, float]]) -> Path
         log.row([t, mode, dt])
     log.event("mode", new="landed", reason="test")
     log.close()
-    return folder / f"{drone}.csv"
+    return drone, read_log(folder / f"{drone}.csv")
 
 
 def healthy(n: int = 200, mode: str = "profile") -> list[tuple[str, float]]:
@@ -38,46 +38,47 @@ def healthy(n: int = 200, mode: str = "profile") -> list[tuple[str, float]]:
 
 
 def test_a_healthy_log_is_no_evidence_and_one_late_tick_is(tmp_path):
-    assert tick_gap_evidence(agent_log(tmp_path, "f1", healthy())) is None
+    assert tick_gap_evidence(*agent_log(tmp_path, "f1", healthy())) is None
     late = [*healthy(100), ("profile", 0.171), *healthy(100)]
-    why = tick_gap_evidence(agent_log(tmp_path, "f2", late))
+    why = tick_gap_evidence(*agent_log(tmp_path, "f2", late))
     assert why is not None and why.startswith("f2: a tick 0.171 s after the one before (> 5 x its median period")
 
 
 def test_the_gap_limit_is_five_median_periods_in_the_flying_modes_only(tmp_path):
     flat = [("profile", 0.02)] * 100
     at_limit = [*flat, ("profile", TICK_GAP_PERIODS * 0.02)]
-    assert tick_gap_evidence(agent_log(tmp_path, "a", at_limit)) is None
+    assert tick_gap_evidence(*agent_log(tmp_path, "a", at_limit)) is None
     past = [*flat, ("profile", TICK_GAP_PERIODS * 0.02 + 1e-4)]  # the log keeps 6 significant digits
-    assert tick_gap_evidence(agent_log(tmp_path, "b", past)) is not None
+    assert tick_gap_evidence(*agent_log(tmp_path, "b", past)) is not None
     for mode in ("climb", "ready", "hold", "excite"):
-        assert tick_gap_evidence(agent_log(tmp_path, mode, [*flat, (mode, 0.3)])) is not None, mode
+        assert tick_gap_evidence(*agent_log(tmp_path, mode, [*flat, (mode, 0.3)])) is not None, mode
     # the descent and the ground are not real time (the agent polls PX4 at 10 Hz there)
-    assert tick_gap_evidence(agent_log(tmp_path, "c", [*flat, ("land", 0.3), ("landed", 2.0)])) is None
-    assert tick_gap_evidence(agent_log(tmp_path, "d", [("profile", 0.02)] * 10 + [("profile", 1.0)])) is None  # < 50
+    assert tick_gap_evidence(*agent_log(tmp_path, "c", [*flat, ("land", 0.3), ("landed", 2.0)])) is None
+    assert tick_gap_evidence(*agent_log(tmp_path, "d", [("profile", 0.02)] * 10 + [("profile", 1.0)])) is None  # < 50
 
 
-def telemetry_log(folder: Path, drone: str, samples: list[tuple[str, float, float]]) -> Path:
-    """A drone's log with one row per tick ``(mode, z_m, vz_mps)``, 50 Hz."""
+def telemetry_log(folder: Path, drone: str, samples: list[tuple[str, float, float]]) -> tuple[str, dict]:
+    """A drone's log with one row per tick ``(mode, z_m, vz_mps)``, 50 Hz; returns ``(drone, the log
+    read back)``."""
     log = FlightLog(folder / f"{drone}.csv", ["t_s", "mode", "z_m", "vz_mps", "tick_dt_s"])
     for k, (mode, z, vz) in enumerate(samples):
         log.row([0.02 * k, mode, z, vz, 0.02])
     log.close()
-    return folder / f"{drone}.csv"
+    return drone, read_log(folder / f"{drone}.csv")
 
 
 def test_ticks_on_one_telemetry_sample_past_five_are_evidence(tmp_path):
     moving = [("climb", -0.01 * k, -0.5) for k in range(100)]
-    assert stale_telemetry_evidence(telemetry_log(tmp_path, "a", moving)) is None
+    assert stale_telemetry_evidence(*telemetry_log(tmp_path, "a", moving)) is None
     five = [*moving, *[("climb", -1.0, -0.5)] * 5, *moving]
-    assert stale_telemetry_evidence(telemetry_log(tmp_path, "b", five)) is None
+    assert stale_telemetry_evidence(*telemetry_log(tmp_path, "b", five)) is None
     six = [*moving, *[("profile", -1.0, -0.5)] * 6, *moving]
-    why = stale_telemetry_evidence(telemetry_log(tmp_path, "c", six))
+    why = stale_telemetry_evidence(*telemetry_log(tmp_path, "c", six))
     assert why == "c: 6 ticks in a row on one telemetry sample (> 5)"
     on_ground = [*[("climb", 0.0, 0.0)] * 20, *moving]  # at rest before the climb lifts it
-    assert stale_telemetry_evidence(telemetry_log(tmp_path, "d", on_ground)) is None
+    assert stale_telemetry_evidence(*telemetry_log(tmp_path, "d", on_ground)) is None
     landing = [*moving, *[("land", -1.0, -0.5)] * 20]  # PX4 lands it: not the agent's real-time loop
-    assert stale_telemetry_evidence(telemetry_log(tmp_path, "e", landing)) is None
+    assert stale_telemetry_evidence(*telemetry_log(tmp_path, "e", landing)) is None
 
 
 def test_the_emulator_says_when_it_dropped_frames(tmp_path):
