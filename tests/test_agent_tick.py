@@ -16,7 +16,7 @@ from dataclasses import replace
 import pytest
 
 from swarm_configs import swarm_config
-from swarmctl.agent import DESCENT_PERIOD_S, Agent
+from swarmctl.agent import DESCENT_PERIOD_S, KILL_ATTEMPTS, Agent
 from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg, StatusMsg
 from swarmctl.config import load_swarm
 from swarmctl.control.followers import make_follower_law
@@ -48,7 +48,8 @@ class FakeLink:
         self.flight_mode = "HOLD"
         self.armed = False
         self.commands: list[str] = []
-        self.kill_fails = False  # True: the kill command is not acknowledged (a lost link)
+        self.kill_fails = 0  # kill commands not acknowledged (a lost link) before one is
+        self.kill_ack_lost = False  # True: a kill that is not acknowledged disarms the vehicle all the same
         self.land_refusals = 0  # land commands PX4 refuses before it accepts one (no local position)
         self.land_hangs = False  # True: a land command is never answered
         self.state = VehicleState()
@@ -108,7 +109,10 @@ class FakeLink:
 
     async def kill(self) -> None:
         self.commands.append("kill")
-        if self.kill_fails:
+        if self.kill_fails > 0:
+            self.kill_fails -= 1
+            self.armed = not self.kill_ack_lost
+            self.sample()
             raise LinkError("fake vehicle: kill failed: TIMEOUT")
         self.armed = False
         self.sample()
@@ -324,14 +328,24 @@ def test_a_follower_starts_its_law_from_the_configured_parameters(tmp_path, thet
     assert agent.law.theta_ref.tolist() == nominal.tolist()
 
 
-@pytest.mark.parametrize("kill_fails", [False, True])
-def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path, kill_fails):
+KILL_LOST = "(fake vehicle: kill failed: TIMEOUT)"
+
+
+@pytest.mark.parametrize("kill_fails, ack_lost, kills, armed, why", [
+    (0, False, 1, False, "motors cut by kill command"),
+    (1, False, 2, False, "motors cut by kill command (attempt 2)"),  # one kill lost on the link
+    (1, True, 1, False, f"motors off: PX4 reports disarmed, the kill's acknowledgement was lost {KILL_LOST}"),
+    (KILL_ATTEMPTS, False, KILL_ATTEMPTS, True,
+     f"kill command not confirmed by PX4 after {KILL_ATTEMPTS} attempts, the motors may still run {KILL_LOST}"),
+], ids=["acknowledged", "sent-again", "ack-lost", "never-confirmed"])
+def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path, kill_fails, ack_lost, kills, armed, why):
     """The operator's kill works while PX4 lands the vehicle, too: here a vehicle that does not come
     down (the test does not step its descent) is killed by the ground's kill during the landing,
     which the agent otherwise follows until touchdown (before: the kill was ignored until then).
-    A kill PX4 does not acknowledge is logged as such, not as motors cut."""
+    A kill PX4 does not acknowledge is sent again, up to KILL_ATTEMPTS, unless the telemetry says the
+    vehicle is disarmed; one never confirmed is logged as such, not as motors cut (before: one try)."""
     agent, link, _bus, clock = make_agent(tmp_path, "leader")
-    link.kill_fails = kill_fails
+    link.kill_fails, link.kill_ack_lost = kill_fails, ack_lost
     fly(agent, link, clock, 3.0)  # climbing
     agent.request_stop(CommandAction.LAND, "from gcs")
     fly(agent, link, clock, 1.0)
@@ -348,15 +362,13 @@ def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path, kill_fails):
         await asyncio.wait_for(landing, 5.0)
 
     asyncio.run(scenario())
-    assert link.commands == ["land", "kill"] and link.armed == kill_fails, link.commands
+    assert link.commands == ["land"] + ["kill"] * kills and link.armed == armed, link.commands
     assert agent.mode == AgentMode.KILLED, (agent.mode, agent.reason)
-    events = (tmp_path / "run" / "leader.events.jsonl").read_text()
-    assert "kill command (from gcs) while landing" in events
-    if kill_fails:
-        assert agent.reason == ("kill command not confirmed by PX4, the motors may still run "
-                                "(fake vehicle: kill failed: TIMEOUT)")
-    else:
-        assert agent.reason == "motors cut by kill command"
+    assert agent.reason == why
+    events = read_events(tmp_path / "run" / "leader.events.jsonl")
+    assert any(e.get("reason") == "kill command (from gcs) while landing" for e in events), events
+    lost = [e["message"] for e in events if e["event"] == "error" and e["message"].startswith("kill attempt")]
+    assert len(lost) == min(kill_fails, kills), lost
 
 
 def test_a_follower_that_cannot_follow_its_neighbour_lands_on_sync_lost(tmp_path):

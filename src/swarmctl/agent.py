@@ -79,6 +79,10 @@ NEIGHBOUR_DOWN_MODES = frozenset({AgentMode.LAND, AgentMode.LANDED, AgentMode.FA
 #: Period of the watch (status, state and a log row) while PX4 lands or flies the vehicle [s].
 DESCENT_PERIOD_S = 0.1
 
+#: Times the kill command is sent before the agent gives up (MAVSDK resends each one itself until its
+#: command timeout): a kill lost on a lossy link is the operator's last resort lost.
+KILL_ATTEMPTS = 3
+
 #: Columns of every tick log; a drone flying an adaptive law appends one column per adaptive
 #: parameter (:func:`log_columns`). Rows go on at 10 Hz while PX4 lands the vehicle (mode ``land``,
 #: ``released``), until the ``landed`` row after touchdown and disarm; the agent commands nothing
@@ -982,6 +986,25 @@ class Agent:
                 attempt.cancel()
         self.set_mode(AgentMode.FAILED, f"still flying {timeout_s:g} s after PX4 took over")
 
+    async def _kill(self) -> str:
+        """Cut the motors; returns what is known of them for the log.
+
+        The kill command is sent up to ``KILL_ATTEMPTS`` times, until PX4 acknowledges it or its
+        telemetry reports the vehicle disarmed (the acknowledgement lost, not the command). The log
+        must never say the motors are off when PX4 did not confirm it."""
+        err: LinkError | None = None
+        for attempt in range(1, KILL_ATTEMPTS + 1):
+            try:
+                await self.link.kill()
+                return "motors cut by kill command" + (f" (attempt {attempt})" if attempt > 1 else "")
+            except LinkError as e:
+                err = e
+                self.flog.event("error", message=f"kill attempt {attempt} of {KILL_ATTEMPTS} not confirmed: {e}")
+            if not self.link.state.armed:
+                return f"motors off: PX4 reports disarmed, the kill's acknowledgement was lost ({err})"
+        return (f"kill command not confirmed by PX4 after {KILL_ATTEMPTS} attempts, "
+                f"the motors may still run ({err})")
+
     async def _finish(self) -> None:
         if self.mode != AgentMode.KILL and (self.mode in FLYING_MODES or self.mode == AgentMode.LAND or (
                 self.link.state.armed and self.mode not in (AgentMode.KILLED, AgentMode.RELEASED))):
@@ -989,12 +1012,7 @@ class Agent:
                 self.set_mode(AgentMode.LAND, self.reason or "agent stopping")
             await self._land()
         if self.mode == AgentMode.KILL:  # commanded in flight, while landing, or while released
-            try:
-                await self.link.kill()
-                why = "motors cut by kill command"
-            except LinkError as err:  # the log must not say the motors are off when PX4 did not confirm it
-                why = f"kill command not confirmed by PX4, the motors may still run ({err})"
-            self.set_mode(AgentMode.KILLED, why)
+            self.set_mode(AgentMode.KILLED, await self._kill())
         self.bus.update_status(mode=self.mode, reason=self.reason, **self._vehicle_status())
         if self.cfg.ulog.download and self.ticks and self.mode == AgentMode.LANDED:
             await self._download_ulog()
