@@ -16,7 +16,7 @@ from dataclasses import replace
 import pytest
 
 from swarm_configs import swarm_config
-from swarmctl.agent import DESCENT_PERIOD_S, KILL_ATTEMPTS, Agent
+from swarmctl.agent import KILL_ATTEMPTS, Agent
 from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg, StatusMsg
 from swarmctl.config import load_swarm
 from swarmctl.control.followers import make_follower_law
@@ -351,13 +351,9 @@ def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path, kill_fails, ack_lost, 
     fly(agent, link, clock, 1.0)
     assert agent.mode == AgentMode.LAND, agent.mode
 
-    async def told_to_land() -> None:
-        while "land" not in link.commands:
-            await asyncio.sleep(0)
-
     async def scenario() -> None:
         landing = asyncio.create_task(agent._finish())
-        await asyncio.wait_for(told_to_land(), 5.0)  # PX4 has been told to land
+        await _until(lambda: "land" in link.commands, "PX4 told to land")
         agent.request_stop(CommandAction.KILL, "from gcs")
         await asyncio.wait_for(landing, 5.0)
 
@@ -431,54 +427,6 @@ def test_a_hold_stops_the_follower_within_half_a_second(tmp_path, cause):
     assert max(abs(v) for _, v in vz_in_hold) <= abs(vz0) + 1e-3  # and it never sped up on the way
 
 
-def test_a_pilot_who_takes_over_during_the_landing_gets_the_vehicle(tmp_path):
-    """PX4 lands the leader (a land command); on the way a pilot switches it to POSCTL. A forged
-    POSCTL HEARTBEAT (the vehicle reports LAND again within ``RELEASE_CONFIRM_S``) changes nothing;
-    the pilot's mode, confirmed, puts the agent in ``released``: it watches, sends nothing, and
-    the operator's kill still cuts the motors. Before, the agent waited for a touchdown that the
-    pilot did not make (60 s), then ended ``failed``."""
-    agent, link, _bus, clock = make_agent(tmp_path, "leader")
-    fly(agent, link, clock, 3.0)  # climbing
-    agent.request_stop(CommandAction.LAND, "from gcs")
-    fly(agent, link, clock, 0.1)
-    assert agent.mode == AgentMode.LAND, agent.mode
-
-    async def until(pred, what: str) -> None:
-        async with asyncio.timeout(5.0):
-            while not pred():
-                await asyncio.sleep(0.01)
-
-    async def px4_reports(mode: str, after_s: float) -> None:
-        clock.t_s += after_s
-        link.flight_mode = mode
-        link.sample()
-        await asyncio.sleep(3 * DESCENT_PERIOD_S)  # the landing loop looks at every report
-
-    async def scenario() -> None:
-        landing = asyncio.create_task(agent._finish())
-        await until(lambda: "land" in link.commands, "PX4 told to land")
-        await px4_reports("LAND", 0.5)
-        await px4_reports("POSCTL", 0.5)  # forged: the vehicle's next heartbeat says LAND
-        await px4_reports("POSCTL", RELEASE_CONFIRM_S - 0.6)
-        assert agent.mode == AgentMode.LAND, (agent.mode, agent.reason)
-        await px4_reports("LAND", 0.1)
-        await px4_reports("POSCTL", 1.0)  # the pilot
-        assert agent.mode == AgentMode.LAND, (agent.mode, agent.reason)
-        await px4_reports("POSCTL", RELEASE_CONFIRM_S - 1.0)
-        await until(lambda: agent.mode == AgentMode.RELEASED, "released")
-        agent.request_stop(CommandAction.KILL, "from gcs")
-        await asyncio.wait_for(landing, 5.0)
-
-    asyncio.run(scenario())
-    assert link.commands == ["land", "release", "kill"], link.commands
-    assert agent.mode == AgentMode.KILLED, (agent.mode, agent.reason)
-    modes = [(e["new"], e["reason"]) for e in read_events(tmp_path / "run" / "leader.events.jsonl")
-             if e["event"] == "mode"]
-    assert [m for m, _ in modes][-4:] == ["land", "released", "kill", "killed"], modes
-    assert modes[-3][1] == ("PX4 left its landing (now POSCTL, no LAND report for 1.5 s): control left to "
-                            "the pilot"), modes
-
-
 def _told_to_land(agent: Agent, link: FakeLink, clock: Clock) -> None:
     """The leader climbing, then told to land by the ground (mode ``land``, nothing sent yet)."""
     fly(agent, link, clock, 3.0)
@@ -496,12 +444,62 @@ async def _until(pred, what: str, timeout_s: float = 5.0) -> None:
         raise AssertionError(f"timed out waiting for: {what}") from None
 
 
+async def _watch_passes(bus: FakeBus, n: int = 3) -> None:
+    """Until the agent's landing or released watch has looked at the vehicle ``n`` more times (it
+    publishes the vehicle's state at each look), so that what it did not do, it decided not to do."""
+    target = len(bus.published) + n
+    await _until(lambda: len(bus.published) >= target, f"{n} more looks of the watch")
+
+
+def test_a_pilot_who_takes_over_during_the_landing_gets_the_vehicle(tmp_path):
+    """PX4 lands the leader (a land command); on the way a pilot switches it to POSCTL. A forged
+    POSCTL HEARTBEAT (the vehicle reports LAND again within ``RELEASE_CONFIRM_S``) changes nothing;
+    the pilot's mode, confirmed, puts the agent in ``released``: it watches, sends nothing, and
+    the operator's kill still cuts the motors. Before, the agent waited for a touchdown that the
+    pilot did not make (60 s), then ended ``failed``."""
+    agent, link, bus, clock = make_agent(tmp_path, "leader")
+    fly(agent, link, clock, 3.0)  # climbing
+    agent.request_stop(CommandAction.LAND, "from gcs")
+    fly(agent, link, clock, 0.1)
+    assert agent.mode == AgentMode.LAND, agent.mode
+
+    async def px4_reports(mode: str, after_s: float) -> None:
+        clock.t_s += after_s
+        link.flight_mode = mode
+        link.sample()
+        await _watch_passes(bus)  # the landing loop looks at every report
+
+    async def scenario() -> None:
+        landing = asyncio.create_task(agent._finish())
+        await _until(lambda: "land" in link.commands, "PX4 told to land")
+        await px4_reports("LAND", 0.5)
+        await px4_reports("POSCTL", 0.5)  # forged: the vehicle's next heartbeat says LAND
+        await px4_reports("POSCTL", RELEASE_CONFIRM_S - 0.6)
+        assert agent.mode == AgentMode.LAND, (agent.mode, agent.reason)
+        await px4_reports("LAND", 0.1)
+        await px4_reports("POSCTL", 1.0)  # the pilot
+        assert agent.mode == AgentMode.LAND, (agent.mode, agent.reason)
+        await px4_reports("POSCTL", RELEASE_CONFIRM_S - 1.0)
+        await _until(lambda: agent.mode == AgentMode.RELEASED, "released")
+        agent.request_stop(CommandAction.KILL, "from gcs")
+        await asyncio.wait_for(landing, 5.0)
+
+    asyncio.run(scenario())
+    assert link.commands == ["land", "release", "kill"], link.commands
+    assert agent.mode == AgentMode.KILLED, (agent.mode, agent.reason)
+    modes = [(e["new"], e["reason"]) for e in read_events(tmp_path / "run" / "leader.events.jsonl")
+             if e["event"] == "mode"]
+    assert [m for m, _ in modes][-4:] == ["land", "released", "kill", "killed"], modes
+    assert modes[-3][1] == ("PX4 left its landing (now POSCTL, no LAND report for 1.5 s): control left to "
+                            "the pilot"), modes
+
+
 def test_a_refused_land_stops_the_setpoints_and_is_asked_again_until_px4_lands(tmp_path):
     """PX4 refuses AUTO.LAND twice (as it does without a local position). The agent stops MAVSDK's
     re-send of its last setpoint at once (before, the vehicle flew that setpoint on, in OFFBOARD,
     while the agent waited 60 s for a touchdown), PX4's offboard-loss failsafe holds the vehicle,
     and the land command goes again every ``LAND_RETRY_S`` of the agent's clock until accepted."""
-    agent, link, _bus, clock = make_agent(tmp_path, "leader")
+    agent, link, bus, clock = make_agent(tmp_path, "leader")
     _told_to_land(agent, link, clock)
     link.land_refusals = 2
 
@@ -511,14 +509,14 @@ def test_a_refused_land_stops_the_setpoints_and_is_asked_again_until_px4_lands(t
         assert link.commands == ["land", "release"], link.commands  # the setpoints stop with the refusal
         link.flight_mode = "HOLD"  # PX4's offboard-loss failsafe (no RC)
         link.sample()
-        await asyncio.sleep(5 * DESCENT_PERIOD_S)
+        await _watch_passes(bus)
         assert link.commands == ["land", "release"], link.commands  # not before LAND_RETRY_S
         for n_land in (2, 3):
             clock.t_s += LAND_RETRY_S
             await _until(lambda n=n_land: link.commands.count("land") == n, f"land command {n_land}")
         await _until(lambda: link.flight_mode == "LAND", "PX4 lands")
         clock.t_s += 3 * LAND_RETRY_S
-        await asyncio.sleep(5 * DESCENT_PERIOD_S)
+        await _watch_passes(bus)
         assert link.commands.count("land") == 3, link.commands  # accepted: asked no more
         link.plant.position_ned_m[2] = 0.0  # touchdown, auto-disarm
         link.plant.on_ground, link.armed = True, False
@@ -541,7 +539,7 @@ def test_a_refused_land_is_not_asked_again_once_a_pilot_flies_and_a_kill_is_not_
     """PX4 refuses every land command. Once the vehicle reports a mode a pilot chose (POSCTL) the
     agent stops asking (it would fight the pilot); the operator's kill still cuts the motors while
     a land command hangs unanswered (a lossy link)."""
-    agent, link, _bus, clock = make_agent(tmp_path, "leader")
+    agent, link, bus, clock = make_agent(tmp_path, "leader")
     _told_to_land(agent, link, clock)
     link.land_refusals = 10**6
 
@@ -551,11 +549,11 @@ def test_a_refused_land_is_not_asked_again_once_a_pilot_flies_and_a_kill_is_not_
         link.flight_mode = "POSCTL"
         link.sample()
         clock.t_s += 5 * LAND_RETRY_S
-        await asyncio.sleep(5 * DESCENT_PERIOD_S)
+        await _watch_passes(bus)
         assert link.commands == ["land", "release"], link.commands  # no retry in the pilot's mode
         link.flight_mode, link.land_hangs = "HOLD", True  # the pilot hands over; the link degrades
         link.sample()
-        await asyncio.sleep(3 * DESCENT_PERIOD_S)
+        await _watch_passes(bus)
         assert link.commands == ["land", "release"], link.commands  # the retries ended for good
         agent.request_stop(CommandAction.LAND, "from gcs")  # the operator's land: one more, it hangs
         await _until(lambda: link.commands.count("land") == 2, "the operator's land")
