@@ -165,3 +165,34 @@ async def test_drone_link_commands_without_a_vehicle_answer_are_link_errors():
         await v.stop()
         with pytest.raises(LinkError, match=r"d26 \(system id 26 .*\): land failed"):
             await link.land()
+
+
+async def test_close_waits_for_a_command_its_caller_gave_up_on():
+    """A land command the vehicle never acknowledges, whose caller is cancelled (the agent's land
+    retry when the vehicle touches down meanwhile): MAVSDK's call still runs in an executor thread
+    until its own timeout. Before, ``close`` destroyed MAVSDK under it, the thread never returned
+    and ``asyncio.run`` waited for it at exit: ``swarmctl fly`` of 50 drones hung after its summary."""
+    from pymavlink import mavutil
+
+    land = mavutil.mavlink.MAV_CMD_NAV_LAND
+    async with _linked(27) as (v, link):
+        answer = v._command_received
+        unanswered = []
+
+        def drop_land(msg, command, p):  # the vehicle hears nothing of a land command
+            if command == land:
+                unanswered.append(command)
+                return None
+            return answer(msg, command, p)
+
+        v._command_received = drop_land
+        attempt = asyncio.create_task(link.land())
+        await wait_until(lambda: unanswered, "the land command at the vehicle")
+        attempt.cancel()
+        with pytest.raises(asyncio.CancelledError):
+            await attempt
+        assert link._in_flight  # MAVSDK's call goes on without its caller
+        await link.close()
+        assert not link._in_flight  # answered (MAVSDK's timeout) before MAVSDK was destroyed
+        loop = asyncio.get_running_loop()
+        await asyncio.wait_for(loop.shutdown_default_executor(), 30.0)  # no thread left blocked

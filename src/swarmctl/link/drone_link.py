@@ -57,6 +57,11 @@ def route_mavsdk_logs() -> None:
     _routed = True
 
 
+#: How long :meth:`DroneLink.close` waits for commands still in flight [s]: MAVSDK answers or times
+#: out each one well within this (its command timeout and retries, a few seconds under load).
+COMMAND_DRAIN_S = 15.0
+
+
 #: A vehicle's newest flight log must keep its size this long before it is fetched [s].
 LOG_SETTLE_S = 1.0
 
@@ -137,6 +142,7 @@ class DroneLink:
         self._mavsdk: Mavsdk | None = None
         self._system = None
         self._tasks: list[asyncio.Task] = []
+        self._in_flight: set[asyncio.Future] = set()  # commands whose MAVSDK call has not returned
         self.telemetry: TelemetryAsync | None = None
         self.action: ActionAsync | None = None
         self.offboard: OffboardAsync | None = None  # kept for the whole flight (see notes)
@@ -270,8 +276,20 @@ class DroneLink:
         except Exception:  # a broken stream must not take the agent down; the tick sees staleness
             log.exception("%s: telemetry stream %s ended", self.drone_id, subscribe.__name__)
 
-    async def close(self) -> None:
-        """Cancel the drain tasks, then destroy the MAVSDK instance (order matters, see notes)."""
+    async def close(self, drain_timeout_s: float = COMMAND_DRAIN_S) -> None:
+        """Wait for the commands still in flight, cancel the drain tasks, then destroy the MAVSDK
+        instance (order matters, see notes).
+
+        A command whose caller gave up (cancelled) still runs in an executor thread until MAVSDK
+        answers or times it out; destroying the instance under it leaves that thread blocked for
+        good, and ``asyncio.run`` then waits for it at exit: the process hangs (seen with 50 agents
+        in one process, a land command pending when the vehicle touched down)."""
+        pending = [f for f in self._in_flight if not f.done()]
+        if pending:
+            _done, stuck = await asyncio.wait(pending, timeout=drain_timeout_s)
+            if stuck:
+                log.warning("%s: %d command(s) still unanswered %g s after close; destroying MAVSDK anyway",
+                            self._where(), len(stuck), drain_timeout_s)
         for task in self._tasks:
             task.cancel()
         for task in self._tasks:
@@ -423,10 +441,24 @@ class DroneLink:
     # ------------------------------------------------------------------ commands
 
     async def _command(self, name: str, coro) -> None:
+        """Run one MAVSDK command; a caller cancelled on the way leaves it running to its answer
+        (MAVSDK's own timeout), tracked so that :meth:`close` waits for it."""
+        call = asyncio.ensure_future(coro)
+        self._in_flight.add(call)
+        call.add_done_callback(self._retire)
         try:
-            await coro
+            await asyncio.shield(call)
+        except asyncio.CancelledError:
+            raise
         except Exception as err:
             raise LinkError(f"{self._where()}: {name} failed: {err}") from None
+
+    def _retire(self, call: asyncio.Future) -> None:
+        """A command answered: out of the in-flight set, its outcome retrieved (one whose caller
+        was cancelled must not log "exception was never retrieved")."""
+        self._in_flight.discard(call)
+        if not call.cancelled():
+            call.exception()
 
     async def arm(self, timeout_s: float = 0.0) -> None:
         """Arm the motors, retrying a denial for up to ``timeout_s`` seconds.
