@@ -447,9 +447,7 @@ class DroneLink:
         self._in_flight.add(call)
         call.add_done_callback(self._retire)
         try:
-            await asyncio.shield(call)
-        except asyncio.CancelledError:
-            raise
+            await asyncio.shield(call)  # a cancelled caller leaves ``call`` running
         except Exception as err:
             raise LinkError(f"{self._where()}: {name} failed: {err}") from None
 
