@@ -71,9 +71,10 @@ def landing_taken_over_reason(state: VehicleState, now_s: float, land_sent_s: fl
 LAND_RETRY_S = 1.0
 
 #: The vehicle's modes in which a refused landing is asked for again: OFFBOARD (PX4 flies the last
-#: setpoint until its offboard-loss failsafe, ``COM_OF_LOSS_T``) and HOLD (where that failsafe leaves
-#: a vehicle without RC). In any other mode someone chose how it flies: a pilot, or PX4's own landing.
-LAND_RETRY_MODES = frozenset({"OFFBOARD", "HOLD"})
+#: setpoint until its offboard-loss failsafe, ``COM_OF_LOSS_T``), HOLD (where that failsafe leaves
+#: a vehicle without RC) and UNKNOWN (no report yet: the mode the agent left it in, OFFBOARD). In
+#: any other mode someone chose how it flies: a pilot, or PX4's own landing.
+LAND_RETRY_MODES = frozenset({"OFFBOARD", "HOLD", "UNKNOWN"})
 
 
 def land_retry_wanted(state: VehicleState) -> bool:
@@ -84,9 +85,9 @@ def land_retry_wanted(state: VehicleState) -> bool:
     stops streaming setpoints (MAVSDK would re-send the last one for as long as it runs, and PX4,
     still in OFFBOARD, would fly it) and asks again every :data:`LAND_RETRY_S` while the vehicle
     reports a mode of :data:`LAND_RETRY_MODES`; a pilot's mode ends the retries, as does PX4's
-    LAND. ``UNKNOWN`` (no report yet) counts as OFFBOARD, the mode the agent left it in.
+    LAND.
     """
-    return state.flight_mode in LAND_RETRY_MODES or state.flight_mode == "UNKNOWN"
+    return state.flight_mode in LAND_RETRY_MODES
 
 
 def disarmed_reason(state: VehicleState, now_s: float, confirm_s: float = RELEASE_CONFIRM_S) -> str | None:
