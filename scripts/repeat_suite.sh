@@ -10,7 +10,9 @@
 # that fails keeps its whole pytest folder (tmp-N/: the failed flights' logs and CSVs), and so does
 # one that passed only after flying a starved test again (tests/conftest.py); a run that passes has it
 # removed, unless REPEAT_KEEP=1 (about 40 MB a run). The summary also counts, per test, the runs that
-# flew it again. A run that fails does not stop the next one. Exit 0 only if every run passed.
+# flew it again, and scripts/repeat_metrics.py what every test's flights achieved (the followers' sync
+# RMS, the neighbour-state delay, holds; also in $REPEAT_DIR/metrics.md). A run that fails does not
+# stop the next one. Exit 0 only if every run passed.
 set -uo pipefail
 cd "$(dirname "$0")/.."
 runs=${1:?usage: bash scripts/repeat_suite.sh N [pytest arguments]}
@@ -59,5 +61,6 @@ print(f"flown again in some run (a starved first flight; each run's log lists th
 for name, n in sorted(reruns.items(), key=lambda kv: -kv[1]):
     print(f"  {n}/{seen[name]}  {name}")
 PY
+python3 scripts/repeat_metrics.py "$OUT" | tee "$OUT/metrics.md"  # what the flights achieved, per test
 echo "$failed_runs of $runs runs failed (details: $OUT/runs.txt, $OUT/run-N.log)"
 [[ $failed_runs -eq 0 ]]
