@@ -12,11 +12,12 @@ from __future__ import annotations
 import asyncio
 import math
 from dataclasses import replace
+from types import SimpleNamespace
 
 import pytest
 
 from swarm_configs import swarm_config
-from swarmctl.agent import KILL_ATTEMPTS, Agent
+from swarmctl.agent import KILL_ATTEMPTS, Agent, EnduranceLimits
 from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg, StatusMsg
 from swarmctl.config import load_swarm
 from swarmctl.control.followers import make_follower_law
@@ -52,6 +53,7 @@ class FakeLink:
         self.kill_ack_lost = False  # True: a kill that is not acknowledged disarms the vehicle all the same
         self.land_refusals = 0  # land commands PX4 refuses before it accepts one (no local position)
         self.land_hangs = False  # True: a land command is never answered
+        self.battery_remaining = 0.9  # the charge the battery status reports
         self.state = VehicleState()
         self.sample()
 
@@ -63,8 +65,8 @@ class FakeLink:
         z, vz = (float(p[2]), float(v[2])) if self.telemetry else (self.state.z_m, self.state.vz_mps)
         self.state = VehicleState(
             pv_time_s=pv, z_m=z, vz_mps=vz, north_m=float(p[0]), east_m=float(p[1]), vn_mps=float(v[0]),
-            ve_mps=float(v[1]), roll_deg=0.0, pitch_deg=0.0, yaw_deg=0.0, battery_v=16.0, battery_remaining=0.9,
-            battery_current_a=10.0, flight_mode=self.flight_mode,
+            ve_mps=float(v[1]), roll_deg=0.0, pitch_deg=0.0, yaw_deg=0.0, battery_v=16.0,
+            battery_remaining=self.battery_remaining, battery_current_a=10.0, flight_mode=self.flight_mode,
             offboard_seen_s=now if self.flight_mode == "OFFBOARD" else self.state.offboard_seen_s,
             land_seen_s=now if self.flight_mode == "LAND" else self.state.land_seen_s,
             armed=self.armed, landed_state="ON_GROUND" if self.plant.on_ground else "IN_AIR", healthy=True,
@@ -135,6 +137,9 @@ class FakeBus:
         self.status: dict = {}
         self.address = "fake"
 
+    async def start(self) -> None:
+        return None
+
     async def wait_connected(self, timeout_s: float | None = None) -> bool:
         return True
 
@@ -162,10 +167,10 @@ class FakeBus:
         self.states[sender] = (msg, self.clock())
 
 
-def make_agent(tmp_path, drone_id: str, edit=None, lift_to_weight: float | None = None):
+def make_agent(tmp_path, drone_id: str, edit=None, lift_to_weight: float | None = None, endurance=None):
     """The real agent of ``drone_id`` (leader_follower.yaml), its fake link on the drone's mock plant
     (its maximum thrust ``lift_to_weight`` x its weight when given), its fake bus and the clock;
-    preflight already run (mode ``climb``)."""
+    preflight already run (mode ``climb``). ``endurance``: the agent's :class:`EnduranceLimits`."""
     cfg = load_swarm(swarm_config(tmp_path, "leader_follower.yaml", edit=edit))
     params = plant_params(cfg.drone(drone_id))
     if lift_to_weight is not None:
@@ -173,7 +178,8 @@ def make_agent(tmp_path, drone_id: str, edit=None, lift_to_weight: float | None 
     clock = Clock()
     link = FakeLink(Plant(params), clock, hover_thrust=cfg.drone(drone_id).sim.truth.mpc_thr_hover or 0.5)
     bus = FakeBus(clock)
-    agent = Agent(cfg, drone_id, "mqtt://fake", tmp_path / "run", link=link, bus=bus, clock=clock, wall_clock=clock)
+    agent = Agent(cfg, drone_id, "mqtt://fake", tmp_path / "run", endurance=endurance, link=link, bus=bus,
+                  clock=clock, wall_clock=clock)
     asyncio.run(agent._preflight())
     assert agent.mode == AgentMode.CLIMB, (agent.mode, agent.reason)
     return agent, link, bus, clock
@@ -331,19 +337,22 @@ def test_a_follower_starts_its_law_from_the_configured_parameters(tmp_path, thet
 KILL_LOST = "(fake vehicle: kill failed: TIMEOUT)"
 
 
-@pytest.mark.parametrize("kill_fails, ack_lost, kills, armed, why", [
-    (0, False, 1, False, "motors cut by kill command"),
-    (1, False, 2, False, "motors cut by kill command (attempt 2)"),  # one kill lost on the link
-    (1, True, 1, False, f"motors off: PX4 reports disarmed, the kill's acknowledgement was lost {KILL_LOST}"),
-    (KILL_ATTEMPTS, False, KILL_ATTEMPTS, True,
-     f"kill command not confirmed by PX4 after {KILL_ATTEMPTS} attempts, the motors may still run {KILL_LOST}"),
+@pytest.mark.parametrize("kill_fails, ack_lost, kills, then, armed, why", [
+    (0, False, 1, [], False, "motors cut by kill command"),
+    (1, False, 2, [], False, "motors cut by kill command (attempt 2)"),  # one kill lost on the link
+    (1, True, 1, [], False, f"motors off: PX4 reports disarmed, the kill's acknowledgement was lost {KILL_LOST}"),
+    (KILL_ATTEMPTS, False, KILL_ATTEMPTS, ["release", "land"], True,
+     f"kill command not confirmed by PX4 after {KILL_ATTEMPTS} attempts, the motors may still run {KILL_LOST}; "
+     "setpoints stopped, land accepted"),
 ], ids=["acknowledged", "sent-again", "ack-lost", "never-confirmed"])
-def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path, kill_fails, ack_lost, kills, armed, why):
+def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path, kill_fails, ack_lost, kills, then, armed, why):
     """The operator's kill works while PX4 lands the vehicle, too: here a vehicle that does not come
     down (the test does not step its descent) is killed by the ground's kill during the landing,
     which the agent otherwise follows until touchdown (before: the kill was ignored until then).
     A kill PX4 does not acknowledge is sent again, up to KILL_ATTEMPTS, unless the telemetry says the
-    vehicle is disarmed; one never confirmed is logged as such, not as motors cut (before: one try)."""
+    vehicle is disarmed; one never confirmed is logged as such, not as motors cut (before: one try),
+    and then stops the setpoints and asks PX4 to land (before: the vehicle flew the last setpoint
+    MAVSDK re-sent until the agent closed its link)."""
     agent, link, _bus, clock = make_agent(tmp_path, "leader")
     link.kill_fails, link.kill_ack_lost = kill_fails, ack_lost
     fly(agent, link, clock, 3.0)  # climbing
@@ -358,7 +367,7 @@ def test_a_kill_while_px4_lands_cuts_the_motors(tmp_path, kill_fails, ack_lost, 
         await asyncio.wait_for(landing, 5.0)
 
     asyncio.run(scenario())
-    assert link.commands == ["land"] + ["kill"] * kills and link.armed == armed, link.commands
+    assert link.commands == ["land"] + ["kill"] * kills + then and link.armed == armed, link.commands
     assert agent.mode == AgentMode.KILLED, (agent.mode, agent.reason)
     assert agent.reason == why
     events = read_events(tmp_path / "run" / "leader.events.jsonl")
@@ -563,3 +572,143 @@ def test_a_refused_land_is_not_asked_again_once_a_pilot_flies_and_a_kill_is_not_
     asyncio.run(scenario())
     assert agent.mode == AgentMode.KILLED, (agent.mode, agent.reason)
     assert link.commands == ["land", "release", "land", "kill"], link.commands
+
+
+def _modes(tmp_path, drone_id: str = "leader") -> list[tuple[str, str]]:
+    return [(e["new"], e["reason"]) for e in read_events(tmp_path / "run" / f"{drone_id}.events.jsonl")
+            if e["event"] == "mode"]
+
+
+def test_a_kill_does_not_wait_for_px4s_answer_to_the_land_command(tmp_path):
+    """PX4 does not answer the land command (a lossy link: MAVSDK waits and retries for seconds),
+    and the vehicle flies the last setpoint meanwhile; the operator's kill goes out at once, and
+    the vehicle's state is still published while the agent waits. Before, the kill waited for the
+    land command's answer."""
+    agent, link, bus, clock = make_agent(tmp_path, "leader")
+    _told_to_land(agent, link, clock)
+    link.land_hangs = True
+
+    async def scenario() -> None:
+        landing = asyncio.create_task(agent._finish())
+        await _until(lambda: "land" in link.commands, "PX4 told to land")
+        await _watch_passes(bus)  # the state goes on while PX4 does not answer
+        agent.request_stop(CommandAction.KILL, "from gcs")
+        await asyncio.wait_for(landing, 5.0)
+
+    asyncio.run(scenario())
+    assert link.commands == ["land", "kill"], link.commands
+    assert agent.mode == AgentMode.KILLED and not link.armed, (agent.mode, agent.reason)
+    assert _modes(tmp_path)[-2:] == [("kill", "kill command (from gcs) while landing"),
+                                     ("killed", "motors cut by kill command")]
+
+
+def test_a_land_during_px4s_landing_is_not_replayed_over_a_pilot_who_takes_over(tmp_path):
+    """A second Ctrl-C (a land command) while PX4 lands changes nothing; a pilot who then takes the
+    vehicle over (POSCTL) keeps it: no land command goes out over the pilot. Before, the pending
+    land was found by the released watch, which sent AUTO.LAND at once."""
+    agent, link, bus, clock = make_agent(tmp_path, "leader")
+    _told_to_land(agent, link, clock)
+    agent.request_stop(CommandAction.LAND, "Ctrl-C again")
+
+    async def px4_reports(mode: str, after_s: float) -> None:
+        clock.t_s += after_s
+        link.flight_mode = mode
+        link.sample()
+        await _watch_passes(bus)
+
+    async def scenario() -> None:
+        landing = asyncio.create_task(agent._finish())
+        await _until(lambda: "land" in link.commands, "PX4 told to land")
+        await px4_reports("LAND", 0.5)
+        await px4_reports("POSCTL", 0.5)
+        await px4_reports("POSCTL", RELEASE_CONFIRM_S)
+        await _until(lambda: agent.mode == AgentMode.RELEASED, "released")
+        await _watch_passes(bus)
+        assert link.commands == ["land", "release"], link.commands
+        agent.request_stop(CommandAction.KILL, "from gcs")
+        await asyncio.wait_for(landing, 5.0)
+
+    asyncio.run(scenario())
+    notes = [e.get("note") for e in read_events(tmp_path / "run" / "leader.events.jsonl") if e["event"] == "command"]
+    assert "(Ctrl-C again) while PX4 lands: nothing to do" in notes, notes
+
+
+def test_a_hold_sent_after_a_resume_holds(tmp_path):
+    """Resume, then hold, both between two ticks: the later command wins (the vehicle holds).
+    Before, the hold was applied first and the resume, still pending, ended it at the next tick."""
+    agent, link, _bus, clock = make_agent(tmp_path, "leader")
+    fly(agent, link, clock, 3.0)
+    agent.request_stop(CommandAction.HOLD, "from gcs")
+    fly(agent, link, clock, 0.1)
+    assert agent.mode == AgentMode.HOLD, agent.mode
+    agent._on_command(SimpleNamespace(action=CommandAction.RESUME, sender="gcs", target=None))
+    agent._on_command(SimpleNamespace(action=CommandAction.HOLD, sender="gcs2", target=None))
+    changes = fly(agent, link, clock, 1.0)
+    assert changes == [] and agent.mode == AgentMode.HOLD, (changes, agent.reason)
+
+
+def test_an_endurance_flight_in_a_hold_lands_at_its_critical_battery(tmp_path):
+    """An endurance flight replaces the battery failsafe by its own critical limit, which its
+    profile checks. A hold (the operator's) must check it too: before, the vehicle held at 1 %
+    until PX4's own failsafe, if any."""
+    limits = EnduranceLimits()
+    agent, link, _bus, clock = make_agent(tmp_path, "leader", endurance=limits)
+    fly(agent, link, clock, 3.0)
+    agent.request_stop(CommandAction.HOLD, "from gcs")
+    fly(agent, link, clock, 0.5)
+    assert agent.mode == AgentMode.HOLD, agent.mode
+    link.battery_remaining = limits.critical_remaining + 0.01
+    link.sample()
+    assert fly(agent, link, clock, 1.0) == []  # above its limit: it holds
+    link.battery_remaining = limits.critical_remaining
+    link.sample()
+    changes = fly(agent, link, clock, 1.0)
+    assert changes == [(0.0, "land")], changes
+    assert agent.reason == "critical battery: 7.0% <= 7% at 16.00 V", agent.reason
+
+
+def test_a_timed_out_released_watch_does_not_land_the_pilots_vehicle(tmp_path):
+    """The agent handed the vehicle to a pilot (POSCTL) and its watch gave up (``failed``): it must
+    not land the vehicle on its way out. Before, ``_finish`` saw an armed vehicle and sent AUTO.LAND
+    over the pilot."""
+    agent, link, _bus, clock = make_agent(tmp_path, "leader")
+    fly(agent, link, clock, 3.0)
+    link.flight_mode = "POSCTL"
+    clock.t_s += 2.0
+    link.sample()
+    fly(agent, link, clock, 0.1)
+    assert agent.mode == AgentMode.RELEASED, agent.mode
+
+    async def scenario() -> None:
+        await agent._watch_released(timeout_s=0.2)
+        assert agent.mode == AgentMode.FAILED, agent.mode
+        await asyncio.wait_for(agent._finish(), 5.0)
+
+    asyncio.run(scenario())
+    assert link.commands == ["release"], link.commands
+    assert link.armed and agent.mode == AgentMode.FAILED
+
+
+def test_an_error_in_the_agents_code_is_logged_then_the_vehicle_lands(tmp_path):
+    """A bug in the tick (here a ZeroDivisionError) ends the flight in ``failed`` with the error as
+    its reason, then PX4 lands the vehicle, then the error propagates. Before, the log said
+    "climb -> land" with the climb's reason and never named the error."""
+    agent, link, _bus, _clock = make_agent(tmp_path, "leader")
+
+    def bug(now: float, dt: float) -> None:
+        raise ZeroDivisionError("bug in the tick")
+
+    agent._tick = bug
+
+    async def scenario() -> None:
+        run = asyncio.create_task(agent.run())
+        await _until(lambda: "land" in link.commands, "PX4 told to land")
+        link.plant.on_ground, link.armed = True, False
+        link.sample()
+        with pytest.raises(ZeroDivisionError):
+            await asyncio.wait_for(run, 5.0)
+
+    asyncio.run(scenario())
+    modes = _modes(tmp_path)
+    assert ("failed", "agent error: ZeroDivisionError('bug in the tick')") in modes, modes
+    assert [m for m, _ in modes][-2:] == ["land", "landed"], modes

@@ -300,6 +300,7 @@ class Agent:
         self._pending_why = ""
         self._resume_why: str | None = None  # a resume command waiting for the next tick (its sender)
         self._held_from: tuple[str, float] | None = None  # commanded hold: (mode it interrupted, monotonic start)
+        self._handed_over = False  # setpoints stopped for PX4 or a pilot (_watch_released): never taken back
         self._px4_seen = ("", "")  # (PX4 mode, STATUSTEXT) last put in the retained status
         self._stop = asyncio.Event()
         self.law = None
@@ -331,6 +332,7 @@ class Agent:
         if self._pending_cmd is None or _SEVERITY.index(action) >= _SEVERITY.index(self._pending_cmd):
             self._pending_cmd = action
             self._pending_why = why
+        self._resume_why = None  # a resume sent before this stop is superseded by it
         self._stop.set()
 
     def go(self, why: str = "in-process") -> None:
@@ -365,6 +367,9 @@ class Agent:
             self.set_mode(AgentMode.FAILED, str(err))
         except asyncio.CancelledError:
             self.reason = "cancelled"
+            raise
+        except Exception as err:  # a bug: the log says so before the landing :meth:`_finish` starts
+            self.set_mode(AgentMode.FAILED, f"agent error: {err!r}")
             raise
         finally:
             with contextlib.suppress(Exception):
@@ -689,11 +694,18 @@ class Agent:
                                               math.radians(self.yaw_hold_deg), dt_s)
         self.roll_deg, self.pitch_deg = math.degrees(roll), math.degrees(pitch)
 
-    def _check_endurance(self, now: float, t: float, x, st) -> None:
+    def _critical_battery(self, st) -> str | None:
+        """Why an endurance flight lands on its battery (its own limit, in every flying mode), or None."""
         lim = self.endurance
         if math.isfinite(st.battery_remaining) and st.battery_remaining <= lim.critical_remaining:
-            self.set_mode(AgentMode.LAND, f"critical battery: {st.battery_remaining:.1%} <= "
-                          f"{lim.critical_remaining:.0%} after {t:.1f} s at {st.battery_v:.2f} V")
+            return (f"critical battery: {st.battery_remaining:.1%} <= {lim.critical_remaining:.0%} "
+                    f"at {st.battery_v:.2f} V")
+        return None
+
+    def _check_endurance(self, now: float, t: float, x, st) -> None:
+        lim = self.endurance
+        if why := self._critical_battery(st):
+            self.set_mode(AgentMode.LAND, f"{why} after {t:.1f} s")
         elif t > lim.max_duration_s:
             self.set_mode(AgentMode.LAND, f"endurance cap of {lim.max_duration_s:g} s reached")
         elif abs(x[0] - self.x_m[0]) > lim.tracking_error_mps:
@@ -799,6 +811,8 @@ class Agent:
         released = released_reason(st, now) if grace_over else None
         reason = land_reason(st, now, fs, in_profile=self.mode in (AgentMode.PROFILE, AgentMode.EXCITE),
                              check_battery=self.endurance is None)
+        if reason is None and self.endurance is not None and self.mode != AgentMode.PROFILE:
+            reason = self._critical_battery(st)  # a hold in an endurance flight (its profile checks it)
         if reason is None and grace_over:
             reason = disarmed_reason(st, now)
         if released is not None:
@@ -903,8 +917,19 @@ class Agent:
         setpoints, PX4's offboard-loss failsafe takes the vehicle (``released``), and the landing is
         asked for again every ``LAND_RETRY_S`` (:meth:`_watch_released`)."""
         land_sent_s = self._clock()
+        sent = asyncio.ensure_future(self.link.land())
+        try:  # a kill must not wait for PX4's answer (MAVSDK's timeout and retries: seconds)
+            while not sent.done():
+                if self._kill_while_landing():
+                    return
+                self._publish_descent()
+                self._log_descent_row(DESCENT_PERIOD_S)
+                await asyncio.wait({sent}, timeout=DESCENT_PERIOD_S)
+        finally:
+            if not sent.done():
+                sent.cancel()
         try:
-            await self.link.land()
+            sent.result()
         except LinkError as err:
             self.set_mode(AgentMode.RELEASED, f"PX4 refused to land ({err}): setpoints stopped, PX4's "
                           f"offboard-loss failsafe has the vehicle; land asked again every {LAND_RETRY_S:g} s")
@@ -919,10 +944,12 @@ class Agent:
                 self.set_mode(AgentMode.LANDED, f"on ground and disarmed ({self.reason})")
                 self._log_descent_row(DESCENT_PERIOD_S)
                 return
-            if self._pending_cmd is CommandAction.KILL:
-                self._pending_cmd = None
-                self.set_mode(AgentMode.KILL, f"kill command ({self._pending_why}) while landing")
+            if self._kill_while_landing():
                 return
+            if self._pending_cmd is not None:  # a land, a hold, Ctrl-C again: PX4 lands it already
+                self.flog.event("command", action=self._pending_cmd.value,
+                                note=f"({self._pending_why}) while PX4 lands: nothing to do")
+                self._pending_cmd = None  # left pending, the watch would send it over a pilot who takes over
             if st.armed and (why := landing_taken_over_reason(st, self._clock(), land_sent_s)):
                 self.set_mode(AgentMode.RELEASED, why)
                 await self._watch_released()
@@ -930,6 +957,14 @@ class Agent:
             await asyncio.sleep(DESCENT_PERIOD_S)
         self.set_mode(AgentMode.FAILED, f"not landed {timeout_s:g} s after the land command")
         self._log_descent_row(DESCENT_PERIOD_S)
+
+    def _kill_while_landing(self) -> bool:
+        """A pending kill ends the landing in mode ``kill`` (:meth:`_finish` cuts the motors)."""
+        if self._pending_cmd is not CommandAction.KILL:
+            return False
+        self._pending_cmd = None
+        self.set_mode(AgentMode.KILL, f"kill command ({self._pending_why}) while landing")
+        return True
 
     async def _watch_released(self, timeout_s: float = 600.0, land_refused: bool = False) -> None:
         """PX4 (or the pilot) has the vehicle: send nothing, wait until it is down and disarmed.
@@ -940,6 +975,7 @@ class Agent:
         is sent again every ``LAND_RETRY_S`` (on the agent's clock) while
         :func:`~swarmctl.failsafe.land_retry_wanted` says so; none holds up a kill."""
         self.link.release_offboard()
+        self._handed_over = True
         deadline = time.monotonic() + timeout_s
         asking, landing = land_refused, False  # PX4 is being asked to land / has accepted
         send_now = False  # the operator's land goes out once whatever the vehicle's mode
@@ -991,7 +1027,9 @@ class Agent:
 
         The kill command is sent up to ``KILL_ATTEMPTS`` times, until PX4 acknowledges it or its
         telemetry reports the vehicle disarmed (the acknowledgement lost, not the command). The log
-        must never say the motors are off when PX4 did not confirm it."""
+        must never say the motors are off when PX4 did not confirm it. A kill never confirmed must
+        not leave the vehicle flying the last setpoint (MAVSDK re-sends it): the setpoints stop, so
+        PX4's offboard-loss failsafe takes the vehicle, and PX4 is asked to land."""
         err: LinkError | None = None
         for attempt in range(1, KILL_ATTEMPTS + 1):
             try:
@@ -1002,12 +1040,19 @@ class Agent:
                 self.flog.event("error", message=f"kill attempt {attempt} of {KILL_ATTEMPTS} not confirmed: {e}")
             if not self.link.state.armed:
                 return f"motors off: PX4 reports disarmed, the kill's acknowledgement was lost ({err})"
+        self.link.release_offboard()
+        try:
+            await self.link.land()
+            then = "setpoints stopped, land accepted"
+        except LinkError as e:
+            then = f"setpoints stopped (PX4's offboard-loss failsafe), land refused too: {e}"
         return (f"kill command not confirmed by PX4 after {KILL_ATTEMPTS} attempts, "
-                f"the motors may still run ({err})")
+                f"the motors may still run ({err}); {then}")
 
     async def _finish(self) -> None:
-        if self.mode != AgentMode.KILL and (self.mode in FLYING_MODES or self.mode == AgentMode.LAND or (
-                self.link.state.armed and self.mode not in (AgentMode.KILLED, AgentMode.RELEASED))):
+        armed_left = (self.link.state.armed and self.mode not in (AgentMode.KILLED, AgentMode.RELEASED)
+                      and not self._handed_over)  # one handed over is PX4's or the pilot's (timed-out watch)
+        if self.mode != AgentMode.KILL and (self.mode in FLYING_MODES or self.mode == AgentMode.LAND or armed_left):
             if self.mode != AgentMode.LAND:
                 self.set_mode(AgentMode.LAND, self.reason or "agent stopping")
             await self._land()
