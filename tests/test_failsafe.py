@@ -56,7 +56,7 @@ def test_low_altitude_only_matters_during_the_profile():
 def test_leaving_offboard_releases_the_vehicle_to_px4_once_confirmed():
     hold = replace(HEALTHY, flight_mode="HOLD", offboard_seen_s=10.0 - RELEASE_CONFIRM_S)
     assert released_reason(replace(HEALTHY, offboard_seen_s=10.0), 10.0) is None
-    assert released_reason(replace(HEALTHY, flight_mode="UNKNOWN"), 10.0) is None
+    assert released_reason(replace(HEALTHY, flight_mode="UNKNOWN", offboard_seen_s=10.0), 10.0) is None
     why = released_reason(hold, 10.0)
     assert "PX4 left offboard on its own (now HOLD, no OFFBOARD report for 1.5 s)" in why and "pilot" in why
     assert reason(hold) is None  # not a landing: PX4 decides
@@ -83,7 +83,11 @@ def test_a_pilots_mode_during_the_landing_counts_once_confirmed_and_only_after_p
     posctl = replace(landing, flight_mode="POSCTL")
     assert landing_taken_over_reason(posctl, 10.5 + RELEASE_CONFIRM_S, 10.0) is not None
     assert landing_taken_over_reason(posctl, math.nextafter(10.5 + RELEASE_CONFIRM_S, 0.0), 10.0) is None
-    assert landing_taken_over_reason(replace(posctl, flight_mode="UNKNOWN"), 30.0, 10.0) is None
+    unnamed = replace(posctl, flight_mode="UNKNOWN")  # Position Slow, Orbit, an external mode
+    assert landing_taken_over_reason(unnamed, math.nextafter(10.5 + RELEASE_CONFIRM_S, 0.0), 10.0) is None
+    assert landing_taken_over_reason(unnamed, 30.0, 10.0) == (
+        "PX4 left its landing (now UNKNOWN: a mode MAVSDK does not name, no LAND report for 19.5 s): "
+        "control left to the pilot")
     not_yet = replace(HEALTHY, flight_mode="OFFBOARD", land_seen_s=0.0)  # the command's mode change not reported yet
     assert landing_taken_over_reason(not_yet, 30.0, 10.0) is None
     assert landing_taken_over_reason(replace(posctl, land_seen_s=9.9), 30.0, 10.0) is None  # an earlier landing
@@ -184,11 +188,16 @@ def test_release_exactly_at_the_confirmation_time_not_before(confirm_s):
     assert released_reason(posctl, 50.0 + confirm_s + 100.0, confirm_s) is not None
 
 
-def test_unknown_mode_never_releases_however_long_the_silence():
-    unknown = replace(HEALTHY, flight_mode="UNKNOWN", offboard_seen_s=0.0)
-    assert released_reason(unknown, 1e6) is None
+def test_a_mode_mavsdk_cannot_name_releases_like_any_other_once_confirmed():
+    """MAVSDK reports UNKNOWN for PX4 modes it has no name for (Position Slow, Orbit, external modes):
+    a pilot's choice. Before, UNKNOWN never released: the agent flew on in its own mind, and at the
+    profile's end sent AUTO.LAND over the pilot."""
+    unknown = replace(HEALTHY, flight_mode="UNKNOWN", offboard_seen_s=50.0)
+    assert released_reason(unknown, math.nextafter(50.0 + RELEASE_CONFIRM_S, 0.0)) is None
+    assert released_reason(unknown, 50.0 + RELEASE_CONFIRM_S) == (
+        "PX4 left offboard on its own (now UNKNOWN: a mode MAVSDK does not name, no OFFBOARD report for "
+        "1.5 s): control left to PX4 and the pilot")
     assert released_reason(replace(unknown, flight_mode="OFFBOARD"), 1e6) is None
-    assert released_reason(replace(unknown, flight_mode="LAND"), 1e6) is not None
 
 
 def test_a_vehicle_disarmed_under_a_flying_agent_lands_it_once_confirmed():
@@ -233,7 +242,7 @@ def test_sync_lost_exactly_past_the_limit_not_at_it():
 @pytest.mark.parametrize("mode, wanted", [
     ("OFFBOARD", True),  # PX4 still flies the last setpoint until COM_OF_LOSS_T
     ("HOLD", True),  # where the offboard-loss failsafe leaves a vehicle without RC
-    ("UNKNOWN", True),  # no report yet: the mode the agent left it in
+    ("UNKNOWN", False),  # a mode MAVSDK has no name for (Position Slow, Orbit): somebody chose it
     ("LAND", False),  # PX4 lands it already
     ("POSCTL", False), ("ALTCTL", False), ("MANUAL", False), ("STABILIZED", False),  # a pilot flies
     ("RETURN_TO_LAUNCH", False), ("MISSION", False),  # someone chose PX4's own plan

@@ -36,14 +36,23 @@ def released_reason(state: VehicleState, now_s: float, confirm_s: float = RELEAS
     when no report of OFFBOARD arrived for ``confirm_s`` [s] (``state.offboard_seen_s``, stamped at
     every report, not sampled by the tick): longer than one heartbeat period, so a vehicle still in
     offboard keeps the drone whatever an attacker sends.
+
+    UNKNOWN is another mode like any: in flight the vehicle has reported its mode already, so
+    UNKNOWN is a report of a mode MAVSDK has no name for (PX4's Position Slow, Orbit, an external
+    mode), which a pilot or a ground station chose.
     """
-    if state.flight_mode in ("OFFBOARD", "UNKNOWN"):
+    if state.flight_mode == "OFFBOARD":
         return None
     quiet_s = now_s - state.offboard_seen_s
     if quiet_s < confirm_s:
         return None
-    return (f"PX4 left offboard on its own (now {state.flight_mode}, no OFFBOARD report for {quiet_s:.1f} s): "
-            "control left to PX4 and the pilot")
+    return (f"PX4 left offboard on its own (now {_named(state.flight_mode)}, no OFFBOARD report for "
+            f"{quiet_s:.1f} s): control left to PX4 and the pilot")
+
+
+def _named(flight_mode: str) -> str:
+    """A flight mode for the log: UNKNOWN says what it means."""
+    return "UNKNOWN: a mode MAVSDK does not name" if flight_mode == "UNKNOWN" else flight_mode
 
 
 def landing_taken_over_reason(state: VehicleState, now_s: float, land_sent_s: float,
@@ -56,14 +65,15 @@ def landing_taken_over_reason(state: VehicleState, now_s: float, land_sent_s: fl
     pilot's flight as in ``released``, where the operator's land and kill still work. As in
     :func:`released_reason`, another mode counts only once the vehicle has reported LAND since
     ``land_sent_s`` (the heartbeat just after the command may still say OFFBOARD) and then no
-    report of LAND came for ``confirm_s`` [s]: forged HEARTBEATs do not end a landing.
+    report of LAND came for ``confirm_s`` [s]: forged HEARTBEATs do not end a landing. UNKNOWN is
+    a mode like any (:func:`released_reason`).
     """
-    if state.flight_mode in ("LAND", "UNKNOWN") or state.land_seen_s < land_sent_s:
+    if state.flight_mode == "LAND" or state.land_seen_s < land_sent_s:
         return None
     quiet_s = now_s - state.land_seen_s
     if quiet_s < confirm_s:
         return None
-    return (f"PX4 left its landing (now {state.flight_mode}, no LAND report for {quiet_s:.1f} s): "
+    return (f"PX4 left its landing (now {_named(state.flight_mode)}, no LAND report for {quiet_s:.1f} s): "
             "control left to the pilot")
 
 
@@ -72,9 +82,9 @@ LAND_RETRY_S = 1.0
 
 #: The vehicle's modes in which a refused landing is asked for again: OFFBOARD (PX4 flies the last
 #: setpoint until its offboard-loss failsafe, ``COM_OF_LOSS_T``), HOLD (where that failsafe leaves
-#: a vehicle without RC) and UNKNOWN (no report yet: the mode the agent left it in, OFFBOARD). In
-#: any other mode someone chose how it flies: a pilot, or PX4's own landing.
-LAND_RETRY_MODES = frozenset({"OFFBOARD", "HOLD", "UNKNOWN"})
+#: a vehicle without RC). In any other mode someone chose how it flies: a pilot, or PX4's own
+#: landing; UNKNOWN too, a mode MAVSDK has no name for (:func:`released_reason`).
+LAND_RETRY_MODES = frozenset({"OFFBOARD", "HOLD"})
 
 
 def land_retry_wanted(state: VehicleState) -> bool:
