@@ -83,7 +83,7 @@ def test_a_pilots_mode_during_the_landing_counts_once_confirmed_and_only_after_p
     posctl = replace(landing, flight_mode="POSCTL")
     assert landing_taken_over_reason(posctl, 10.5 + RELEASE_CONFIRM_S, 10.0) is not None
     assert landing_taken_over_reason(posctl, math.nextafter(10.5 + RELEASE_CONFIRM_S, 0.0), 10.0) is None
-    unnamed = replace(posctl, flight_mode="UNKNOWN")  # Position Slow, Orbit, an external mode
+    unnamed = replace(posctl, flight_mode="UNKNOWN")  # precision landing, termination, an external mode
     assert landing_taken_over_reason(unnamed, math.nextafter(10.5 + RELEASE_CONFIRM_S, 0.0), 10.0) is None
     assert landing_taken_over_reason(unnamed, 30.0, 10.0) == (
         "PX4 left its landing (now UNKNOWN: a mode MAVSDK does not name, no LAND report for 19.5 s): "
@@ -189,9 +189,9 @@ def test_release_exactly_at_the_confirmation_time_not_before(confirm_s):
 
 
 def test_a_mode_mavsdk_cannot_name_releases_like_any_other_once_confirmed():
-    """MAVSDK reports UNKNOWN for PX4 modes it has no name for (Position Slow, Orbit, external modes):
-    a pilot's choice. Before, UNKNOWN never released: the agent flew on in its own mind, and at the
-    profile's end sent AUTO.LAND over the pilot."""
+    """MAVSDK reports UNKNOWN for PX4 modes it has no name for (precision landing, VTOL takeoff,
+    termination, external ROS 2 modes): somebody else's choice. Before, UNKNOWN never released: the
+    agent flew on in its own mind, and at the profile's end sent AUTO.LAND over whoever flew it."""
     unknown = replace(HEALTHY, flight_mode="UNKNOWN", offboard_seen_s=50.0)
     assert released_reason(unknown, math.nextafter(50.0 + RELEASE_CONFIRM_S, 0.0)) is None
     assert released_reason(unknown, 50.0 + RELEASE_CONFIRM_S) == (
@@ -242,7 +242,7 @@ def test_sync_lost_exactly_past_the_limit_not_at_it():
 @pytest.mark.parametrize("mode, wanted", [
     ("OFFBOARD", True),  # PX4 still flies the last setpoint until COM_OF_LOSS_T
     ("HOLD", True),  # where the offboard-loss failsafe leaves a vehicle without RC
-    ("UNKNOWN", False),  # a mode MAVSDK has no name for (Position Slow, Orbit): somebody chose it
+    ("UNKNOWN", False),  # a mode MAVSDK has no name for (an external mode...): somebody chose it
     ("LAND", False),  # PX4 lands it already
     ("POSCTL", False), ("ALTCTL", False), ("MANUAL", False), ("STABILIZED", False),  # a pilot flies
     ("RETURN_TO_LAUNCH", False), ("MISSION", False),  # someone chose PX4's own plan

@@ -38,8 +38,9 @@ def released_reason(state: VehicleState, now_s: float, confirm_s: float = RELEAS
     offboard keeps the drone whatever an attacker sends.
 
     UNKNOWN is another mode like any: in flight the vehicle has reported its mode already, so
-    UNKNOWN is a report of a mode MAVSDK has no name for (PX4's Position Slow, Orbit, an external
-    mode), which a pilot or a ground station chose.
+    UNKNOWN is a report of a mode MAVSDK has no name for (PX4's precision landing, VTOL takeoff,
+    flight termination, an external ROS 2 mode: MAVSDK's ``to_flight_mode_from_px4_mode``), which a
+    pilot, a ground station or PX4 itself chose.
     """
     if state.flight_mode == "OFFBOARD":
         return None
