@@ -31,14 +31,14 @@ def tmp_prefix(test_name: str) -> str:
 
 
 def test_names(out: str) -> dict[str, str]:
-    """Folder prefix -> ``file::test`` over every run's JUnit XML (a prefix two tests share: both, joined)."""
+    """Folder prefix -> ``file::test`` over every run's JUnit XML (a prefix two tests share: both, comma-separated)."""
     names: dict[str, set[str]] = {}
     for path in glob.glob(os.path.join(out, "run-*.xml")):
         for case in ET.parse(path).getroot().iter("testcase"):
             name = case.get("name", "")
             module = case.get("classname", "").rsplit(".", 1)[-1]
             names.setdefault(tmp_prefix(name), set()).add(f"{module}::{name}")
-    return {prefix: " | ".join(sorted(v)) for prefix, v in names.items()}
+    return {prefix: ", ".join(sorted(v)) for prefix, v in names.items()}
 
 
 def flight_key(file_name: str, prefixes) -> str:
