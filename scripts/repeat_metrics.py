@@ -82,8 +82,8 @@ def collect(out: str, prefixes=()) -> dict[str, dict]:
     return tests
 
 
-def _span(values: list[float], fmt: str = "{:.3f}") -> str:
-    return f"{fmt.format(min(values))}-{fmt.format(max(values))}" if values else "-"
+def _span(values: list[float]) -> str:
+    return f"{min(values):.3f}-{max(values):.3f}" if values else "-"
 
 
 def report(out: str) -> str:
