@@ -26,8 +26,10 @@ from __future__ import annotations
 
 import collections
 import math
+import shutil
 import tempfile
 import time
+import weakref
 from pathlib import Path
 
 import msgspec
@@ -79,6 +81,7 @@ class _ConfigTarget:
         from swarmctl.config import SHIPPED_CONFIGS
 
         self.dir = Path(tempfile.mkdtemp(prefix="fuzz-config-"))
+        weakref.finalize(self, shutil.rmtree, self.dir, ignore_errors=True)  # no folder left in /tmp per run
         self.seeds = []
         for name in ("three_chain.yaml", "star.yaml", "leader_follower.yaml", "three_chain_mocap.yaml"):
             text = (SHIPPED_CONFIGS / name).read_text().replace(

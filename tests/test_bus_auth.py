@@ -19,6 +19,7 @@ import time
 import aiomqtt
 import pytest
 
+from bus_support import publish_each
 from mock_px4_support import wait_until
 from swarmctl.bus.auth import AuthError, MessageAuth, MessageKeys, ReplayGuard, Sealer, open_envelope
 from swarmctl.bus.peer_bus import PeerBus, parse_broker_url
@@ -157,9 +158,7 @@ async def test_authenticated_states_flow_and_attacks_are_dropped(mosquitto_broke
     try:
         async with aiomqtt.Client(addr.host, addr.port, identifier="eavesdropper", timeout=5) as spy:
             await spy.subscribe(topic)
-            for i in range(10):
-                leader.publish_state(state("leader", i))
-                await asyncio.sleep(0.01)
+            await publish_each(leader, (state("leader", i) for i in range(10)))
             async with asyncio.timeout(GUARD_S):
                 async for m in spy.messages:
                     recorded.append(bytes(m.payload))
@@ -176,8 +175,7 @@ async def test_authenticated_states_flow_and_attacks_are_dropped(mosquitto_broke
                 await raw.publish(topic, p, qos=1)
         await until(lambda: f1.counters.dropped_forged == 2 and f1.counters.dropped_replayed == 10, "drops")
         assert f1.latest("leader")[0] == before and f1.counters.received == 10
-        for i in range(3):  # the real leader is not locked out
-            leader.publish_state(state("leader", 10 + i))
+        await publish_each(leader, (state("leader", 10 + i) for i in range(3)))  # the real leader is not locked out
         await until(lambda: f1.counters.received == 13, "leader after the attack")
     finally:
         await leader.close()
@@ -199,15 +197,13 @@ async def test_recording_of_an_earlier_flight_and_skewed_clocks(mosquitto_broker
         async with aiomqtt.Client(addr.host, addr.port, identifier="attacker", timeout=5) as raw:
             for p in old:
                 await raw.publish(topic, p, qos=1)
-        for i in range(5):
-            ahead.publish_state(state("leader", i))
+        await publish_each(ahead, (state("leader", i) for i in range(5)))
         await until(lambda: f1.counters.dropped_stale >= 10, "old flight and skewed leader stale")
         assert f1.latest("leader") is None
         await ahead.close()
         slightly = bus(url, "leader", role="leader", wall_clock=lambda: time.time() + 1.0)  # inside ±3 s
         await connected(slightly)
-        for i in range(5):
-            slightly.publish_state(state("leader", i))
+        await publish_each(slightly, (state("leader", i) for i in range(5)))
         await until(lambda: f1.counters.received == 5, "leader 1 s ahead accepted")
         await slightly.close()
     finally:

@@ -17,6 +17,7 @@ import aiomqtt
 import msgspec
 import pytest
 
+from bus_support import publish_each
 from mock_px4_support import wait_until
 from swarmctl.bus.broker import EmbeddedBroker, MosquittoBroker, free_tcp_port
 from swarmctl.bus.peer_bus import PeerBus, parse_broker_url
@@ -53,10 +54,8 @@ async def connected(*buses: PeerBus) -> None:
         assert await b.wait_connected(GUARD_S), f"{b.drone} did not connect"
 
 
-async def pump(b: PeerBus, n: int, start_seq: int = 0, period_s: float = 0.005) -> int:
-    for i in range(n):
-        b.publish_state(state(b.drone, start_seq + i))
-        await asyncio.sleep(period_s)
+async def pump(b: PeerBus, n: int, start_seq: int = 0) -> int:
+    await publish_each(b, (state(b.drone, start_seq + i) for i in range(n)), GUARD_S)
     return start_seq + n
 
 
@@ -292,6 +291,29 @@ async def test_a_close_right_after_commands_loses_none_of_them(delay_s, monkeypa
         finally:
             await gs.close()
             await f1.close()
+
+
+async def test_a_state_with_a_newer_one_queued_behind_it_is_superseded_not_sent(mosquitto_broker):
+    """States queued faster than the transmit task sends them: only the newest goes out. Sent one
+    by one (each publish waits ~3 loop turns), 10 agents in one process at 100 Hz kept every queue
+    full, and each state reached its follower 15 states (150 ms) late (docs/performance.md)."""
+    url = mosquitto_broker.url
+    leader, f1 = bus(url, "leader"), bus(url, "f1", ["leader"])
+    await connected(leader, f1)
+    try:
+        await pump(leader, 1)
+        await until(lambda: f1.counters.received == 1, "the first state")
+        for i in range(1, 6):  # one loop turn: the transmit task finds all five queued
+            leader.publish_state(state("leader", i))
+        await until(lambda: f1.latest("leader")[0].seq == 5, "the newest state")
+        await pump(leader, 1, start_seq=6)
+        await until(lambda: f1.latest("leader")[0].seq == 6, "the state after it")
+        c = leader.counters
+        assert (c.sent, c.superseded, c.dropped_outbound) == (3, 4, 0)
+        assert f1.counters.received == 3 and f1.counters.dropped_old == 0
+    finally:
+        await leader.close()
+        await f1.close()
 
 
 async def test_outbound_queue_drops_oldest_while_disconnected():

@@ -1,7 +1,8 @@
 """PeerBus: one drone's MQTT edge — with :mod:`swarmctl.bus.tap`, the only module that imports aiomqtt.
 
 The control tick never waits on the network: :meth:`PeerBus.publish_state` appends to a bounded
-outbound deque (drop-oldest) drained by a background task, and :meth:`PeerBus.latest` reads a
+outbound deque (drop-oldest) drained by a background task, which sends the newest state and counts
+the older ones it finds queued as superseded (a receiver keeps only the latest), and :meth:`PeerBus.latest` reads a
 latest-value slot filled by the receive task. A supervisor task owns the connection: it connects,
 registers the last will (offline :class:`~swarmctl.bus.schema.StatusMsg`, retained), publishes the
 retained online status, subscribes only to the in-neighbours' state and status topics plus the
@@ -166,6 +167,10 @@ class BusCounters:
     dropped_outbound : int
         Outgoing messages discarded: oldest evicted from a full queue, lost in a disconnect, or
         published after :meth:`PeerBus.close`.
+    superseded : int
+        State messages not sent because a newer one was queued behind them when the transmit
+        task came to them (a slow event loop, or states queued during a disconnect): a receiver
+        keeps only the latest state, so only the newest goes out.
     dropped_unexpected : int
         Messages on topics we did not subscribe to (should stay 0).
     connects : int
@@ -188,6 +193,7 @@ class BusCounters:
     dropped_stale: int = 0
     dropped_old: int = 0
     dropped_outbound: int = 0
+    superseded: int = 0
     dropped_unexpected: int = 0
     connects: int = 0
     reconnects: int = 0
@@ -296,7 +302,8 @@ class PeerBus:
         a plain function or a coroutine function (run as a task). Exceptions are logged, never
         propagated. Commands also go to :attr:`commands`.
     outbound_maxlen : int
-        Capacity of the outbound state queue [messages]; when full the oldest is dropped.
+        Capacity of the outbound state queue [messages]; when full the oldest is dropped. Only the
+        newest queued state is sent (:attr:`BusCounters.superseded`).
     keepalive_s : int
         MQTT keep-alive [s]; the broker fires the last will after ~1.5 x this with no traffic from
         a silently dead client (an abrupt socket close fires it at once).
@@ -468,7 +475,8 @@ class PeerBus:
         """Queue one state message for publishing (QoS 0); never blocks, never raises on I/O.
 
         ``msg.sender`` must be this drone. When the outbound queue is full the oldest queued
-        message is evicted and counted in ``dropped_outbound``.
+        message is evicted and counted in ``dropped_outbound``; the transmit task sends the newest
+        queued state and counts the others in ``superseded``.
         """
         if msg.sender != self.drone:
             raise ValueError(f"state sender {msg.sender!r} is not this drone {self.drone!r}")
@@ -856,6 +864,11 @@ class PeerBus:
                 counts["sent_status"] += 1
             await self._send_commands(client, until_closing=True)
             while out and not self._closing.is_set():
+                # Only the newest state goes out: a receiver keeps the latest value, so a state
+                # with a newer one behind it is superseded before it is sent.
+                while len(out) > 1:
+                    out.popleft()
+                    counts["superseded"] += 1
                 payload = out.popleft()
                 try:
                     await client.publish(self.state_topic, self._wire(self.state_topic, payload), qos=0)
