@@ -1,10 +1,14 @@
-"""swarmctl.fly: the choice of broker for a flight (the flights themselves: test_fly_e2e.py)."""
+"""swarmctl.fly: the choice of broker for a flight, the processes of ``--distributed`` (the flights
+themselves: test_fly_e2e.py)."""
 
 from __future__ import annotations
 
 import dataclasses
 import logging
 
+import pytest
+
+from swarm_configs import swarm_config, swarmctl
 from swarmctl import fly
 from swarmctl.config import load_swarm
 
@@ -36,3 +40,21 @@ def test_without_mosquitto_the_embedded_broker_flies_with_a_warning(caplog, monk
         assert not fly._embedded_broker_overloaded(sized(20, 50.0))
     assert "install mosquitto or pass --broker" in caplog.text
 
+
+
+def test_distributed_processes_take_the_drones_in_config_order():
+    ids = ["leader", "f1", "f2", "f3", "f4"]
+    assert fly.process_groups(ids, 1) == [[d] for d in ids]
+    assert fly.process_groups(ids, 2) == [["leader", "f1"], ["f2", "f3"], ["f4"]]
+    assert fly.process_groups(ids, 9) == [ids]
+    with pytest.raises(ValueError, match="agents per process must be >= 1"):
+        fly.process_groups(ids, 0)
+
+
+def test_agents_per_process_needs_distributed(tmp_path):
+    cfg = swarm_config(tmp_path)
+    for extra in (["--agents-per-process", "2"], ["--distributed", "--agents-per-process", "0"]):
+        proc = swarmctl("fly", "--graph", str(cfg), "--runs", str(tmp_path / "runs"), *extra)
+        assert proc.returncode == 2, proc.stderr
+        assert "--agents-per-process needs --distributed and N >= 1" in proc.stderr
+    assert not (tmp_path / "runs").exists()  # refused before anything started

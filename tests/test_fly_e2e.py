@@ -143,14 +143,15 @@ def test_fly_ticking_on_data_on_uvloop_through_mosquitto(tmp_path, mosquitto_bro
         assert ages[len(ages) // 2] < 0.25 * period_s, (d, ages[len(ages) // 2])
 
 
-@pytest.mark.alone  # five processes (3 agents, mosquitto, the fleet): beside other flights all failed (2026-12-22)
-def test_fly_distributed_one_process_per_drone(tmp_path):
+@pytest.mark.alone  # 4 processes (2 agent processes, mosquitto, the fleet); 1 per drone beside other flights failed
+def test_fly_distributed_in_agent_processes_of_two(tmp_path):
+    """``--distributed --agents-per-process 2``: the leader and f1 in one ``swarmctl agent`` process,
+    f2 alone in another (one process per drone is flown by test_reliability.py and test_monitor.py)."""
     cfg = swarm_config(tmp_path)
-    summary, _ = fly_json(cfg, tmp_path / "runs", "--distributed", figures="png")
+    summary, _ = fly_json(cfg, tmp_path / "runs", "--distributed", "--agents-per-process", "2", figures="png")
     run_dir = only_run_dir(tmp_path / "runs")
     check_flight(summary, run_dir)
-    for d in ("leader", "f1", "f2"):
-        assert (run_dir / f"{d}.agent.log").exists()
+    assert sorted(p.name for p in run_dir.glob("*.agent.log")) == ["f2.agent.log", "leader+f1.agent.log"]
 
 
 def test_heterogeneous_chain_synchronizes(tmp_path):

@@ -38,7 +38,10 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         "else embedded); put credentials in security.secrets, not here (argv is public)")
     parser.add_argument("--runs", default="runs", metavar="DIR", help="parent folder of run folders (default runs/)")
     parser.add_argument("--distributed", action="store_true",
-                        help="one process per drone plus a real mosquitto broker")
+                        help="one process per drone (or per --agents-per-process drones) plus a real mosquitto broker")
+    parser.add_argument("--agents-per-process", type=int, default=1, metavar="N",
+                        help="with --distributed: N drones' agents in each process (default 1; one process "
+                        "sustains ~7 at 100 Hz on 2 cores, docs/performance.md)")
     parser.add_argument("--dry-run", action="store_true",
                         help="connect, check health and PX4 parameters (nothing is set), then stop without arming")
     parser.add_argument("--yes", action="store_true",
@@ -57,12 +60,15 @@ def run(args: argparse.Namespace) -> int:
     4 a vehicle not known to be down)."""
     cfg = load_swarm(args.graph)
     check_broker_arg(args.broker)
+    if args.agents_per_process < 1 or (args.agents_per_process > 1 and not args.distributed):
+        print("swarmctl fly: --agents-per-process needs --distributed and N >= 1", file=sys.stderr)
+        return 2
     if not confirm_real_vehicles("swarmctl fly", cfg, yes=args.yes, dry_run=args.dry_run):
         return 2
     formats = {"all": None, "png": ("png",), "none": ()}[args.figures]
     return run_and_report("swarmctl fly", cfg, Path(args.runs), args.json, lambda run_dir: fly_swarm(
         cfg, run_dir, broker=args.broker, distributed=args.distributed, progress=not args.quiet,
-        dry_run=args.dry_run, formats=formats))
+        dry_run=args.dry_run, formats=formats, agents_per_process=args.agents_per_process))
 
 
 def confirm_real_vehicles(name: str, cfg: SwarmConfig, yes: bool, dry_run: bool) -> bool:
@@ -436,16 +442,18 @@ async def run_agents(agents: list, name: str, progress=None, starter=None) -> di
 
 
 async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, distributed: bool = False,
-                    progress: bool = True, dry_run: bool = False, formats: tuple[str, ...] | None = None) -> dict:
+                    progress: bool = True, dry_run: bool = False, formats: tuple[str, ...] | None = None,
+                    agents_per_process: int = 1) -> dict:
     """Fly ``cfg`` and return the summary (also written to ``run_dir``, with its figures in ``formats``:
-    :func:`swarmctl.report.summarize`)."""
+    :func:`swarmctl.report.summarize`); ``distributed``: ``swarmctl agent`` processes of
+    ``agents_per_process`` drones each (:func:`process_groups`)."""
     from swarmctl.agent import Agent
     from swarmctl.report import flight_summary
 
     check_ports_free(cfg, listen_s=0.3 if starts_vehicles(cfg) else 0.0)
     async with flight_environment(cfg, run_dir, broker, mosquitto=distributed) as url:
         if distributed:
-            results = await _fly_distributed(cfg, url, run_dir, progress, dry_run)
+            results = await _fly_distributed(cfg, url, run_dir, progress, dry_run, agents_per_process)
         else:
             agents = [Agent(cfg, d.id, url, run_dir, dry_run=dry_run, wait_for_go=not dry_run) for d in cfg.drones]
             view = _progress(cfg, lambda: {a.drone.id: _agent_view(a) for a in agents}) if progress else None
@@ -484,22 +492,35 @@ async def _progress_line(t0: float, view, period_s: float) -> None:
         print(line, file=sys.stderr, flush=True)
 
 
-async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: bool, dry_run: bool = False) -> dict:
-    procs = {}
+def process_groups(drone_ids: list[str], agents_per_process: int) -> list[list[str]]:
+    """The drones of each agent process of ``--distributed``: consecutive runs of the config's
+    order, ``agents_per_process`` each (the last one shorter)."""
+    if agents_per_process < 1:
+        raise ValueError(f"agents per process must be >= 1, got {agents_per_process}")
+    return [drone_ids[i:i + agents_per_process] for i in range(0, len(drone_ids), agents_per_process)]
+
+
+async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: bool, dry_run: bool = False,
+                           agents_per_process: int = 1) -> dict:
+    procs = {}  # log name ("f1", or "f1+f2" for a process of two) -> (its drones, the process)
     extra = ["--dry-run"] if dry_run else []  # the agents wait for the go: fly had the confirmation
-    for d in cfg.drones:  # the URL goes through stdin: it may hold a password, and argv is world-readable
-        procs[d.id] = await asyncio.create_subprocess_exec(
-            sys.executable, "-m", "swarmctl.cli", "agent", "--graph", cfg.path, "--id", d.id, "--broker", "-",
+    for group in process_groups([d.id for d in cfg.drones], agents_per_process):
+        name = "+".join(group)
+        ids = [arg for drone_id in group for arg in ("--id", drone_id)]
+        # the URL goes through stdin: it may hold a password, and argv is world-readable
+        proc = await asyncio.create_subprocess_exec(
+            sys.executable, "-m", "swarmctl.cli", "agent", "--graph", cfg.path, *ids, "--broker", "-",
             "--run-dir", str(run_dir), "--json", *extra, stdin=asyncio.subprocess.PIPE, stdout=asyncio.subprocess.PIPE,
-            stderr=open(run_dir / f"{d.id}.agent.log", "w"))  # noqa: SIM115 - owned by the child
-        procs[d.id].stdin.write(url.encode() + b"\n")
-        await procs[d.id].stdin.drain()
-        procs[d.id].stdin.close()
+            stderr=open(run_dir / f"{name}.agent.log", "w"))  # noqa: SIM115 - owned by the child
+        proc.stdin.write(url.encode() + b"\n")
+        await proc.stdin.drain()
+        proc.stdin.close()
+        procs[name] = (group, proc)
     loop = asyncio.get_running_loop()
 
     def on_sigint() -> None:
         print("\nswarmctl fly: Ctrl-C: landing every drone", file=sys.stderr)
-        for p in procs.values():
+        for _group, p in procs.values():
             with contextlib.suppress(ProcessLookupError):
                 p.send_signal(signal.SIGINT)
 
@@ -511,7 +532,7 @@ async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: 
     if not dry_run:
         helpers.append(asyncio.create_task(_distributed_go(cfg, watcher, procs)))
     try:
-        outs = await asyncio.gather(*(p.communicate() for p in procs.values()))
+        outs = await asyncio.gather(*(p.communicate() for _group, p in procs.values()))
     finally:
         for task in helpers:
             task.cancel()
@@ -519,12 +540,16 @@ async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: 
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.remove_signal_handler(signal.SIGINT)
     results = {}
-    for (name, p), (out, _err) in zip(procs.items(), outs, strict=True):
-        try:
-            results[name] = json.loads(out.decode().strip().splitlines()[-1])
-        except (ValueError, IndexError):
-            results[name] = {"mode": "failed", "reason": f"agent process exited {p.returncode}; see "
-                             f"{run_dir / (name + '.agent.log')}", "landed": False, "crashed": True}
+    for (name, (group, p)), (out, _err) in zip(procs.items(), outs, strict=True):
+        lines = {}
+        for text in out.decode(errors="replace").splitlines():  # one JSON line per drone
+            with contextlib.suppress(ValueError, TypeError, KeyError):
+                line = json.loads(text)
+                lines[line["drone_id"]] = line
+        for drone_id in group:
+            results[drone_id] = lines.get(drone_id) or {
+                "mode": "failed", "reason": f"agent process exited {p.returncode}; see "
+                f"{run_dir / (name + '.agent.log')}", "landed": False, "crashed": True}
     return results
 
 
@@ -534,7 +559,7 @@ async def _distributed_go(cfg: SwarmConfig, watcher: _GroundWatch, procs: dict) 
     from swarmctl.go import go_when_ready
 
     def gone() -> str | None:
-        ended = [f"{name}: agent process exited {p.returncode}" for name, p in procs.items()
+        ended = [f"{name}: agent process exited {p.returncode}" for name, (_group, p) in procs.items()
                  if p.returncode is not None]
         return "; ".join(ended) or None
 
