@@ -5,6 +5,8 @@ from __future__ import annotations
 
 import dataclasses
 import logging
+import signal
+from types import SimpleNamespace
 
 import pytest
 
@@ -58,3 +60,29 @@ def test_agents_per_process_needs_distributed(tmp_path):
         assert proc.returncode == 2, proc.stderr
         assert "--agents-per-process needs --distributed and N >= 1" in proc.stderr
     assert not (tmp_path / "runs").exists()  # refused before anything started
+
+
+async def test_no_go_stops_every_agent_process_still_waiting(monkeypatch):
+    """An agent that connected after the ground station's land would wait out its go timeout
+    (600 s) in standby, and ``fly --distributed`` with it."""
+    from swarmctl import go
+    from swarmctl.go import GoResult
+
+    async def refuse(*_a, **_kw):
+        return GoResult(False, "leader is failed", {})
+
+    class Proc:
+        def __init__(self, returncode):
+            self.returncode, self.signals = returncode, []
+
+        def send_signal(self, sig):
+            self.signals.append(sig)
+
+    class Bus:
+        async def wait_connected(self, _timeout_s):
+            return True
+
+    monkeypatch.setattr(go, "go_when_ready", refuse)
+    procs = {"leader": (["leader"], Proc(3)), "f1+f2": (["f1", "f2"], Proc(None))}
+    await fly._distributed_go(load_swarm("three_chain.yaml"), SimpleNamespace(bus=Bus()), procs)
+    assert procs["f1+f2"][1].signals == [signal.SIGINT] and procs["leader"][1].signals == []

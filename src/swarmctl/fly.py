@@ -555,7 +555,9 @@ async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: 
 
 async def _distributed_go(cfg: SwarmConfig, watcher: _GroundWatch, procs: dict) -> None:
     """The ground station's go (:func:`swarmctl.go.go_when_ready`) to the agent processes; a
-    refusal (land sent, nothing armed) is logged with its reason."""
+    refusal (land sent, nothing armed) is logged with its reason, and every agent process still
+    running is stopped (SIGINT: in standby it ends without arming). An agent that connected after
+    the land would otherwise wait out its go timeout (600 s), and ``fly`` with it."""
     from swarmctl.go import go_when_ready
 
     def gone() -> str | None:
@@ -565,11 +567,16 @@ async def _distributed_go(cfg: SwarmConfig, watcher: _GroundWatch, procs: dict) 
 
     if not await watcher.bus.wait_connected(cfg.failsafe.connect_timeout_s):
         log.warning("no go: the ground station cannot reach the broker %s", watcher.bus.address)
-        return
-    result = await go_when_ready(watcher.bus, [d.id for d in cfg.drones], 3 * cfg.failsafe.connect_timeout_s + 30.0,
-                                 gone=gone)
-    if not result.sent:
+    else:
+        result = await go_when_ready(watcher.bus, [d.id for d in cfg.drones],
+                                     3 * cfg.failsafe.connect_timeout_s + 30.0, gone=gone)
+        if result.sent:
+            return
         log.warning("no go: %s; land sent, nothing armed", result.reason)
+    for _group, p in procs.values():
+        if p.returncode is None:
+            with contextlib.suppress(ProcessLookupError):
+                p.send_signal(signal.SIGINT)
 
 
 class _GroundWatch:

@@ -6,9 +6,9 @@ disarmed. The ground station watches their retained statuses; once **every** dro
 swarm is in ``standby`` it publishes ``go`` on ``swarm/<swarm>/cmd``, signed with the ground
 station's key (the agents drop an unsigned or forged one), and repeats it every second until no
 drone is left in standby (a go is not retained, and a standby agent ignores repeats: it has
-gone). If a drone fails before that — its status ends in ``failed`` or goes offline, its
-process exits — or the wait runs out, the ground station sends ``land`` instead: every agent
-still in standby ends without arming. Nothing takes off unless everything can.
+gone). If a drone fails before that — its status ends in ``failed``, or goes offline after it was
+heard online in this wait, or its process exits — or the wait runs out, the ground station sends
+``land`` instead: every agent still in standby ends without arming. Nothing takes off unless everything can.
 
 ``swarmctl go --graph FILE --broker URL`` is that ground station for agents on companion
 computers; ``swarmctl fly --distributed`` does the same by itself.
@@ -95,11 +95,15 @@ async def go_when_ready(bus, drones: list[str], timeout_s: float, gone: Callable
     """
     deadline = time.monotonic() + timeout_s
     since_s = time.time() - FRESH_S
+    seen = set()  # drones heard online in this wait: only their going offline ends it
     while True:
         modes = modes_of(bus, drones, since_s)
         if all(m == "standby" for m in modes.values()):
             break
-        ended = [f"{d} is {m}" for d, m in modes.items() if m in (*ENDED_MODES, "offline")]
+        seen.update(d for d, m in modes.items() if m not in ("-", "offline"))
+        # an offline status of a drone not yet heard is an earlier flight's (an agent that closed
+        # within FRESH_S of this wait, e.g. flights back to back): the timeout covers one that never comes
+        ended = [f"{d} is {m}" for d, m in modes.items() if m in ENDED_MODES or (m == "offline" and d in seen)]
         why = "; ".join(ended) or gone() or (f"not every drone in standby after {timeout_s:g} s"
                                              if time.monotonic() > deadline else None)
         if why:
