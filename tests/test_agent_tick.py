@@ -18,6 +18,7 @@ import pytest
 
 from swarm_configs import swarm_config
 from swarmctl.agent import KILL_ATTEMPTS, Agent, EnduranceLimits
+from swarmctl.bus.peer_bus import BusCounters
 from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg, StatusMsg
 from swarmctl.config import load_swarm
 from swarmctl.control.followers import make_follower_law
@@ -158,6 +159,10 @@ class FakeBus:
 
     async def close(self, reason: str = "") -> None:
         return None
+
+    @property
+    def counters(self) -> BusCounters:
+        return BusCounters(sent=len(self.published))
 
     def receive(self, sender: str, mode: str, vz_mps: float = 0.0, r_mps: float = 0.0, u_n: float = 0.0,
                 sent_ago_s: float = 0.0) -> None:

@@ -83,8 +83,11 @@ def check_flight(summary: dict, run_dir: Path, drones=("leader", "f1", "f2")) ->
         cols = read_log(run_dir / f"{d}.csv")
         assert len(cols["t_s"]) > 500
         assert "profile" in cols["mode"]
-        modes = [e["new"] for e in read_events(run_dir / f"{d}.events.jsonl") if e["event"] == "mode"]
+        events = read_events(run_dir / f"{d}.events.jsonl")
+        modes = [e["new"] for e in events if e["event"] == "mode"]
         assert modes[-1] == "landed" and "profile" in modes
+        bus = events[-1]  # the agent's last word: its bus counters
+        assert bus["event"] == "bus" and bus["sent"] > 500 and bus["dropped_forged"] == 0, bus
         if entry["role"] == "follower":
             # velocities in sync keep the altitudes together: no drift from a bad switch-over
             lead = read_log(run_dir / "leader.csv")

@@ -1066,4 +1066,5 @@ class Agent:
             await self.mocap.close()
         await self.link.close()
         await self.bus.close(reason=self.reason)
+        self.flog.event("bus", **dataclasses.asdict(self.bus.counters))  # what was sent, superseded, dropped
         self.flog.close()
