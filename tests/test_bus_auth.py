@@ -10,6 +10,8 @@ from __future__ import annotations
 
 import asyncio
 import functools
+import hashlib
+import hmac
 import os
 import signal
 import sys
@@ -21,7 +23,8 @@ import pytest
 
 from bus_support import publish_each
 from mock_px4_support import wait_until
-from swarmctl.bus.auth import AuthError, MessageAuth, MessageKeys, ReplayGuard, Sealer, open_envelope
+from swarmctl.bus import auth
+from swarmctl.bus.auth import MAC_B, AuthError, MessageAuth, MessageKeys, ReplayGuard, Sealer, open_envelope
 from swarmctl.bus.peer_bus import PeerBus, parse_broker_url
 from swarmctl.bus.schema import (
     SCHEMA_VERSION,
@@ -61,6 +64,14 @@ async def connected(*buses: PeerBus) -> None:
 
 
 # ------------------------------------------------------------------------------- pure: envelope
+
+
+def test_the_tag_is_hmac_sha256_of_the_domain_topic_and_body_truncated():
+    """The wire format, pinned against the standard library's HMAC: a change of how the tag is
+    computed must not change a single tag (agents of two versions would drop each other's states)."""
+    key, topic, signed = bytes(range(32)), state_topic(SWARM, "leader"), b"\x01signed bytes"
+    expected = hmac.new(key, b"swarmctl/bus/v1\x00" + topic.encode() + b"\x00" + signed, hashlib.sha256).digest()
+    assert auth._mac(key, topic, signed) == expected[:MAC_B] and MAC_B == 16
 
 
 def test_seal_open_roundtrip_and_every_tamper_is_forged():
