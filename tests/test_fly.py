@@ -86,3 +86,13 @@ async def test_no_go_stops_every_agent_process_still_waiting(monkeypatch):
     procs = {"leader": (["leader"], Proc(3)), "f1+f2": (["f1", "f2"], Proc(None))}
     await fly._distributed_go(load_swarm("three_chain.yaml"), SimpleNamespace(bus=Bus()), procs)
     assert procs["f1+f2"][1].signals == [signal.SIGINT] and procs["leader"][1].signals == []
+
+
+def test_more_agent_ticks_than_one_process_flew_well_get_a_warning(caplog):
+    with caplog.at_level(logging.WARNING, logger="swarmctl.fly"):
+        assert not fly.warn_if_process_overloaded(10, 100.0)  # flew as well as 3 drones
+        assert not fly.warn_if_process_overloaded(20, 50.0)
+        assert not caplog.records
+        assert fly.warn_if_process_overloaded(20, 100.0)  # flew 4x worse
+    assert "20 agents at 100 Hz in one process: 2000 ticks/s" in caplog.text
+    assert "--distributed --agents-per-process" in caplog.text

@@ -297,6 +297,24 @@ class SimFleetProcess:
 EMBEDDED_BROKER_MAX_STATES_PER_S = 500.0
 
 
+#: Agent ticks per second one process flew as well as 3 drones on a 2-core machine (10 agents at
+#: 100 Hz, 20 at 50 Hz; 20 at 100 Hz flew 4x worse: docs/performance.md, "Agents per process").
+PROCESS_MAX_TICKS_PER_S = 1000.0
+
+
+def warn_if_process_overloaded(n_agents: int, rate_hz: float) -> bool:
+    """Warn (and return True) when ``n_agents`` agents at ``rate_hz`` in one process tick more often
+    than :data:`PROCESS_MAX_TICKS_PER_S`: late ticks and a worse synchronization are then expected."""
+    ticks = n_agents * rate_hz
+    if ticks <= PROCESS_MAX_TICKS_PER_S:
+        return False
+    log.warning("%d agents at %g Hz in one process: %g ticks/s, more than one process flew well on 2 cores "
+                "(%g): expect late ticks and a worse synchronization; lower loop_rate_hz, or spread the agents "
+                "(swarmctl agent on more machines, --distributed --agents-per-process)", n_agents, rate_hz, ticks,
+                PROCESS_MAX_TICKS_PER_S)
+    return True
+
+
 def _mosquitto_installed() -> bool:
     return bool(shutil.which("mosquitto")) or Path("/usr/sbin/mosquitto").exists()
 
@@ -453,8 +471,10 @@ async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, 
     check_ports_free(cfg, listen_s=0.3 if starts_vehicles(cfg) else 0.0)
     async with flight_environment(cfg, run_dir, broker, mosquitto=distributed) as url:
         if distributed:
+            warn_if_process_overloaded(min(agents_per_process, len(cfg.drones)), cfg.loop_rate_hz)
             results = await _fly_distributed(cfg, url, run_dir, progress, dry_run, agents_per_process)
         else:
+            warn_if_process_overloaded(len(cfg.drones), cfg.loop_rate_hz)
             agents = [Agent(cfg, d.id, url, run_dir, dry_run=dry_run, wait_for_go=not dry_run) for d in cfg.drones]
             view = _progress(cfg, lambda: {a.drone.id: _agent_view(a) for a in agents}) if progress else None
             results = await run_agents(agents, "swarmctl fly", view, None if dry_run else common_start(agents))
