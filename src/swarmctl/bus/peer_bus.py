@@ -2,13 +2,14 @@
 
 The control tick never waits on the network: :meth:`PeerBus.publish_state` appends to a bounded
 outbound deque (drop-oldest) drained by a background task, which sends the newest state and counts
-the older ones it finds queued as superseded (a receiver keeps only the latest), and :meth:`PeerBus.latest` reads a
-latest-value slot filled by the receive task. A supervisor task owns the connection: it connects,
-registers the last will (offline :class:`~swarmctl.bus.schema.StatusMsg`, retained), publishes the
-retained online status, subscribes only to the in-neighbours' state and status topics plus the
-swarm command topic (a ground station with ``discover=True`` subscribes to every drone of the
-swarm through two wildcards instead), and on any connection loss leaves the aiomqtt context and
-re-enters it after an exponential backoff (aiomqtt 2.x has no automatic reconnect).
+the older ones it finds queued as superseded (a receiver keeps only the latest), and
+:meth:`PeerBus.latest` reads a latest-value slot filled by the receive task. A supervisor task
+owns the connection: it connects, registers the last will (offline
+:class:`~swarmctl.bus.schema.StatusMsg`, retained), publishes the retained online status,
+subscribes only to the in-neighbours' state and status topics plus the swarm command topic (a
+ground station with ``discover=True`` subscribes to every drone of the swarm through two wildcards
+instead), and on any connection loss leaves the aiomqtt context and re-enters it after an
+exponential backoff (aiomqtt 2.x has no automatic reconnect).
 
 Everything that arrives is validated (:mod:`swarmctl.bus.schema`); malformed, forged (sender
 differs from the topic's drone id), duplicate or reordered (seq not increasing) messages are
