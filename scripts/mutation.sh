@@ -51,6 +51,7 @@ MODULES=(
   "thrust|src/swarmctl/control/thrust.py|tests/test_thrust.py||"
   "estimator|src/swarmctl/control/estimator.py|tests/test_estimator.py||"
   "failsafe|src/swarmctl/failsafe.py|tests/test_failsafe.py||"
+  "go|src/swarmctl/go.py|tests/test_go.py|swarmctl.go.x_go_when_ready* swarmctl.go.x_modes_of*|"
 )
 
 # One module: its scratch copy, its mutmut run, its line of the table in $dir/score.tsv.
