@@ -105,7 +105,7 @@ async def run_saturation(url: str, duration_s: float) -> tuple[float, float]:
         nonlocal received
         received += 1
 
-    pub = PeerBus(url, SWARM, "leader", outbound_maxlen=64)
+    pub = PeerBus(url, SWARM, "leader")
     sub = PeerBus(url, SWARM, "f1", ["leader"], on_state=on_state)
     await pub.start()
     await sub.start()
@@ -115,7 +115,7 @@ async def run_saturation(url: str, duration_s: float) -> tuple[float, float]:
     while time.monotonic() - t0 < duration_s:
         pub.publish_state(make_state(seq))
         seq += 1
-        if pub.outbound_pending >= 32:
+        while pub.outbound_pending:  # each state taken before the next: a newer one would supersede it
             await asyncio.sleep(0)
     elapsed_s = time.monotonic() - t0
     await asyncio.sleep(0.5)

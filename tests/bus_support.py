@@ -1,6 +1,6 @@
 """Shared helper for the bus tests: publishing states one at a time.
 
-The transmit task sends only the newest queued state (``BusCounters.superseded``), so a test that
+A state replaces one not yet sent (``BusCounters.superseded``), so a test that
 counts deliveries publishes each state once the previous one has left.
 """
 

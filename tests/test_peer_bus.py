@@ -294,9 +294,10 @@ async def test_a_close_right_after_commands_loses_none_of_them(delay_s, monkeypa
 
 
 async def test_a_state_with_a_newer_one_queued_behind_it_is_superseded_not_sent(mosquitto_broker):
-    """States queued faster than the transmit task sends them: only the newest goes out. Sent one
-    by one (each publish waits ~3 loop turns), 10 agents in one process at 100 Hz kept every queue
-    full, and each state reached its follower 15 states (150 ms) late (docs/performance.md)."""
+    """States published faster than the transmit task sends them: only the newest goes out. From a
+    queue sent one by one (each publish waits ~3 loop turns), 10 agents in one process at 100 Hz
+    kept every queue full, and each state reached its follower 15 states (150 ms) late
+    (docs/performance.md)."""
     url = mosquitto_broker.url
     leader, f1 = bus(url, "leader"), bus(url, "f1", ["leader"])
     await connected(leader, f1)
@@ -316,14 +317,15 @@ async def test_a_state_with_a_newer_one_queued_behind_it_is_superseded_not_sent(
         await f1.close()
 
 
-async def test_outbound_queue_drops_oldest_while_disconnected():
+async def test_a_disconnected_bus_holds_only_the_newest_state():
     dead = f"mqtt://127.0.0.1:{free_tcp_port()}"  # nothing listens here
-    b = bus(dead, "f1", outbound_maxlen=4)
+    b = bus(dead, "f1")
     await b.start()
     try:
         for i in range(20):
             b.publish_state(state("f1", i))  # never blocks, never raises
-        assert b.outbound_pending == 4 and b.counters.dropped_outbound == 16
+        c = b.counters
+        assert b.outbound_pending == 1 and (c.superseded, c.dropped_outbound, c.sent) == (19, 0, 0)
         await until(lambda: b.counters.connect_failures >= 2, "retries with backoff")
         assert not b.connected
         with pytest.raises(ValueError):
@@ -410,14 +412,14 @@ async def test_frozen_broker_never_blocks_the_tick_and_keepalive_recovers(mosqui
     """SIGSTOP the broker: publish_state stays non-blocking and bounded, keep-alive notices the
     dead link, and the bus reconnects once the broker runs again."""
     url = mosquitto_broker.url
-    leader = bus(url, "leader", keepalive_s=1, timeout_s=1.0, outbound_maxlen=8)
+    leader = bus(url, "leader", keepalive_s=1, timeout_s=1.0)
     f1 = bus(url, "f1", ["leader"], keepalive_s=1, timeout_s=1.0)
     await connected(leader, f1)
     os.kill(mosquitto_broker.pid, signal.SIGSTOP)
     try:
         for i in range(200):
             leader.publish_state(state("leader", i))
-            assert leader.outbound_pending <= 8
+            assert leader.outbound_pending <= 1
             await asyncio.sleep(0.002)
         await until(lambda: not leader.connected and not f1.connected, "keep-alive timeout")
     finally:

@@ -1,15 +1,14 @@
 """PeerBus: one drone's MQTT edge — with :mod:`swarmctl.bus.tap`, the only module that imports aiomqtt.
 
-The control tick never waits on the network: :meth:`PeerBus.publish_state` appends to a bounded
-outbound deque (drop-oldest) drained by a background task, which sends the newest state and counts
-the older ones it finds queued as superseded (a receiver keeps only the latest), and
-:meth:`PeerBus.latest` reads a latest-value slot filled by the receive task. A supervisor task
-owns the connection: it connects, registers the last will (offline
-:class:`~swarmctl.bus.schema.StatusMsg`, retained), publishes the retained online status,
-subscribes only to the in-neighbours' state and status topics plus the swarm command topic (a
-ground station with ``discover=True`` subscribes to every drone of the swarm through two wildcards
-instead), and on any connection loss leaves the aiomqtt context and re-enters it after an
-exponential backoff (aiomqtt 2.x has no automatic reconnect).
+The control tick never waits on the network: :meth:`PeerBus.publish_state` sets the outbound slot
+(the newest state not yet sent; one it replaces is counted as superseded, since a receiver keeps
+only the latest) drained by a background task, and :meth:`PeerBus.latest` reads a latest-value
+slot filled by the receive task. A supervisor task owns the connection: it connects, registers the
+last will (offline :class:`~swarmctl.bus.schema.StatusMsg`, retained), publishes the retained
+online status, subscribes only to the in-neighbours' state and status topics plus the swarm
+command topic (a ground station with ``discover=True`` subscribes to every drone of the swarm
+through two wildcards instead), and on any connection loss leaves the aiomqtt context and
+re-enters it after an exponential backoff (aiomqtt 2.x has no automatic reconnect).
 
 Everything that arrives is validated (:mod:`swarmctl.bus.schema`); malformed, forged (sender
 differs from the topic's drone id), duplicate or reordered (seq not increasing) messages are
@@ -166,12 +165,12 @@ class BusCounters:
     dropped_old : int
         State messages whose seq is not newer than the last accepted one; repeated command nonces.
     dropped_outbound : int
-        Outgoing messages discarded: oldest evicted from a full queue, lost in a disconnect, or
-        published after :meth:`PeerBus.close`.
+        Outgoing messages discarded: the oldest command evicted from a full command queue, a
+        message lost in a disconnect, or one published after :meth:`PeerBus.close`.
     superseded : int
-        State messages not sent because a newer one was queued behind them when the transmit
-        task came to them (a slow event loop, or states queued during a disconnect): a receiver
-        keeps only the latest state, so only the newest goes out.
+        State messages not sent because a newer one was published before the transmit task came
+        to them (a slow event loop, or a disconnect): a receiver keeps only the latest state, so
+        only the newest goes out.
     dropped_unexpected : int
         Messages on topics we did not subscribe to (should stay 0).
     connects : int
@@ -302,9 +301,6 @@ class PeerBus:
         Called with every accepted :class:`CommandMsg` addressed to this drone (or to all). May be
         a plain function or a coroutine function (run as a task). Exceptions are logged, never
         propagated. Commands also go to :attr:`commands`.
-    outbound_maxlen : int
-        Capacity of the outbound state queue [messages]; when full the oldest is dropped. Only the
-        newest queued state is sent (:attr:`BusCounters.superseded`).
     keepalive_s : int
         MQTT keep-alive [s]; the broker fires the last will after ~1.5 x this with no traffic from
         a silently dead client (an abrupt socket close fires it at once).
@@ -355,7 +351,6 @@ class PeerBus:
         password: str | None = None,
         on_state: Callable[[str, StateMsg], None] | None = None,
         on_command: CommandCallback | None = None,
-        outbound_maxlen: int = 16,
         keepalive_s: int = 5,
         timeout_s: float = 3.0,
         backoff_initial_s: float = 0.1,
@@ -381,8 +376,6 @@ class PeerBus:
                                  if n not in self.neighbours)
         if self.drone in self.neighbours or self.drone in self.status_only:
             raise ValueError(f"drone {drone!r} cannot be its own neighbour")
-        if outbound_maxlen < 1:
-            raise ValueError("outbound_maxlen must be >= 1")
         self.role = role
         self.on_state = on_state
         self.on_command = on_command
@@ -412,7 +405,7 @@ class PeerBus:
             self._routes[self.state_topic] = self._routes[self.status_topic] = ("own", None)
 
         self.commands: asyncio.Queue[CommandMsg] = asyncio.Queue(maxsize=64)
-        self._outbound: collections.deque[bytes] = collections.deque(maxlen=outbound_maxlen)
+        self._outbound_state: bytes | None = None  # the newest state not yet sent
         self._outbound_cmds: collections.deque[bytes] = collections.deque(maxlen=64)
         self._status = _checked(
             StatusMsg(SCHEMA_VERSION, self.drone, True, role, "init", False, "", 0.0)
@@ -475,19 +468,17 @@ class PeerBus:
     def publish_state(self, msg: StateMsg) -> None:
         """Queue one state message for publishing (QoS 0); never blocks, never raises on I/O.
 
-        ``msg.sender`` must be this drone. When the outbound queue is full the oldest queued
-        message is evicted and counted in ``dropped_outbound``; the transmit task sends the newest
-        queued state and counts the others in ``superseded``.
+        ``msg.sender`` must be this drone. It replaces a state not yet sent, which is counted in
+        ``superseded``: a receiver keeps only the latest state, so only the newest goes out.
         """
         if msg.sender != self.drone:
             raise ValueError(f"state sender {msg.sender!r} is not this drone {self.drone!r}")
         if self._closing.is_set():
             self._counts["dropped_outbound"] += 1
             return
-        out = self._outbound
-        if len(out) == out.maxlen:
-            self._counts["dropped_outbound"] += 1
-        out.append(encode(msg))
+        if self._outbound_state is not None:
+            self._counts["superseded"] += 1
+        self._outbound_state = encode(msg)
         self._wake.set()
 
     def latest(self, neighbour: str) -> tuple[StateMsg, float] | None:
@@ -603,8 +594,8 @@ class PeerBus:
 
     @property
     def outbound_pending(self) -> int:
-        """State messages waiting in the outbound queue."""
-        return len(self._outbound)
+        """State messages waiting to be sent: 0 or 1 (the newest)."""
+        return int(self._outbound_state is not None)
 
     # ------------------------------------------------------------------ receive path
 
@@ -851,7 +842,6 @@ class PeerBus:
 
     async def _tx_loop(self, client: aiomqtt.Client) -> None:
         counts = self._counts
-        out = self._outbound
         wake = self._wake
         while not self._closing.is_set():
             # Clear first, then look: a publish_state() during one of the awaits below sets the
@@ -864,13 +854,10 @@ class PeerBus:
                                      qos=1, retain=True)
                 counts["sent_status"] += 1
             await self._send_commands(client, until_closing=True)
-            while out and not self._closing.is_set():
-                # Only the newest state goes out: a receiver keeps the latest value, so a state
-                # with a newer one behind it is superseded before it is sent.
-                while len(out) > 1:
-                    out.popleft()
-                    counts["superseded"] += 1
-                payload = out.popleft()
+            while self._outbound_state is not None and not self._closing.is_set():
+                # One publish takes ~3 loop turns: states published meanwhile replace each other
+                # (publish_state), so the next one out is the newest, never a queue of old ones.
+                payload, self._outbound_state = self._outbound_state, None
                 try:
                     await client.publish(self.state_topic, self._wire(self.state_topic, payload), qos=0)
                 except aiomqtt.MqttError:
