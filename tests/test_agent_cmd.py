@@ -43,9 +43,6 @@ class _FakeAgent:
         self.link = argparse.Namespace(state=argparse.Namespace(landed_state="ON_GROUND", armed=False))
         _FakeAgent.made.append(drone_id)
 
-    def request_stop(self, action, why) -> None:
-        pass
-
     async def run(self) -> AgentResult:
         if self.drone.id == "f1":
             raise ZeroDivisionError("in f1's law")

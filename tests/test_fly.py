@@ -43,7 +43,6 @@ def test_without_mosquitto_the_embedded_broker_flies_with_a_warning(caplog, monk
     assert "install mosquitto or pass --broker" in caplog.text
 
 
-
 def test_distributed_processes_take_the_drones_in_config_order():
     ids = ["leader", "f1", "f2", "f3", "f4"]
     assert fly.process_groups(ids, 1) == [[d] for d in ids]
