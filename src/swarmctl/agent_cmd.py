@@ -27,7 +27,7 @@ import traceback
 from pathlib import Path
 
 from swarmctl.config import load_swarm
-from swarmctl.outcome import DroneOutcome, ExitCode, exit_code
+from swarmctl.outcome import DroneOutcome, ExitCode, drone_outcome, exit_code
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
@@ -134,5 +134,4 @@ def _outcome(cfg, result: dict) -> DroneOutcome:
     cols = read_log(path) if path.exists() else {}
     t = [ts for ts, m in zip(cols.get("t_s", []), cols.get("mode", []), strict=True) if m == "profile"]
     completed = bool(t) and t[-1] - t[0] >= cfg.profile.duration_s - PROFILE_SLACK_S
-    return DroneOutcome(took_off=bool(cols.get("t_s")), landed=result["mode"] == "landed" and result["landed"],
-                        completed=completed, crashed=result.get("crashed", False))
+    return drone_outcome({**result, "took_off": bool(cols.get("t_s")), "completed": completed})

@@ -1,14 +1,14 @@
 """The common start of distributed agents: the ground station's ``go``.
 
 Agents started with ``wait_for_go`` (``swarmctl agent``, every agent of ``swarmctl fly
---distributed``) connect, check their vehicle and wait in mode ``standby``, healthy and
-disarmed. The ground station watches their retained statuses; once **every** drone of the
-swarm is in ``standby`` it publishes ``go`` on ``swarm/<swarm>/cmd``, signed with the ground
-station's key (the agents drop an unsigned or forged one), and repeats it every second until no
-drone is left in standby (a go is not retained, and a standby agent ignores repeats: it has
-gone). If a drone fails before that — its status ends in ``failed``, or goes offline after it was
-heard online in this wait, or its process exits — or the wait runs out, the ground station sends
-``land`` instead: every agent still in standby ends without arming. Nothing takes off unless everything can.
+--distributed``) connect, check their vehicle and wait in mode ``standby``, healthy and disarmed.
+The ground station watches their retained statuses; once **every** drone of the swarm is in
+``standby`` it publishes ``go`` on ``swarm/<swarm>/cmd``, signed with the ground station's key
+(the agents drop an unsigned or forged one), and repeats it every second until no drone is left in
+standby (a go is not retained, and a standby agent ignores repeats: it has gone). If a drone fails
+before that — its status ends in ``failed``, or goes offline after it was heard online in this
+wait, or its process exits — or the wait runs out, the ground station sends ``land`` instead:
+every agent still in standby ends without arming. Nothing takes off unless everything can.
 
 ``swarmctl go --graph FILE --broker URL`` is that ground station for agents on companion
 computers; ``swarmctl fly --distributed`` does the same by itself.
