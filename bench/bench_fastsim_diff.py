@@ -3,9 +3,9 @@
 Simulates five cases and saves every series of their results; then compares two such files:
 
 * ``chain``: the benchmark's three-drone chain, 60 s (nominal truth, no battery);
-* ``lab_batt_delay``: the chain on the lab truth with batteries, one tick of delay, a 3 s hover
-  and the sigma guard, 30 s;
-* ``proj_zeros``: the projection guard (radius 2) started from zero parameters, lab truth, 20 s;
+* ``lab_batt_delay``: the chain on the lab truth with batteries, one tick of delay, from the
+  takeoff, the sigma guard, 30 s;
+* ``proj_zeros``: the projection guard (radius 25: zero inside) started from zero parameters, lab truth, 20 s;
 * ``endurance``: a solo MRAC drone (e-modification) on a small battery to its critical charge;
 * ``pid_solo_100hz``: a solo PID drone at 100 Hz on a 2 ms plant substep, with a battery.
 
@@ -36,7 +36,7 @@ def cases() -> dict:
     from swarmctl.control.reference import SquareWave
     from swarmctl.control.tuning import design_pid
     from swarmctl.sim.battery import BatteryParams
-    from swarmctl.sim.fastsim import ControllerParams, EnduranceEnd, SimDrone, simulate
+    from swarmctl.sim.fastsim import ControllerParams, EnduranceLimits, SimDrone, simulate
     from swarmctl.sim.plant import PAPER_VZ_DELAY_S, PAPER_VZ_DEN, PAPER_VZ_NUM, PlantParams
     from swarmctl.sim.truth import truth_preset
 
@@ -59,13 +59,14 @@ def cases() -> dict:
     return {
         "chain": lambda: simulate(chain(), ctrl(), square, 50.0, 60.0),
         "lab_batt_delay": lambda: simulate(chain(lab, (1, 2, 3)), ctrl(guard="sigma"), square, 50.0, 30.0,
-                                           delay_ticks=1, battery=BatteryParams(), hover_s=3.0),
+                                           delay_ticks=1, battery=BatteryParams(), takeoff=True),
         "proj_zeros": lambda: simulate(chain(lab, (1, 2, 3)), ControllerParams(
-            gains, AdaptiveConfig.second_order(10.0, 0.8, guard="projection", theta_max=2.0), theta0="zeros"),
-            square, 50.0, 20.0, hover_s=2.0),
+            gains, AdaptiveConfig.second_order(10.0, 0.8, guard="projection", theta_max=25.0), theta0="zeros"),
+            square, 50.0, 20.0, takeoff=True),
         "endurance": lambda: simulate([SimDrone("M", "leader", truth=lab, solo_law="mrac", seed=5)],
                                       ctrl(guard="e_mod"), square, 50.0, 900.0,
-                                      battery=BatteryParams(capacity_ah=0.2), hover_s=2.0, endurance=EnduranceEnd()),
+                                      battery=BatteryParams(capacity_ah=0.2), takeoff=True,
+                                      endurance=EnduranceLimits()),
         "pid_solo_100hz": lambda: simulate([SimDrone("P", "leader", truth=lab, seed=7)], ctrl(), SquareWave(0.3, 2.0),
                                            100.0, 20.0, plant_substep_s=0.002, battery=BatteryParams()),
     }

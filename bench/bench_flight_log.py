@@ -23,8 +23,8 @@ import tempfile
 import time
 from pathlib import Path
 
-from swarmctl.agent import log_columns
 from swarmctl.flight_log import FlightLog
+from swarmctl.log_schema import log_columns
 
 
 def machine() -> str:

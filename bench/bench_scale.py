@@ -99,7 +99,7 @@ class Probe:
 
     def install(self) -> None:
         probe = self
-        orig_tick, orig_publish, orig_set = Agent._tick, Agent._publish_state, DroneLink.set_attitude
+        orig_tick, orig_set = Agent._tick, DroneLink.set_attitude
 
         def tick(agent, now, tick_dt_s):
             probe.tick_start[agent.drone.id] = now
@@ -108,12 +108,9 @@ class Probe:
                 nb = agent.bus.latest(agent.neighbour)
                 if nb is not None:
                     agent._probe_nb = (nb[0].seq, agent.bus._slots[agent.neighbour].recv_s)
-            orig_tick(agent, now, tick_dt_s)
-
-        def publish(agent, st, x, gain_norm):
-            orig_publish(agent, st, x, gain_norm)
+            orig_tick(agent, now, tick_dt_s)  # its state published: core.seq
             if agent.neighbour is None and agent.mode == "profile":
-                probe.published[agent.seq] = (st.pv_time_s, time.monotonic())
+                probe.published[agent.core.seq] = (agent.link.state.pv_time_s, time.monotonic())
 
         async def set_attitude(link, *a):
             await orig_set(link, *a)
@@ -134,7 +131,7 @@ class Probe:
             orig_init(agent, *a, **kw)
             agent.link._probe_agent = agent
 
-        Agent.__init__, Agent._tick, Agent._publish_state, DroneLink.set_attitude = init, tick, publish, set_attitude
+        Agent.__init__, Agent._tick, DroneLink.set_attitude = init, tick, set_attitude
 
 
 def star_config(n: int, rate_hz: float, duration_s: float, tmp: Path, tick_on: str = "clock") -> Path:

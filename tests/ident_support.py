@@ -79,8 +79,8 @@ def write_excite_csv(path: Path, rec: LoopRecord, exc_column: bool = True, t0_s:
     ``exc_column`` is False, as logs of older versions); ``mode`` is ``ready`` for the first
     ``hover_s`` seconds, then ``excite``; wall-clock ``t_s``.
     """
-    from swarmctl.agent import LOG_COLUMNS
     from swarmctl.flight_log import FlightLog
+    from swarmctl.log_schema import LOG_COLUMNS
 
     columns = [c for c in LOG_COLUMNS if exc_column or c != "exc_n"]
     log = FlightLog(Path(path), columns)

@@ -46,7 +46,7 @@ async def test_leader_hold_then_resume_continues_its_profile(tmp_path, mosquitto
         await wait_for(lambda: leader.mode == "hold", 10, "the leader holding")
         held_at = leader.ticks
         await wait_for(lambda: leader.ticks >= held_at + 2 * cfg.loop_rate_hz, 20, "two seconds of hold ticks")
-        assert f1.mode == "profile" and leader.r_mps == 0.0
+        assert f1.mode == "profile" and leader.core.r_mps == 0.0
         await wait_for(lambda: ground.latest("leader") is not None and ground.latest("leader")[0].mode == "hold", 5,
                        "the leader's hold on the bus")
         assert ground.latest("leader")[0].r_mps == 0.0  # the broadcast reference while holding

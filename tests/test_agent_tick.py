@@ -172,10 +172,12 @@ class FakeBus:
         self.states[sender] = (msg, self.clock())
 
 
-def make_agent(tmp_path, drone_id: str, edit=None, lift_to_weight: float | None = None, endurance=None):
+def make_agent(tmp_path, drone_id: str, edit=None, lift_to_weight: float | None = None, endurance=None,
+               preflight: bool = True):
     """The real agent of ``drone_id`` (leader_follower.yaml), its fake link on the drone's mock plant
     (its maximum thrust ``lift_to_weight`` x its weight when given), its fake bus and the clock;
-    preflight already run (mode ``climb``). ``endurance``: the agent's :class:`EnduranceLimits`."""
+    preflight already run (mode ``climb``) unless ``preflight`` is False. ``endurance``: the agent's
+    :class:`EnduranceLimits`."""
     cfg = load_swarm(swarm_config(tmp_path, "leader_follower.yaml", edit=edit))
     params = plant_params(cfg.drone(drone_id))
     if lift_to_weight is not None:
@@ -185,8 +187,9 @@ def make_agent(tmp_path, drone_id: str, edit=None, lift_to_weight: float | None 
     bus = FakeBus(clock)
     agent = Agent(cfg, drone_id, "mqtt://fake", tmp_path / "run", endurance=endurance, link=link, bus=bus,
                   clock=clock, wall_clock=clock)
-    asyncio.run(agent._preflight())
-    assert agent.mode == AgentMode.CLIMB, (agent.mode, agent.reason)
+    if preflight:
+        asyncio.run(agent._preflight())
+        assert agent.mode == AgentMode.CLIMB, (agent.mode, agent.reason)
     return agent, link, bus, clock
 
 
@@ -398,7 +401,7 @@ def test_a_follower_that_cannot_follow_its_neighbour_lands_on_sync_lost(tmp_path
             r = -1.2 if (t_s - 16.0) % 0.5 < 0.25 else 1.2
         bus.receive("leader", mode, vz_mps=r, r_mps=r)
         if 8.0 < t_s < 16.0:
-            worst["rms"] = max(worst["rms"], math.sqrt(agent._sync_ms))
+            worst["rms"] = max(worst["rms"], math.sqrt(agent.core.sync_ms))
 
     changes = fly(agent, link, clock, 30.0, leader)
     assert [m for _, m in changes] == ["ready", "profile", "land"], changes
@@ -698,7 +701,7 @@ def test_an_error_in_the_agents_code_is_logged_then_the_vehicle_lands(tmp_path):
     """A bug in the tick (here a ZeroDivisionError) ends the flight in ``failed`` with the error as
     its reason, then PX4 lands the vehicle, then the error propagates. Before, the log said
     "climb -> land" with the climb's reason and never named the error."""
-    agent, link, _bus, _clock = make_agent(tmp_path, "leader")
+    agent, link, _bus, _clock = make_agent(tmp_path, "leader", preflight=False)
 
     def bug(now: float, dt: float) -> None:
         raise ZeroDivisionError("bug in the tick")

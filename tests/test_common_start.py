@@ -66,7 +66,7 @@ async def test_nothing_arms_before_the_signed_go_then_all_fly(tmp_path, mosquitt
         data["profile"]["duration_s"] = 4.0
 
     frozen_while = []  # each agent freezes the heap (swarmctl.heap) after the go, before arming
-    monkeypatch.setattr("swarmctl.agent.freeze_before_flight",
+    monkeypatch.setattr("swarmctl.agent.shell.freeze_before_flight",
                         lambda: frozen_while.append([(a.mode, a.link.state.armed) for a in agents]) or 0)
     async with swarm(tmp_path, mosquitto_broker.url, edit) as (cfg, agents, ground, tasks):
         await until(lambda: all(a.mode == "standby" for a in agents), 60, "every agent in standby")

@@ -99,7 +99,8 @@ def test_adaptive_config_maps_every_key_of_the_dmrac_section():
 
     dm = SimpleNamespace(a_m=[[0.0, 1.0], [-4.0, -3.0]], b_m=[0.0, 4.0], q=[[2.0, 0.0], [0.0, 3.0]], gamma=0.25,
                          gamma_az=0.002, bias=False, drift_guard="e_mod", sigma=0.5, e_mod=1.5, theta_max=9.0,
-                         dead_zone=0.125, u_min_n=-3.0, u_max_n=2.0)
+                         dead_zone=0.125, u_min_n=-3.0, u_max_n=2.0, adaptation="composite", effectiveness_memory_s=7.0,
+                         effectiveness_delay_s=0.06, effectiveness_min=0.5, effectiveness_max=2.5)
     cfg = adaptive_config(SimpleNamespace(control=SimpleNamespace(dmrac=dm)), -2.5, 3.5)
     np.testing.assert_array_equal(cfg.a_m, dm.a_m)
     np.testing.assert_array_equal(cfg.b_m, dm.b_m)
@@ -108,6 +109,8 @@ def test_adaptive_config_maps_every_key_of_the_dmrac_section():
     assert (cfg.bias, cfg.guard, cfg.sigma, cfg.e_mod, cfg.theta_max, cfg.dead_zone) == (
         False, "e_mod", 0.5, 1.5, 9.0, 0.125)
     assert (cfg.u_min_n, cfg.u_max_n) == (-2.5, 2.0)  # the tighter end of each
+    assert (cfg.adaptation, cfg.effectiveness_memory_s, cfg.effectiveness_delay_s, cfg.effectiveness_range) == (
+        "composite", 7.0, 0.06, (0.5, 2.5))
     cfg = adaptive_config(SimpleNamespace(control=SimpleNamespace(dmrac=dm)), -3.5, 1.5)
     assert (cfg.u_min_n, cfg.u_max_n) == (-3.0, 1.5)
 

@@ -16,9 +16,9 @@ import pytest
 
 from swarm_configs import swarmctl
 from swarmctl import __version__
-from swarmctl.agent import GAIN_COLUMN_PREFIX, gain_names
 from swarmctl.config import load_swarm
 from swarmctl.flight_log import read_log
+from swarmctl.log_schema import GAIN_COLUMN_PREFIX, gain_names
 from swarmctl.run_plots import FIGURES, FORMATS
 
 pytestmark = pytest.mark.slow

@@ -125,8 +125,14 @@ class SimDroneConfig:
 
     Attributes
     ----------
+    airframe : {'paper', 'sih'}
+        The simulated airframe: 'paper' the paper's identified G_vz (0.461 kg), 'sih' PX4 SITL's SIH
+        quadrotor (1 kg, drag 0.97 N s/m, 50 ms motor time constant, 20 N of thrust: notes measured
+        on SIH), so that the mock flies what SITL flies.
     mass_kg : float or None
-        Airframe mass [kg]; None = the mass implied by the identified model (0.461 kg).
+        Airframe mass [kg]; None = the airframe's (0.461 kg, SIH 1 kg).
+    motor_tau_s : float or None
+        Time constant of the thrust response [s]; None = the airframe's (SIH_T_TAU 0.05 on 'sih').
     payload_kg : float
         Added mass the controllers are not told about [kg].
     spread : float
@@ -151,7 +157,9 @@ class SimDroneConfig:
         How the vehicle differs from the nominal model the controllers were designed on.
     """
 
+    airframe: Literal["paper", "sih"] = _f("paper")
     mass_kg: float | None = _f(None, "kg", 0.05, 20.0)
+    motor_tau_s: float | None = _f(None, "s", 0.0, 1.0, lo_open=True)
     payload_kg: float = _f(0.0, "kg", 0.0, 10.0)
     spread: float = _f(0.0, "1", 0.0, 0.5)
     seed: int = _f(0, "1", 0)
@@ -184,6 +192,9 @@ class DroneConfig:
         Properties of the mock vehicle (``backend: mock``).
     hold_ned_m : list of 2 float or None
         North, east [m] (PX4 local frame) the position hold keeps; None = where it took off.
+    px4_params : dict of str to float
+        This vehicle's own PX4 parameters, merged over the swarm's ``px4_params`` (a lab's airframes
+        differ; on SITL, SIH's ``SIH_MASS``, ``SIH_T_MAX``, ``SIH_T_TAU`` make a heterogeneous swarm).
     """
 
     id: str = _f()
@@ -193,6 +204,7 @@ class DroneConfig:
     mocap_body: str = _f("")
     sim: SimDroneConfig = _f(SimDroneConfig())
     hold_ned_m: list | None = _f(None, "m")
+    px4_params: dict = _f({})
 
     @property
     def udp_port(self) -> int | None:
@@ -310,6 +322,18 @@ class DmracConfig:
         nothing; the test that the adaptation works in flight). The drift guards' prior is the
         matching gains either way; with drift_guard: projection, zero must lie inside the ellipsoid
         (20.9 from the paper's model's gains at gamma 0.05, 6.90 at gamma 0.5: checked at load).
+    adaptation : {'composite', 'gradient'}
+        'gradient': the paper's adaptive law alone (with the drift guard); 'composite': the same law
+        about gains scheduled on the follower's control effectiveness, estimated in flight from how
+        its v_z answers its force (:mod:`swarmctl.control.effectiveness`; chosen by measurement,
+        docs/control.md).
+    effectiveness_memory_s : float
+        Memory (forgetting time constant) of the effectiveness estimate [s] (adaptation: composite).
+    effectiveness_delay_s : float
+        Delay of the force as the agent sees it, in the estimate's nominal prediction [s]: the
+        nominal model's delay plus the loop's (adaptation: composite).
+    effectiveness_min, effectiveness_max : float
+        Range of the effectiveness estimate [1] (adaptation: composite).
     """
 
     a_m: list = _f([[0.0, 1.0], [-100.0, -16.0]], "[[-, 1/s], [1/s^2, 1/s]]")
@@ -327,6 +351,11 @@ class DmracConfig:
     u_max_n: float = _f(4.0, "N", 0.0, 100.0)
     nominal_model: str | TransferFunction = _f("")
     theta0: Literal["nominal", "zeros"] = _f("nominal")
+    adaptation: Literal["composite", "gradient"] = _f("composite")
+    effectiveness_memory_s: float = _f(10.0, "s", 0.0, 3600.0, lo_open=True)
+    effectiveness_delay_s: float = _f(0.04, "s", 0.0, 1.0)
+    effectiveness_min: float = _f(0.3, "1", 0.0, 1.0, lo_open=True)
+    effectiveness_max: float = _f(3.0, "1", 1.0, 100.0)
 
 
 @dataclass(frozen=True)
@@ -391,12 +420,17 @@ class ControlConfig:
         Force-to-thrust mapping.
     position : PositionHoldConfig
         Horizontal position hold.
+    follower_law : {'dmrac', 'frozen', 'pid'}
+        What the followers fly: 'dmrac' the adaptive law; the baselines beside it: 'frozen' the same
+        law with its adaptation off (the gains it starts with, the bias of the bumpless switch),
+        'pid' the leader's v_z PID tracking the in-neighbour's broadcast v_z (no adaptation, no model).
     """
 
     leader: LeaderControlConfig = _f(LeaderControlConfig())
     dmrac: DmracConfig = _f(DmracConfig())
     thrust: ThrustConfig = _f(ThrustConfig())
     position: PositionHoldConfig = _f(PositionHoldConfig())
+    follower_law: Literal["dmrac", "frozen", "pid"] = _f("dmrac")
 
 
 @dataclass(frozen=True)
@@ -747,6 +781,11 @@ class SwarmConfig:
                 return d
         raise KeyError(f"no drone {drone_id!r} in {self.path or 'the config'}; known: "
                        f"{', '.join(d.id for d in self.drones)}")
+
+    def px4_params_of(self, drone_id: str) -> dict:
+        """The PX4 parameters ``drone_id``'s vehicle must have: the swarm's ``px4_params`` with the
+        drone's own merged over them."""
+        return {**self.px4_params, **(self.drone(drone_id).px4_params or {})}
 
     @property
     def leader(self) -> DroneConfig:
@@ -1122,11 +1161,14 @@ def _check_swarm(loader: _Loader, raw: dict, cfg_kwargs: dict) -> None:
             loader.fail(f"drones[{i}].hold_ned_m", f"expected [north, east] in metres or null, got {d.hold_ned_m!r}")
     if cfg_kwargs.get("backend") == "sitl":
         _check_sitl(loader, drones)
-    for name, value in (cfg_kwargs.get("px4_params") or {}).items():
-        if not isinstance(name, str) or not _PX4_PARAM_RE.match(name):
-            loader.fail(f"px4_params.{name}", "expected a PX4 parameter name (A-Z, 0-9, _; at most 16 characters)")
-        elif not (_is_number(value) and math.isfinite(value)):
-            loader.fail(f"px4_params.{name}", f"expected a finite number, got {value!r}")
+    params = [("px4_params", cfg_kwargs.get("px4_params") or {})]
+    params += [(f"drones[{i}].px4_params", d.px4_params or {}) for i, d in enumerate(drones)]
+    for key, table in params:
+        for name, value in table.items():
+            if not isinstance(name, str) or not _PX4_PARAM_RE.match(name):
+                loader.fail(f"{key}.{name}", "expected a PX4 parameter name (A-Z, 0-9, _; at most 16 characters)")
+            elif not (_is_number(value) and math.isfinite(value)):
+                loader.fail(f"{key}.{name}", f"expected a finite number, got {value!r}")
 
 
 def _check_sitl(loader: _Loader, drones: list[DroneConfig]) -> None:

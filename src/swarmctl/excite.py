@@ -120,10 +120,12 @@ async def _progress(agent, prbs: PRBS) -> None:
         await asyncio.sleep(1.0)
         st = agent.link.state
         done = ""
-        if agent.mode == "excite" and agent.profile_t0 is not None:
-            done = f" {min(100.0, 100 * (time.monotonic() - agent.profile_t0) / prbs.duration_s):3.0f} %"
+        core = agent.core
+        if agent.mode == "excite" and core.profile_t0 is not None:
+            done = f" {min(100.0, 100 * (time.monotonic() - core.profile_t0) / prbs.duration_s):3.0f} %"
+        exc = core.exc_n if core is not None else 0.0
         print(f"\r[{time.monotonic() - t0:6.1f} s] {agent.drone.id}:{agent.mode}{done} alt {-st.z_m:.2f} m "
-              f"vz {st.vz_mps:+.2f} m/s exc {agent.exc_n:+.2f} N", end="   ", file=sys.stderr, flush=True)
+              f"vz {st.vz_mps:+.2f} m/s exc {exc:+.2f} N", end="   ", file=sys.stderr, flush=True)
 
 
 def summarize(run_dir: Path, cfg: SwarmConfig, drone_id: str, prbs: PRBS, results: dict) -> dict:

@@ -28,12 +28,7 @@ import numpy as np
 
 from swarmctl.config import SwarmConfig
 
-__all__ = ["BACKENDS", "DroneTrace", "Flight", "fly_fast", "fly_mock", "fly_sitl", "traces_from_logs"]
-
-#: Hover before the profile in the fast simulator [s]: the PID's integrator finds the hover force
-#: (its integral time kp/ki is 2 s), as in the agents' climb and ready phases.
-FAST_HOVER_S = 10.0
-
+__all__ = ["BACKENDS", "DroneTrace", "Flight", "fast_flight", "fly_fast", "fly_mock", "fly_sitl", "traces_from_logs"]
 
 @dataclass(frozen=True)
 class Flight:
@@ -114,72 +109,81 @@ def _law(flight: Flight, drone_id: str) -> str:
 # ---------------------------------------------------------------------------- fast simulator
 
 def fly_fast(flight: Flight, out_dir: Path | None = None) -> dict[str, DroneTrace]:
-    """Fly ``flight`` in the fast simulator (simulated time; ``out_dir`` unused).
-
-    Every drone starts hovering at the profile's start altitude for :data:`FAST_HOVER_S`, with a
-    battery (its ``sim:`` cells and capacity, full); messages arrive one control tick late.
-    Drones in ``flight.solo`` are simulated one at a time (they do not hear each other).
+    """Fly ``flight`` in the fast simulator (simulated time; ``out_dir`` unused): the agents' own
+    core for every drone (:mod:`swarmctl.sim.fastsim`), from the takeoff, with a battery (its
+    ``sim:`` cells and capacity, full), the config's failsafes; messages arrive one control tick
+    late. Drones in ``flight.solo`` are simulated one at a time (they do not hear each other).
     """
     from swarmctl.agent import make_reference
-    from swarmctl.control.followers import adaptive_config
-    from swarmctl.control.pid import PIDGains
     from swarmctl.graph import SwarmGraph
-    from swarmctl.model import nominal_companion_model
-    from swarmctl.sim.battery import BatteryParams
-    from swarmctl.sim.fastsim import ControllerParams, SimDrone, simulate
-    from swarmctl.sim.sim_cmd import plant_params, truth_of
 
     cfg = flight.cfg
-    g, t, lc = cfg.leader_gains(), cfg.control.thrust, cfg.control.leader
-    ctrl = ControllerParams(pid=PIDGains(g.kp, g.ki, g.kd, g.tau_f_s),
-                            adaptive=adaptive_config(cfg, -math.inf, math.inf),
-                            nominal=nominal_companion_model(*cfg.nominal_model()),
-                            theta0=cfg.control.dmrac.theta0, thrust_min=t.thrust_min, thrust_max=t.thrust_max,
-                            mass_nominal_kg=t.mass_nominal_kg,
-                            voltage_compensation=t.voltage_compensation, altitude_kp_1ps=lc.altitude_kp_1ps,
-                            vz_limit_mps=lc.vz_limit_mps)
     graph = SwarmGraph.from_config(cfg)
-    sim = dict(loop_rate_hz=cfg.loop_rate_hz, altitude_m=cfg.profile.start_altitude_m, delay_ticks=1,
-               hover_s=FAST_HOVER_S, duration_s=flight.max_duration_s if flight.endurance else cfg.profile.duration_s,
-               endurance=_endurance_end() if flight.endurance else None)
     reference = make_reference(cfg, endless=flight.endurance)
-
-    def sim_drone(d, role, hears, solo):
-        return SimDrone(d.id, role, hears, plant_params(d), truth_of(d), seed=d.sim.seed, solo_law=solo)
-
-    groups = [[sim_drone(cfg.drone(i), "leader", None, law)] for i, law in flight.solo.items()]
-    swarm = [d for d in cfg.drones if d.id not in flight.solo]
+    groups = [[(i, law)] for i, law in flight.solo.items()]
+    swarm = [(d.id, None) for d in cfg.drones if d.id not in flight.solo]
     if swarm:
-        groups.append([sim_drone(d, d.role, (graph.in_neighbours(d.id) or [None])[0], None) for d in swarm])
+        groups.append(swarm)
     out = {}
     for group in groups:
-        s = cfg.drone(group[0].id).sim
-        res = simulate(group, ctrl, reference, battery=BatteryParams(cells=s.battery_cells,
-                                                                     capacity_ah=s.battery_capacity_ah), **sim)
+        res = fast_flight(cfg, dict(group), flight.max_duration_s if flight.endurance else None)
         t0 = res.profile_start_s
-        for d in group:
-            i = res.index(d.id)
+        for drone_id, solo in group:
+            i = res.index(drone_id)
             m = res.in_profile[i]
             nb = np.full(len(res.t), np.nan)  # the in-neighbour's v_z as received: one tick late
-            if d.neighbour_id is not None:
-                nb[1:] = res.vz_measured[res.index(d.neighbour_id)][:-1]
-            ended = res.ended.get(d.id)
-            out[d.id] = DroneTrace(
-                law=_law(flight, d.id), t_s=res.t[m] - t0, r_mps=np.array([reference.value(x) for x in res.t[m] - t0]),
+            hears = None if solo else (graph.in_neighbours(drone_id) or [None])[0]
+            if hears is not None:
+                nb[1:] = res.vz_measured[res.index(hears)][:-1]
+            out[drone_id] = DroneTrace(
+                law=_law(flight, drone_id), t_s=res.t[m] - t0,
+                r_mps=np.array([reference.value(x) for x in res.t[m] - t0]),
                 vz_mps=res.vz_measured[i][m], nb_vz_mps=nb[m], thrust_norm=res.thrust_norm[i][m], u_n=res.u[i][m],
                 battery_v=res.battery_v[i][m], battery_current_a=res.battery_current_a[i][m],
-                gain_norm=res.gain_norm[i][m],
-                end=(ended[1] if ended else ("endurance cap reached" if flight.endurance else "profile done")))
+                gain_norm=res.gain_norm[i][m], end=res.ended[drone_id][1])
     return out
 
 
-def _endurance_end():
-    """The end of an endurance flight in the fast simulator: ``swarmctl endurance``'s defaults."""
-    from swarmctl.agent import EnduranceLimits
-    from swarmctl.sim.fastsim import EnduranceEnd
+def fast_flight(cfg: SwarmConfig, drones: dict[str, str | None], endurance_s: float | None = None,
+                duration_s: float | None = None):
+    """One fast-simulator flight of some of ``cfg``'s drones (:mod:`swarmctl.sim.fastsim`): the
+    agents' own core from the takeoff, each drone's ``sim:`` airframe and truth, its battery (full),
+    the config's controllers and failsafes, one control tick of bus delay.
 
-    lim = EnduranceLimits()
-    return EnduranceEnd(lim.critical_remaining, lim.tracking_error_mps, lim.tracking_time_s)
+    Parameters
+    ----------
+    cfg : SwarmConfig
+    drones : dict of str to str or None
+        The drones that fly: id -> ``None`` (its role in the graph) or a solo law (``'pid'``,
+        ``'mrac'``: it flies alone as the leader of its own flight).
+    endurance_s : float, optional
+        An endurance flight of this cap [s] (solo drones repeat the profile until its end).
+    duration_s : float, optional
+        Profile length [s] (default ``cfg.profile.duration_s``).
+
+    Returns
+    -------
+    swarmctl.sim.fastsim.SimResult
+    """
+    from swarmctl.agent import ControllerParams, EnduranceLimits, make_reference
+    from swarmctl.graph import SwarmGraph
+    from swarmctl.sim.battery import BatteryParams
+    from swarmctl.sim.fastsim import SimDrone, simulate
+    from swarmctl.sim.sim_cmd import plant_params, truth_of
+
+    graph = SwarmGraph.from_config(cfg)
+    group = []
+    for drone_id, solo in drones.items():
+        d = cfg.drone(drone_id)
+        role, hears = ("leader", None) if solo else (d.role, (graph.in_neighbours(d.id) or [None])[0])
+        group.append(SimDrone(d.id, role, hears, plant_params(d), truth_of(d), seed=d.sim.seed, solo_law=solo))
+    s = cfg.drone(group[0].id).sim
+    return simulate(group, ControllerParams.from_config(cfg), make_reference(cfg, endless=endurance_s is not None),
+                    loop_rate_hz=cfg.loop_rate_hz, altitude_m=cfg.profile.start_altitude_m, delay_ticks=1,
+                    takeoff=True, failsafe=cfg.failsafe,
+                    duration_s=endurance_s or duration_s or cfg.profile.duration_s,
+                    endurance=EnduranceLimits(max_duration_s=endurance_s) if endurance_s else None,
+                    battery=BatteryParams(cells=s.battery_cells, capacity_ah=s.battery_capacity_ah))
 
 
 # ---------------------------------------------------------------------------- mock PX4

@@ -482,9 +482,9 @@ async def fly_swarm(cfg: SwarmConfig, run_dir: Path, broker: str | None = None, 
 
 
 def _agent_view(a) -> dict:
-    st = a.link.state
-    return {"mode": a.mode, "alt_m": -st.z_m, "vz_mps": st.vz_mps, "r_mps": a.r_mps,
-            "sync_err_mps": a.sync_err_mps, "battery_v": st.battery_v}
+    st, core = a.link.state, a.core
+    return {"mode": a.mode, "alt_m": -st.z_m, "vz_mps": st.vz_mps, "r_mps": core.r_mps if core else math.nan,
+            "sync_err_mps": core.sync_err_mps if core else math.nan, "battery_v": st.battery_v}
 
 
 async def _progress(cfg: SwarmConfig, view, period_s: float = 1.0) -> None:

@@ -78,6 +78,24 @@ def step_metrics(t: np.ndarray, y: np.ndarray, r: np.ndarray) -> tuple[float, fl
     return mean(overs), mean(settles), len(overs)
 
 
+#: A flight whose ticks ran this late (p99 of the interval between ticks over the loop period) was
+#: starved of CPU: its quality figures say what the machine did, not what the controllers can.
+STARVED_P99_RATIO = 1.25
+
+
+def tick_timing(tick_dt_s: np.ndarray, period_s: float) -> dict:
+    """How regularly a drone's loop ticked in its profile: ``tick_p50_ms``, ``tick_p99_ms``,
+    ``tick_max_ms`` of the interval between ticks, ``ticks_late`` (more than 1.5 periods), and
+    ``starved`` (p99 above :data:`STARVED_P99_RATIO` periods)."""
+    dt = tick_dt_s[np.isfinite(tick_dt_s) & (tick_dt_s > 0)]
+    if not len(dt):
+        return {"tick_p50_ms": math.nan, "tick_p99_ms": math.nan, "tick_max_ms": math.nan, "ticks_late": 0,
+                "starved": False}
+    p50, p99 = np.quantile(dt, [0.5, 0.99])
+    return {"tick_p50_ms": 1e3 * float(p50), "tick_p99_ms": 1e3 * float(p99), "tick_max_ms": 1e3 * float(np.max(dt)),
+            "ticks_late": int(np.sum(dt > 1.5 * period_s)), "starved": bool(p99 > STARVED_P99_RATIO * period_s)}
+
+
 def _rms(v: np.ndarray) -> float:
     v = v[np.isfinite(v)]
     return float(np.sqrt(np.mean(v ** 2))) if len(v) else math.nan
@@ -139,6 +157,7 @@ def summarize(run_dir: Path, cfg, results: dict | None = None, formats: tuple[st
             "u_variance_n2": float(np.var(u)) if len(u) else math.nan,
             "min_battery_v": float(np.nanmin(bat)) if np.any(np.isfinite(bat)) else math.nan,
             "hold_ticks": int(np.sum(mode == "hold")),
+            **tick_timing(_arr(cols, "tick_dt_s")[prof], 1.0 / cfg.loop_rate_hz),
         })
         if d.role == "follower":
             delay = _arr(cols, "nb_delay_s")[prof] if "nb_delay_s" in cols else np.array([])  # older logs: none
@@ -213,6 +232,12 @@ def markdown(summary: dict) -> str:
     if delays:
         reasons += ["", "## Age of the in-neighbour state flown on (receiver's wall clock minus sender's stamp)", "",
                     *delays]
+    timing = [f"- {n}: p50 {f(d.get('tick_p50_ms'), '.1f')} / p99 {f(d.get('tick_p99_ms'), '.1f')} / max "
+              f"{f(d.get('tick_max_ms'), '.1f')} ms, {d.get('ticks_late', 0)} ticks late"
+              + (" -- STARVED: its figures measure the machine, not the controllers" if d.get("starved") else "")
+              for n, d in summary["drones"].items() if d.get("tick_p50_ms") is not None]
+    if timing:
+        reasons += ["", f"## Tick timing in the profile (period {1e3 / summary['loop_rate_hz']:.0f} ms)", "", *timing]
     truth = []
     if summary.get("ground_truth"):
         truth = ["", "## Ground truth (SIH, not what the agents measured)", "",

@@ -25,6 +25,8 @@ from pathlib import Path
 
 import numpy as np
 
+from swarmctl.log_schema import GAIN_COLUMN_PREFIX
+
 #: Figures of :func:`plot_run`, in the order a report shows them, with their captions.
 FIGURES = {
     "vz": "vertical velocity of every drone and the leader's reference: (a) the whole flight, its phases "
@@ -270,8 +272,6 @@ def _fig_altitude(plt, run: _Run):
 
 
 def _fig_gains(plt, run: _Run):
-    from swarmctl.agent import GAIN_COLUMN_PREFIX
-
     params: dict[str, list[str]] = {}
     for name, cols in run.logs.items():
         for col in cols:

@@ -69,6 +69,11 @@ control:                      # controller parameters
     dead_zone: 0.0            # dead zone on B_m^T P e [1] (drift_guard: dead_zone)
     u_min_n: -4.0             # lower saturation of dF_z [N] (NED: negative = more thrust)
     u_max_n: 4.0              # upper saturation of dF_z [N]
+    adaptation: composite     # composite (the gradient law about gains scheduled on the estimated control effectiveness) | gradient (the paper's law alone); docs/control.md
+    effectiveness_memory_s: 10.0  # memory of the effectiveness estimate [s] (adaptation: composite)
+    effectiveness_delay_s: 0.04   # delay of the force as the agent sees it, in the estimate's prediction [s]
+    effectiveness_min: 0.3    # range of the effectiveness estimate [1]
+    effectiveness_max: 3.0    # [1]
   thrust:                     # dF_z [N] -> normalized PX4 thrust
     mass_nominal_kg: 0.4614   # mass the controllers assume [kg] (identified model)
     hover_thrust: null        # normalized hover thrust [0..1]; null = read MPC_THR_HOVER at connect

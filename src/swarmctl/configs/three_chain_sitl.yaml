@@ -100,9 +100,14 @@ control:                      # controller parameters
     e_mod: 1.0                # e-modification gain [1] (drift_guard: e_mod)
     theta_max: 7.0            # projection radius, metric Gamma^-1, about the nominal gains [1] (drift_guard: projection)
     dead_zone: 0.0            # dead zone on B_m^T P e [1] (drift_guard: dead_zone)
-    u_min_n: -4.0             # lower saturation of dF_z [N] (NED: negative = more thrust)
-    u_max_n: 4.0              # upper saturation of dF_z [N]
+    u_min_n: -8.0             # lower saturation of dF_z [N] (NED: negative = more thrust); SIH's 1 kg: the thrust range binds (-7.8 N), not this (+-4 N left a 1.25 kg follower 1.6 N to climb with)
+    u_max_n: 8.0              # upper saturation of dF_z [N]
     nominal_model: models/sih_vz.yaml  # airframe the followers' initial gains are matched to
+    adaptation: composite     # composite (the gradient law about gains scheduled on the estimated control effectiveness) | gradient (the paper's law alone); docs/control.md
+    effectiveness_memory_s: 10.0  # memory of the effectiveness estimate [s] (adaptation: composite)
+    effectiveness_delay_s: 0.04   # delay of the force as the agent sees it, in the estimate's prediction [s]
+    effectiveness_min: 0.3    # range of the effectiveness estimate [1]
+    effectiveness_max: 3.0    # [1]
   thrust:                     # dF_z [N] -> normalized PX4 thrust
     mass_nominal_kg: 1.0      # mass the controllers assume [kg]: SIH_MASS of PX4's SIH quadrotor
     hover_thrust: null        # normalized hover thrust [0..1]; null = read MPC_THR_HOVER at connect

@@ -207,6 +207,7 @@ class ReferenceModel:
     a_m: np.ndarray
     b_m: np.ndarray
     _key: tuple = field(default=(), init=False, repr=False, compare=False)
+    _last: list = field(default_factory=lambda: [None, None, None], init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         a_m = np.atleast_2d(np.asarray(self.a_m, dtype=float))
@@ -231,8 +232,12 @@ class ReferenceModel:
         ``A_d x_m + B_d r`` on Python floats (each row's sum in index order): a 2x2 product in
         numpy costs microseconds of dispatch.
         """
-        a_rows, b_list = _zoh(*self._key, float(dt_s))[2:]
-        x = np.asarray(x_m, dtype=float).ravel().tolist()
+        last = self._last  # the sample time of the last step and its matrices: the usual case
+        if last[0] != dt_s:
+            last[0] = dt_s
+            last[1], last[2] = _zoh(*self._key, float(dt_s))[2:]
+        a_rows, b_list = last[1], last[2]
+        x = x_m.tolist() if type(x_m) is np.ndarray and x_m.ndim == 1 else np.asarray(x_m, dtype=float).ravel().tolist()
         r = float(r)
         out = []
         for row, b_i in zip(a_rows, b_list, strict=True):
@@ -275,6 +280,16 @@ class AdaptiveConfig:
         Width of the dead zone on ``B_m^T P e`` (``guard='dead_zone'``).
     u_min_n, u_max_n : float
         Output saturation [N] of ``dF_z``.
+    adaptation : {'gradient', 'composite'}
+        'gradient': the adaptive law alone; 'composite': about gains scheduled on an estimated
+        control effectiveness (:mod:`swarmctl.control.effectiveness`, built by
+        :func:`swarmctl.control.followers.make_follower_law`).
+    effectiveness_memory_s : float
+        Forgetting time constant of the effectiveness estimate [s].
+    effectiveness_delay_s : float
+        Delay of the force in the estimate's nominal prediction [s].
+    effectiveness_range : (float, float)
+        Range of the effectiveness estimate [1].
     """
 
     a_m: np.ndarray
@@ -289,6 +304,10 @@ class AdaptiveConfig:
     dead_zone: float = 0.0
     u_min_n: float = -math.inf
     u_max_n: float = math.inf
+    adaptation: str = "gradient"
+    effectiveness_memory_s: float = 10.0
+    effectiveness_delay_s: float = 0.04
+    effectiveness_range: tuple[float, float] = (0.3, 3.0)
 
     def __post_init__(self) -> None:
         object.__setattr__(self, "a_m", np.atleast_2d(np.asarray(self.a_m, dtype=float)))
@@ -297,6 +316,8 @@ class AdaptiveConfig:
             raise ValueError("a_m must be (2, 2) and b_m (2,) for x = [v_z, a_z]")
         if self.guard not in _GUARDS:
             raise ValueError(f"guard must be one of {_GUARDS}, got {self.guard!r}")
+        if self.adaptation not in ("gradient", "composite"):
+            raise ValueError(f"adaptation must be 'gradient' or 'composite', got {self.adaptation!r}")
         if isinstance(self.gamma, Mapping):
             object.__setattr__(self, "gamma", dict(self.gamma))
             unknown = set(self.gamma) - set(_PARAM_NAMES) - {"default"}
@@ -384,8 +405,9 @@ class _AdaptiveLaw:
 
     names: tuple[str, ...] = ()
 
-    def __init__(self, config: AdaptiveConfig, theta0=None, prior=None) -> None:
+    def __init__(self, config: AdaptiveConfig, theta0=None, prior=None, effectiveness=None) -> None:
         self.config = config
+        self.effectiveness = effectiveness
         n = len(self.names)
         self._pb = config.p @ config.b_m  # P B_m, shape (2,)
         if isinstance(config.gamma, Mapping):
@@ -409,11 +431,17 @@ class _AdaptiveLaw:
         if ref.shape != (n,) or not np.all(np.isfinite(ref)):
             raise ValueError(f"prior must be {n} finite values ({', '.join(self.names)})")
         self.theta_ref = ref
+        # the composite law (effectiveness given): the gains are the prior's scheduled on the estimated
+        # effectiveness plus what the gradient learned, theta = prior / lambda + delta
+        self._base = ref[:-1].tolist()
+        self._delta = (theta[:-1] - ref[:-1]).tolist()
         self.rejected_count = 0
         self.saturated = False
         self.last_output_n = 0.0
         self._last_e = (0.0, 0.0)
         self._last_phi = [0.0] * (n - 1) + [1.0]
+        self._norm_of: np.ndarray | None = None  # the theta whose norm _norm is
+        self._norm = 0.0
         # the per-sample arithmetic runs on Python floats (a few scalars: numpy's per-call cost
         # dominated the law); elementwise it is numpy's arithmetic, the sums are taken in order
         self._gamma_list = gam.tolist()
@@ -433,11 +461,14 @@ class _AdaptiveLaw:
 
     @property
     def gain_norm(self) -> float:
-        """Euclidean norm of the parameter vector."""
-        total = 0.0
-        for v in self.theta.tolist():
-            total += v * v
-        return math.sqrt(total)
+        """Euclidean norm of the parameter vector (computed once per new ``theta``)."""
+        theta = self.theta
+        if self._norm_of is not theta:
+            total = 0.0
+            for v in theta.tolist():
+                total += v * v
+            self._norm_of, self._norm = theta, math.sqrt(total)
+        return self._norm
 
     def prior_distance(self) -> float:
         """Distance of the gains (bias excluded) from the prior in the projection's metric:
@@ -448,12 +479,37 @@ class _AdaptiveLaw:
             total += (t_i - r_i) * w_i * (t_i - r_i)
         return math.sqrt(total)
 
-    def _advance(self, phi: list[float], e0: float, e1: float, dt_s: float) -> float:
-        """Output for regressor ``phi`` and error ``e = [e0, e1]`` and one step of the adaptive law.
+    def _advance(self, phi: list[float], e0: float, e1: float, dt_s: float, vz_mps: float) -> float:
+        """Output for regressor ``phi`` and error ``e = [e0, e1]`` and one step of the adaptive law
+        (and of the effectiveness estimate, on the output and the own ``vz_mps``).
 
         Python floats throughout (overflow gives ``inf``/``nan`` silently, caught by the
         finiteness checks); the dot products are summed in index order.
         """
+        est = self.effectiveness
+        if est is not None:
+            self._schedule(est.value)
+        u = self._gradient_step(phi, e0, e1, dt_s)
+        if est is not None:
+            self._delta = [t_i - b_i for t_i, b_i in zip(self.theta.tolist()[:-1], self._scheduled, strict=False)]
+            est.update(u, vz_mps)
+        return u
+
+    def _schedule(self, lam: float) -> None:
+        """The composite law's gains at the effectiveness ``lam``: prior / lam + delta (the bias as it is)."""
+        base = [b_i / lam for b_i in self._base]
+        self._scheduled = base
+        theta = self.theta.tolist()
+        self.theta = np.array([*(b_i + d_i for b_i, d_i in zip(base, self._delta, strict=True)), theta[-1]])
+        ref = self.theta_ref.tolist()
+        self.theta_ref = np.array([*base, ref[-1]])
+
+    @property
+    def effectiveness_value(self) -> float:
+        """The estimated control effectiveness (1 without the composite law)."""
+        return self.effectiveness.value if self.effectiveness is not None else 1.0
+
+    def _gradient_step(self, phi: list[float], e0: float, e1: float, dt_s: float) -> float:
         cfg = self.config
         theta = self.theta.tolist()
         u_unsat = 0.0
@@ -483,6 +539,7 @@ class _AdaptiveLaw:
                 total += v * v
             if math.isfinite(total):  # all finite (conservative on overflow)
                 self.theta = np.array(new)
+                self._norm_of, self._norm = self.theta, math.sqrt(total)
         self.last_output_n = u
         self._last_e = (e0, e1)
         self._last_phi = phi
@@ -516,6 +573,7 @@ class _AdaptiveLaw:
             raise ValueError(f"u0_n must be finite, got {u0_n!r}")
         phi = np.array(self._last_phi) if phi is None else phi
         self.theta[-1] = u0_n - float(self.theta[:-1] @ phi[:-1])
+        self._norm_of = None
         self.theta_ref[-1] = self.theta[-1]  # the guards' prior for the bias: the hover just left
         self.last_output_n = min(max(u0_n, self.config.u_min_n), self.config.u_max_n)
 
@@ -525,7 +583,9 @@ _FLOAT64 = np.dtype(np.float64)
 
 def _finite_pair(x) -> tuple[float, float] | None:
     """``x`` (shape (2,)) as two finite floats, or None."""
-    if type(x) is np.ndarray and x.dtype is _FLOAT64 and x.shape == (2,):  # the estimator's state
+    if type(x) is tuple and len(x) == 2 and type(x[0]) is float and type(x[1]) is float:  # the core's, a message's
+        a, b = x
+    elif type(x) is np.ndarray and x.dtype is _FLOAT64 and x.shape == (2,):  # the estimator's state
         a, b = x.tolist()
     else:
         try:
@@ -609,7 +669,7 @@ class LeaderFollowerLaw(_AdaptiveLaw):
         if x1v is None or xmv is None or not _finite_scalar(r, dt_s) or dt_s <= 0.0:
             return self._reject()
         vz, az = x1v
-        return self._advance(self._phi(vz, az, float(r)), vz - xmv[0], az - xmv[1], float(dt_s))
+        return self._advance(self._phi(vz, az, float(r)), vz - xmv[0], az - xmv[1], float(dt_s), vz)
 
     def reset_bias(self, u0_n: float, x1=None, r: float | None = None) -> None:
         """Set ``k_b`` so the output at state ``x1`` and reference ``r`` equals ``u0_n`` [N]; with
@@ -664,7 +724,7 @@ class FollowerFollowerLaw(_AdaptiveLaw):
         if x2v is None or x1v is None or not _finite_scalar(u1_n, dt_s) or dt_s <= 0.0:
             return self._reject()
         phi = self._phi(*x2v, *x1v, float(u1_n))
-        return self._advance(phi, phi[2], phi[3], float(dt_s))
+        return self._advance(phi, phi[2], phi[3], float(dt_s), phi[0])
 
     def reset_bias(self, u0_n: float, x2=None, x1=None, u1_n: float | None = None) -> None:
         """Set ``k_b`` so the output at ``(x2, x1, u1)`` equals ``u0_n`` [N]; with none of them given,

@@ -83,9 +83,15 @@ class VerticalStateEstimator:
             ``[v_z, a_z]``.  Non-finite input (or ``dt_s <= 0``) is ignored and counted; the
             previous estimate is returned.
         """
+        self.feed(vz_mps, dt_s)
+        return self.state
+
+    def feed(self, vz_mps: float, dt_s: float) -> None:
+        """:meth:`update` without building the returned array (the agent core reads ``vz_mps`` and
+        ``az_mps2``)."""
         if not (math.isfinite(vz_mps) and math.isfinite(dt_s) and dt_s > 0.0):
             self.rejected_count += 1
-            return self.state
+            return
         if self.vz_cutoff_hz is not None and not math.isnan(self._prev_vz):
             tau_v = 1.0 / (2.0 * math.pi * self.vz_cutoff_hz)
             vz = (tau_v * self.vz_mps + dt_s * vz_mps) / (tau_v + dt_s)
@@ -97,4 +103,3 @@ class VerticalStateEstimator:
         self.az_mps2 = (tau * self.az_mps2 + (vz - self._prev_vz)) / (tau + dt_s)
         self._prev_vz = vz
         self.vz_mps = vz
-        return self.state

@@ -31,7 +31,8 @@ from swarmctl.control.dmrac import (
     follower_follower_matching_gains,
     leader_follower_matching_gains,
 )
-from swarmctl.model import nominal_companion_model
+from swarmctl.control.effectiveness import EffectivenessEstimator
+from swarmctl.model import PAPER_VZ_DEN, PAPER_VZ_NUM, nominal_companion_model
 
 __all__ = ["FOLLOWER_LAWS", "adaptive_config", "make_follower_law", "start_follower_law"]
 
@@ -46,12 +47,16 @@ def adaptive_config(cfg, u_min_n: float, u_max_n: float) -> AdaptiveConfig:
     gamma = {"default": d.gamma, "k_x_az": d.gamma_az, "k_21_az": d.gamma_az, "k_m2_az": d.gamma_az}
     return AdaptiveConfig(a_m=np.array(d.a_m), b_m=np.array(d.b_m), q=np.array(d.q), gamma=gamma,
                           bias=d.bias, guard=d.drift_guard, sigma=d.sigma, e_mod=d.e_mod, theta_max=d.theta_max,
-                          dead_zone=d.dead_zone, u_min_n=max(d.u_min_n, u_min_n), u_max_n=min(d.u_max_n, u_max_n))
+                          dead_zone=d.dead_zone, u_min_n=max(d.u_min_n, u_min_n), u_max_n=min(d.u_max_n, u_max_n),
+                          adaptation=d.adaptation, effectiveness_memory_s=d.effectiveness_memory_s,
+                          effectiveness_delay_s=d.effectiveness_delay_s,
+                          effectiveness_range=(d.effectiveness_min, d.effectiveness_max))
 
 
 def make_follower_law(kind: str, config: AdaptiveConfig, u_min_n: float, u_max_n: float,
                       nominal: tuple[np.ndarray, np.ndarray] | None = None,
-                      theta0: str = "nominal") -> LeaderFollowerLaw | FollowerFollowerLaw:
+                      theta0: str = "nominal", nominal_tf: tuple | None = None,
+                      dt_s: float = 0.02) -> LeaderFollowerLaw | FollowerFollowerLaw:
     """The DMRAC law of one follower.
 
     Parameters
@@ -72,6 +77,12 @@ def make_follower_law(kind: str, config: AdaptiveConfig, u_min_n: float, u_max_n
         Initial parameters: matching gains of the nominal model, or zeros. The drift guards' prior
         is the matching gains in both cases: what the guards bound or pull towards is the
         distance from the model, not from the start.
+    nominal_tf : (sequence, sequence), optional
+        ``(num, den)`` of the nominal airframe (``nominal``'s transfer function, its zero included):
+        the effectiveness estimate's prediction (``config.adaptation == 'composite'``); the paper's
+        identified model by default.
+    dt_s : float
+        Loop period [s] (the effectiveness estimate's sample time).
 
     Returns
     -------
@@ -93,12 +104,18 @@ def make_follower_law(kind: str, config: AdaptiveConfig, u_min_n: float, u_max_n
         raise ValueError(f"need a finite saturation range, got [{lo!r}, {hi!r}] N")
     config = replace(config, u_min_n=lo, u_max_n=hi)
     a_nom, b_nom = nominal if nominal is not None else nominal_companion_model()
+    est = None
+    if config.adaptation == "composite":
+        num, den = nominal_tf if nominal_tf is not None else (PAPER_VZ_NUM, PAPER_VZ_DEN)
+        lo_lam, hi_lam = config.effectiveness_range
+        est = EffectivenessEstimator(num, den, config.effectiveness_delay_s, dt_s, config.effectiveness_memory_s,
+                                     lambda_min=lo_lam, lambda_max=hi_lam)
     if kind == "eq10":
         th = follower_follower_matching_gains(config, a_nom, b_nom, a_nom, b_nom)
-        law = FollowerFollowerLaw(config, theta0=th if theta0 == "nominal" else None, prior=th)
+        law = FollowerFollowerLaw(config, theta0=th if theta0 == "nominal" else None, prior=th, effectiveness=est)
     else:
         th = leader_follower_matching_gains(config, a_nom, b_nom)
-        law = LeaderFollowerLaw(config, theta0=th if theta0 == "nominal" else None, prior=th)
+        law = LeaderFollowerLaw(config, theta0=th if theta0 == "nominal" else None, prior=th, effectiveness=est)
     if config.guard == "projection" and (d := law.prior_distance()) > config.theta_max:
         raise ValueError(f"theta0 {theta0!r} lies {d:.4g} from the nominal matching gains in the projection's "
                          f"metric (Gamma^-1), outside its radius theta_max = {config.theta_max:g}: raise "
@@ -123,6 +140,8 @@ def start_follower_law(law: LeaderFollowerLaw | FollowerFollowerLaw, u_hover_n: 
         ``ready``), not its first profile sample, which may already carry its step response.
     """
     x = np.asarray(x, dtype=float)
+    if law.effectiveness is not None:
+        law.effectiveness.start(u_hover_n, float(x[0]))
     if isinstance(law, FollowerFollowerLaw):
         if u1_hover_n is None:
             raise ValueError("eq. 10 needs the in-neighbour's hover control u1_hover_n")

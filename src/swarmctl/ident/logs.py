@@ -4,7 +4,7 @@ This is the I/O side of :mod:`swarmctl.ident` (the math modules read no files). 
 a :class:`LogError` whose message names the file, the column (or topic and field) and what was
 expected.  The mappings are documented in ``docs/identification.md`` (Sec. "Log formats"):
 
-**swarmctl CSV** (:class:`swarmctl.flight_log.FlightLog`, columns :data:`swarmctl.agent.LOG_COLUMNS`,
+**swarmctl CSV** (:class:`swarmctl.flight_log.FlightLog`, columns :data:`swarmctl.log_schema.LOG_COLUMNS`,
 written by ``swarmctl excite``): ``t_s`` [s, wall clock], ``u_n`` = total commanded ``dF_z``
 [N] (NED, deviation from hover, positive = less thrust) as input, ``vz_mps`` [m/s, NED] as output,
 ``exc_n`` [N] the injected excitation (optional, for logs of other flights or older versions:

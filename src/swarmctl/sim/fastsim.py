@@ -1,22 +1,26 @@
-"""Fast simulator: a whole drone graph with its controllers, in simulated time.
+"""Fast simulator: a whole drone graph flying the agents' own core, in simulated time.
 
-No network, no sleeping, no MAVLink: every tick each drone (in topological order of the
-communication graph) reads its ``v_z`` through its vehicle's estimator model
-(:class:`swarmctl.sim.truth.VzSensor`), runs the controller objects the real agents run
-(:class:`VerticalStateEstimator`, the :class:`AltitudeCascade` with its v_z :class:`PID`, the
-DMRAC laws built and started by :mod:`swarmctl.control.followers`, :class:`ThrustMap`),
-publishes ``(x, u, r, in_profile)`` to its out-neighbours, and its plant -- the airframe under
-its :class:`swarmctl.sim.truth.Truth` -- advances one loop period under the normalized thrust.
-A message published at tick ``k`` is read by the neighbour at tick ``k + delay_ticks``
-(``delay_ticks = 0``: same tick, the neighbour runs later in topological order).
+Every drone is an :class:`swarmctl.agent.core.AgentCore` -- the tick, the mode decisions, the
+failsafes and the controller stack (:func:`swarmctl.agent.stack.build_controllers`) a real agent
+flies -- stepped on a simulated clock against its airframe under its
+:class:`swarmctl.sim.truth.Truth` (:class:`swarmctl.sim.plant.Plant`), as Crazyswarm2's
+software-in-the-loop runs the firmware's own controllers. No network, no sleeping, no MAVLink:
+each tick, every drone in topological order of the communication graph reads its ``v_z`` through
+its vehicle's estimator model (:class:`swarmctl.sim.truth.VzSensor`), its core ticks on it and on
+its in-neighbour's latest state, the state it publishes goes into its out-neighbours' queue
+(read ``delay_ticks`` ticks later; 0: the same tick, the neighbour runs later in topological
+order), and its plant advances one loop period under the core's thrust.
 
-Nothing the agent cannot know is given to the controllers: the thrust map is built, like the
-agent's, from the nominal mass and the ``MPC_THR_HOVER`` the vehicle reports (never its true
-maximum thrust or its payload), its voltage compensation is referred to the voltage measured at
-the start, and the hover force is found by the PID in a hover phase before the profile, as in
-flight (climb/ready -> profile). The profile then starts as in the agents: the leader (or a solo
-drone) at ``hover_s``, each follower when the message it reads says its in-neighbour is in the
-profile, with the bumpless switch of :func:`swarmctl.control.followers.start_follower_law`.
+The flight is the agents': every drone takes off from the ground (``takeoff``; or starts hovering
+at the start altitude), climbs with the altitude cascade, is ``ready`` once settled; the leader
+starts the profile when every follower is ready, each follower when its in-neighbour's state says
+it flies the profile (the bumpless switch of :func:`swarmctl.control.followers.start_follower_law`).
+Nothing the agent cannot know reaches it: the thrust map is built from the nominal mass and the
+``MPC_THR_HOVER`` the vehicle reports (never its true maximum thrust or its payload), its voltage
+compensation is referred to the voltage measured before the takeoff. A drone whose core leaves the
+flying modes (the profile done, a failsafe: the altitude floor, a tracking failure, lost
+synchronization, an in-neighbour that landed, critical battery) is handed to PX4's landing and no
+longer simulated: its rows end there, and :attr:`SimResult.ended` says when and why.
 
 Units: SI, NED (``z`` and ``v_z`` positive down; ``u`` is ``dF_z`` [N], deviation from the
 nominal hover force).
@@ -24,24 +28,32 @@ nominal hover force).
 
 from __future__ import annotations
 
+import math
 from collections import deque
 from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarmctl.control.dmrac import AdaptiveConfig, ReferenceModel
-from swarmctl.control.estimator import VerticalStateEstimator
-from swarmctl.control.followers import make_follower_law, start_follower_law
-from swarmctl.control.pid import PID, AltitudeCascade, PIDGains
-from swarmctl.control.thrust import ThrustMap
+from swarmctl.agent.core import AgentCore, CommandSlot, FlightPlan
+from swarmctl.agent.policies import (
+    EnduranceLimits,
+    EndurancePolicy,
+    FollowerPolicy,
+    LeaderPolicy,
+    PidFollowerPolicy,
+    SoloPolicy,
+)
+from swarmctl.agent.stack import ControllerParams, build_controllers
+from swarmctl.config import FailsafeConfig
 from swarmctl.graph import SwarmGraph
+from swarmctl.modes import FLYING_MODES, AgentMode, Event, ModeMachine
 from swarmctl.sim.battery import Battery, BatteryParams
 from swarmctl.sim.plant import Plant, PlantParams
 from swarmctl.sim.truth import Truth, VzSensor
 
 __all__ = [
     "ControllerParams",
-    "EnduranceEnd",
+    "EnduranceLimits",
     "SimDrone",
     "SimResult",
     "simulate",
@@ -81,69 +93,6 @@ class SimDrone:
 
 
 @dataclass(frozen=True)
-class ControllerParams:
-    """Controller settings shared by the swarm (what the agents take from the config).
-
-    Attributes
-    ----------
-    pid : PIDGains
-        v_z PID (from :func:`swarmctl.control.tuning.design_pid`) of the leader and of every
-        drone's hover.
-    adaptive : AdaptiveConfig
-        Followers' DMRAC configuration; its saturation is intersected with the thrust map's.
-    estimator_cutoff_hz : float
-        Cutoff of the ``a_z`` filtered derivative [Hz].
-    theta0 : {'nominal', 'zeros'}
-        Followers' initial parameters: matching gains of the nominal model, or zeros.
-    nominal : (ndarray, ndarray) or None
-        Companion form ``(A, B)`` of the followers' nominal airframe (the config's
-        ``control.dmrac.nominal_model``); None: the paper's identified model.
-    thrust_min, thrust_max : float
-        Normalized thrust limits; the controllers' ``dF_z`` limits follow from them.
-    mass_nominal_kg : float
-        Mass the thrust map assumes [kg] (the identified model's).
-    voltage_compensation : bool
-        Scale the thrust by ``(V_0 / V)^2``, ``V_0`` the voltage measured at the start.
-    altitude_kp_1ps : float
-        Altitude P gain of the hover phase [1/s].
-    vz_limit_mps : float
-        Largest |v_z| the altitude loop asks for [m/s].
-    """
-
-    pid: PIDGains
-    adaptive: AdaptiveConfig
-    estimator_cutoff_hz: float = 5.0
-    theta0: str = "nominal"
-    nominal: tuple | None = None
-    thrust_min: float = 0.05
-    thrust_max: float = 0.95
-    mass_nominal_kg: float = 0.4614
-    voltage_compensation: bool = True
-    altitude_kp_1ps: float = 1.5
-    vz_limit_mps: float = 1.0
-
-
-@dataclass(frozen=True)
-class EnduranceEnd:
-    """When a solo drone's endurance flight ends (paper Experiment 4): the criteria of
-    :class:`swarmctl.agent.EnduranceLimits` (``swarmctl endurance``), without importing the agent.
-
-    Attributes
-    ----------
-    critical_remaining : float
-        Battery charge fraction at or below which the flight ends (PX4 BAT_CRIT_THR) [1].
-    tracking_error_mps : float
-        Tracking fails when |v_z - v_z of the on-board reference model| stays above this [m/s] ...
-    tracking_time_s : float
-        ... for this long [s].
-    """
-
-    critical_remaining: float = 0.07
-    tracking_error_mps: float = 0.3
-    tracking_time_s: float = 3.0
-
-
-@dataclass(frozen=True)
 class SimResult:
     """Time series of one simulation (drone axis first, then time).
 
@@ -152,12 +101,12 @@ class SimResult:
     ids : tuple of str
         Drone ids, order of the first axis.
     t : ndarray, shape (N,)
-        Time of each tick since the start of the hover phase [s].
+        Time of each tick since the takeoff (or the start of the hover) [s].
     r : ndarray, shape (N,)
-        Reference [m/s] (0 during the hover phase).
+        Reference the leader flew [m/s] (0 before its profile and in a hold).
     z, vz, az : ndarray, shape (D, N)
         True position z [m] (NED, negative above ground) and velocity [m/s], estimated
-        acceleration [m/s^2].
+        acceleration [m/s^2]; nan once the drone's flight has ended.
     vz_measured : ndarray, shape (D, N)
         ``v_z`` the controllers saw (estimator lag and noise) [m/s].
     u : ndarray, shape (D, N)
@@ -165,7 +114,7 @@ class SimResult:
     thrust_norm : ndarray, shape (D, N)
         Normalized thrust sent to the plant.
     in_profile : ndarray of bool, shape (D, N)
-        The drone flies the profile (its law); False while hovering and after it ended.
+        The drone is in mode ``profile`` (the leader's reference, a follower's law).
     xm_vz : ndarray, shape (D, N)
         ``v_z`` of the on-board reference model of a solo drone [m/s] (nan for the others).
     gain_norm : ndarray, shape (D, N)
@@ -177,11 +126,13 @@ class SimResult:
     battery_v, battery_current_a, battery_remaining : ndarray, shape (D, N)
         Terminal voltage [V], current [A], remaining charge [1]; nan without a battery.
     ended : dict of str to tuple (float, str)
-        Drones whose endurance flight ended: time [s] and why.
+        Drones whose flight ended (their core left the flying modes): time [s] and why.
     rejected : dict of str to int
         Rejected-input counts per drone.
     profile_start_s : float
-        Time the leader started the profile [s] (the hover phase's length).
+        Time the leader (or the first solo drone) started the profile [s]; nan if none did.
+    modes : dict of str to list of (float, str, str)
+        Every drone's mode changes: time [s], new mode, reason.
     """
 
     ids: tuple[str, ...]
@@ -205,10 +156,13 @@ class SimResult:
     ended: dict
     rejected: dict
     profile_start_s: float
+    modes: dict = field(default_factory=dict)
 
     def index(self, drone_id: str) -> int:
         """Row of ``drone_id`` in the (D, N) arrays."""
         return self.ids.index(drone_id)
+
+
 
 
 def _topological(drones: list[SimDrone]) -> tuple[list[SimDrone], SwarmGraph]:
@@ -229,98 +183,108 @@ def _topological(drones: list[SimDrone]) -> tuple[list[SimDrone], SwarmGraph]:
     return [by_id[n] for n in graph.topological_order()], graph
 
 
-class _Agent:
-    """Controller side of one drone (what a real agent holds), its vehicle's sensor, and its plant."""
+class _Vehicle:
+    """A simulated vehicle's telemetry as the core reads it (the attributes of
+    :class:`swarmctl.vehicle_state.VehicleState`), refreshed in place every tick: armed, in
+    offboard, level, no horizontal motion."""
 
-    def __init__(self, drone: SimDrone, kind: str, ctrl: ControllerParams, altitude_m: float,
-                 battery: BatteryParams | None, substep_s: float) -> None:
-        self.drone = drone
-        self.kind = kind
+    def __init__(self) -> None:
+        self.pv_time_s = 0.0
+        self.z_m = 0.0
+        self.vz_mps = 0.0
+        self.north_m = self.east_m = self.vn_mps = self.ve_mps = 0.0
+        self.roll_deg = self.pitch_deg = self.yaw_deg = 0.0
+        self.battery_v = self.battery_remaining = self.battery_current_a = math.nan
+        self.flight_mode = "OFFBOARD"
+        self.offboard_seen_s = self.armed_seen_s = self.land_seen_s = 0.0
+        self.armed = True
+        self.landed_state = "IN_AIR"
+        self.healthy = True
+        self.health = ""
+        self.last_status_text = ""
+
+
+class _Status:
+    """A drone's retained status as the bus would give it: its mode, online."""
+
+    __slots__ = ("mode", "online", "reason")
+
+    def __init__(self, mode: AgentMode, reason: str) -> None:
+        self.mode, self.reason, self.online = mode, reason, True
+
+
+class _Peers:
+    """The swarm's bus in simulated time (a :class:`swarmctl.agent.core.PeerView`): every state a
+    drone publishes at tick ``k`` is delivered at tick ``k + delay_ticks``; a drone's status is its
+    mode now."""
+
+    def __init__(self, delay_ticks: int, dt_s: float) -> None:
+        self.delay = delay_ticks
+        self.dt_s = dt_s
+        self.k = 0
+        self.queues: dict[str, deque] = {}
+        self.machines: dict[str, ModeMachine] = {}
+
+    def publish(self, drone: str, msg) -> None:
+        self.queues[drone].append((msg, self.k))
+
+    def latest(self, drone: str):
+        q = self.queues[drone]
+        due = self.k - self.delay
+        while len(q) > 1 and q[1][1] <= due:
+            q.popleft()
+        if not q or q[0][1] > due:
+            return None
+        msg, k = q[0]
+        return msg, (due - k) * self.dt_s
+
+    def status_of(self, drone: str):
+        m = self.machines.get(drone)
+        return None if m is None else _Status(m.mode, m.reason)
+
+
+def _policy(d: SimDrone, graph: SwarmGraph, followers: list[str], endurance: EnduranceLimits | None,
+            follower_law: str):
+    if d.role == "follower":
+        if follower_law == "pid":
+            return PidFollowerPolicy(d.neighbour_id)
+        return FollowerPolicy(graph.law(d.id), d.neighbour_id)
+    policy = LeaderPolicy(followers) if d.solo_law is None else SoloPolicy(d.solo_law)
+    return EndurancePolicy(policy, endurance) if endurance is not None and d.solo_law is not None else policy
+
+
+class _Drone:
+    """One simulated drone: its core (and mode machine), its vehicle's sensor and plant."""
+
+    def __init__(self, d: SimDrone, policy, ctrl: ControllerParams, plan: FlightPlan, failsafe: FailsafeConfig,
+                 peers: _Peers, clock, battery: BatteryParams | None, substep_s: float, takeoff: bool) -> None:
+        self.id = d.id
         self.battery = Battery(battery) if battery is not None else None
-        self.plant = Plant.hovering(drone.truth.apply(drone.plant_params), altitude_m, battery=self.battery,
-                                    max_substep_s=substep_s)
-        self.sensor = VzSensor(drone.truth.vz_lag_s, drone.truth.vz_noise_mps, seed=drone.seed)
+        params = d.truth.apply(d.plant_params)
+        self.plant = (Plant(params, battery=self.battery, max_substep_s=substep_s) if takeoff else
+                      Plant.hovering(params, plan.start_altitude_m, battery=self.battery, max_substep_s=substep_s))
+        self.sensor = VzSensor(d.truth.vz_lag_s, d.truth.vz_noise_mps, seed=d.seed)
         # what the agent measures before arming: the pack at rest (avionics load only)
         v0 = (self.battery.open_circuit_voltage_v() - battery.avionics_current_a * battery.internal_resistance_ohm
               if self.battery is not None else None)
-        self.thrust_map = ThrustMap(ctrl.mass_nominal_kg, drone.truth.mpc_thr_hover, ctrl.thrust_min,
-                                    ctrl.thrust_max, v_full_v=v0 if ctrl.voltage_compensation else None)
-        self.estimator = VerticalStateEstimator(cutoff_hz=ctrl.estimator_cutoff_hz)
-        self.estimator.reset(0.0, 0.0)
-        u_lo, u_hi = self.thrust_map.dfz_limits(v0)
-        self.cascade = AltitudeCascade(PID(ctrl.pid, u_min=u_lo, u_max=u_hi), kz_per_s=ctrl.altitude_kp_1ps,
-                                       vz_limit_mps=ctrl.vz_limit_mps)
-        self.law = (make_follower_law(kind, ctrl.adaptive, u_lo, u_hi, nominal=ctrl.nominal, theta0=ctrl.theta0)
-                    if kind != "pid" else None)
-        self.ref_model: ReferenceModel | None = ctrl.adaptive.reference_model if drone.neighbour_id is None else None
-        self.x_m = np.zeros(2)
-        self.z_hold_m = -abs(altitude_m)
-        self.in_profile = False
-        self.ended: tuple[float, str] | None = None
-        self.u = 0.0
-        self.u_hover = 0.0  # the last hover-phase control [N] (what the agent broadcasts in 'ready')
-        self._track_bad_since: float | None = None
-
-    def tick(self, r_profile: float | None, msg, nb_hover_u: float, dt_s: float):
-        """One control tick; ``r_profile`` is the leader's reference (None while it hovers).
-
-        Returns ``(x, vz_meas, r, thrust)``: the estimator's state, the measured ``v_z`` [m/s], the
-        reference the drone flew [m/s] and the normalized thrust for the plant.
-        """
-        plant = self.plant
-        vz_meas = self.sensor.measure(float(plant.velocity_ned_mps[2]), dt_s)
-        x = self.estimator.update(vz_meas, dt_s)
-        r = 0.0
-        start = r_profile is not None if msg is None else msg[3]
-        if start and not self.in_profile:
-            self._start_profile(x, nb_hover_u)
-        kind = self.kind
-        if not self.in_profile:
-            self.u = self.cascade.step_altitude(self.z_hold_m, float(plant.position_ned_m[2]), float(x[0]), dt_s)
-            self.u_hover = self.u
-        elif kind == "eq10":
-            x_n, u_n, r, _ = msg
-            self.u = self.law.step(x, x_n, u_n, dt_s)
-        elif kind == "eq6a":
-            x_n, _u_n, r, _ = msg
-            self.u = self.law.step(x, x_n, r, dt_s)
-        else:
-            r = r_profile
-            self.x_m = self.ref_model.step(self.x_m, r, dt_s)
-            if kind == "pid":
-                self.u = self.cascade.step_velocity(r, float(x[0]), dt_s)
-            else:  # 'mrac'
-                self.u = self.law.step(x, self.x_m, r, dt_s)
-        battery = self.battery
-        thrust = self.thrust_map.to_thrust_norm(self.u, battery.voltage_v if battery is not None else None)
-        return x, vz_meas, r, thrust
-
-    def _start_profile(self, x, nb_hover_u: float) -> None:
-        self.in_profile = True
-        self.x_m = x.copy()
-        if self.law is not None:
-            start_follower_law(self.law, self.u, x, nb_hover_u)
-
-    def check_end(self, t: float, x, end: EnduranceEnd) -> None:
-        """Endurance: battery critical or tracking lost (against the on-board reference model)."""
-        b = self.battery
-        if b is not None and b.remaining <= end.critical_remaining:
-            self.ended = (t, f"critical battery: {b.remaining:.1%} at {b.voltage_v:.2f} V")
-        elif abs(x[0] - self.x_m[0]) > end.tracking_error_mps:
-            self._track_bad_since = t if self._track_bad_since is None else self._track_bad_since
-            if t - self._track_bad_since > end.tracking_time_s:
-                self.ended = (t, f"tracking failed: |v_z error| > {end.tracking_error_mps:g} m/s for "
-                                 f"{end.tracking_time_s:g} s")
-        else:
-            self._track_bad_since = None
+        self.modes: list[tuple[float, str, str]] = []
+        self.machine = ModeMachine(clock, on_change=lambda _o, new, _e, why: self.modes.append((clock(), new, why)))
+        for event in (Event.START, Event.CONNECTED, Event.ARMING):
+            self.machine.fire(event, "fast simulator")
+        self.machine.fire(Event.ARMED, "fast simulator: " + ("taking off" if takeoff else "hovering at the start"))
+        controllers = build_controllers(ctrl, policy.law_kind, d.truth.mpc_thr_hover, v0, 1.0 / plan.loop_rate_hz)
+        self.core = AgentCore(d.id, policy, controllers, plan, failsafe, ctrl.adaptive.reference_model,
+                              self.machine, peers, CommandSlot())
+        self.vehicle = _Vehicle()
 
 
 def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
              loop_rate_hz: float = 50.0, duration_s: float = 60.0, delay_ticks: int = 0,
-             delay_s: float | None = None, altitude_m: float = 10.0,
+             delay_s: float | None = None, altitude_m: float = 5.0,
              battery: BatteryParams | None = None, plant_substep_s: float = 0.01,
-             hover_s: float = 0.0, endurance: EnduranceEnd | None = None) -> SimResult:
-    """Simulate the swarm.
+             takeoff: bool = False, endurance: EnduranceLimits | None = None,
+             failsafe: FailsafeConfig | None = None, max_wait_s: float = 60.0) -> SimResult:
+    """Simulate the swarm: every drone's agent core, from its climb to the end of its flight.
 
     Parameters
     ----------
@@ -334,125 +298,148 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
     loop_rate_hz : float
         Control (and message) rate [Hz].
     duration_s : float
-        Profile length [s] (simulated time after the hover phase; with ``endurance`` the cap).
+        Profile length [s] (with ``endurance`` the cap of the flight).
     delay_ticks : int
         Communication delay in loop periods.
     delay_s : float, optional
         Communication delay [s]; rounded to whole ticks (overrides ``delay_ticks``).
     altitude_m : float
-        Hover altitude above ground [m] at the start (no takeoff).
+        Start altitude of the profile above ground [m].
     battery : BatteryParams, optional
         Every drone's pack (full at the start); None = an ideal supply.
     plant_substep_s : float
         Longest integration step of the plant [s] (0.01 s = two substeps per 50 Hz tick).
-    hover_s : float
-        Hover phase before the profile [s]: every drone holds its altitude with the cascade and
-        its PID finds the hover force (0: the profile starts at once, from nominal hover ``u = 0``).
-    endurance : EnduranceEnd, optional
-        End each solo drone's flight at critical battery or lost tracking (the simulation stops
-        when every drone has ended, or after ``duration_s`` of profile).
+    takeoff : bool
+        Every drone starts on the ground and climbs to ``altitude_m`` as an agent does; False: it
+        starts hovering there, its controllers still from their start (the PID's integrator at 0).
+    endurance : EnduranceLimits, optional
+        Solo drones fly an endurance flight: the profile repeated until critical battery, lost
+        tracking or ``duration_s``.
+    failsafe : FailsafeConfig, optional
+        The agents' failsafe thresholds (the config's defaults when None).
+    max_wait_s : float
+        Longest time before the profile (climb, ready) that is simulated [s].
 
     Returns
     -------
     SimResult
     """
-    if not (loop_rate_hz > 0 and duration_s > 0 and hover_s >= 0):
-        raise ValueError("loop_rate_hz and duration_s must be > 0, hover_s >= 0")
+    if not (loop_rate_hz > 0 and duration_s > 0 and max_wait_s > 0):
+        raise ValueError("loop_rate_hz, duration_s and max_wait_s must be > 0")
     dt = 1.0 / loop_rate_hz
     if delay_s is not None:
         delay_ticks = round(delay_s / dt)
     if delay_ticks < 0:
         raise ValueError("delay must be >= 0")
+    failsafe = failsafe if failsafe is not None else FailsafeConfig()
     order, graph = _topological(list(drones))
-    leader = next(d for d in order if d.role == "leader")
-    kinds = {d.id: (d.solo_law or "pid") if d.role == "leader" else graph.law(d.id) for d in order}
     ids = tuple(d.id for d in drones)
     row = {d: i for i, d in enumerate(ids)}
-    agents = {d.id: _Agent(d, kinds[d.id], controller, altitude_m, battery, plant_substep_s) for d in order}
-    n_hover = round(hover_s * loop_rate_hz)
-    n = n_hover + round(duration_s * loop_rate_hz)
-    nd = len(ids)
-    t = np.arange(n) * dt
-    names = ("z", "vz", "az", "vz_measured", "u", "thrust_norm", "gain_norm", "xm_vz", "battery_v",
-             "battery_current_a", "battery_remaining")
-    out = {k: np.full((nd, n), np.nan) for k in names}
-    out["gain_norm"][:] = 0.0
-    in_profile = np.zeros((nd, n), dtype=bool)
-    gains = {d.id: np.zeros((n, len(agents[d.id].law.names))) for d in order if agents[d.id].law is not None}
-    r_hist = np.zeros(n)
-    zero_msg = (np.zeros(2), 0.0, 0.0, False)
-    boxes = {d.id: deque([zero_msg] * (delay_ticks + 1), maxlen=delay_ticks + 1) for d in order}
-    hover_u = {d.id: 0.0 for d in order}  # each drone's last control while it hovered, as received
-    solo = [agents[d.id] for d in order if d.neighbour_id is None]
-    # per drone, in topological order: its agent, its box and its in-neighbour's, and its rows of
-    # the outputs (1-D views: one index per write in the loop)
-    lanes = []
+    followers = [d.id for d in order if d.role == "follower"]
+    now = [0.0]
+
+    def clock() -> float:
+        return now[0]
+
+    plan = FlightPlan(reference, math.inf if endurance is not None else duration_s, altitude_m, loop_rate_hz,
+                      endless=endurance is not None)
+    if endurance is not None:
+        endurance = EnduranceLimits(endurance.critical_remaining, endurance.tracking_error_mps,
+                                    endurance.tracking_time_s, min(endurance.max_duration_s, duration_s))
+    peers = _Peers(delay_ticks, dt)
+    sims = {}
     for d in order:
-        i = row[d.id]
-        rows = tuple(out[k][i] for k in names if k != "gain_norm")  # the norms: after the loop
-        lanes.append((agents[d.id], d.neighbour_id, boxes[d.id],
-                      boxes[d.neighbour_id] if d.neighbour_id is not None else None, d.id == leader.id,
-                      in_profile[i], gains.get(d.id), *rows))
+        sims[d.id] = _Drone(d, _policy(d, graph, followers, endurance, controller.follower_law), controller, plan,
+                            failsafe, peers, clock, battery, plant_substep_s, takeoff)
+        peers.queues[d.id] = deque()
+        peers.machines[d.id] = sims[d.id].machine
+    n = round((max_wait_s + duration_s + 2.0) * loop_rate_hz)
+    nd = len(ids)
+    names = ("z", "vz", "az", "vz_measured", "u", "thrust_norm", "xm_vz", "battery_v", "battery_current_a",
+             "battery_remaining")
+    out = {k: np.full((nd, n), np.nan) for k in names}
+    in_profile = np.zeros((nd, n), dtype=bool)
+    gains = {d: np.full((n, len(s.core.law.names)), np.nan) for d, s in sims.items() if s.core.law is not None}
+    r_hist = np.zeros(n)
+    lead = next(d.id for d in order if d.role == "leader")
+    # per drone, in topological order: its simulation, its queue, its rows of the outputs (1-D views)
+    lanes = [(sims[d.id], d.id, d.id == lead, in_profile[row[d.id]], gains.get(d.id),
+              *(out[k][row[d.id]] for k in names)) for d in order]
+    flying = FLYING_MODES
+    profile = AgentMode.PROFILE
+    ended: dict[str, tuple[float, str]] = {}
+    profile_start = math.nan
     k_end = n
-    for k, tk in enumerate(t.tolist()):
-        r_prof = float(reference.value(tk - n_hover * dt)) if k >= n_hover else None
-        for (ag, nb_id, box, nb_box, is_leader, prof_row, gain_rows, z_row, vz_row, az_row, vzm_row, u_row,
-             thrust_row, xm_row, bv_row, bi_row, br_row) in lanes:
-            plant = ag.plant
-            if ag.ended is not None:
-                plant.step(dt, 0.0, armed=False)
+    for k in range(n):
+        tk = k * dt
+        now[0] = tk
+        peers.k = k
+        alive = 0
+        for (sim, drone_id, is_lead, prof_row, gain_rows, z_row, vz_row, az_row, vzm_row, u_row, thrust_row,
+             xm_row, bv_row, bi_row, br_row) in lanes:
+            core = sim.core
+            if drone_id in ended:
                 continue
-            z_row[k] = plant.position_ned_m[2]
-            vz_row[k] = plant.velocity_ned_mps[2]
-            msg = nb_box[0] if nb_box is not None else None
-            if msg is not None and not msg[3]:
-                hover_u[nb_id] = msg[1]
-            x, vz_meas, r, thrust = ag.tick(r_prof, msg, hover_u.get(nb_id, 0.0), dt)
-            u = ag.u
-            box.append((x, u, r, ag.in_profile))
+            plant = sim.plant
+            veh = sim.vehicle
+            z_true, vz_true = float(plant.position_ned_m[2]), float(plant.velocity_ned_mps[2])
+            z_row[k] = z_true
+            vz_row[k] = vz_true
+            vz_meas = sim.sensor.measure(vz_true, dt)
+            veh.pv_time_s = veh.offboard_seen_s = veh.armed_seen_s = tk
+            veh.z_m = z_true
+            veh.vz_mps = vz_meas
+            b = sim.battery
+            if b is not None:
+                veh.battery_v, veh.battery_current_a, veh.battery_remaining = b.voltage_v, b.current_a, b.remaining
+                bv_row[k], bi_row[k], br_row[k] = b.voltage_v, b.current_a, b.remaining
+            veh.landed_state = "ON_GROUND" if plant.on_ground else "IN_AIR"
+            peers.publish(drone_id, core.tick(tk, tk, veh, tk, dt))
+            x = core.x
             az_row[k] = x[1]
             vzm_row[k] = vz_meas
-            u_row[k] = u
-            thrust_row[k] = thrust
-            if ag.in_profile:
+            u_row[k] = core.u_n
+            thrust_row[k] = core.thrust
+            mode = core.machine.mode
+            if mode == profile:
                 prof_row[k] = True
-                if ag.ref_model is not None:
-                    xm_row[k] = ag.x_m[0]
-            if is_leader:
-                r_hist[k] = r
-            law = ag.law
-            if law is not None:
-                gain_rows[k] = law.theta  # the norms from these rows after the loop
-            b = ag.battery
-            if b is not None:
-                bv_row[k] = b.voltage_v
-                bi_row[k] = b.current_a
-                br_row[k] = b.remaining
-            if endurance is not None and ag.in_profile and ag.ref_model is not None:
-                ag.check_end(tk, x, endurance)
-            plant.step(dt, thrust)
-        if endurance is not None and all(a.ended is not None for a in solo):
+                if core.neighbour is None:
+                    xm_row[k] = core.x_m[0]
+                    if profile_start != profile_start:  # nan: the first profile tick
+                        profile_start = core.profile_t0
+            if is_lead:
+                r_hist[k] = core.r_mps
+            if gain_rows is not None:
+                gain_rows[k] = core.law.theta
+            if mode not in flying:  # PX4 lands it from here: no longer simulated
+                ended[drone_id] = (tk, core.machine.reason)
+                continue
+            alive += 1
+            plant.step(dt, core.thrust)
+        if not alive:
             k_end = k + 1
             break
-    for d in order:  # the laws' gain_norm at every recorded tick: sqrt of the sum of squares
-        if d.id in gains:
-            g = gains[d.id]
-            out["gain_norm"][row[d.id]] = np.sqrt(np.add.reduce(g * g, axis=1))
+    for d in order:
+        if d.id not in ended:
+            ended[d.id] = (k_end * dt, "simulation cut at its time limit")
     vz = out["vz"]
     err_n = np.full_like(vz, np.nan)
     for d in order:
         if d.neighbour_id is not None:
             err_n[row[d.id]] = vz[row[d.id]] - vz[row[d.neighbour_id]]
-    err_l = vz - vz[row[leader.id]]
-    rejected = {d.id: (agents[d.id].law.rejected_count if agents[d.id].law is not None
-                       else agents[d.id].cascade.inner.rejected_count) for d in order}
+    err_l = vz - vz[row[lead]]
+    gain_norm = np.zeros((nd, n))
+    for d_id, g in gains.items():  # the laws' gain_norm at every recorded tick: sqrt of the sum of squares
+        gain_norm[row[d_id]] = np.sqrt(np.add.reduce(g * g, axis=1))
+    rejected = {d.id: (sims[d.id].core.law.rejected_count if sims[d.id].core.law is not None
+                       else sims[d.id].core.cascade.inner.rejected_count) for d in order}
     cut = slice(0, k_end)
     return SimResult(
-        ids=ids, t=t[cut], r=r_hist[cut], z=out["z"][:, cut], vz=vz[:, cut], az=out["az"][:, cut],
+        ids=ids, t=np.arange(k_end) * dt, r=r_hist[cut], z=out["z"][:, cut], vz=vz[:, cut], az=out["az"][:, cut],
         vz_measured=out["vz_measured"][:, cut], u=out["u"][:, cut], thrust_norm=out["thrust_norm"][:, cut],
-        in_profile=in_profile[:, cut], xm_vz=out["xm_vz"][:, cut], gain_norm=out["gain_norm"][:, cut],
+        in_profile=in_profile[:, cut], xm_vz=out["xm_vz"][:, cut], gain_norm=gain_norm[:, cut],
         gains={k_: v[cut] for k_, v in gains.items()}, sync_error_neighbour=err_n[:, cut],
         sync_error_leader=err_l[:, cut], battery_v=out["battery_v"][:, cut],
         battery_current_a=out["battery_current_a"][:, cut], battery_remaining=out["battery_remaining"][:, cut],
-        ended={d.id: agents[d.id].ended for d in order if agents[d.id].ended is not None},
-        rejected=rejected, profile_start_s=n_hover * dt)
+        ended=ended, rejected=rejected, profile_start_s=profile_start,
+        modes={d.id: sims[d.id].modes for d in order})

@@ -179,6 +179,23 @@ class PlantParams:
                        motor_tau_s=self.motor_tau_s * k[1], max_thrust_n=self.max_thrust_n * k[2])
 
 
+#: PX4 SITL's SIH quadrotor as measured on it (v1.16): ``a_z = 19.7 u_f - 0.97 v_z - 9.68`` at 1 kg,
+#: ``u_f`` the thrust through SIH_T_TAU's 50 ms lag and ~20 ms of delay; it truly hovers at 0.4904
+#: (20.0 N of thrust at 1), no zero in its response (docs/results.md, "PX4 SITL").
+SIH_AIRFRAME = dict(mass_kg=1.0, drag_n_per_mps=0.97, motor_tau_s=0.05, lead_zero_rps=1e6, delay_s=0.02,
+                    max_thrust_n=GRAVITY_MPS2 / 0.4904)
+
+
+def airframe(name: str) -> PlantParams:
+    """A simulated airframe by name: ``'paper'`` the paper's identified G_vz (0.461 kg), ``'sih'``
+    PX4 SITL's SIH quadrotor (:data:`SIH_AIRFRAME`)."""
+    if name == "paper":
+        return PlantParams.from_model()
+    if name == "sih":
+        return PlantParams(**SIH_AIRFRAME)
+    raise ValueError(f"unknown airframe {name!r}: 'paper' or 'sih'")
+
+
 def thrust_scale(battery: Battery | None, exponent: float = 2.0) -> float:
     """Fraction of ``max_thrust_n`` the motors deliver at the battery's present voltage, ``(V/V_full)^n``."""
     if battery is None:

@@ -29,7 +29,7 @@ import numpy as np
 
 from swarmctl.config import DroneConfig, SwarmConfig, load_swarm
 from swarmctl.sim.battery import BatteryParams
-from swarmctl.sim.plant import PlantParams
+from swarmctl.sim.plant import PlantParams, airframe
 from swarmctl.sim.px4_estimator import EstimatorOptions
 from swarmctl.sim.truth import Truth, truth_preset
 from swarmctl.sim.vehicle import MockVehicle, VehicleOptions
@@ -39,10 +39,12 @@ OFFBOARD_LOSS_ACTION = {"hold": 5, "land": 4}
 
 
 def plant_params(drone: DroneConfig) -> PlantParams:
-    """The simulated airframe of a drone: the identified model, its mass/payload, seeded spread."""
-    base = PlantParams.from_model()
+    """The simulated airframe of a drone: its ``sim.airframe`` with its mass, motor time constant and
+    payload, and the seeded spread."""
     s = drone.sim
-    params = replace(base, mass_kg=s.mass_kg or base.mass_kg, payload_kg=s.payload_kg)
+    base = airframe(s.airframe)
+    params = replace(base, mass_kg=s.mass_kg or base.mass_kg, motor_tau_s=s.motor_tau_s or base.motor_tau_s,
+                     payload_kg=s.payload_kg)
     return params.with_spread(np.random.default_rng(s.seed), s.spread)
 
 

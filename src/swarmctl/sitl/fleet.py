@@ -27,8 +27,8 @@ log = logging.getLogger(__name__)
 
 def sitl_instances(cfg: SwarmConfig, workdir: Path) -> list[Px4SitlInstance]:
     """One (not yet started) instance per drone, each in ``workdir/inst<i>``, booting with the
-    config's ``px4_params`` when ``px4_param_policy`` is ``set`` (``verify`` leaves the vehicle as it
-    boots: the agents then only check).
+    drone's ``px4_params`` (the swarm's, with its own merged over them) when ``px4_param_policy`` is
+    ``set`` (``verify`` leaves the vehicle as it boots: the agents then only check).
 
     Raises
     ------
@@ -37,7 +37,7 @@ def sitl_instances(cfg: SwarmConfig, workdir: Path) -> list[Px4SitlInstance]:
     """
     build = Px4Build.locate(cfg.sitl.px4_dir)
     return [Px4SitlInstance(build, d.system_id - 1, Path(workdir) / f"inst{d.system_id - 1}", cfg.sitl.model,
-                            params=cfg.px4_params if cfg.px4_param_policy == "set" else {},
+                            params=cfg.px4_params_of(d.id) if cfg.px4_param_policy == "set" else {},
                             speed_factor=cfg.sitl.speed_factor) for d in cfg.drones]
 
 

@@ -1,0 +1,547 @@
+"""The agent core: one drone's control tick and every mode decision, as synchronous code.
+
+No I/O, no asyncio, no clock of its own: :meth:`AgentCore.tick` takes the time, the vehicle's
+latest telemetry (anything with :class:`swarmctl.vehicle_state.VehicleState`'s attributes) and
+the swarm's latest states and statuses (a :class:`PeerView`), and leaves its outputs in the
+core: the setpoint (``thrust``, ``roll_deg``, ``pitch_deg``), the state it publishes (returned,
+a :class:`~swarmctl.bus.schema.StateMsg`), the mode (its :class:`~swarmctl.modes.ModeMachine`,
+which changes only along :data:`swarmctl.modes.TRANSITIONS` and reports every change with its
+reason) and the log row (:meth:`AgentCore.log_row`). What a role changes is its policy
+(:mod:`swarmctl.agent.policies`). Everything is built before the first tick (:func:`make_core`).
+
+The same core flies every backend: the asyncio shell (:mod:`swarmctl.agent.shell`) around it for
+the mock PX4, PX4 SITL and real vehicles in real time, and the fast simulator
+(:mod:`swarmctl.sim.fastsim`) in simulated time -- as Crazyswarm2's software-in-the-loop runs the
+firmware's own controllers.
+
+Units: SI, NED (``z`` and ``v_z`` positive down; ``u`` is ``dF_z`` [N], the deviation from the
+nominal hover force).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Protocol
+
+import numpy as np
+
+from swarmctl.agent.policies import (
+    EnduranceLimits,
+    EndurancePolicy,
+    ExcitePolicy,
+    FollowerPolicy,
+    LeaderPolicy,
+    PidFollowerPolicy,
+    SoloPolicy,
+)
+from swarmctl.agent.stack import ControllerParams, Controllers, build_controllers
+from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg
+from swarmctl.config import FailsafeConfig, SwarmConfig
+from swarmctl.control.dmrac import ReferenceModel
+from swarmctl.control.followers import start_follower_law
+from swarmctl.control.horizontal import PositionHold, tilt_cosine
+from swarmctl.control.reference import PRBS, SquareWave
+from swarmctl.failsafe import disarmed_reason, land_reason, released_reason, sync_mean_square
+from swarmctl.graph import SwarmGraph
+from swarmctl.modes import FLYING_MODES, AgentMode, Event, ModeMachine
+
+__all__ = ["AgentCore", "CommandSlot", "FlightPlan", "PeerView", "make_core", "make_policy", "make_reference"]
+
+#: Stopping commands, least to most severe: a pending command is replaced only by one at least as severe.
+_SEVERITY = (CommandAction.HOLD, CommandAction.LAND, CommandAction.ABORT, CommandAction.KILL)
+
+#: Settled at the start altitude: within these of it [m] and of v_z = 0 [m/s] ...
+SETTLE_Z_M, SETTLE_VZ_MPS = 0.15, 0.15
+#: ... for longer than this [s]: ``ready``.
+SETTLE_S = 1.0
+
+
+class PeerView(Protocol):
+    """What the core reads of the swarm (the bus's latest-value slots, or the fast simulator's)."""
+
+    def latest(self, drone: str):
+        """``(StateMsg, age since received [s])`` of ``drone``'s latest state, or None."""
+
+    def status_of(self, drone: str):
+        """``drone``'s retained status (``mode``, ``online``, ``reason``), or None."""
+
+
+class CommandSlot:
+    """The ground station's (or Ctrl-C's) latest command to one agent, until a tick or a
+    supervisor takes it: a stop (hold, land, abort, kill; a pending one is replaced only by one at
+    least as severe) and a resume (superseded by any later stop)."""
+
+    __slots__ = ("action", "resume", "why")
+
+    def __init__(self) -> None:
+        self.action: CommandAction | None = None
+        self.why = ""
+        self.resume: str | None = None  # a resume waiting for the next tick: who sent it
+
+    def stop(self, action: CommandAction, why: str) -> None:
+        """A stop: pending unless a more severe one is."""
+        if self.action is None or _SEVERITY.index(action) >= _SEVERITY.index(self.action):
+            self.action, self.why = action, why
+        self.resume = None  # a resume sent before this stop is superseded by it
+
+    def take(self) -> tuple[CommandAction, str] | None:
+        """The pending stop, now handled (None if there is none)."""
+        if self.action is None:
+            return None
+        got, self.action = (self.action, self.why), None
+        return got
+
+
+@dataclass(frozen=True)
+class FlightPlan:
+    """What the drone is asked to fly.
+
+    Attributes
+    ----------
+    reference : object with ``value(t_s) -> float``
+        ``v_z`` reference of the profile [m/s], ``t_s`` from the profile start.
+    duration_s : float
+        Profile length [s] (ignored by an endurance flight, which repeats it).
+    start_altitude_m : float
+        Altitude above home of the climb and hold [m].
+    loop_rate_hz : float
+        Control rate [Hz].
+    tick_on : {'clock', 'data'}
+        ``data``: the laws integrate over the interval the input set (within 0.5-2 periods).
+    endless : bool
+        Repeat the profile until the role ends the flight (an endurance flight).
+    """
+
+    reference: object
+    duration_s: float
+    start_altitude_m: float
+    loop_rate_hz: float
+    tick_on: str = "clock"
+    endless: bool = False
+
+
+def make_reference(cfg: SwarmConfig, endless: bool = False):
+    """The v_z reference of the profile (NED; it starts by climbing: negative v_z first)."""
+    p = cfg.profile
+    duration = math.inf if endless else p.duration_s
+    if p.kind == "prbs":
+        return PRBS(amplitude=p.amplitude_mps, clock_period_s=p.period_s, duration_s=duration)
+    if p.kind == "steps":  # one up-step then one down-step of the amplitude
+        return SquareWave(amplitude_mps=-p.amplitude_mps, period_s=p.duration_s, duration_s=duration)
+    return SquareWave(amplitude_mps=-p.amplitude_mps, period_s=p.period_s, duration_s=duration)
+
+
+def make_policy(cfg: SwarmConfig, drone_id: str, solo: str | None = None, endurance: EnduranceLimits | None = None,
+                excitation=None):
+    """The policy of ``drone_id``'s role: alone (``solo`` ``'pid'`` / ``'mrac'``, with ``endurance``
+    an endurance flight; ``'excite'`` with its ``excitation``), or its role in the graph."""
+    if (solo == "excite") != (excitation is not None):
+        raise ValueError("solo='excite' needs an excitation, and only it")
+    if solo == "excite":
+        return ExcitePolicy(excitation)
+    if solo is not None:
+        policy = SoloPolicy(solo)
+    elif cfg.drone(drone_id).role == "leader":
+        policy = LeaderPolicy([d.id for d in cfg.drones if d.role == "follower"])
+    else:
+        graph = SwarmGraph.from_config(cfg)
+        neighbour = graph.in_neighbours(drone_id)[0]
+        if cfg.control.follower_law == "pid":
+            return PidFollowerPolicy(neighbour)
+        return FollowerPolicy(graph.law(drone_id), neighbour)
+    return EndurancePolicy(policy, endurance) if endurance is not None else policy
+
+
+def _no_event(kind: str, **fields) -> None:
+    return None
+
+
+class AgentCore:
+    """One drone's tick and mode decisions (module docstring).
+
+    Parameters
+    ----------
+    drone_id : str
+    policy : LeaderPolicy, FollowerPolicy, SoloPolicy, EndurancePolicy or ExcitePolicy
+        The role (:func:`make_policy`).
+    controllers : Controllers
+        The stack (:func:`swarmctl.agent.stack.build_controllers`).
+    plan : FlightPlan
+    failsafe : FailsafeConfig
+        Thresholds.
+    reference_model : ReferenceModel
+        The on-board reference model a solo drone (and the leader's log) integrates.
+    machine : ModeMachine
+        The agent's mode (the shell's, from its start; in ``climb`` when the core first ticks).
+    peers : PeerView
+        The in-neighbour's latest state and the swarm's statuses.
+    commands : CommandSlot
+        Where the ground station's commands wait for the next tick.
+    position_hold : PositionHold, optional
+        The horizontal hold (roll/pitch); None: level.
+    hold_ne_m : (float, float), optional
+        North/east to hold [m] (the take-off point).
+
+    Attributes
+    ----------
+    thrust, roll_deg, pitch_deg : float
+        The setpoint of the last tick (normalized thrust, attitude [deg]).
+    u_n, r_mps, vz_ref, sync_err_mps, exc_n : float
+        Control [N], reference flown [m/s], the v_z the loop asked for [m/s] (nan when none), the
+        v_z error to the in-neighbour [m/s], the identification flight's excitation [N].
+    """
+
+    def __init__(self, drone_id: str, policy, controllers: Controllers, plan: FlightPlan, failsafe: FailsafeConfig,
+                 reference_model: ReferenceModel, machine: ModeMachine, peers: PeerView, commands: CommandSlot,
+                 position_hold: PositionHold | None = None, hold_ne_m: tuple[float, float] | None = None) -> None:
+        self.drone_id = drone_id
+        self.policy = policy
+        self.neighbour = policy.neighbour
+        self.law_kind = policy.law_kind
+        self.thrust_map = controllers.thrust_map
+        self.cascade = controllers.cascade
+        self.estimator = controllers.estimator
+        self.law = controllers.law
+        self.plan = plan
+        self.failsafe = failsafe
+        self.ref_model = reference_model
+        self.machine = machine
+        self.peers = peers
+        self.commands = commands
+        self.position_hold = position_hold
+        self.hold_ne_m = hold_ne_m
+        self.dt_s = 1.0 / plan.loop_rate_hz
+        self._data_driven = plan.tick_on == "data"
+        self._grace_ticks = 2 * plan.loop_rate_hz  # 2 s: PX4's first reports may lag the arming
+        self.z_hold_m = -abs(plan.start_altitude_m)
+        self.ticks = 0
+        self.seq = 0
+        self.u_n = 0.0
+        self.thrust = 0.0
+        self.roll_deg = 0.0
+        self.pitch_deg = 0.0
+        self.r_mps = 0.0
+        self.vz_ref = math.nan
+        self.exc_n = 0.0
+        self.sync_err_mps = math.nan
+        self.sync_ms = 0.0  # running mean square of the v_z error to the in-neighbour in the law [m^2/s^2]
+        self.x = (0.0, 0.0)  # the tick's [v_z, a_z] estimate [m/s, m/s^2]
+        self.x_m = np.zeros(2)  # the on-board reference model's state (solo drones; the leader's log)
+        self.yaw_hold_deg = 0.0  # heading held for the whole flight [deg] (the shell sets it at arming)
+        self.on_event = _no_event  # on_event(kind, **fields): what the shell writes to the event log
+        self._check_battery = not isinstance(policy, EndurancePolicy)  # an endurance flight has its own limit
+        self.vehicle = None  # the tick's telemetry
+        self.nb_msg: StateMsg | None = None  # the in-neighbour state the last tick read
+        self.nb_rx_age_s = math.inf  # its age since received [s]
+        self.nb_age_s = math.inf  # the age the failsafes judge [s]
+        self.profile_t0: float | None = None
+        self.ready_since_s: float | None = None
+        self.stale_since_s: float | None = None
+        self.hold_cause: str | None = None  # 'neighbour' (a stale in-neighbour) or 'command'
+        self._held_from: tuple[AgentMode, float] | None = None  # a commanded hold: (mode it interrupted, start)
+        self._law_started = False
+        self._nb_hover_u_n: float | None = None  # in-neighbour's control while it hovered (ready) [N]
+        self._last_sample_t = 0.0
+        self._land_request: str | None = None
+
+    # ------------------------------------------------------------------ small reads
+
+    @property
+    def mode(self) -> AgentMode:
+        """The current mode."""
+        return self.machine.mode
+
+    @property
+    def reason(self) -> str:
+        """Why the agent is in its mode."""
+        return self.machine.reason
+
+    @property
+    def gain_norm(self) -> float:
+        """Norm of the adaptive parameters (0 without a law)."""
+        return self.law.gain_norm if self.law is not None else 0.0
+
+    def request_land(self, reason: str) -> None:
+        """A failure the shell detected (mocap lost): land at the next tick, after the commands."""
+        self._land_request = self._land_request or reason
+
+    # ------------------------------------------------------------------ the tick
+
+    def tick(self, now_s: float, wall_s: float, st, sample_t_s: float, tick_dt_s: float) -> StateMsg:
+        """One control tick.
+
+        Parameters
+        ----------
+        now_s : float
+            Monotonic time [s] (the clock of ``st``'s stamps and of the machine).
+        wall_s : float
+            Wall-clock time [s] (stamps the state sent; the in-neighbour's stamps are judged on it).
+        st : VehicleState-like
+            Latest telemetry (NED), with ``z_m`` / ``vz_mps`` from mocap when it is used for control.
+        sample_t_s : float
+            Receive time of ``st``'s vertical sample [s]: a new one updates the ``[v_z, a_z]`` estimate.
+        tick_dt_s : float
+            Time since the previous tick [s] (``tick_on: data``: the laws' step).
+
+        Returns
+        -------
+        StateMsg
+            The state to publish: ``x = [v_z, a_z]``, ``u``, ``r`` and the mode.
+        """
+        self.ticks += 1
+        self.vehicle = st
+        dt_nom = self.dt_s
+        if sample_t_s != self._last_sample_t:  # new sample: update the [v_z, a_z] estimate
+            dt = sample_t_s - self._last_sample_t if self._last_sample_t else dt_nom
+            self.estimator.feed(st.vz_mps, min(max(dt, 0.2 * dt_nom), 5.0 * dt_nom))
+            self._last_sample_t = sample_t_s
+        est = self.estimator
+        x = self.x = (est.vz_mps, est.az_mps2)
+        nb_msg = None
+        if self.neighbour is not None:
+            latest = self.peers.latest(self.neighbour)
+            if latest is not None:
+                nb_msg, rx_age = latest
+                self.nb_rx_age_s = rx_age
+                self.nb_age_s = (rx_age if self.failsafe.neighbour_age == "received"
+                                 else max(rx_age, wall_s - nb_msg.t_s))
+                if nb_msg.mode == AgentMode.READY:
+                    self._nb_hover_u_n = nb_msg.u_n
+            else:
+                self.nb_rx_age_s = self.nb_age_s = math.inf
+        self.nb_msg = nb_msg
+        self._check_failsafes(now_s, st, nb_msg)
+        dt = dt_nom
+        if self._data_driven and tick_dt_s > 0.0:  # the interval the input set, within [0.5, 2] periods
+            dt = min(max(tick_dt_s, 0.5 * dt_nom), 2.0 * dt_nom)
+        self.vz_ref = math.nan
+        mode = self.machine.mode
+        if mode == AgentMode.CLIMB or mode == AgentMode.READY:
+            self.u_n = self.cascade.step_altitude(self.z_hold_m, st.z_m, x[0], dt)
+            self.vz_ref = self.cascade.last_vz_ref_mps
+            self._maybe_ready(now_s, st)
+        elif mode == AgentMode.HOLD:
+            self.u_n = self.cascade.step_velocity(0.0, x[0], dt)
+            self.vz_ref = self.r_mps = 0.0  # broadcast r = 0: a follower's feed-forward must not track a frozen step
+        elif mode == AgentMode.PROFILE or mode == AgentMode.EXCITE:
+            self.u_n = self.policy.fly(self, now_s, x, nb_msg, dt)
+        if nb_msg is not None:
+            self.sync_err_mps = x[0] - nb_msg.x[0]
+            if self.machine.mode == AgentMode.PROFILE:  # a follower flying its law (the leader hears nobody)
+                self.sync_ms = sync_mean_square(self.sync_ms, self.sync_err_mps, dt, self.failsafe.sync_window_s)
+        self._hold_position(st, dt)
+        v_now = st.battery_v if math.isfinite(st.battery_v) else None
+        tilt = tilt_cosine(math.radians(self.roll_deg), math.radians(self.pitch_deg)) \
+            if self.roll_deg or self.pitch_deg else 1.0
+        thrust = self.thrust_map.to_thrust_norm(self.u_n, v_now, tilt)
+        self.thrust = thrust if math.isfinite(thrust) else self.thrust_map.to_thrust_norm(0.0, v_now)
+        self.seq += 1
+        return StateMsg(SCHEMA_VERSION, self.drone_id, self.seq, wall_s, x,
+                        float(st.z_m) if math.isfinite(st.z_m) else 0.0, float(self.u_n), float(self.r_mps),
+                        self.machine.mode, battery_v=float(st.battery_v) if math.isfinite(st.battery_v) else None,
+                        thrust_norm=float(self.thrust),
+                        sync_err=float(self.sync_err_mps) if math.isfinite(self.sync_err_mps) else None,
+                        gain_norm=float(self.gain_norm))
+
+    def descent_state(self, wall_s: float, st) -> StateMsg:
+        """The state published while PX4 lands or holds the vehicle: its telemetry, no control
+        (``u`` and ``r`` 0)."""
+        self.u_n, self.r_mps, self.sync_err_mps = 0.0, 0.0, math.nan
+        self.seq += 1
+        return StateMsg(SCHEMA_VERSION, self.drone_id, self.seq, wall_s, (float(st.vz_mps), 0.0),
+                        float(st.z_m) if math.isfinite(st.z_m) else 0.0, 0.0, 0.0, self.machine.mode,
+                        battery_v=float(st.battery_v) if math.isfinite(st.battery_v) else None,
+                        thrust_norm=float(self.thrust), gain_norm=float(self.gain_norm))
+
+    def log_row(self, wall_s: float, st, tick_dt_s: float, mocap_age_s: float = math.nan) -> list:
+        """The last tick's row of the tick log (:data:`swarmctl.log_schema.LOG_COLUMNS`, then the
+        adaptive parameters)."""
+        nb, x = self.nb_msg, self.x
+        return [
+            wall_s, self.machine.mode, st.z_m, st.vz_mps, x[1], self.r_mps, self.vz_ref,
+            nb.x[0] if nb else math.nan, nb.x[1] if nb else math.nan, nb.u_n if nb else math.nan,
+            self.nb_rx_age_s if nb else math.nan, self.sync_err_mps, float(self.u_n), float(self.thrust),
+            float(self.gain_norm), st.battery_v, st.battery_remaining, st.battery_current_a, st.flight_mode,
+            int(st.armed), tick_dt_s,
+            float(self.x_m[0]) if self.profile_t0 is not None and self.neighbour is None else math.nan,
+            mocap_age_s, st.north_m, st.east_m, self.roll_deg, self.pitch_deg, self.exc_n,
+            wall_s - nb.t_s if nb else math.nan, *self.gain_values(),
+        ]
+
+    def gain_values(self) -> list[float]:
+        """The adaptive parameters, in the order of the ``theta_*`` columns (none without a law)."""
+        return self.law.theta.tolist() if self.law is not None else []
+
+    # ------------------------------------------------------------------ what the policies call
+
+    def profile_reference(self, now_s: float, dt_s: float) -> float:
+        """The leader's (or a solo drone's) reference at ``now_s`` (ends the profile at its
+        duration, unless the flight is endless), with the on-board reference model advanced."""
+        t = now_s - self.profile_t0
+        if not self.plan.endless and t >= self.plan.duration_s:
+            self.machine.fire(Event.DONE, f"profile done after {t:.1f} s")
+        r = self.r_mps = self.plan.reference.value(t)
+        self.x_m = self.ref_model.step(self.x_m, r, dt_s)
+        self.vz_ref = r
+        return r
+
+    def start_profile(self, now_s: float, why: str) -> None:
+        """The leader's or a solo drone's profile starts now."""
+        self.profile_t0 = now_s
+        self.machine.fire(Event.START_PROFILE, why)
+
+    def enter_law(self, nb_msg: StateMsg, why: str) -> None:
+        """Switch to the DMRAC law. The first time, its bias is set so that the law's output at the
+        hover it is leaving (reference 0; for eq. 10 no error and the neighbour's control while it
+        hovered) equals the hover control of the local PID: a bumpless switch that keeps the law's
+        feed-forward on r / u_1 (the neighbour's first profile samples already carry its step). On a
+        resume after a hold the learned parameters are kept as they are."""
+        if not self._law_started and self.law is not None:  # (a PID follower goes on with its PID)
+            # eq. 10: the neighbour's control while it hovered, not its first profile sample
+            u1 = self._nb_hover_u_n if self._nb_hover_u_n is not None else nb_msg.u_n
+            start_follower_law(self.law, self.u_n, self.estimator.state, u1)
+        self._law_started = True
+        self.sync_ms = 0.0  # judged from the law's (re)start: a hold's v_z = 0 is not the law's error
+        self.hold_cause = None
+        event = Event.START_PROFILE if self.machine.mode == AgentMode.READY else \
+            (Event.NEIGHBOUR_FRESH if self._held_from is None else Event.RESUME_COMMAND)
+        self.machine.fire(event, why, to=AgentMode.PROFILE)
+
+    def velocity_pid_takes_over(self) -> None:
+        """A hold interrupts the profile: the v_z PID (reference 0) takes over from the law.
+
+        Its integrator keeps the hover force it held at the end of ``ready`` (the PID does not run
+        while the law flies) and its derivative is primed: the PID answers as to a step of its
+        reference from the present v_z to 0 and the vehicle stops within ~0.5 s, as the leader does
+        at a square-wave step. A bumpless start (the integrator set so that the output stays the
+        law's) leaves the PI's slow closed-loop pole near ``ki / kp`` (~0.5 rad/s) to remove the
+        difference: the "hold" kept drifting, 0.19 m/s 1 s after leaving 0.3 m/s. The law's output
+        mid-transient is no better a start. The leader's PID law is this PID already: its
+        reference just steps."""
+        if self.law is not None:
+            pid = self.cascade.inner
+            pid.reset(pid.state.integral)
+
+    # ------------------------------------------------------------------ decisions
+
+    def _check_failsafes(self, now_s: float, st, nb_msg) -> None:
+        machine = self.machine
+        commands = self.commands
+        if commands.action is not None:
+            cmd, why = commands.take()
+            if cmd is CommandAction.HOLD:
+                if self._held_from is None:  # a failsafe hold only ever interrupts the profile
+                    self._held_from = (AgentMode.PROFILE if machine.mode == AgentMode.HOLD else machine.mode, now_s)
+                if machine.mode == AgentMode.PROFILE:
+                    self.velocity_pid_takes_over()
+                self.hold_cause = "command"
+                machine.fire(Event.HOLD_COMMAND, f"{cmd.value} command ({why})")
+            elif cmd is CommandAction.KILL:
+                machine.fire(Event.KILL_COMMAND, f"{cmd.value} command ({why})")
+            else:
+                machine.fire(Event.LAND_COMMAND, f"{cmd.value} command ({why})")
+            return
+        if commands.resume is not None:
+            why, commands.resume = commands.resume, None
+            self._resume(now_s, f"resume command ({why})")
+        if machine.mode not in FLYING_MODES:
+            return
+        if self._land_request is not None:
+            machine.fire(Event.FAILSAFE, self._land_request)
+            return
+        fs = self.failsafe
+        grace_over = self.ticks > self._grace_ticks
+        released = released_reason(st, now_s) if grace_over else None
+        reason = land_reason(st, now_s, fs, in_profile=machine.mode in (AgentMode.PROFILE, AgentMode.EXCITE),
+                             check_battery=self._check_battery)
+        if reason is None and grace_over:
+            reason = disarmed_reason(st, now_s)
+        if released is not None:
+            machine.fire(Event.RELEASED, released)
+        elif reason is not None:
+            machine.fire(Event.FAILSAFE, reason)
+        elif machine.mode == AgentMode.CLIMB and now_s - machine.since_s > fs.climb_timeout_s:
+            machine.fire(Event.FAILSAFE, f"climb did not settle at {self.plan.start_altitude_m:g} m within "
+                         f"failsafe.climb_timeout_s = {fs.climb_timeout_s:g} s (at {-st.z_m:.2f} m, "
+                         f"v_z {st.vz_mps:+.2f} m/s, thrust {self.thrust:.2f})")
+        else:
+            self.policy.check(self, now_s, st, nb_msg, self.nb_age_s)
+
+    def _maybe_ready(self, now_s: float, st) -> None:
+        near = abs(st.z_m - self.z_hold_m) < SETTLE_Z_M and abs(st.vz_mps) < SETTLE_VZ_MPS
+        if self.machine.mode == AgentMode.CLIMB:
+            self.ready_since_s = (self.ready_since_s or now_s) if near else None
+            if self.ready_since_s is not None and now_s - self.ready_since_s > SETTLE_S:
+                self.machine.fire(Event.SETTLED, f"at {-st.z_m:.2f} m, waiting for the profile")
+            return
+        self.policy.start(self, now_s)
+
+    def _resume(self, now_s: float, why: str) -> None:
+        """A ``resume`` command ends a *commanded* hold (a failsafe hold is not the operator's to end):
+        a hold that interrupted the climb climbs again to the start altitude; the leader (or a solo
+        drone) continues its profile where it paused (its clock is shifted by the hold); a follower
+        re-enters its law, keeping what it learned, if its in-neighbour is fresh (else it stays)."""
+        if self.machine.mode != AgentMode.HOLD or self._held_from is None:
+            self.on_event("refused", action="resume", reason=f"no commanded hold (mode {self.machine.mode})")
+            return
+        before, since = self._held_from
+        if before not in (AgentMode.CLIMB, AgentMode.READY) and self.neighbour is not None:
+            if self.nb_msg is None or self.nb_age_s > self.failsafe.neighbour_stale_s:
+                self.on_event("refused", action="resume", reason=f"in-neighbour {self.neighbour} is silent")
+                return
+            self.enter_law(self.nb_msg, why)
+            self._held_from = None
+            return
+        self._held_from = None
+        self.hold_cause = None
+        if before in (AgentMode.CLIMB, AgentMode.READY):
+            self.ready_since_s = None
+            self.machine.fire(Event.RESUME_COMMAND, why, to=AgentMode.CLIMB)
+        else:
+            self.profile_t0 += now_s - since
+            self.machine.fire(Event.RESUME_COMMAND, why, to=before)
+
+    def _hold_position(self, st, dt_s: float) -> None:
+        """Roll and pitch [deg] of the horizontal position hold (level when it is off or before
+        the drone leaves the ground: an integrator must not wind up on the floor)."""
+        if self.position_hold is None or self.hold_ne_m is None or self.machine.mode not in FLYING_MODES \
+                or -st.z_m < 0.2:
+            self.roll_deg = self.pitch_deg = 0.0
+            return
+        roll, pitch = self.position_hold.step(self.hold_ne_m, (st.north_m, st.east_m), (st.vn_mps, st.ve_mps),
+                                              math.radians(self.yaw_hold_deg), dt_s)
+        self.roll_deg, self.pitch_deg = math.degrees(roll), math.degrees(pitch)
+
+
+def make_core(cfg: SwarmConfig, drone_id: str, policy, hover_thrust: float, v_ref_v: float | None,
+              machine: ModeMachine, peers: PeerView, commands: CommandSlot, endless: bool = False) -> AgentCore:
+    """The core of ``drone_id`` in the swarm ``cfg``: its controller stack
+    (:func:`~swarmctl.agent.stack.build_controllers` on the config's settings), its plan
+    (``cfg.profile``), the failsafes and the position hold of ``cfg``.
+
+    Parameters
+    ----------
+    cfg : SwarmConfig
+    drone_id : str
+    policy : object
+        The role (:func:`make_policy`).
+    hover_thrust : float
+        ``MPC_THR_HOVER`` the vehicle reported (or ``control.thrust.hover_thrust``).
+    v_ref_v : float or None
+        Battery voltage measured before arming [V].
+    machine : ModeMachine
+    peers : PeerView
+    commands : CommandSlot
+    endless : bool
+        An endurance flight: the profile repeated until the role ends it.
+    """
+    controllers = build_controllers(ControllerParams.from_config(cfg), policy.law_kind, hover_thrust, v_ref_v,
+                                    1.0 / cfg.loop_rate_hz)
+    plan = FlightPlan(make_reference(cfg, endless=endless), cfg.profile.duration_s, cfg.profile.start_altitude_m,
+                      cfg.loop_rate_hz, cfg.tick_on, endless=endless)
+    pc = cfg.control.position
+    hold = PositionHold(pc.kp_1ps2, pc.kd_1ps, pc.ki_1ps3, math.radians(pc.max_tilt_deg)) if pc.enabled else None
+    d = cfg.control.dmrac
+    return AgentCore(drone_id, policy, controllers, plan, cfg.failsafe, ReferenceModel(d.a_m, d.b_m), machine,
+                     peers, commands, position_hold=hold)
