@@ -144,11 +144,12 @@ def _info_key(key: str) -> bytes:
 
 
 def write_sitl_ulog(path: Path, rec: LoopRecord, mass_kg: float = 1.0, hover_thrust: float = 0.5,
-                    start_us: int = 5_000_000) -> Path:
+                    start_us: int = 5_000_000, truth_offset_us: int = 2_000) -> Path:
     """A SITL-like ULog of an offboard excitation: ground truth v_z and thrust setpoint at the loop rate.
 
     The first 2 s are in position mode (nav_state 2), the rest offboard (14); the thrust is
-    ``T = T_h (1 - u / (m g))`` so that ``dF_z = m g (1 - T/T_h)`` recovers ``u``.
+    ``T = T_h (1 - u / (m g))`` so that ``dF_z = m g (1 - T/T_h)`` recovers ``u``; the ground
+    truth is stamped ``truth_offset_us`` after the thrust of the same row (PX4's logger: 0).
     """
     from swarmctl.control.thrust import GRAVITY_MPS2
 
@@ -157,7 +158,7 @@ def write_sitl_ulog(path: Path, rec: LoopRecord, mass_kg: float = 1.0, hover_thr
     topics = {
         "vehicle_local_position_groundtruth": (
             [("uint64_t", "timestamp"), ("float", "vz")],
-            [(int(t) + 2_000, float(v)) for t, v in zip(t_us, rec.vz_mps, strict=True)]),
+            [(int(t) + truth_offset_us, float(v)) for t, v in zip(t_us, rec.vz_mps, strict=True)]),
         "vehicle_local_position": ([("uint64_t", "timestamp"), ("float", "vz")],
                                    [(int(t) + 3_000, float(v) + 0.05) for t, v in zip(t_us, rec.vz_mps, strict=True)]),
         "vehicle_thrust_setpoint": ([("uint64_t", "timestamp"), ("float[3]", "xyz")],
@@ -166,6 +167,57 @@ def write_sitl_ulog(path: Path, rec: LoopRecord, mass_kg: float = 1.0, hover_thr
                            [(start_us, 2, 2), (int(t_us[0]) + 2_000_000 - 5_000, 14, 2)]),
     }
     return write_ulog(path, topics, {"MPC_THR_HOVER": hover_thrust, "SIH_MASS": mass_kg}, start_us)
+
+
+def px4_logged_loop(num, den, gains: PIDGains, excitation, duration_s: float, seed: int,
+                    sender_period_s: float = 0.0198, latency_s: float = 0.006, log_period_s: float = 0.02,
+                    noise_mps: float = 0.01, substep_s: float = 0.001) -> LoopRecord:
+    """An offboard loop as PX4's logger records it: the input stamped up to one log period late.
+
+    The sender (the agent) runs at ``sender_period_s`` of simulated time (PX4 SITL runs slightly
+    slower than the agent's wall clock: 20 ms there are 19.8 ms here), closes the loop on a noisy
+    ``v_z`` and adds the excitation; its command acts ``latency_s`` after it was sent.  The logger
+    writes every ``log_period_s`` the command in force (PX4's rate controller republishes it every
+    cycle, so it carries the logger's time stamp, not the time it began to act) and the noise-free
+    true ``v_z``, both stamped with the logger's time: each new command is stamped 0 to one log
+    period after it began to act, the phase drifting over the record.  The plant ``num/den`` is
+    integrated by exact ZOH steps of ``substep_s``.
+
+    Returns
+    -------
+    LoopRecord
+        On the logger's time stamps: ``u_n`` the logged command, ``vz_mps`` = ``vz_true_mps`` the
+        true output, ``exc_n`` the excitation of the logged command.
+    """
+    a, b, c, _ = zoh(num, den, substep_s)
+    rng = np.random.default_rng(seed)
+    pid = PID(gains)
+    n_sub = round(duration_s / substep_s)
+    send_every = sender_period_s / substep_s
+    log_every = round(log_period_s / substep_s)
+    lat = round(latency_s / substep_s)
+    x = np.zeros(a.shape[0])
+    pending: list[tuple[int, float, float]] = []  # (substep it acts from, command, excitation)
+    u_now = exc_now = 0.0
+    next_send = 0.0
+    t_log, u_log, y_log, r_log = [], [], [], []
+    for i in range(n_sub):
+        t = i * substep_s
+        y = float(c[0] @ x)
+        if i >= next_send:
+            next_send += send_every
+            r = excitation.value(t)
+            pending.append((i + lat, pid.step(0.0, y + noise_mps * rng.standard_normal(), sender_period_s) + r, r))
+        while pending and pending[0][0] <= i:
+            _, u_now, exc_now = pending.pop(0)
+        if i % log_every == 0:
+            t_log.append(t)
+            u_log.append(u_now)
+            y_log.append(y)
+            r_log.append(exc_now)
+        x = a @ x + b[:, 0] * u_now
+    y_arr = np.asarray(y_log)
+    return LoopRecord(np.asarray(t_log), np.asarray(u_log), y_arr, y_arr, np.asarray(r_log))
 
 
 def mock_excitation_flight(duration_s: float, seed: int, amplitude_n: float = 0.54, band_rps: float = 20.0,

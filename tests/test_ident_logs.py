@@ -13,7 +13,7 @@ import pytest
 
 from ident_support import SIH, closed_loop, write_excite_csv, write_sitl_ulog, write_ulog
 from swarmctl.ident.excitation import design_prbs
-from swarmctl.ident.logs import LogError, crop, read_flight_csv, read_series, read_ulog
+from swarmctl.ident.logs import LogError, crop, logging_interval_s, read_flight_csv, read_series, read_ulog
 
 
 @pytest.fixture(scope="module")
@@ -70,6 +70,32 @@ def test_ulog_ground_truth_thrust_and_offboard_window(tmp_path, rec):
     assert est.vz_mps == pytest.approx(rec.vz_mps + 0.05, abs=1e-6) and est.t_s.size == 600
     assert est.u_n == pytest.approx(2.0 * rec.u_n, abs=1e-4)
     assert crop(s, 4.0, 6.0).t_s.size == pytest.approx(100, abs=1)
+
+
+def test_ulog_thrust_may_be_stamped_one_logging_interval_late(tmp_path, rec):
+    """vehicle_thrust_setpoint is republished every controller cycle and logged once per interval:
+    the reader says its input may be stamped up to that interval late; the resampled record and a
+    crop keep it; a swarmctl CSV (stamped when sent) and the attitude-setpoint fallback (stamped when
+    published) say 0."""
+    from swarmctl.ident.dataset import resample
+
+    s = read_ulog(write_sitl_ulog(tmp_path / "sitl.ulg", rec))
+    assert s.input_late_max_s == pytest.approx(0.02, abs=1e-9)
+    assert any("logged every 20 ms" in n for n in s.notes)
+    assert crop(s, 4.0, 6.0).input_late_max_s == s.input_late_max_s
+    assert resample(s).input_late_max_s == s.input_late_max_s
+    assert read_flight_csv(write_excite_csv(tmp_path / "leader.csv", rec)).input_late_max_s == 0.0
+    t = [1_000_000 + 20_000 * k for k in range(50)]
+    topics = {"vehicle_local_position": ([("uint64_t", "timestamp"), ("float", "vz")], [(x, 0.1) for x in t]),
+              "vehicle_attitude_setpoint": ([("uint64_t", "timestamp"), ("float[3]", "thrust_body")],
+                                            [(x, 0.0, 0.0, -0.5) for x in t])}
+    old = read_ulog(write_ulog(tmp_path / "old.ulg", topics, {"MPC_THR_HOVER": 0.5}), mass_kg=1.0, window="all")
+    assert old.input_late_max_s == 0.0
+
+
+def test_logging_interval_is_the_median_step_between_distinct_stamps():
+    assert logging_interval_s([0.0, 0.02, 0.02, 0.04, 0.1]) == pytest.approx(0.02)
+    assert logging_interval_s([1.0]) == 0.0
 
 
 def test_ulog_attitude_setpoint_fallback_and_errors(tmp_path):

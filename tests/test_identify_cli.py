@@ -70,7 +70,32 @@ def test_identify_from_a_ulog(logs, tmp_path):
     s = json.loads(p.stdout)
     assert any("vehicle_local_position_groundtruth" in n for n in s["notes"])
     assert s["delay_samples"] == 2 and s["dc_gain"] == pytest.approx(1.0, rel=0.05)
+    assert s["delay_scan"]["samples"][0] == -1 and s["input_advance_s"] == 0.0  # tried, not taken
     assert s["frequency_response"]["instrument"] == "none"
+
+
+def test_a_late_stamped_ulog_reports_its_input_advance(tmp_path):
+    """A ULog whose thrust is stamped by PX4's logger 0-20 ms after it began to act (ident_support.
+    px4_logged_loop): the report names the advance, the model file keeps it apart from the delay,
+    and --max-advance-s 0 gives the old scan (delays only)."""
+    from ident_support import px4_logged_loop
+
+    rec = px4_logged_loop((20.0,), (1.0, 21.0, 20.0), SIH[3], design_prbs(1.18, 90.0, band_rps=20.0, seed=1), 90.0, 1)
+    ulog, out = write_sitl_ulog(tmp_path / "late.ulg", rec, truth_offset_us=0), tmp_path / "late_vz.yaml"
+    p = swarmctl("identify", str(ulog), "--out", str(out), cwd=tmp_path)
+    assert p.returncode == 0, p.stderr
+    assert "input advanced 0.02 s = 1 samples" in p.stdout
+    assert "+ 1 for the sub-sample lead an input advance leaves" in p.stdout
+    assert "-1:1.000" in p.stdout  # the scan's table shows the advance as shift -1
+    prov = yaml.safe_load(out.read_text())["provenance"]
+    assert (prov["input_advance_samples"], prov["input_advance_s"], prov["delay_s"]) == (1, pytest.approx(0.02), 0.0)
+    assert load_model(out)["delay_s"] == 0.0
+    old = swarmctl("identify", str(ulog), "--max-advance-s", "0", "--json", "--no-write", cwd=tmp_path)
+    assert old.returncode == 0, old.stderr
+    s = json.loads(old.stdout)
+    assert s["input_advance_s"] == 0.0 and s["delay_scan"]["samples"][0] == 0
+    bad = swarmctl("identify", str(ulog), "--max-advance-s", "-0.02", cwd=tmp_path)
+    assert bad.returncode == 2 and "--max-advance-s must be >= 0" in bad.stderr
 
 
 @pytest.mark.parametrize(("text", "column"), [

@@ -69,8 +69,12 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     g.add_argument("--order", type=int, default=None, metavar="N",
                    help="impose the model order (default: from the singular values)")
     g.add_argument("--max-order", type=int, default=8, help="largest automatic order (default 8)")
-    g.add_argument("--delay-s", type=float, default=None, help="impose the input delay [s] (default: scanned)")
+    g.add_argument("--delay-s", type=float, default=None,
+                   help="impose the input delay [s] (negative: advance the input; default: scanned)")
     g.add_argument("--max-delay-s", type=float, default=0.2, help="largest delay scanned [s] (default 0.2)")
+    g.add_argument("--max-advance-s", type=float, default=None,
+                   help="largest input advance scanned [s], for a log that stamps its input late (default: "
+                        "a ULog's thrust logging interval, 0 for a swarmctl CSV)")
     g.add_argument("--reduce-to", type=int, default=None, metavar="N",
                    help="reduce the continuous model to N states (balanced residualization)")
 
@@ -94,10 +98,12 @@ def _check_options(args: argparse.Namespace) -> None:
         value = getattr(args, name)
         if value is not None and not (math.isfinite(value) and value > 0):
             raise _UsageError(f"--{name.replace('_', '-')} must be a finite number > 0, got {value}")
-    if args.delay_s is not None and not (math.isfinite(args.delay_s) and args.delay_s >= 0):
-        raise _UsageError(f"--delay-s must be >= 0, got {args.delay_s}")
-    if not (math.isfinite(args.max_delay_s) and args.max_delay_s >= 0):
-        raise _UsageError(f"--max-delay-s must be >= 0, got {args.max_delay_s}")
+    if args.delay_s is not None and not math.isfinite(args.delay_s):
+        raise _UsageError(f"--delay-s must be a finite number, got {args.delay_s}")
+    for name in ("max_delay_s", "max_advance_s"):
+        value = getattr(args, name)
+        if value is not None and not (math.isfinite(value) and value >= 0):
+            raise _UsageError(f"--{name.replace('_', '-')} must be >= 0, got {value}")
     if not 0.05 <= args.holdout <= 0.8:
         raise _UsageError(f"--holdout must be in 0.05..0.8, got {args.holdout}")
 
@@ -142,8 +148,10 @@ def summary(res: IdentificationResult, log: str, validation: str | None, name: s
         "samples_estimation": res.estimation.n_samples, "samples_validation": res.validation.n_samples,
         "excitation_column": res.estimation.exc_n is not None,
         "past": fit.past, "future": fit.future, "order": fit.order, "order_suggested": fit.suggested_order,
+        "order_source": res.order_source,
         "singular_values": [float(v) for v in sv[:min(12, sv.size)] / sv[0]],
-        "delay_samples": res.delay_samples, "delay_s": res.delay_s,
+        "delay_samples": max(0, res.delay_samples), "delay_s": res.delay_s,
+        "input_advance_samples": max(0, -res.delay_samples), "input_advance_s": res.input_advance_s,
         "delay_method": res.delay.method if res.delay is not None else "imposed (--delay-s)",
         "delay_scan": None if res.delay is None else {
             "samples": res.delay.candidates.tolist(),
@@ -177,7 +185,8 @@ def model_yaml(s: dict, command: str) -> str:
     )
     prov = {k: s[k] for k in ("log", "log_sha256", "validation", "validation_sha256", "rate_hz",
                               "samples_estimation", "samples_validation", "past", "future", "order",
-                              "order_suggested", "singular_values", "delay_samples", "delay_s", "delay_method",
+                              "order_suggested", "order_source", "singular_values", "delay_samples", "delay_s",
+                              "input_advance_samples", "input_advance_s", "delay_method",
                               "vaf_validation_pct", "vaf_estimation_pct", "poles_rps", "dc_gain", "conversion",
                               "offsets", "discrete") if k in s}
     body = {
@@ -201,7 +210,12 @@ def _report(s: dict, out: Path | None, files: list[Path]) -> None:
         print(f"            {note}")
     sv = ", ".join(f"{v:.3g}" for v in s["singular_values"][:8])
     print(f"singular    {sv} (relative, p={s['past']} f={s['future']})")
-    chosen = "imposed with --order" if s["order"] != s["order_suggested"] else "from the singular values"
+    if s["order_source"] == "imposed" and s["order"] != s["order_suggested"]:
+        chosen = "imposed with --order"
+    elif s["order_source"].endswith("(input advanced)"):
+        chosen = "from the singular values, + 1 for the sub-sample lead an input advance leaves"
+    else:
+        chosen = "from the singular values"
     print(f"order       {s['order']} ({chosen}; suggested {s['order_suggested']}: last ratio "
           "sigma_n/sigma_n+1 >= 3)")
     if s["delay_scan"]:
@@ -212,6 +226,9 @@ def _report(s: dict, out: Path | None, files: list[Path]) -> None:
               f"to the best, per shift: {scan})")
     else:
         print(f"delay       {s['delay_s']:.4g} s = {s['delay_samples']} samples (imposed)")
+    if s["input_advance_samples"]:
+        print(f"            input advanced {s['input_advance_s']:.4g} s = {s['input_advance_samples']} samples: "
+              "the log stamps its input after it began to act (an offset of the log, not part of the model)")
     poles = ", ".join(f"{re:.4g}" + (f"{im:+.4g}j" if abs(im) > 1e-9 else "") for re, im in s["poles_rps"])
     print(f"model       G_vz(s) = {s['model']}")
     print(f"            poles {poles} rad/s, DC gain {s['dc_gain']:.4g} m/s per N ({s['conversion']})")
@@ -243,8 +260,8 @@ def run(args: argparse.Namespace) -> int:
         return 2
     try:
         res = identify(est, val, past=args.past, future=args.future, order=args.order, max_order=args.max_order,
-                       delay_s=args.delay_s, max_delay_s=args.max_delay_s, reduce_to=args.reduce_to,
-                       holdout=args.holdout, progress=progress)
+                       delay_s=args.delay_s, max_delay_s=args.max_delay_s, max_advance_s=args.max_advance_s,
+                       reduce_to=args.reduce_to, holdout=args.holdout, progress=progress)
     except ValueError as err:
         print(f"swarmctl identify: {args.log}: identification failed: {err}", file=sys.stderr)
         return 2

@@ -42,6 +42,11 @@ class LogSeries:
         Injected excitation [N] on the input time stamps, when the log records it.
     notes : tuple of str
         What the reader did (rows selected, fields used, conversions).
+    input_late_max_s : float
+        How much later than it began to act an input sample may be stamped [s]: 0 for a log
+        that stamps each command when it is issued (swarmctl CSV); one logging interval of the
+        thrust topic for a PX4 ULog (the logger writes a topic at most once per interval, with
+        the stamp of its latest publication).  The delay scan tries input advances up to this.
     """
 
     source: str
@@ -51,6 +56,7 @@ class LogSeries:
     vz_mps: np.ndarray
     exc_n: np.ndarray | None
     notes: tuple[str, ...] = ()
+    input_late_max_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -73,6 +79,8 @@ class IdentData:
         Excitation [N].
     notes : tuple of str
         Reader and resampling notes.
+    input_late_max_s : float
+        As :attr:`LogSeries.input_late_max_s` [s].
     """
 
     source: str
@@ -82,6 +90,7 @@ class IdentData:
     vz_mps: np.ndarray
     exc_n: np.ndarray | None
     notes: tuple[str, ...] = ()
+    input_late_max_s: float = 0.0
 
     @property
     def n_samples(self) -> int:
@@ -179,7 +188,8 @@ def resample(series: LogSeries, rate_hz: float | None = None, max_gap_s: float =
                  f"input period jitter {1e3 * jitter:.1f} ms rms")
     return IdentData(source=series.source, dt_s=dt, t_s=t, u_n=_hold(t_u, u, t, tol),
                      vz_mps=np.interp(t, series.t_y_s, series.vz_mps),
-                     exc_n=None if exc is None else _hold(t_u, exc, t, tol), notes=tuple(notes))
+                     exc_n=None if exc is None else _hold(t_u, exc, t, tol), notes=tuple(notes),
+                     input_late_max_s=series.input_late_max_s)
 
 
 def split(data: IdentData, validation_fraction: float) -> tuple[IdentData, IdentData]:

@@ -11,6 +11,15 @@ frequencies as the noise does; the simulation VAF, dominated by the low frequenc
 moves with a one-sample change (a non-minimum-phase zero imitates it) and is not used.  The
 one sample that every sampled loop has (``u_k`` acts from ``t_k`` on, ``y_k`` was measured
 before it) is part of the model itself (``D = 0``), not of ``d``.
+
+A log may also stamp its input *after* the input began to act: PX4's logger writes a topic at
+most once per logging interval, with the stamp of its latest publication, so a thrust value that
+took effect during an interval is stamped at its end (``docs/identification.md``, Sec. "Two
+real SITL excitation flights").  A causal model cannot represent that; given it, PBSID_opt trades
+the misalignment for a lower gain and a faster pole.  The scan therefore also tries *advances*
+``d = -1..-a_max`` (``u_k -> u_{k+|d|}``) when the caller says the input may be stamped late
+(``max_advance_s > 0``); the model of an advanced input has no delay of its own, and the advance
+is reported as an offset of the log's time stamps, not as a property of the plant.
 """
 
 from __future__ import annotations
@@ -22,7 +31,7 @@ import numpy as np
 from swarmctl.ident.pbsid import pbsid_opt
 from swarmctl.ident.statespace import as_columns, predict
 
-__all__ = ["DelayEstimate", "estimate_delay", "shift"]
+__all__ = ["DelayEstimate", "estimate_delay", "scan_candidates", "shift"]
 
 
 @dataclass(frozen=True)
@@ -32,11 +41,11 @@ class DelayEstimate:
     Attributes
     ----------
     delay_samples : int
-        Chosen shift ``d`` [samples].
+        Chosen shift ``d`` [samples]; negative: the input advanced by ``-d`` samples.
     delay_s : float
-        ``d dt`` [s].
+        ``d dt`` [s] (negative for an advance).
     candidates : ndarray of int, shape (K,)
-        Shifts tried [samples].
+        Shifts tried [samples], increasing (advances first).
     prediction_error : ndarray, shape (K,)
         One-step prediction error variance of each candidate's model [output unit^2].
     method : str
@@ -53,21 +62,62 @@ class DelayEstimate:
 def shift(u, y, delay_samples: int) -> tuple[np.ndarray, np.ndarray]:
     """Align ``u_{k-d}`` with ``y_k``: drop the last ``d`` inputs and the first ``d`` outputs.
 
+    A negative ``d`` advances the input (``u_{k+|d|}`` with ``y_k``): the first ``|d|`` inputs
+    and the last ``|d|`` outputs are dropped.
+
+    Parameters
+    ----------
+    u : array_like, shape (N,) or (N, r)
+        Input.
+    y : array_like, shape (N,) or (N, l)
+        Output.
+    delay_samples : int
+        Shift ``d`` [samples], ``-N < d < N``.
+
     Returns
     -------
-    u_shifted : ndarray, shape (N - d, r)
-    y_shifted : ndarray, shape (N - d, l)
+    u_shifted : ndarray, shape (N - |d|, r)
+    y_shifted : ndarray, shape (N - |d|, l)
+
+    Raises
+    ------
+    ValueError
+        ``|d|`` not smaller than the record.
     """
     uu, yy = as_columns(u, "u"), as_columns(y, "y")
     d = int(delay_samples)
-    if d < 0 or d >= uu.shape[0]:
-        raise ValueError(f"delay must be in 0..{uu.shape[0] - 1} samples, got {d}")
-    return uu[:uu.shape[0] - d], yy[d:]
+    if abs(d) >= uu.shape[0]:
+        raise ValueError(f"shift must be in {1 - uu.shape[0]}..{uu.shape[0] - 1} samples, got {d}")
+    if d >= 0:
+        return uu[:uu.shape[0] - d], yy[d:]
+    return uu[-d:], yy[:yy.shape[0] + d]
+
+
+def scan_candidates(dt_s: float, max_delay_s: float, max_advance_s: float = 0.0) -> np.ndarray:
+    """Whole-sample shifts a scan tries: ``-a_max..d_max`` [samples], increasing.
+
+    Parameters
+    ----------
+    dt_s : float
+        Sample period [s].
+    max_delay_s : float
+        Largest delay [s] (rounded down to whole samples).
+    max_advance_s : float
+        Largest advance [s], for a log that may stamp its input up to this late (rounded *up*:
+        an input stamped up to 0.02 s late at 50 Hz needs one sample of advance).
+
+    Returns
+    -------
+    ndarray of int
+    """
+    d_max = max(0, int(np.floor(max_delay_s / dt_s + 1e-9)))
+    a_max = max(0, int(np.ceil(max_advance_s / dt_s - 1e-9)))
+    return np.arange(-a_max, d_max + 1)
 
 
 def estimate_delay(u, y, dt_s: float, max_delay_s: float = 0.2, order: int = 2,
-                   past: int = 30, future: int | None = None) -> DelayEstimate:
-    """Scan whole-sample input delays with PBSID_opt models of fixed order (eq. I15).
+                   past: int = 30, future: int | None = None, max_advance_s: float = 0.0) -> DelayEstimate:
+    """Scan whole-sample input delays (and advances) with PBSID_opt models of fixed order (eq. I15).
 
     Parameters
     ----------
@@ -84,13 +134,15 @@ def estimate_delay(u, y, dt_s: float, max_delay_s: float = 0.2, order: int = 2,
     past, future : int
         PBSID_opt windows [samples]; the first ``past`` predictions (initial transient) are
         not scored.
+    max_advance_s : float
+        Largest input advance tried [s] (:func:`scan_candidates`); 0 (default): delays only,
+        for a log that stamps each input when it was issued.
 
     Returns
     -------
     DelayEstimate
     """
-    d_max = max(0, int(np.floor(max_delay_s / dt_s + 1e-9)))
-    candidates = np.arange(d_max + 1)
+    candidates = scan_candidates(dt_s, max_delay_s, max_advance_s)
     errors = np.empty(candidates.size)
     for i, d in enumerate(candidates):
         us, ys = shift(u, y, int(d))
@@ -104,4 +156,5 @@ def estimate_delay(u, y, dt_s: float, max_delay_s: float = 0.2, order: int = 2,
     return DelayEstimate(
         delay_samples=best, delay_s=best * dt_s, candidates=candidates, prediction_error=errors,
         method=f"smallest one-step prediction error of order-{order} PBSID_opt models, "
-                               f"0..{d_max} samples")
+               f"{int(candidates[0])}..{int(candidates[-1])} samples"
+               + (" (negative: input advanced)" if candidates[0] < 0 else ""))

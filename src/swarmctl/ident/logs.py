@@ -19,6 +19,14 @@ thrust ``T_h`` (parameter ``MPC_THR_HOVER``) to ``dF_z = m g (1 - T / T_h)`` [N]
 :class:`swarmctl.control.thrust.ThrustMap` without battery compensation.  Rows: while
 ``vehicle_status.nav_state == 14`` (offboard) and ``arming_state == 2`` (armed) and, when logged,
 ``vehicle_land_detected.landed`` is false.
+
+PX4's logger writes a topic at most once per logging interval (``vehicle_thrust_setpoint``: 20 ms
+in the default profile), with the stamp of its latest publication; the rate controller republishes
+the thrust at every cycle.  A new thrust value is therefore stamped up to one interval *after* it
+began to act: a ULog's input is stamped late by up to its median logging interval
+(:attr:`LogSeries.input_late_max_s`), and the delay scan also tries advancing it by as much.
+``vehicle_attitude_setpoint`` is published once per setpoint (offboard: when the MAVLink message
+arrives), so its logged samples keep their own stamps (``input_late_max_s = 0``).
 """
 
 from __future__ import annotations
@@ -33,7 +41,8 @@ from swarmctl.control.thrust import GRAVITY_MPS2
 from swarmctl.flight_log import read_log
 from swarmctl.ident.dataset import LogSeries
 
-__all__ = ["LogError", "crop", "file_sha256", "read_flight_csv", "read_series", "read_ulog"]
+__all__ = ["LogError", "crop", "file_sha256", "logging_interval_s", "read_flight_csv", "read_series",
+           "read_ulog"]
 
 #: PX4 ``vehicle_status.nav_state`` of offboard control.
 NAV_STATE_OFFBOARD = 14
@@ -139,6 +148,22 @@ def read_flight_csv(path: str | Path, mode: str = "excite") -> LogSeries:
                      exc_n=None if exc is None else exc[keep], notes=tuple(notes))
 
 
+def logging_interval_s(t_s) -> float:
+    """Median interval between distinct time stamps [s] of one logged topic (0 for fewer than 2).
+
+    Parameters
+    ----------
+    t_s : array_like
+        Time stamps of the samples [s], in log order.
+
+    Returns
+    -------
+    float
+    """
+    d = np.diff(np.unique(np.asarray(t_s, dtype=float)))
+    return float(np.median(d)) if d.size else 0.0
+
+
 def _dataset(ulog, name: str):
     try:
         return ulog.get_dataset(name)
@@ -172,7 +197,8 @@ def read_ulog(path: str | Path, mass_kg: float | None = None, hover_thrust: floa
     Returns
     -------
     LogSeries
-        Times [s] from the log start.
+        Times [s] from the log start; ``input_late_max_s`` the median logging interval of
+        ``vehicle_thrust_setpoint`` (0 with the attitude-setpoint fallback).
 
     Raises
     ------
@@ -258,12 +284,19 @@ def read_ulog(path: str | Path, mass_kg: float | None = None, hover_thrust: floa
         notes.append(f"offboard, armed, airborne: {int(keep.sum())} of {t_u.size} thrust samples")
     elif window != "all":
         raise ValueError(f"window must be offboard or all, got {window!r}")
+    if thr_topic == "vehicle_thrust_setpoint":  # republished every rate-controller cycle
+        late_s = logging_interval_s(t_u)
+        notes.append(f"{thr_topic} logged every {1e3 * late_s:.3g} ms (median), republished every controller "
+                     "cycle: a thrust value is stamped up to that long after it began to act")
+    else:  # published once per setpoint: a logged sample keeps the stamp of its own publication
+        late_s = 0.0
     order = np.argsort(t_u[keep], kind="stable")
     t_keep, u_keep = t_u[keep][order], u[keep][order]
     uniq = np.concatenate([[True], np.diff(t_keep) > 0])
     return LogSeries(source=p, t_s=t_keep[uniq], u_n=u_keep[uniq], t_y_s=t_y, vz_mps=vz,
                      exc_n=None, notes=(*notes, "no excitation record in a ULog: frequency response "
-                                        "without instrument (S_uy/S_uu, biased by the feedback)"))
+                                        "without instrument (S_uy/S_uu, biased by the feedback)"),
+                     input_late_max_s=late_s)
 
 
 def read_series(path: str | Path, mode: str = "excite", mass_kg: float | None = None,
@@ -288,4 +321,5 @@ def crop(series: LogSeries, t_start_s: float | None = None, t_end_s: float | Non
                        f"(the record spans {series.t_s[0]:.2f}..{series.t_s[-1]:.2f} s)")
     return LogSeries(source=series.source, t_s=series.t_s[ku], u_n=series.u_n[ku], t_y_s=series.t_y_s[ky],
                      vz_mps=series.vz_mps[ky], exc_n=None if series.exc_n is None else series.exc_n[ku],
-                     notes=(*series.notes, f"time window {lo:g}..{hi:g} s"))
+                     notes=(*series.notes, f"time window {lo:g}..{hi:g} s"),
+                     input_late_max_s=series.input_late_max_s)

@@ -6,9 +6,16 @@ Paper Sec. "System Identification", step by step (``docs/identification.md``, Se
    force the controller found is not part of it);
 2. order: PBSID_opt singular values (eq. I6) without delay shift, :func:`select_order` unless an
    order is imposed;
-3. delay: whole-sample scan by simulation VAF (eq. I15) at that order, unless imposed; the order
-   is then re-read from the singular values of the shifted data (an unremoved delay costs states),
-   and the scan repeated at the new order until the pair (order, delay) repeats;
+3. delay: whole-sample scan by one-step prediction error (eq. I15) at that order, unless imposed;
+   the order is then re-read from the singular values of the shifted data (an unremoved delay
+   costs states), and the scan repeated at the new order until the pair (order, delay) repeats.
+   For a record whose input may be stamped late (a PX4 ULog, ``IdentData.input_late_max_s``)
+   the scan also tries advancing the input; an advance is an offset of the log's stamps, reported
+   as ``input_advance_s``, and the model gets no delay from it.  A whole-sample advance leaves the
+   input leading its effect by a part of a sample that drifts over the record (the logger's phase
+   against the sender's); its average over one logging interval ``T``,
+   ``(1 - e^{-sT})/(sT) ~ 1/(1 + sT/2)``, is one more state, so with an advance the automatic
+   order is at least one more than the record suggests without it;
 4. PBSID_opt on the shifted data (``u_{k-d}`` against ``y_k``);
 5. validation: VAF of the simulated output (eq. I14) on the validation record (another flight,
    or the held-out end of the same one);
@@ -26,7 +33,7 @@ import numpy as np
 
 from swarmctl.ident.conversion import ContinuousModel, d2c, transfer_function
 from swarmctl.ident.dataset import IdentData, split
-from swarmctl.ident.delay import DelayEstimate, estimate_delay, shift
+from swarmctl.ident.delay import DelayEstimate, estimate_delay, scan_candidates, shift
 from swarmctl.ident.frequency import FrequencyResponseEstimate, frequency_response_estimate
 from swarmctl.ident.pbsid import PBSIDResult, pbsid_opt
 from swarmctl.ident.reduction import balanced_residualization
@@ -50,7 +57,10 @@ class IdentificationResult:
     delay : DelayEstimate or None
         Delay scan (None when the delay was imposed).
     delay_samples : int
-        Input shift used [samples].
+        Input shift used [samples]; negative: the input advanced by ``-delay_samples``.
+    order_source : str
+        How the order was chosen: ``singular values``, ``imposed``, or ``singular values + 1
+        (input advanced)`` (step 3).
     fit : PBSIDResult
         Final PBSID_opt model (discrete, on the shifted data); its singular values and
         ``suggested_order`` are the order choice shown to the user.
@@ -71,6 +81,7 @@ class IdentificationResult:
     vz_offset_mps: float
     delay: DelayEstimate | None
     delay_samples: int
+    order_source: str
     fit: PBSIDResult
     estimation_fit: Validation
     validation_fit: Validation
@@ -81,8 +92,13 @@ class IdentificationResult:
 
     @property
     def delay_s(self) -> float:
-        """Input-output delay [s]."""
+        """Input-output delay of the model [s] (0 when the input was advanced)."""
         return self.continuous.delay_s
+
+    @property
+    def input_advance_s(self) -> float:
+        """How much earlier than its log stamps the input was taken [s] (0: not advanced)."""
+        return max(0, -self.delay_samples) * self.estimation.dt_s
 
 
 def _centered(data: IdentData) -> tuple[np.ndarray, np.ndarray]:
@@ -91,8 +107,8 @@ def _centered(data: IdentData) -> tuple[np.ndarray, np.ndarray]:
 
 def identify(estimation: IdentData, validation: IdentData | None = None, past: int = 30,
              future: int | None = None, order: int | None = None, max_order: int = 8,
-             delay_s: float | None = None, max_delay_s: float = 0.2, reduce_to: int | None = None,
-             holdout: float = 0.3, segment_s: float = 20.0,
+             delay_s: float | None = None, max_delay_s: float = 0.2, max_advance_s: float | None = None,
+             reduce_to: int | None = None, holdout: float = 0.3, segment_s: float = 20.0,
              progress: Callable[[str], None] | None = None) -> IdentificationResult:
     """Run the pipeline of the module docstring.
 
@@ -110,9 +126,13 @@ def identify(estimation: IdentData, validation: IdentData | None = None, past: i
     max_order : int
         Largest automatic order.
     delay_s : float, optional
-        Impose the input delay [s] (rounded to whole samples); default: scanned.
+        Impose the input delay [s] (rounded to whole samples; negative: an input advance);
+        default: scanned.
     max_delay_s : float
         Largest delay scanned [s].
+    max_advance_s : float, optional
+        Largest input advance scanned [s]; default ``estimation.input_late_max_s`` (0 for a
+        record stamped when each input was issued, one logging interval for a PX4 ULog).
     reduce_to : int, optional
         Reduce the continuous model to this many states (balanced residualization).
     holdout : float
@@ -148,23 +168,38 @@ def identify(estimation: IdentData, validation: IdentData | None = None, past: i
     u, y = _centered(estimation)
     uv, yv = _centered(validation)
 
+    suggestions: dict[int, int] = {}
+
     def suggested(d: int) -> int:
-        us, ys = shift(u, y, d)
-        return pbsid_opt(us, ys, dt, past=past, future=future, max_order=max_order).suggested_order
+        if d not in suggestions:
+            us, ys = shift(u, y, d)
+            suggestions[d] = pbsid_opt(us, ys, dt, past=past, future=future, max_order=max_order).suggested_order
+        return suggestions[d]
+
+    def automatic(d: int) -> int:  # step 3: an advance leaves a sub-sample lead, one more state
+        return max(suggested(d), min(max_order, suggested(0) + 1)) if d < 0 else suggested(d)
 
     say(f"order: PBSID_opt p={past} f={future or past} singular values, {estimation.n_samples} samples")
+    advance_s = estimation.input_late_max_s if max_advance_s is None else float(max_advance_s)
     d = 0 if delay_s is None else round(delay_s / dt)
-    n = suggested(d) if order is None else int(order)
+    n = automatic(d) if order is None else int(order)
     delay = None
     scanned: set[int] = set()
     while delay_s is None and n not in scanned:  # the order and the delay depend on each other
         scanned.add(n)
-        say(f"delay: scanning 0..{max_delay_s:g} s with order-{n} models")
-        delay = estimate_delay(u, y, dt, max_delay_s=max_delay_s, order=n, past=past, future=future)
+        first = int(scan_candidates(dt, max_delay_s, advance_s)[0])
+        span = f"{first * dt:.3g}..{max_delay_s:g} s (negative: input advanced)" if first < 0 else \
+            f"0..{max_delay_s:g} s"
+        say(f"delay: scanning {span} with order-{n} models")
+        delay = estimate_delay(u, y, dt, max_delay_s=max_delay_s, order=n, past=past, future=future,
+                               max_advance_s=advance_s)
         d = delay.delay_samples
         if order is None:
-            n = suggested(d)
-    say(f"model: PBSID_opt order {n}, input delay {d} samples ({d * dt:.3g} s)")
+            n = automatic(d)
+    source = "imposed" if order is not None else (
+        "singular values" if n == suggested(d) else "singular values + 1 (input advanced)")
+    say(f"model: PBSID_opt order {n}, " + (f"input delay {d} samples ({d * dt:.3g} s)" if d >= 0 else
+        f"input advanced {-d} samples ({-d * dt:.3g} s earlier than its log stamps), no delay"))
     us, ys = shift(u, y, d)
     fit = pbsid_opt(us, ys, dt, past=past, future=future, order=n, max_order=max_order)
     est_fit = validate(fit.model, us, ys[:, 0])
@@ -172,10 +207,10 @@ def identify(estimation: IdentData, validation: IdentData | None = None, past: i
     val_fit = validate(fit.model, uvs, yvs[:, 0])
 
     try:
-        cont = d2c(fit.model, delay_s=d * dt, method="zoh")
+        cont = d2c(fit.model, delay_s=max(d, 0) * dt, method="zoh")
     except ValueError as err:
         say(f"continuous time: {err}; using the bilinear (Tustin) inverse")
-        cont = d2c(fit.model, delay_s=d * dt, method="tustin")
+        cont = d2c(fit.model, delay_s=max(d, 0) * dt, method="tustin")
     if reduce_to is not None and reduce_to < cont.order:
         say(f"reduction: {cont.order} -> {reduce_to} states")
         cont = balanced_residualization(cont, reduce_to)
@@ -185,5 +220,5 @@ def identify(estimation: IdentData, validation: IdentData | None = None, past: i
     return IdentificationResult(
         estimation=estimation, validation=validation, validation_is_separate=separate,
         u_offset_n=float(np.mean(estimation.u_n)), vz_offset_mps=float(np.mean(estimation.vz_mps)),
-        delay=delay, delay_samples=d, fit=fit, estimation_fit=est_fit,
+        delay=delay, delay_samples=d, order_source=source, fit=fit, estimation_fit=est_fit,
         validation_fit=val_fit, continuous=cont, num=num, den=den, frf=frf)
