@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 
 import numpy as np
@@ -26,20 +27,26 @@ def cfg():
 
 
 def test_what_each_experiment_flies(cfg):
-    (base,) = flights(1, cfg)
+    base, frozen = flights(1, cfg)
     assert base.solo == {"pid": "pid", "mrac": "mrac"} and not base.endurance
-    assert flights(4, cfg)[0].endurance
-    (pair,) = flights(2, cfg)
+    assert frozen.name == "baseline-frozen" and frozen.cfg.control.follower_law == "frozen"
+    (battery,) = flights(4, cfg)
+    assert battery.endurance
+    pair, pair_frozen, pair_pid = flights(2, cfg)
     assert [d.id for d in pair.cfg.drones] == ["leader", "f1"] and pair.cfg.edges == ["leader -> f1"]
+    assert [(f.name, f.cfg.control.follower_law) for f in (pair, pair_frozen, pair_pid)] == [
+        ("pair", "dmrac"), ("pair-frozen", "frozen"), ("pair-pid", "pid")]
     e3 = flights(3, cfg)
-    assert [f.name for f in e3[:2]] == ["pid-20g", "mrac-20g"] and len(e3) == 2 * len(PAYLOADS_KG)
-    for kg, (pid, mrac) in zip(PAYLOADS_KG, zip(e3[::2], e3[1::2], strict=True), strict=True):
+    assert [f.name for f in e3[:4]] == ["pid-20g", "mrac-20g", "mrac-20g-frozen", "mrac-20g-pid"]
+    assert len(e3) == 4 * len(PAYLOADS_KG)
+    for kg, pid, mrac in zip(PAYLOADS_KG, e3[::4], e3[1::4], strict=True):
         assert pid.cfg.drone("pid").sim.payload_kg == kg and pid.solo == {"pid": "pid"}
         assert mrac.cfg.drone("leader").sim.payload_kg == 0.0 and mrac.cfg.drone("f1").sim.payload_kg == kg
-    (chain,) = flights(5, cfg)
-    assert [d.id for d in chain.cfg.drones] == ["leader", "f1", "f2"]
-    # every added drone copies the config's leader airframe and truth; seeds move noise and spread
-    assert all(d.sim.truth == cfg.leader.sim.truth for f in e3 for d in f.cfg.drones)
+    chain = flights(5, cfg)[0]
+    assert [d.id for d in chain.cfg.drones] == ["leader", "f1", "f2"] and len(flights(5, cfg)) == 3
+    # every added drone copies the config's leader airframe and truth, with a spread of at least 10 %
+    # drawn from its seed; seeds move noise and spread
+    assert all(d.sim.truth == cfg.leader.sim.truth and d.sim.spread >= 0.1 for f in e3 for d in f.cfg.drones)
     assert flights(5, cfg, seed=1)[0].cfg.drone("f1").sim.seed == cfg.drone("f1").sim.seed + 100
 
 
@@ -54,6 +61,7 @@ def test_metrics_on_a_known_response(cfg):
     r = np.where(t < 1, 0.0, np.where(t < 4, -0.3, 0.3))
     xm = reference_response(cfg, t, r)
     tr = _trace(t, xm, r)
+    cfg = override(cfg, duration_s=8.0)  # the trace's: not ended early
     m = drone_metrics(tr, cfg)
     assert m["rms_tracking_mps"] == pytest.approx(0.0, abs=1e-12) and not m["fails"]
     assert m["steps"] == 2 and m["overshoot_pct"] < 2.0  # wn 10, zeta 0.8: 1.5 %
@@ -65,17 +73,38 @@ def test_metrics_on_a_known_response(cfg):
 
 
 def test_failure_criterion():
+    """The RMS over 1 s against 0.2 m/s: a drone that tracks (0.07-0.14 measured, the square wave's
+    edges included) passes; one 0.3 m/s off (on the ground while the reference climbs) fails within
+    a second, one briefly off by 0.5 m/s for 0.2 s (0.22 RMS over the window) fails too."""
     t = np.arange(0, 10, 0.02)
-    err = np.where((t > 2) & (t < 4.5), 0.5, 0.0)  # 2.5 s above: not a failure
-    assert first_failure_s(t, err) is None
-    err = np.where(t > 5, -0.31, 0.0)  # held: fails 3 s later
-    assert first_failure_s(t, err) == pytest.approx(8.0, abs=0.05)
+    assert first_failure_s(t, np.where(t > 5, 0.19, 0.0)) is None  # under the bound, however long
+    assert first_failure_s(t, np.where(t > 5, -0.3, 0.0)) == pytest.approx(5.0 + 1.0 * (0.2 / 0.3) ** 2, abs=0.03)
+    assert first_failure_s(t, np.where((t > 5) & (t <= 5.2), 0.5, 0.0)) is not None
+    assert first_failure_s(t, np.where((t > 5) & (t <= 5.1), 0.5, 0.0)) is None  # 0.16 RMS over the second
+
+
+@pytest.mark.parametrize("payload_kg", [0.5])
+def test_a_drone_that_cannot_track_is_reported_failing(cfg, payload_kg):
+    """500 g on the 0.46 kg airframe (its thrust lifts 0.92 kg): the PID drone alone never climbs to
+    the profile (its climb times out and it lands); the follower carrying it the same. Both fail."""
+    (pid,) = [f for f in flights(3, cfg) if f.name == "pid-20g"]
+    heavy = dataclasses.replace(pid.cfg, drones=[dataclasses.replace(d, sim=dataclasses.replace(
+        d.sim, payload_kg=payload_kg)) for d in pid.cfg.drones])
+    m = drone_metrics(fly_fast(dataclasses.replace(pid, cfg=heavy))["pid"], cfg)
+    assert m["fails"] and m["time_to_failure_s"] == 0.0 and "climb did not settle" in m["failure"], m
+    (mrac,) = [f for f in flights(3, cfg) if f.name == "mrac-20g"]
+    heavy = dataclasses.replace(mrac.cfg, drones=[mrac.cfg.drone("leader"), dataclasses.replace(
+        mrac.cfg.drone("f1"), sim=dataclasses.replace(mrac.cfg.drone("f1").sim, payload_kg=payload_kg))])
+    traces = fly_fast(dataclasses.replace(mrac, cfg=heavy))
+    f1 = drone_metrics(traces["f1"], cfg, traces["leader"])
+    assert f1["fails"], f1
+    assert not drone_metrics(traces["leader"], cfg)["fails"]
 
 
 def test_fast_backend_flies_the_lab_truth(cfg):
     """The PID designed on the identified model overshoots in the paper's range (12-26 %) on the
     lab truth (measured 22.4 % / 0.63 s with seed 0; 3.5 % on the nominal truth)."""
-    (pair,) = flights(2, cfg)
+    pair = flights(2, cfg)[0]
     traces = fly_fast(pair)
     lead = drone_metrics(traces["leader"], cfg)
     f1 = drone_metrics(traces["f1"], cfg, traces["leader"])

@@ -1,6 +1,7 @@
-"""The report of ``swarmctl experiment``: Table I beside the paper's, per-experiment tables, the
-paper's figures, and a verdict on each of the paper's claims with the model's reason where it
-differs.
+"""The report of ``swarmctl experiment``: Table I beside the paper's (with the adaptation-off and
+PID-follower baselines), per-experiment tables, the paper's figures, and a verdict on each of the
+paper's claims computed from the run (why the model differs is analysed in docs/results.md, on the
+numbers: the tool does not print explanations it did not measure).
 
 Written to the report folder: ``report.md``, ``report.json`` (every metric, per seed and as
 statistics) and one PNG per figure of the paper (seed 0).
@@ -16,48 +17,14 @@ import numpy as np
 
 from swarmctl.config import SwarmConfig
 from swarmctl.experiments import (
-    FAIL_ERROR_MPS,
-    FAIL_TIME_S,
+    FAIL_RMS_MPS,
+    FAIL_WINDOW_S,
     PAPER,
     PAYLOADS_KG,
     reference_response,
     table_stats,
 )
 from swarmctl.report import SETTLING_BAND, _clean
-
-#: Why the model differs from the paper, by claim (shown when a claim is not reproduced).
-WHY_NOT = {
-    "pid_range": "the PID's overshoot is set by the phase the truth adds at the crossover (5.9 rad/s): "
-                 "motor lag, delay and estimator lag; the lab preset takes PX4 SITL's measured figures, "
-                 "not a fit",
-    "exp1_mrac_slower": "with the nominal matching gains the MRAC alone is a state feedback tuned to the "
-                        "reference model (wn 10 rad/s), as fast as the PID's closed loop",
-    "exp2_follower_lower": "the Lyapunov-consistent eq. 6a drives the follower to the leader's broadcast state "
-                           "(e = x1 - x_m), so a follower that synchronizes copies the leader's overshoot; the "
-                           "paper's follower overshot half as much, which its printed law (u1 = k_m x_m + k_r r, "
-                           "no own-state feedback, docs/control.md) or a slower, better damped reference model "
-                           "could give -- the paper states neither A_m nor its implementation",
-    "exp2_lag": "the follower lags by one bus tick and its own response; the paper's 0.1 s includes its "
-                "WiFi/ROS relay through a central server",
-    "exp3_mrac_lower": "the MRAC adapts back to the nominal matched closed loop (its overshoot with the lab's "
-                       "lag is the leader's), while the PID's loop gain falls as 1/m with a payload, which adds "
-                       "phase margin: in the model the loaded PID overshoots less, not more",
-    "exp3_pid_fails": "the PID's integrator finds the hover force of any payload the thrust can carry: at "
-                      "120 g the thrust stays under the 0.9 limit but at the steepest climbs (the sat % column), "
-                      "and the model has no mechanism (a motor near its limit, heating, a worn propeller) that "
-                      "makes the PID lose track",
-    "exp4_pid_first": "battery draw depends only on the thrust (momentum theory) and both controllers track "
-                      "the same reference with the same mean thrust, so both reach critical battery together; "
-                      "the model has no motor heating, ESC dynamics or current spikes",
-    "exp4_variance": "with the shipped reference model (wn 10 rad/s) the MRAC acts as fast as the PID; a slower "
-                     "reference model lowers its control variance several times, but then a follower lags "
-                     "its leader (docs/results.md)",
-    "exp4_voltage": "the voltage follows the current, and the current the thrust: equal thrust histories give "
-                    "equal fluctuations",
-    "exp5_f2_worse": "f2 hears f1 one tick late and f1 is already synchronized: the chain adds little error; "
-                     "the paper's 35.57 % / 2.12 s also include relay delays and rotor wash between drones "
-                     "that the model does not have",
-}
 
 
 def _pm(stats: dict | None, fmt: str = ".2f") -> str:
@@ -99,9 +66,8 @@ def claims(res: dict) -> list[dict]:
 
     def add(key, exp, claim, paper, here, need, test):
         ok = None if any(v is None for v in need) else bool(test(*need))
-        why = {True: "", False: WHY_NOT[key], None: "no data: a flight did not fly its profile (see its table)"}[ok]
         out.append({"key": key, "experiment": exp, "claim": claim, "paper": paper, "here": here,
-                    "reproduced": ok, "why": why})
+                    "reproduced": ok})
 
     rows = {n: _means(table_stats(n, res[n]["per_seed"])) for n in (1, 2, 3, 4, 5) if n in res}
     pid_os = [rows[n]["pid_overshoot_pct"] for n in (1, 2, 3) if n in rows]
@@ -332,16 +298,19 @@ def markdown(res: dict, cfg: SwarmConfig, numbers, backend: str, seeds: int, pic
              f"Overshoot and settling time: mean over the reference steps, settling band ±{SETTLING_BAND:.0%} of the "
              "step (the paper does not state its band), on the v_z each vehicle reports. Sync error: RMS of v_z "
              "minus the in-neighbour's as received. Variance: of the normalized thrust over the profile. "
-             f"**Fails**: |v_z − v_z of the reference model| > {FAIL_ERROR_MPS:g} m/s for {FAIL_TIME_S:g} s "
-             "without a break. Values: mean ± standard deviation over seeds.", "",
+             f"**Fails**: the RMS of v_z − v_z of the reference model over any {FAIL_WINDOW_S:g} s above "
+             f"{FAIL_RMS_MPS:g} m/s, or the flight ended before its profile (a failsafe). Values: mean ± standard "
+             "deviation over seeds; seeds move the sensor noise and each added drone's airframe.", "",
              "## Table I", "",
-             "| # | PID overshoot % | MRAC overshoot % | PID Ts s | MRAC Ts s | paper PID overshoot % | "
-             "paper MRAC overshoot % | paper PID Ts s | paper MRAC Ts s |", "|---|---|---|---|---|---|---|---|---|"]
+             "| # | PID overshoot % | MRAC overshoot % | MRAC frozen overshoot % | PID follower overshoot % | "
+             "PID Ts s | MRAC Ts s | paper PID overshoot % | paper MRAC overshoot % | paper PID Ts s | "
+             "paper MRAC Ts s |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     rows = {n: table_stats(n, res[n]["per_seed"]) for n in numbers}
     for n in numbers:
         r, pp = rows[n], PAPER[n]
         pid, mrac = pp.get("pid", {}), pp.get("mrac", pp.get("f2", {}))
         lines.append(f"| {n} | {_pm(r['pid_overshoot_pct'], '.1f')} | {_pm(r['mrac_overshoot_pct'], '.1f')} | "
+                     f"{_pm(r.get('frozen_overshoot_pct'), '.1f')} | {_pm(r.get('pidf_overshoot_pct'), '.1f')} | "
                      f"{_pm(r['pid_settling_time_s'])} | {_pm(r['mrac_settling_time_s'])} | "
                      f"{_f(pid.get('overshoot_pct'))} | {_f(mrac.get('overshoot_pct'))} | "
                      f"{_f(pid.get('settling_time_s'))} | {_f(mrac.get('settling_time_s'))} |")
@@ -349,8 +318,11 @@ def markdown(res: dict, cfg: SwarmConfig, numbers, backend: str, seeds: int, pic
               "3 mean over the payloads of the PID drone / the follower carrying them; 4 as 1, on battery; "
               "5 leader / the last follower of the chain (the paper reports only f2 for 5, and no Table I row "
               "for 4 and 5).", "",
-              "| # | MRAC RMS sync m/s | PID var thrust | MRAC var thrust | PID fails | MRAC fails |",
-              "|---|---|---|---|---|---|"]
+              "MRAC frozen: the same drone and flight with its adaptation off; PID follower: the follower flying "
+              "the leader's PID on its in-neighbour's v_z (rows 2, 3, 5).", "",
+              "| # | MRAC RMS sync m/s | frozen RMS sync m/s | PID follower RMS sync m/s | PID var thrust | "
+              "MRAC var thrust | PID fails | MRAC fails | frozen fails |",
+              "|---|---|---|---|---|---|---|---|---|"]
 
     def fails(r, law):
         if f"{law}_fails_at" in r:
@@ -360,19 +332,21 @@ def markdown(res: dict, cfg: SwarmConfig, numbers, backend: str, seeds: int, pic
 
     for n in numbers:
         r = rows[n]
-        lines.append(f"| {n} | {_pm(r['mrac_sync_mps'], '.3f')} | {_pm(r['pid_thrust_variance'], '.4f')} | "
-                     f"{_pm(r['mrac_thrust_variance'], '.4f')} | {fails(r, 'pid')} | {fails(r, 'mrac')} |")
+        lines.append(f"| {n} | {_pm(r['mrac_sync_mps'], '.3f')} | "
+                     f"{_pm(r.get('frozen_rms_sync_neighbour_mps'), '.3f')} | "
+                     f"{_pm(r.get('pidf_rms_sync_neighbour_mps'), '.3f')} | {_pm(r['pid_thrust_variance'], '.4f')} | "
+                     f"{_pm(r['mrac_thrust_variance'], '.4f')} | {fails(r, 'pid')} | {fails(r, 'mrac')} | "
+                     f"{fails(r, 'frozen')} |")
     titles = {1: "Baseline controllers (each alone, homogeneous)",
               2: "Communication: leader (PID) and follower (eq. 6a)", 3: "MRAC-PID comparison with added mass",
               4: "Battery life", 5: "Three-drone network"}
     for n in numbers:
         lines += ["", f"## Experiment {n}: {titles[n]}", "", *_drone_table(res[n]["stats"]), ""]
         lines += [f"![{name}]({name})" for name in pictures.get(n, [])]
-    lines += ["", "## The paper's claims", "", "| exp. | claim | paper | here | reproduced | why not |",
-              "|---|---|---|---|---|---|"]
+    lines += ["", "## The paper's claims", "", "| exp. | claim | paper | here | reproduced |", "|---|---|---|---|---|"]
+    verdict = {True: "yes", False: "no", None: "no data: a flight did not fly its profile"}
     for c in claims(res):
-        lines.append(f"| {c['experiment']} | {c['claim']} | {c['paper']} | {c['here']} | "
-                     f"{ {True: 'yes', False: 'no', None: 'no data'}[c['reproduced']]} | {c['why']} |")
+        lines.append(f"| {c['experiment']} | {c['claim']} | {c['paper']} | {c['here']} | {verdict[c['reproduced']]} |")
     return "\n".join(lines) + "\n"
 
 

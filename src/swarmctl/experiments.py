@@ -20,15 +20,23 @@ metric is computed here from the traces, the same way for every backend (:func:`
 * synchronization error: RMS of ``v_z`` minus the in-neighbour's ``v_z`` as received [m/s];
 * control variance: variance of the normalized thrust over the profile (the paper's "normalized
   forces");
-* *fails*: ``|v_z - v_z,m|`` above :data:`FAIL_ERROR_MPS` for :data:`FAIL_TIME_S` without a break,
-  ``v_z,m`` the reference model's response to the reference (the endurance criterion of
-  ``swarmctl endurance``); time to failure is the profile time when that happens;
+* *fails*: the RMS of ``v_z - v_z,m`` over any :data:`FAIL_WINDOW_S` (half a half-period of the
+  profile) above :data:`FAIL_RMS_MPS`, ``v_z,m`` the reference model's response to the reference;
+  or the flight ended before its profile did (a failsafe landed it: the altitude floor, lost
+  synchronization, a climb that never settled, a neighbour that landed early; an endurance flight:
+  lost tracking before critical battery). Time to failure is the profile time when it happens.
+  Calibrated on the fast backend (``paper_lab.yaml``): every drone that tracks stays at 0.07-0.14
+  m/s; one on the ground, or moving the wrong way, is at 0.3-0.6;
 * Experiment 4 also: time until the flight ended and why, energy, voltage fluctuation;
 * the longest gap between two log rows [s] (the loop period in simulated time; on a real-time
   backend it shows a starved agent: the last setpoint then holds for the whole gap).
 
-Seeds change every drone's sensor noise and parameter spread; each metric is given as mean and
-standard deviation over seeds. Flights of the fast backend run in parallel on all cores.
+Seeds change every drone's sensor noise and its airframe: each drone an experiment adds gets a
+spread of at least :data:`SEED_SPREAD` (drag, thrust response, maximum thrust), drawn from its seed;
+each metric is given as mean and standard deviation over seeds. Each flight with followers is
+flown three times, once per follower law (``control.follower_law``): ``dmrac`` (the adaptive law),
+``frozen`` (its adaptation off) and ``pid`` (the leader's PID tracking the in-neighbour's v_z);
+Table I gives the two baselines beside the MRAC. Flights of the fast backend run in parallel on all cores.
 ``all`` writes one report (``report.md``, ``report.json`` and the figures) beside the paper's
 published numbers, with the verdict on each of the paper's claims.
 """
@@ -45,17 +53,25 @@ from pathlib import Path
 
 import numpy as np
 
-from swarmctl.agent import EnduranceLimits
 from swarmctl.config import SwarmConfig, load_swarm
 from swarmctl.experiment_backends import BACKENDS, DroneTrace, Flight
 from swarmctl.report import _clean, step_metrics
 
 #: Experiment 3's added masses [kg].
 PAYLOADS_KG = (0.02, 0.06, 0.08, 0.10, 0.12)
-#: A drone *fails* when |v_z - v_z of the reference model| exceeds this [m/s] ...
-FAIL_ERROR_MPS = EnduranceLimits().tracking_error_mps
-#: ... for this long without a break [s] (``swarmctl endurance``'s criterion).
-FAIL_TIME_S = EnduranceLimits().tracking_time_s
+#: A drone *fails* when the RMS of v_z - v_z of the reference model over ... [m/s]
+FAIL_RMS_MPS = 0.2
+#: ... a window this long [s] (half of the half-period of the shipped profile) exceeds FAIL_RMS_MPS.
+FAIL_WINDOW_S = 1.0
+#: Relative airframe spread (drag, thrust response, maximum thrust) of every drone an experiment adds, at least.
+SEED_SPREAD = 0.1
+#: A flight ended early when its profile is shorter than ``profile.duration_s`` by more than this [s]
+#: (a follower starts and ends a tick per hop after the leader).
+PROFILE_SLACK_S = 0.25
+#: The follower laws each flight with followers is flown with (``control.follower_law``).
+FOLLOWER_LAWS = ("dmrac", "frozen", "pid")
+#: Table I's key prefix of each baseline follower law (``pid`` is the PID drone's: ``pidf``, PID follower).
+BASELINE_KEYS = {"frozen": "frozen", "pid": "pidf"}
 #: The experiments.
 EXPERIMENTS = (1, 2, 3, 4, 5)
 
@@ -102,7 +118,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 # ---------------------------------------------------------------------------- what is flown
 
 def _drone(template, drone_id: str, role: str, system_id: int, payload_kg: float, seed: int):
-    sim = dataclasses.replace(template.sim, payload_kg=payload_kg, seed=seed)
+    sim = dataclasses.replace(template.sim, payload_kg=payload_kg, seed=seed,
+                              spread=max(template.sim.spread, SEED_SPREAD))
     return dataclasses.replace(template, id=drone_id, role=role, system_id=system_id, mocap_body="",
                                url=f"udpin://0.0.0.0:{14540 + system_id - 1}", sim=sim)
 
@@ -124,25 +141,35 @@ def flights(number: int, cfg: SwarmConfig, seed: int = 0) -> list[Flight]:
         return Flight(name, dataclasses.replace(cfg, drones=drones, edges=edges, mocap=mocap),
                       solo=solo or {}, endurance=endurance)
 
+    def with_baselines(fl: Flight) -> list[Flight]:
+        """The flight, then the same with each baseline follower law (its name suffixed)."""
+        out = [fl]
+        for law in FOLLOWER_LAWS[1:]:
+            out.append(dataclasses.replace(fl, name=f"{fl.name}-{law}", cfg=dataclasses.replace(
+                fl.cfg, control=dataclasses.replace(fl.cfg.control, follower_law=law))))
+        return out
+
     if number in (1, 4):
         pid, mrac = _drone(lead, "pid", "leader", 1, 0.0, base), _drone(lead, "mrac", "follower", 2, 0.0, base + 1)
         name = "baseline" if number == 1 else "battery"
-        return [swarm(name, [pid, mrac], ["pid -> mrac"], {"pid": "pid", "mrac": "mrac"}, endurance=number == 4)]
+        fl = swarm(name, [pid, mrac], ["pid -> mrac"], {"pid": "pid", "mrac": "mrac"}, endurance=number == 4)
+        return with_baselines(fl)[:2] if number == 1 else [fl]  # the PID drone is its own PID baseline
     if number == 2:
-        return [swarm("pair", [_drone(lead, "leader", "leader", 1, 0.0, base),
-                               _drone(lead, "f1", "follower", 2, 0.0, base + 1)], ["leader -> f1"])]
+        return with_baselines(swarm("pair", [_drone(lead, "leader", "leader", 1, 0.0, base),
+                                             _drone(lead, "f1", "follower", 2, 0.0, base + 1)], ["leader -> f1"]))
     if number == 3:
         out = []
         for k, kg in enumerate(PAYLOADS_KG):
             g = f"{kg * 1000:.0f}g"
             out.append(swarm(f"pid-{g}", [_drone(lead, "pid", "leader", 1, kg, base + 10 * k)], [], {"pid": "pid"}))
-            out.append(swarm(f"mrac-{g}", [_drone(lead, "leader", "leader", 1, 0.0, base + 10 * k + 1),
-                                           _drone(lead, "f1", "follower", 2, kg, base + 10 * k + 2)], ["leader -> f1"]))
+            out += with_baselines(swarm(f"mrac-{g}", [_drone(lead, "leader", "leader", 1, 0.0, base + 10 * k + 1),
+                                                      _drone(lead, "f1", "follower", 2, kg, base + 10 * k + 2)],
+                                        ["leader -> f1"]))
         return out
     if number == 5:
         drones = [dataclasses.replace(d, sim=dataclasses.replace(d.sim, seed=d.sim.seed + 100 * seed))
                   for d in cfg.drones]
-        return [swarm("chain", drones, list(cfg.edges))]
+        return with_baselines(swarm("chain", drones, list(cfg.edges)))
     raise ValueError(f"no experiment {number!r}; the paper has {EXPERIMENTS}")
 
 
@@ -163,18 +190,20 @@ def reference_response(cfg: SwarmConfig, t_s: np.ndarray, r_mps: np.ndarray) -> 
     return out
 
 
-def first_failure_s(t_s: np.ndarray, error: np.ndarray, bound: float = FAIL_ERROR_MPS,
-                    hold_s: float = FAIL_TIME_S) -> float | None:
-    """Time [s] when ``|error|`` has stayed above ``bound`` for ``hold_s``, or None if it never did."""
-    since = None
-    for t, e in zip(t_s, np.abs(error), strict=True):
-        if e > bound:
-            since = t if since is None else since
-            if t - since >= hold_s:
-                return float(t)
-        else:
-            since = None
-    return None
+def first_failure_s(t_s: np.ndarray, error: np.ndarray, bound_mps: float = FAIL_RMS_MPS,
+                    window_s: float = FAIL_WINDOW_S) -> float | None:
+    """Time [s] at the end of the first window of ``window_s`` whose RMS ``error`` exceeds
+    ``bound_mps``, or None if none does (windows end from ``t_s[0] + window_s`` on)."""
+    ok = np.isfinite(error)
+    t, e = np.asarray(t_s, float)[ok], np.asarray(error, float)[ok]
+    if len(t) < 2:
+        return None
+    c = np.concatenate([[0.0], np.cumsum(e * e)])
+    start = np.searchsorted(t, t - window_s + 1e-9)
+    n = np.arange(1, len(t) + 1) - start
+    rms = np.sqrt((c[1:] - c[start]) / n)
+    bad = np.flatnonzero((t >= t[0] + window_s - 1e-9) & (rms > bound_mps))
+    return float(t[bad[0]]) if len(bad) else None
 
 
 def lag_s(t_s: np.ndarray, y: np.ndarray, y_ahead: np.ndarray, max_lag_s: float = 0.5) -> float | None:
@@ -189,20 +218,29 @@ def lag_s(t_s: np.ndarray, y: np.ndarray, y_ahead: np.ndarray, max_lag_s: float 
     return float(int(np.argmin(err)) * dt)
 
 
-def drone_metrics(tr: DroneTrace, cfg: SwarmConfig, leader: DroneTrace | None = None) -> dict:
+def drone_metrics(tr: DroneTrace, cfg: SwarmConfig, leader: DroneTrace | None = None,
+                  endurance: bool = False) -> dict:
     """Every metric of one drone's trace (module docstring for the definitions).
 
     ``leader``: the swarm leader's trace, for a follower's RMS error to it and its lag behind it
-    (the shift of ``v_z`` that best matches the leader's, searched up to 0.5 s).
+    (the shift of ``v_z`` that best matches the leader's, searched up to 0.5 s). ``endurance``: an
+    endurance flight (its profile ends at critical battery, not at ``profile.duration_s``).
     """
     from swarmctl.endurance import voltage_fluctuation
 
     t, vz, r = tr.t_s, tr.vz_mps, tr.r_mps
     if len(t) < 3:
-        return {"law": tr.law, "error": "no profile in the log", "end": tr.end}
+        return {"law": tr.law, "error": "no profile in the log", "end": tr.end, "fails": True,
+                "time_to_failure_s": 0.0, "failure": f"no profile: {tr.end}"}
     over, settle, steps = step_metrics(t, vz, r)
     err = vz - reference_response(cfg, t, r)
     fail_t = first_failure_s(t, err)
+    failure = None if fail_t is None else (
+        f"v_z error to the reference model {FAIL_RMS_MPS:g} m/s RMS over {FAIL_WINDOW_S:g} s at {fail_t:.1f} s")
+    short = (tr.end.startswith("tracking failed") if endurance else
+             float(t[-1] - t[0]) < cfg.profile.duration_s - PROFILE_SLACK_S)
+    if short and (fail_t is None or fail_t > float(t[-1])):
+        fail_t, failure = float(t[-1]), f"ended at {t[-1]:.1f} s of the profile: {tr.end}"
     thrust = tr.thrust_norm
     lim = cfg.control.thrust
     power = np.where(np.isfinite(tr.battery_v * tr.battery_current_a), tr.battery_v * tr.battery_current_a, 0.0)
@@ -210,7 +248,7 @@ def drone_metrics(tr: DroneTrace, cfg: SwarmConfig, leader: DroneTrace | None = 
         "law": tr.law, "end": tr.end, "profile_s": float(t[-1] - t[0]), "steps": steps,
         "overshoot_pct": over, "settling_time_s": settle,
         "rms_tracking_mps": float(np.sqrt(np.mean(err ** 2))),
-        "fails": fail_t is not None, "time_to_failure_s": fail_t,
+        "fails": fail_t is not None, "time_to_failure_s": fail_t, "failure": failure,
         "thrust_variance": float(np.var(thrust)), "thrust_mean": float(np.mean(thrust)),
         "thrust_p5": float(np.percentile(thrust, 5)), "thrust_p95": float(np.percentile(thrust, 95)),
         "saturated_fraction": float(np.mean((thrust >= lim.thrust_max - 1e-6) | (thrust <= lim.thrust_min + 1e-6))),
@@ -297,7 +335,8 @@ def run_experiments(numbers, cfg: SwarmConfig, backend: str = "fast", seeds: int
         e = out.setdefault(n, {"per_seed": [{} for _ in range(seeds)]})
         lead = fl.cfg.leader.id
         e["per_seed"][s][fl.name] = {
-            d: drone_metrics(tr, cfg, traces[lead] if d != lead and d not in fl.solo and lead not in fl.solo else None)
+            d: drone_metrics(tr, cfg, traces[lead] if d != lead and d not in fl.solo and lead not in fl.solo else None,
+                             endurance=fl.endurance)
             for d, tr in traces.items()}
         if s == 0:
             out["_traces"].setdefault(n, {})[fl.name] = traces
@@ -324,6 +363,14 @@ def table_row(n: int, metrics: dict) -> dict:
     def pick(flight, drone, key):
         return metrics.get(flight, {}).get(drone, {}).get(key)
 
+    def baselines(row: dict, flight: str, drone: str) -> dict:
+        """The MRAC drone flown frozen (``frozen_*``) and as a PID follower (``pidf_*``): the flight's
+        baseline variants."""
+        for law in FOLLOWER_LAWS[1:]:
+            for k in ("overshoot_pct", "settling_time_s", "rms_sync_neighbour_mps", "rms_sync_leader_mps", "fails"):
+                row[f"{BASELINE_KEYS[law]}_{k}"] = pick(f"{flight}-{law}", drone, k)
+        return row
+
     if n == 3:
         def over_payloads(prefix, drone, key):
             vals = [pick(f"{prefix}-{kg * 1000:.0f}g", drone, key) for kg in PAYLOADS_KG]
@@ -336,13 +383,21 @@ def table_row(n: int, metrics: dict) -> dict:
         for law, (p, d) in who.items():
             row[f"{law}_fails_at"] = [f"{kg * 1000:.0f} g" for kg in PAYLOADS_KG
                                       if pick(f"{p}-{kg * 1000:.0f}g", d, "fails")]
+        for law in FOLLOWER_LAWS[1:]:
+            key = BASELINE_KEYS[law]
+            for k in ("overshoot_pct", "settling_time_s", "rms_sync_neighbour_mps", "rms_sync_leader_mps"):
+                vals = [pick(f"mrac-{kg * 1000:.0f}g-{law}", "f1", k) for kg in PAYLOADS_KG]
+                vals = [v for v in vals if v is not None]
+                row[f"{key}_{k}"] = float(np.mean(vals)) if vals else None
+            row[f"{key}_fails_at"] = [f"{kg * 1000:.0f} g" for kg in PAYLOADS_KG
+                                      if pick(f"mrac-{kg * 1000:.0f}g-{law}", "f1", "fails")]
         return row
     pid, mrac = _table_drones(n, metrics)
     row = {f"{law}_{k}": pick(*who, k) for law, who in (("pid", pid), ("mrac", mrac))
            for k in ("overshoot_pct", "settling_time_s", "thrust_variance", "time_to_failure_s", "profile_s",
                      "fails")}
     row["mrac_sync_mps"] = pick(*mrac, "rms_sync_neighbour_mps")
-    return row
+    return baselines(row, *mrac)
 
 
 def table_stats(n: int, per_seed: list[dict]) -> dict:

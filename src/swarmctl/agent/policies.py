@@ -21,6 +21,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from swarmctl.control.followers import start_follower_law
 from swarmctl.failsafe import sync_lost_reason
 from swarmctl.modes import AgentMode, Event
 
@@ -121,7 +122,7 @@ class SoloPolicy:
     def start(self, core, now_s: float) -> None:
         core.x_m = core.estimator.state.copy()
         if core.law is not None:  # bumpless: the law starts from the hover force of the PID
-            core.law.reset_bias(core.u_n, core.estimator.state, 0.0)
+            start_follower_law(core.law, core.u_n, core.estimator.state)
         core.start_profile(now_s, f"flying alone ({self.law_kind})")
 
     def fly(self, core, now_s: float, x, nb_msg, dt_s: float) -> float:

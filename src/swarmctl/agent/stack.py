@@ -136,7 +136,7 @@ def build_controllers(params: ControllerParams, law_kind: str, hover_thrust: flo
     cascade = AltitudeCascade(PID(params.pid, u_min=u_lo, u_max=u_hi), kz_per_s=params.altitude_kp_1ps,
                               vz_limit_mps=params.vz_limit_mps)
     adaptive = params.adaptive
-    if params.follower_law == "frozen" and law_kind in ("eq6a", "eq10"):
+    if params.follower_law == "frozen" and law_kind in FOLLOWER_LAWS:
         adaptive = replace(adaptive, gamma=0.0, adaptation="gradient")
     law = (make_follower_law(law_kind, adaptive, u_lo, u_hi, nominal=params.nominal, theta0=params.theta0,
                              nominal_tf=params.nominal_tf, dt_s=dt_s) if law_kind in FOLLOWER_LAWS else None)
