@@ -63,8 +63,11 @@ _FLIGHT_DIR = pytest.StashKey[Path]()
 _RERUN_LOG = "SWARMCTL_TEST_RERUN_LOG"
 
 
+pytest_plugins = ("run_guard",)  # hung tests ended, nothing left running (tests/run_guard.py, issue 37)
+
+
 def pytest_configure(config):
-    if not hasattr(config, "workerinput") and _RERUN_LOG not in os.environ:  # the controller: before its workers
+    if not hasattr(config, "workerinput"):  # the controller, before its workers (its own, in a nested run too)
         fd, path = tempfile.mkstemp(prefix="swarmctl-reruns-", suffix=".txt")
         os.close(fd)
         os.environ[_RERUN_LOG] = path
