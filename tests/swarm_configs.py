@@ -2,10 +2,12 @@
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import os
+import signal
 import subprocess
 import sys
 import time
@@ -49,10 +51,42 @@ def swarm_config(tmp_path: Path, name: str = "three_chain.yaml", edit=None, free
 
 
 def swarmctl(*args: str, cwd: Path | None = None, timeout: float = 240.0, env: dict | None = None):
-    """Run the CLI as a user would (``python -m swarmctl.cli``), capturing output."""
+    """Run the CLI as a user would (``python -m swarmctl.cli``), capturing output.
+
+    The CLI runs in a process group of its own, ended whole (its agents, simulated vehicles and
+    broker too) if it outlives ``timeout`` -- the test then fails, saying so -- or if the test is
+    interrupted while it runs (its pytest-timeout, Ctrl-C)."""
     full_env = {**os.environ, **(env or {})}
-    return subprocess.run([sys.executable, "-m", "swarmctl.cli", *args], capture_output=True, text=True,
-                          cwd=cwd, timeout=timeout, env=full_env)
+    argv = [sys.executable, "-m", "swarmctl.cli", *args]
+    with subprocess.Popen(argv, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, cwd=cwd, env=full_env,
+                          start_new_session=True) as proc:
+        try:
+            stdout, stderr = proc.communicate(timeout=timeout)
+        except subprocess.TimeoutExpired:
+            end_group(proc)
+            stdout, stderr = proc.communicate()
+            pytest.fail(f"`swarmctl {' '.join(args)}` still running after {timeout:g} s: its process group was "
+                        f"killed\nstdout:\n{stdout[-3000:]}\nstderr:\n{stderr[-3000:]}", pytrace=False)
+        except BaseException:
+            end_group(proc)
+            raise
+    return subprocess.CompletedProcess(argv, proc.returncode, stdout, stderr)
+
+
+def end_group(proc: subprocess.Popen, term_wait_s: float = 5.0) -> None:
+    """End ``proc``'s process group (``proc`` started with ``start_new_session=True``): SIGTERM, then
+    SIGKILL what is left after ``term_wait_s``."""
+    for sig in (signal.SIGTERM, signal.SIGKILL):
+        with contextlib.suppress(ProcessLookupError):
+            os.killpg(proc.pid, sig)
+        try:
+            proc.wait(term_wait_s)
+            with contextlib.suppress(ProcessLookupError):
+                os.killpg(proc.pid, signal.SIGKILL)  # its children, if any is left in the group
+            return
+        except subprocess.TimeoutExpired:
+            continue
+    proc.wait(10)
 
 
 def fly_json(config: Path, runs: Path, *extra: str, timeout: float = 240.0,

@@ -12,6 +12,7 @@ import contextlib
 
 import pytest
 
+from agent_support import start_agents
 from swarm_configs import swarm_config
 from swarmctl.agent import Agent
 from swarmctl.config import load_swarm
@@ -25,11 +26,14 @@ pytestmark = pytest.mark.slow
 
 
 async def wait_for(pred, timeout_s: float, what: str, agents=()) -> None:
-    async with asyncio.timeout(timeout_s):
-        while not pred():
-            for a in agents:
-                assert a.mode not in ("failed", "landed"), f"waiting for {what}: {a.drone.id} {a.mode}: {a.reason}"
-            await asyncio.sleep(0.05)
+    try:
+        async with asyncio.timeout(timeout_s):
+            while not pred():
+                for a in agents:
+                    assert a.mode not in ("failed", "landed"), f"waiting for {what}: {a.drone.id} {a.mode}: {a.reason}"
+                await asyncio.sleep(0.05)
+    except TimeoutError:
+        raise AssertionError(f"timed out after {timeout_s:g} s waiting for: {what}") from None
 
 
 async def ticks_pass(agent: Agent, n: int, timeout_s: float = 30.0, invariant=None, what: str = "") -> None:
@@ -61,19 +65,18 @@ def mode_changes(run_dir, drone_id: str) -> list[tuple[str, str]]:
 async def leader_and_follower(tmp_path, broker_url: str, edit):
     """leader_follower.yaml on free ports (edited), its mock vehicles started, one agent per drone.
 
-    Yields ``(cfg, vehicles, leader, f1, run_dir)``; the vehicles stop on exit.
+    Yields ``(cfg, vehicles, leader, f1, run_dir)``; the vehicles stop on exit, whatever the test's
+    outcome. Start the agents with :func:`agent_support.start_agents` on the same exit stack: they
+    are ended (landed, killed, cancelled) before their vehicles stop.
     """
     cfg = load_swarm(swarm_config(tmp_path, "leader_follower.yaml", edit=edit))
     prepare(cfg)  # the swarm's keys, as `fly` makes them
-    vehicles = [MockVehicle(o) for o in vehicle_options(cfg)]
-    for v in vehicles:
-        await v.start()
-    run_dir = tmp_path / "run"
-    try:
-        yield cfg, vehicles, Agent(cfg, "leader", broker_url, run_dir), Agent(cfg, "f1", broker_url, run_dir), run_dir
-    finally:
+    async with contextlib.AsyncExitStack() as vehicles_up:
+        vehicles = [MockVehicle(o) for o in vehicle_options(cfg)]
         for v in vehicles:
-            await v.stop()
+            await vehicles_up.enter_async_context(v)
+        run_dir = tmp_path / "run"
+        yield cfg, vehicles, Agent(cfg, "leader", broker_url, run_dir), Agent(cfg, "f1", broker_url, run_dir), run_dir
 
 
 async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, mosquitto_broker):
@@ -97,7 +100,7 @@ async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, m
 
     watcher = asyncio.create_task(watch())
     try:
-        tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
+        tasks = start_agents(stack, leader, f1)
         await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
         await ticks_pass(f1, 100, invariant=lambda: f1.mode == "profile", what="f1 flies its law for 2 s")
         publish = leader.bus.publish_state
@@ -146,7 +149,7 @@ async def test_pilot_takeover_releases_the_vehicle_and_is_not_fought(tmp_path, m
     gcs = mavutil.mavlink_connection(f"udpout:127.0.0.1:{vehicles[0].local_address[1]}", source_system=255,
                                      source_component=190)
     try:
-        tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
+        tasks = start_agents(stack, leader, f1)
         await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
         await ticks_pass(leader, 100, invariant=lambda: leader.mode == "profile", what="2 s of profile")
         gcs.mav.command_long_send(1, 1, mavutil.mavlink.MAV_CMD_DO_SET_MODE, 0, 1, 4, 3, 0, 0, 0, 0)  # AUTO.LOITER
@@ -192,7 +195,7 @@ async def test_a_pilot_who_takes_over_during_the_landing_gets_the_vehicle(tmp_pa
                                      source_component=190)
     land = mavutil.mavlink.MAV_CMD_NAV_LAND
     try:
-        tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
+        tasks = start_agents(stack, leader, f1)
         await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
         leader.request_stop()  # Ctrl-C: PX4 lands it
         await wait_for(lambda: leader.mode == "land" and leader.link.state.flight_mode == "LAND", 10,
@@ -249,7 +252,7 @@ async def test_a_refused_land_stops_the_setpoints_and_px4s_failsafe_then_the_ret
         return accept_mode(t_s, mode)
 
     try:
-        tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
+        tasks = start_agents(stack, leader, f1)
         await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
         logic.set_mode = refuse_land_until_held_once
         leader.request_stop()  # Ctrl-C: the agent asks PX4 to land
@@ -289,7 +292,7 @@ async def test_a_forged_heartbeat_does_not_release_the_vehicle_and_a_released_on
                                      source_component=190)
     posctl = (mavutil.mavlink.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED | mavutil.mavlink.MAV_MODE_FLAG_SAFETY_ARMED)
     try:
-        tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
+        tasks = start_agents(stack, leader, f1)
         await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
         # a flood: 20 forged heartbeats a second for 4 s (the vehicle's own come at 1 Hz)
         seen = set()
@@ -326,7 +329,8 @@ async def test_follower_waiting_in_ready_lands_when_its_neighbour_never_comes(tm
     _cfg, _vehicles, _leader, f1, run_dir = await stack.enter_async_context(
         leader_and_follower(tmp_path, mosquitto_broker.url, edit))
     try:
-        result = await asyncio.wait_for(f1.run(), 90)  # the leader's agent never runs
+        (run,) = start_agents(stack, f1)  # the leader's agent never runs
+        result = await asyncio.wait_for(run, 90)
     finally:
         await stack.aclose()
     assert result.landed, result
@@ -347,7 +351,7 @@ async def test_follower_lands_when_neighbour_stays_silent(tmp_path, mosquitto_br
     _cfg, _vehicles, leader, f1, run_dir = await stack.enter_async_context(
         leader_and_follower(tmp_path, mosquitto_broker.url, edit))
     try:
-        tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
+        tasks = start_agents(stack, leader, f1)
         await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
         leader.bus.publish_state = lambda msg: None  # silent for good, still flying
         await wait_for(lambda: f1.mode in ("land", "landed"), 20, "f1 landing")
@@ -373,7 +377,8 @@ async def test_a_climb_that_does_not_settle_lands(tmp_path, mosquitto_broker):
     _cfg, _vehicles, leader, _f1, run_dir = await stack.enter_async_context(
         leader_and_follower(tmp_path, mosquitto_broker.url, edit))
     try:
-        result = await asyncio.wait_for(leader.run(), 60)
+        (run,) = start_agents(stack, leader)
+        result = await asyncio.wait_for(run, 60)
     finally:
         await stack.aclose()
     assert result.landed, result

@@ -13,6 +13,7 @@ import time
 
 import pytest
 
+from agent_support import start_agents
 from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, CommandMsg
 from swarmctl.flight_log import read_events, read_log
 from swarmctl.security.join import member_bus
@@ -37,7 +38,7 @@ async def test_leader_hold_then_resume_continues_its_profile(tmp_path, mosquitto
 
     try:
         assert await ground.wait_connected(10)
-        tasks = [asyncio.create_task(a.run()) for a in (leader, f1)]
+        tasks = start_agents(stack, leader, f1)
         await wait_for(lambda: f1.mode == "profile", 90, "f1 in profile", (leader, f1))
         status = ground.status_of("leader")
         assert status.px4_mode == "OFFBOARD" and status.statustext == "Armed by external command", status

@@ -10,6 +10,7 @@ import time
 import aiomqtt
 import pytest
 
+from agent_support import start_agents
 from swarm_configs import swarm_config, swarmctl
 from swarmctl.agent import Agent
 from swarmctl.bus.peer_bus import parse_broker_url
@@ -38,23 +39,17 @@ async def swarm(tmp_path, broker_url: str, edit, vehicles_for=("leader", "f1"), 
     and a ground-station bus; yields ``(cfg, agents, ground, tasks)``."""
     cfg = load_swarm(swarm_config(tmp_path, "leader_follower.yaml", edit=edit))
     prepare(cfg)
-    vehicles = [MockVehicle(o) for o, d in zip(vehicle_options(cfg), cfg.drones, strict=True) if d.id in vehicles_for]
-    for v in vehicles:
-        await v.start()
-    agents = [Agent(cfg, d.id, broker_url, tmp_path / "run", wait_for_go=True, go_timeout_s=go_timeout_s)
-              for d in cfg.drones]
-    ground = member_bus(cfg, broker_url, "ground", [d.id for d in cfg.drones], member=GROUND, role="ground")
-    await ground.start()
-    tasks = [asyncio.create_task(a.run()) for a in agents]
-    try:
+    async with contextlib.AsyncExitStack() as stack:  # unwound whatever the test's outcome: agents, ground, vehicles
+        for o, d in zip(vehicle_options(cfg), cfg.drones, strict=True):
+            if d.id in vehicles_for:
+                await stack.enter_async_context(MockVehicle(o))
+        agents = [Agent(cfg, d.id, broker_url, tmp_path / "run", wait_for_go=True, go_timeout_s=go_timeout_s)
+                  for d in cfg.drones]
+        ground = member_bus(cfg, broker_url, "ground", [d.id for d in cfg.drones], member=GROUND, role="ground")
+        await ground.start()
+        stack.push_async_callback(ground.close)
+        tasks = start_agents(stack, *agents)
         yield cfg, agents, ground, tasks
-    finally:
-        for a in agents:
-            a.request_stop()
-        await asyncio.wait_for(asyncio.gather(*tasks, return_exceptions=True), 90)
-        await ground.close()
-        for v in vehicles:
-            await v.stop()
 
 
 def modes(run_dir, drone):
