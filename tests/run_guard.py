@@ -23,8 +23,8 @@ its ``signal`` method raises in the main thread at the bound. What this module a
    replaced and the suite goes on (``worker 'gw0' crashed while running ...``); serially the run
    ends there. Either way stderr names the test and says why, and the run's summary lists it.
 4. **Nothing a test starts outlives it.** Every process the suite starts inherits
-   ``SWARMCTL_TEST_OWNER`` (this pytest process) and ``SWARMCTL_TEST_NODE`` (the test then running)
-   from the environment; /proc/PID/environ finds them even when their parent died or they are in
+   ``SWARMCTL_TEST_TAGS`` (this pytest process, the test then running) from the environment;
+   /proc/PID/environ finds them even when their parent died or they are in
    a session of their own (the brokers, the CLI's agents). After each test's teardown, its processes
    still alive after :data:`EXIT_WAIT_S` are ended (TERM, then KILL) and listed in the run's summary;
    at the end of the run, anything of the run still alive is. The ports a test's processes bound
@@ -35,7 +35,8 @@ its ``signal`` method raises in the main thread at the bound. What this module a
    cancelled, repeatedly, for at most :data:`TASK_SWEEP_S`.
 6. **The process exits.** A thread left blocked (an executor thread in a MAVSDK call) keeps Python
    from exiting after pytest is done; :data:`EXIT_GRACE_S` after the end, the process exits anyway,
-   with pytest's exit status, after naming the threads.
+   with pytest's exit status, after naming the threads (not a pytest-xdist worker: the controller
+   ends those that do not exit).
 """
 
 from __future__ import annotations
@@ -57,8 +58,11 @@ import pytest
 import pytest_timeout
 
 RUN_ENV = "SWARMCTL_TEST_RUN"  # the pytest run (the controller under xdist)
-OWNER_ENV = "SWARMCTL_TEST_OWNER"  # the pytest process that runs the tests: "<run>/<worker>"
-NODE_ENV = "SWARMCTL_TEST_NODE"  # the test running when the process was started
+#: Who started a process: the tags of the pytest processes running tests ("<run>/<worker>") and of
+#: the test then running ("<run>/<worker>::<nodeid>"), joined by _SEP; a pytest started by a test
+#: (tests/test_harness.py) adds its own to the ones it inherited, so its processes are the test's too.
+TAGS_ENV = "SWARMCTL_TEST_TAGS"
+_SEP = "\x1f"
 LOG_ENV = "SWARMCTL_TEST_GUARD_LOG"  # file the workers append their reports to; the controller prints it
 GRACE_ENV = "SWARMCTL_TEST_WATCHDOG_GRACE_S"
 
@@ -112,26 +116,24 @@ def describe(pid: int) -> str:
     return f"{pid} {cmd[:160]}"
 
 
-def started_processes(owner: str | None = None, node: str | None = None, run: str | None = None) -> list[int]:
-    """The live processes whose environment says they were started by the test process ``owner``
-    (default: this one), during the test ``node`` if given, or by any test process of ``run``."""
+def started_processes(node: str | None = None, run: str | None = None) -> list[int]:
+    """The live processes whose environment says they were started (directly or not) by this test
+    process, during its test ``node`` if given; or by any test process of the run ``run``."""
     me = os.getpid()
-    if owner is None and run is None:
-        owner = os.environ.get(OWNER_ENV)
-        if owner is None:
-            return []
+    if run is None and _owner is None:
+        return []
     found = []
     for entry in os.scandir("/proc"):
         if not entry.name.isdigit() or int(entry.name) == me:
             continue
         env = _environ(int(entry.name))
-        if not env or OWNER_ENV not in env:
+        if not env or TAGS_ENV not in env:
             continue
-        if owner is not None and env[OWNER_ENV] != owner:
-            continue
-        if run is not None and not env[OWNER_ENV].startswith(f"{run}/"):
-            continue
-        if node is not None and env.get(NODE_ENV) != node:
+        tags = env[TAGS_ENV].split(_SEP)
+        if run is not None:
+            if not any(t.startswith(f"{run}/") for t in tags):
+                continue
+        elif (f"{_owner}::{node}" if node is not None else _owner) not in tags:
             continue
         if _alive(int(entry.name)):
             found.append(int(entry.name))
@@ -233,12 +235,14 @@ class _Watchdog(threading.Thread):
 
 
 _watchdog: _Watchdog | None = None
+_owner: str | None = None  # this process's tag, when it runs tests
+_tags = ""  # the tags it inherited
 
 
 # ------------------------------------------------------------------------------------------ hooks
 
 def pytest_configure(config: pytest.Config) -> None:
-    global _watchdog
+    global _watchdog, _owner, _tags
     controller = not hasattr(config, "workerinput")
     if controller:
         os.environ[RUN_ENV] = f"{os.getpid()}-{uuid.uuid4().hex[:8]}"
@@ -248,21 +252,26 @@ def pytest_configure(config: pytest.Config) -> None:
         config.stash[_OWN_LOG] = path
     distributed = controller and bool(getattr(config.option, "numprocesses", None))
     if not distributed:  # this process runs the tests
-        os.environ[OWNER_ENV] = f"{os.environ[RUN_ENV]}/{os.environ.get('PYTEST_XDIST_WORKER', 'main')}"
+        _owner = f"{os.environ[RUN_ENV]}/{os.environ.get('PYTEST_XDIST_WORKER', 'main')}"
+        _tags = os.environ.get(TAGS_ENV, "")
+        os.environ[TAGS_ENV] = _SEP.join(filter(None, (_tags, _owner)))
         _watchdog = _Watchdog(config)
         _watchdog.start()
 
 
 @pytest.hookimpl(hookwrapper=True)
 def pytest_runtest_protocol(item: pytest.Item, nextitem):
-    os.environ[NODE_ENV] = item.nodeid
+    if _owner is None:
+        yield
+        return
+    os.environ[TAGS_ENV] = _SEP.join(filter(None, (_tags, _owner, f"{_owner}::{item.nodeid}")))
     try:
         yield
     finally:
         if _watchdog is not None:
             _watchdog.done()
         _end_leftovers(item.nodeid)
-        os.environ[NODE_ENV] = ""
+        os.environ[TAGS_ENV] = _SEP.join(filter(None, (_tags, _owner)))
 
 
 def _end_leftovers(nodeid: str) -> None:
@@ -421,6 +430,8 @@ def pytest_unconfigure(config) -> None:
     if path := config.stash.get(_OWN_LOG, None):
         with contextlib.suppress(OSError):
             os.unlink(path)
+    if hasattr(config, "workerinput"):  # a worker lives on until the controller is done (it ends them)
+        return
     status = config.stash.get(_EXIT, 1)
 
     def exit_anyway() -> None:
