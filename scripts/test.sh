@@ -6,8 +6,13 @@
 #
 # The suite runs on 2 pytest-xdist workers: its flights are real time and mostly wait, but four
 # at once saturate 2 cores and their quality checks fail (docs/performance.md). SWARMCTL_TEST_WORKERS
-# overrides the count (1: serial, no xdist); arguments are passed on to pytest (a later -n wins).
-# Ports, brokers and folders are per test; tests/conftest.py says how the work is split.
+# overrides the count (1: one worker, the tests one at a time; 0: in this process, no xdist, for
+# --pdb); arguments are passed on to pytest (a later -n wins). Ports, brokers and folders are per
+# test; tests/conftest.py says how the work is split.
+#
+# Every test is bounded (pyproject.toml's timeout, tests/run_guard.py): a hung test fails at its
+# bound, or its watchdog ends the worker 20 s later and xdist replaces it -- the run goes on. With
+# 0 workers there is no worker to replace: the watchdog ends the run (docs/testing.md).
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! python -c "import swarmctl, pytest, pytest_asyncio, pytest_timeout, xdist, pytest_rerunfailures, hypothesis, uvloop" >/dev/null 2>&1 \
@@ -28,7 +33,7 @@ fi
 python -m ruff check src tests bench
 set +e
 workers="${SWARMCTL_TEST_WORKERS:-2}"  # 4 saturate 2 cores: flight checks fail (docs/performance.md)
-if [ "$workers" -gt 1 ]; then
+if [ "$workers" -gt 0 ]; then
   python -m pytest -n "$workers" --dist loadgroup "$@"
 else
   python -m pytest "$@"
