@@ -231,6 +231,9 @@ class _Watchdog(threading.Thread):
         sys.stderr.write(f"{tail}{'+' * 99}\n")
         sys.stderr.flush()
         _log(f"{nodeid}: ENDED BY THE WATCHDOG\n    {why}\n{tail}")
+        if path := self.config.stash.get(_OWN_LOG, None):  # serially: no summary will print it
+            with contextlib.suppress(OSError):
+                os.unlink(path)
         os._exit(3)
 
 

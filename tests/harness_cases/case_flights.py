@@ -13,6 +13,7 @@ import asyncio
 import contextlib
 import json
 import os
+import shutil
 import signal
 import socket
 import subprocess
@@ -45,7 +46,7 @@ async def flying(tmp_path, broker):
     async with contextlib.AsyncExitStack() as stack:
         cfg, _vehicles, leader, f1, _run_dir = await stack.enter_async_context(
             leader_and_follower(tmp_path, broker.url, edit))
-        record(pids=[broker.pid], udp=[d.udp_port for d in cfg.drones], tcp=[broker.port])
+        record(pids=[broker.pid], udp=[d.udp_port for d in cfg.drones], tcp=[broker.port], dirs=[str(broker.workdir)])
         start_agents(stack, leader, f1)
         await wait_for(lambda: f1.mode == "profile", 60, "f1 in profile", (leader, f1))
         yield cfg, leader, f1
@@ -139,4 +140,6 @@ def test_the_suite_goes_on():
     bound = [p for p in seen.get("udp", []) if not _free(p, socket.SOCK_DGRAM)]
     bound += [p for p in seen.get("tcp", []) if not _free(p, socket.SOCK_STREAM)]
     assert not alive and not bound, f"left by the case: processes {alive}, ports {bound}"
+    for d in seen.get("dirs", []):  # the folder of a broker the watchdog killed (its stop() removes it)
+        shutil.rmtree(d, ignore_errors=True)
     Path(os.environ["HARNESS_RECORD"]).with_suffix(".next").write_text("ran")
