@@ -12,7 +12,7 @@ targets of issue 30, and the machine::
 
     python bench/bench_hetero.py                                   # fast simulator (seconds)
     python bench/bench_hetero.py --backend mock --flights 2        # real agents on the mock PX4
-    SWARMCTL_PX4_DIR=~/PX4-Autopilot python bench/bench_hetero.py --backend sitl --config hetero_star_sitl.yaml
+    SWARMCTL_PX4_DIR=~/PX4-Autopilot python bench/bench_hetero.py --backend sitl --broker mqtt://127.0.0.1:1883
 
 Judged on what the vehicles truly did: the simulated truth (fast), SIH's ground truth (sitl); the
 mock's vehicles record no truth, so there the agents' logged v_z is used (an estimate, said so).
@@ -41,10 +41,14 @@ def machine() -> str:
             f"load {load[0]:.2f}/{load[1]:.2f}/{load[2]:.2f}")
 
 
-def variant(cfg, law: str, homogeneous: bool = False, duration_s: float | None = None):
+def variant(cfg, law: str, homogeneous: bool = False, duration_s: float | None = None,
+            extra_delay_s: float = 0.0, extra_lag_s: float = 0.0, altitude_m: float | None = None):
     """``cfg`` with its followers flying ``law`` (``gradient``: the DMRAC law without the schedule),
     and, if ``homogeneous``, every drone on the leader's airframe (mock: ``sim``; SITL: no per-drone
-    ``px4_params``)."""
+    ``px4_params``); every drone's simulated truth with ``extra_delay_s`` of input delay and an extra
+    motor lag ``extra_lag_s`` (the fast simulator and the mock); with ``altitude_m``, the profile
+    flown there with an altitude envelope of 0.3 m to twice it and a battery for an hour (long
+    flights: velocity control drifts in altitude, and the failsafes would end them)."""
     control = cfg.control
     if law == "gradient":
         control = dataclasses.replace(control, follower_law="dmrac",
@@ -52,6 +56,9 @@ def variant(cfg, law: str, homogeneous: bool = False, duration_s: float | None =
     else:
         control = dataclasses.replace(control, follower_law=law)
     drones = cfg.drones
+    if extra_delay_s or extra_lag_s:
+        drones = [dataclasses.replace(d, sim=dataclasses.replace(d.sim, truth=dataclasses.replace(
+            d.sim.truth, extra_delay_s=extra_delay_s, motor_lag_s=extra_lag_s))) for d in drones]
     if homogeneous:
         sim = cfg.leader.sim
         drones = [dataclasses.replace(d, px4_params={},
@@ -59,7 +66,12 @@ def variant(cfg, law: str, homogeneous: bool = False, duration_s: float | None =
                                                               payload_kg=sim.payload_kg))
                   for d in drones]
     profile = cfg.profile if duration_s is None else dataclasses.replace(cfg.profile, duration_s=duration_s)
-    return dataclasses.replace(cfg, control=control, drones=drones, profile=profile)
+    failsafe = cfg.failsafe
+    if altitude_m is not None:
+        profile = dataclasses.replace(profile, start_altitude_m=altitude_m)
+        failsafe = dataclasses.replace(failsafe, max_altitude_m=2.0 * altitude_m, climb_timeout_s=4.0 * altitude_m)
+        drones = [dataclasses.replace(d, sim=dataclasses.replace(d.sim, battery_capacity_ah=100.0)) for d in drones]
+    return dataclasses.replace(cfg, control=control, drones=drones, profile=profile, failsafe=failsafe)
 
 
 def halves(t: np.ndarray, e: np.ndarray) -> tuple[float, float]:
@@ -98,7 +110,7 @@ def fly_fast(cfg) -> dict:
     return {"followers": out, "timing": {}, "exit": 0}
 
 
-def fly_process(cfg, backend: str, runs: Path) -> dict:
+def fly_process(cfg, backend: str, runs: Path, broker: str | None = None, agents_per_process: int = 0) -> dict:
     """``swarmctl fly`` on ``cfg`` written for ``backend``; per follower the error series (SITL: the
     true v_z of SIH's ground truth; mock: the logged v_z), the drones' tick timing, the exit."""
     from swarmctl.experiment_backends import Flight, flight_config_file
@@ -107,8 +119,13 @@ def fly_process(cfg, backend: str, runs: Path) -> dict:
     runs.mkdir(parents=True, exist_ok=True)
     path = flight_config_file(Flight("bench", cfg), runs / f"{cfg.swarm}-{len(list(runs.iterdir()))}.yaml", backend)
     before = set(runs.iterdir())
-    proc = subprocess.run([sys.executable, "-m", "swarmctl.cli", "fly", "--graph", str(path), "--runs", str(runs),
-                           "--json", "--quiet", "--figures", "none"], capture_output=True, text=True, timeout=900)
+    cmd = [sys.executable, "-m", "swarmctl.cli", "fly", "--graph", str(path), "--runs", str(runs), "--json", "--quiet",
+           "--figures", "none"]
+    if broker:
+        cmd += ["--broker", broker]
+    if agents_per_process:
+        cmd += ["--distributed", "--agents-per-process", str(agents_per_process)]
+    proc = subprocess.run(cmd, capture_output=True, text=True, timeout=900)
     new = sorted(p for p in set(runs.iterdir()) - before if p.is_dir())
     if not new:
         return {"followers": {}, "timing": {}, "exit": proc.returncode, "error": proc.stderr[-500:]}
@@ -150,7 +167,19 @@ def main() -> None:
     parser.add_argument("--laws", default=",".join(LAWS), help="follower laws: dmrac,frozen,pid,gradient")
     parser.add_argument("--flights", type=int, default=1, help="flights per law (mock, sitl)")
     parser.add_argument("--duration", type=float, default=None, help="profile length [s] (default the config's)")
+    parser.add_argument("--extra-delay", type=float, default=0.0, metavar="S",
+                        help="input delay added to every drone's simulated truth [s] (fast, mock)")
+    parser.add_argument("--extra-lag", type=float, default=0.0, metavar="S",
+                        help="extra motor lag of every drone's simulated truth [s] (fast, mock)")
+    parser.add_argument("--altitude", type=float, default=None, metavar="M",
+                        help="fly the profile at this altitude [m], its envelope 0.3 m to twice it, a battery "
+                             "for an hour (fast; long flights drift in altitude)")
+    parser.add_argument("--windows", type=float, default=0.0, metavar="S",
+                        help="also print each follower's RMS over consecutive windows of S seconds (long flights)")
     parser.add_argument("--runs", default=None, help="parent of the run folders (mock, sitl; default a temp folder)")
+    parser.add_argument("--broker", default=None, help="MQTT broker URL (mock, sitl; default: the config's / embedded)")
+    parser.add_argument("--agents-per-process", type=int, default=0,
+                        help="fly --distributed with N agents per process (default 0: every agent in one process)")
     args = parser.parse_args()
 
     from swarmctl.config import load_swarm
@@ -158,8 +187,9 @@ def main() -> None:
     cfg = load_swarm(args.config or ("hetero_star_sitl.yaml" if args.backend == "sitl" else "hetero_star.yaml"))
     runs = Path(args.runs or tempfile.mkdtemp(prefix="bench-hetero-"))
     laws = args.laws.split(",")
-    cases = [("homogeneous dmrac", variant(cfg, "dmrac", True, args.duration))]
-    cases += [(law, variant(cfg, law, False, args.duration)) for law in laws]
+    extra = dict(extra_delay_s=args.extra_delay, extra_lag_s=args.extra_lag, altitude_m=args.altitude)
+    cases = [("homogeneous dmrac", variant(cfg, "dmrac", True, args.duration, **extra))]
+    cases += [(law, variant(cfg, law, False, args.duration, **extra)) for law in laws]
     flights = 1 if args.backend == "fast" else args.flights
     period = cfg.profile.period_s
     print(f"# {cfg.path} on {args.backend}; profile {cfg.profile.kind} +-{cfg.profile.amplitude_mps:g} m/s, "
@@ -168,13 +198,21 @@ def main() -> None:
     results: dict[str, list[dict]] = {}
     for name, c in cases:
         for k in range(flights):
-            r = fly_fast(c) if args.backend == "fast" else fly_process(c, args.backend, runs)
+            r = (fly_fast(c) if args.backend == "fast" else
+                 fly_process(c, args.backend, runs, args.broker, args.agents_per_process))
             results.setdefault(name, []).append(r)
             timing = ", ".join(f"{n} p99 {p:.0f} ms{' STARVED' if s else ''}" for n, (p, s) in r["timing"].items()
                                if p is not None)
             cells = "  ".join(f"{d} {a:.3f}/{b:.3f}" for d, v in r["followers"].items()
                               for a, b in [halves(v["t"], v["e"])])
             print(f"{name:18s} #{k + 1}: exit {r['exit']}  {cells}  {timing}  {r.get('run', '')}", flush=True)
+            if args.windows:
+                for d, v in r["followers"].items():
+                    t, e = v["t"], v["e"]
+                    ok = np.isfinite(e)
+                    w = [float(np.sqrt(np.mean(e[ok & (t >= a) & (t < a + args.windows)] ** 2)))
+                         for a in np.arange(0.0, t[-1] - args.windows + 1e-9, args.windows)] if len(t) else []
+                    print(f"    {d} windows of {args.windows:g} s: " + " ".join(f"{x:.3f}" for x in w))
 
     def mean_halves(name: str, drone: str) -> tuple[float, float]:
         good = [r for r in results[name] if drone in r["followers"] and not any(s for _, s in r["timing"].values())]

@@ -108,8 +108,7 @@ def claims(res: dict) -> list[dict]:
         ends = {d: (st.get("battery", {}).get(d, {}).get("end") or ["?"])[0] for d in ("pid", "mrac")}
         add("exp4_pid_first", 4, "on battery the PID fails first (~190 s) while the MRAC still tracks",
             "PID fails at ~190 s",
-            f"PID: {ends['pid']} after {_f(r['pid_profile_s'], '.0f')} s; MRAC: {ends['mrac']} after "
-            f"{_f(r['mrac_profile_s'], '.0f')} s", [r["pid_profile_s"], r["mrac_profile_s"]],
+            f"PID: {ends['pid']}; MRAC: {ends['mrac']}", [r["pid_profile_s"], r["mrac_profile_s"]],
             lambda *_: (r["pid_fails"] or 0) > 0.5 and ((r["mrac_fails"] or 0) < 0.5 or (
                 r["mrac_time_to_failure_s"] or math.inf) > (r["pid_time_to_failure_s"] or 0)))
         need = [r["mrac_thrust_variance"], r["pid_thrust_variance"]]

@@ -5,6 +5,8 @@ row after touchdown and disarm; the agent commands nothing then, so its control 
 empty. ``nb_age_s`` is the in-neighbour state's age since it was received (the receiver's clock);
 ``nb_delay_s`` its age since it was sent (the receiver's wall clock minus the sender's stamp: the
 relay's delay plus ``nb_age_s``, offset by the two clocks' difference on different machines).
+``effectiveness`` is the composite law's estimated control effectiveness (1: nominal; empty for a
+drone without a DMRAC law).
 """
 
 from __future__ import annotations
@@ -19,7 +21,7 @@ LOG_COLUMNS = [
     "t_s", "mode", "z_m", "vz_mps", "az_mps2", "r_mps", "vz_ref_mps", "nb_vz_mps", "nb_az_mps2", "nb_u_n",
     "nb_age_s", "sync_err_mps", "u_n", "thrust_norm", "gain_norm", "battery_v", "battery_remaining",
     "battery_current_a", "px4_mode", "armed", "tick_dt_s", "xm_vz_mps", "mocap_age_s",
-    "north_m", "east_m", "roll_sp_deg", "pitch_sp_deg", "exc_n", "nb_delay_s",
+    "north_m", "east_m", "roll_sp_deg", "pitch_sp_deg", "exc_n", "nb_delay_s", "effectiveness",
 ]
 
 #: Prefix of the adaptive-parameter columns, e.g. ``theta_k_x_vz`` (docs/control.md names them).

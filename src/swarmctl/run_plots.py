@@ -51,7 +51,7 @@ def gain_unit(param: str) -> str:
     eq. 6a ``[v_z, a_z, r, 1]``, eq. 10 ``[x2, x2 - x1, u1, 1]``); the output is dF_z [N]."""
     if param == "k_b":
         return "N"
-    if param == "k_r21":
+    if param in ("k_r21", "effectiveness"):
         return "1"
     if param.endswith("_az"):
         return "N s²/m"
@@ -273,6 +273,10 @@ def _fig_altitude(plt, run: _Run):
 
 def _fig_gains(plt, run: _Run):
     params: dict[str, list[str]] = {}
+    for name, cols in run.logs.items():  # the composite law's effectiveness estimate first, then theta
+        lam = _arr(cols, "effectiveness")
+        if np.any(np.isfinite(lam) & (lam != 1.0)):
+            params.setdefault("effectiveness", []).append(name)
     for name, cols in run.logs.items():
         for col in cols:
             if col.startswith(GAIN_COLUMN_PREFIX):
@@ -288,7 +292,8 @@ def _fig_gains(plt, run: _Run):
     nrows = math.ceil(n / ncols)
     fig, axes = plt.subplots(nrows, ncols, figsize=(WIDTH_IN, 1.5 * nrows + 0.8), layout="constrained",
                              squeeze=False, sharex=True)
-    fig.suptitle(f"{run.run_id}: adaptive parameters θ (DMRAC)", fontsize=10)
+    fig.suptitle(f"{run.run_id}: adaptive parameters θ (DMRAC)" + (", effectiveness" if "effectiveness" in params
+                                                                      else ""), fontsize=10)
     flat = [ax for row in axes for ax in row]
     for ax, (col, names) in zip(flat, params.items(), strict=False):
         for name in names:

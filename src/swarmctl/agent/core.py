@@ -366,7 +366,8 @@ class AgentCore:
             int(st.armed), tick_dt_s,
             float(self.x_m[0]) if self.profile_t0 is not None and self.neighbour is None else math.nan,
             mocap_age_s, st.north_m, st.east_m, self.roll_deg, self.pitch_deg, self.exc_n,
-            wall_s - nb.t_s if nb else math.nan, *self.gain_values(),
+            wall_s - nb.t_s if nb else math.nan,
+            self.law.effectiveness_value if self.law is not None else math.nan, *self.gain_values(),
         ]
 
     def gain_values(self) -> list[float]:

@@ -541,7 +541,8 @@ class Agent:
             float(self.law.gain_norm) if self.law is not None else nan, st.battery_v, st.battery_remaining,
             st.battery_current_a, st.flight_mode, int(st.armed), dt_s, nan,
             self.mocap.age_s(time.monotonic()) if self.mocap is not None else nan,
-            st.north_m, st.east_m, nan, nan, nan, nan, *self._gain_values(),
+            st.north_m, st.east_m, nan, nan, nan, nan,
+            self.law.effectiveness_value if self.law is not None else nan, *self._gain_values(),
         ])
 
     def _publish_descent(self) -> None:
