@@ -24,10 +24,11 @@ import numpy as np
 import yaml
 
 from swarmctl.bus.broker import EmbeddedBroker, MosquittoBroker
-from swarmctl.bus.peer_bus import PeerBus
 from swarmctl.config import SHIPPED_CONFIGS, load_swarm
 from swarmctl.flight_log import read_log
 from swarmctl.fly import fly_swarm
+from swarmctl.security.join import member_bus, prepare
+from swarmctl.security.store import GROUND
 
 
 def machine() -> str:
@@ -55,9 +56,10 @@ async def one_rate(rate_hz: float, duration_s: float, broker_kind: str, tmp: Pat
     else:
         await broker.start()
     latencies: list[float] = []
-    observer = PeerBus(broker.url, cfg.swarm, "bench-observer", ["leader"], role="ground",
-                       on_state=lambda drone, msg: latencies.append(observer.wall_clock() - msg.t_s)
-                       if msg.mode == "profile" else None)
+    prepare(cfg)  # the swarm's keys (fly makes them on first use): states are authenticated by default
+    observer = member_bus(cfg, broker.url, "bench-observer", ["leader"], member=GROUND, role="ground",
+                          on_state=lambda drone, msg: latencies.append(observer.wall_clock() - msg.t_s)
+                          if msg.mode == "profile" else None)
     await observer.start()
     run_dir = tmp / f"run_{int(rate_hz)}"
     run_dir.mkdir()
@@ -79,7 +81,8 @@ async def one_rate(rate_hz: float, duration_s: float, broker_kind: str, tmp: Pat
         out["agents"][d] = {"achieved_hz": (len(t) - 1) / (t[-1] - t[0]), "p50_ms": pct(err_ms, 50),
                             "p99_ms": pct(err_ms, 99), "max_ms": float(np.max(err_ms))}
     lat = np.asarray(latencies) * 1e3
-    out["relay"] = {"n": len(lat), "p50_ms": pct(lat, 50), "p99_ms": pct(lat, 99), "max_ms": float(np.max(lat))}
+    out["relay"] = {"n": len(lat), "p50_ms": pct(lat, 50), "p99_ms": pct(lat, 99),
+                    "max_ms": float(np.max(lat)) if len(lat) else float("nan")}
     return out
 
 
