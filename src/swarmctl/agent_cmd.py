@@ -58,7 +58,8 @@ def run(args: argparse.Namespace) -> int:
     flew its whole profile and landed)."""
     from swarmctl.agent import Agent
     from swarmctl.bus.schema import CommandAction
-    from swarmctl.fly import FlightSetupError, check_broker_arg, check_ports_free, confirm_real_vehicles
+    from swarmctl.cli_checks import check_broker_arg, confirm_real_vehicles
+    from swarmctl.fly import FlightSetupError, check_ports_free
 
     cfg = load_swarm(args.graph)
     ids = args.ids

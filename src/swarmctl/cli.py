@@ -32,7 +32,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "excite": ("swarmctl.excite", "identification flight: altitude hold + PRBS on the vertical force"),
     "endurance": ("swarmctl.endurance", "battery-endurance experiment (paper Experiment 4)"),
     "mocap-emulate": ("swarmctl.mocap.emulate_cmd", "stream NatNet frames like OptiTrack Motive"),
-    "experiment": ("swarmctl.experiments", "the paper's five experiments, their figures and Table I (fast or mock)"),
+    "experiment": ("swarmctl.experiment_cmd", "the paper's five experiments, their figures and Table I (fast or mock)"),
     "report": ("swarmctl.report_cmd", "rebuild a run folder's summary and figures; write its self-contained HTML"),
     "secure": ("swarmctl.security.secure_cmd", "make the swarm's keys, certificates, passwords, ACL; run its broker"),
 }

@@ -30,6 +30,11 @@ from typing import Any, Literal
 
 import yaml
 
+from swarmctl.broker_url import parse_broker_url, redact_url
+from swarmctl.dropout_spec import Dropout
+from swarmctl.graph import SwarmGraph
+from swarmctl.model import PAPER_VZ_DEN, PAPER_VZ_NUM, nominal_companion_model
+
 #: Folder of the configs shipped with swarmctl, inside the package (``src/swarmctl/configs``; in a
 #: checkout ``configs/`` at the top is a symlink to it), so a wheel, pipx or an editable install has them.
 SHIPPED_CONFIGS = Path(__file__).resolve().parent / "configs"
@@ -827,7 +832,6 @@ class SwarmConfig:
             The model file is missing or malformed, a coefficient is not a finite number, or the
             model is not of second order (the companion form of ``x = [v_z, a_z]`` needs two poles).
         """
-        from swarmctl.model import PAPER_VZ_DEN, PAPER_VZ_NUM
 
         spec = self.control.dmrac.nominal_model
         key = "control.dmrac.nominal_model"
@@ -841,7 +845,9 @@ class SwarmConfig:
                     raise ConfigError([(f"{key}.{part}", f"expected a non-empty list of finite numbers (highest "
                                                          f"power first), got {_short(coeffs)}")], path=self.path)
         else:
-            from swarmctl.tune import ModelFileError, load_model
+            # imported here: a model file's tuning methods come from control.tuning, which pulls in
+            # SciPy (~0.4 s) that a config naming no model file must not pay (a downward import)
+            from swarmctl.model_file import ModelFileError, load_model
 
             name = spec
             try:
@@ -1135,7 +1141,6 @@ def _check_swarm(loader: _Loader, raw: dict, cfg_kwargs: dict) -> None:
     broker = cfg_kwargs.get("broker")
     security = cfg_kwargs.get("security", SecurityConfig())
     if isinstance(broker, str) and broker:
-        from swarmctl.bus.peer_bus import parse_broker_url, redact_url
 
         try:
             address = parse_broker_url(broker)
@@ -1187,7 +1192,6 @@ def _check_mocap(loader: _Loader, mocap: MocapConfig, drones: list[DroneConfig])
     """Cross-field checks of the ``mocap`` section against the drones."""
     import ipaddress
 
-    from swarmctl.mocap.emulator import Dropout
 
     if mocap.dropout_warn_s >= mocap.dropout_land_s:
         loader.fail("mocap.dropout_warn_s", f"expected less than mocap.dropout_land_s ({mocap.dropout_land_s:g} s), "
@@ -1398,7 +1402,6 @@ def _validate(raw: Any, p: Path, check_graph: bool) -> SwarmConfig:
     cfg.nominal_model()  # likewise for the followers' nominal model
     _check_start_inside_projection(cfg)
     if check_graph:
-        from swarmctl.graph import SwarmGraph
 
         problems = SwarmGraph.from_config(cfg).problems()
         if problems:
@@ -1413,8 +1416,9 @@ def _check_start_inside_projection(cfg: SwarmConfig) -> None:
     dm = cfg.control.dmrac
     if dm.theta0 != "zeros" or dm.drift_guard != "projection":
         return
+    # imported here, not at the top: the laws pull in SciPy (~1.3 s), which `swarmctl --help` and
+    # every command that loads a config without this combination must not pay (a downward import)
     from swarmctl.control.followers import adaptive_config, make_follower_law
-    from swarmctl.model import nominal_companion_model
 
     roles = {d.id: d.role for d in cfg.drones}
     kinds = {"eq6a" if roles.get(parse_edge(e)[0]) == "leader" else "eq10" for e in cfg.edges}

@@ -87,7 +87,8 @@ def design_prbs(cfg: SwarmConfig, duration_s: float, amplitude_n: float | None, 
 def run(args: argparse.Namespace) -> int:
     """Fly the excitation; the exit status of :mod:`swarmctl.outcome` (0: flew it whole and landed;
     2 also on bad input)."""
-    from swarmctl.fly import confirm_real_vehicles, run_and_report
+    from swarmctl.cli_checks import confirm_real_vehicles
+    from swarmctl.fly import run_and_report
 
     cfg = load_swarm(args.graph)
     cfg.drone(args.id)  # KeyError names the known ids

@@ -25,7 +25,8 @@ import threading
 import time
 from pathlib import Path
 
-from swarmctl.config import ConfigError, SwarmConfig, load_swarm
+from swarmctl.cli_checks import check_broker_arg, confirm_real_vehicles
+from swarmctl.config import SwarmConfig, load_swarm
 
 log = logging.getLogger("swarmctl.fly")
 
@@ -69,47 +70,6 @@ def run(args: argparse.Namespace) -> int:
     return run_and_report("swarmctl fly", cfg, Path(args.runs), args.json, lambda run_dir: fly_swarm(
         cfg, run_dir, broker=args.broker, distributed=args.distributed, progress=not args.quiet,
         dry_run=args.dry_run, formats=formats, agents_per_process=args.agents_per_process))
-
-
-def confirm_real_vehicles(name: str, cfg: SwarmConfig, yes: bool, dry_run: bool) -> bool:
-    """Real vehicles (``backend: hardware``) never arm without an explicit confirmation: ``--yes``,
-    or ``yes`` typed at the prompt of an interactive terminal. True when the flight may go on."""
-    if cfg.backend != "hardware" or dry_run or yes:
-        return True
-    drones = ", ".join(f"{d.id} ({d.url}, sysid {d.system_id})" for d in cfg.drones)
-    if not sys.stdin.isatty():
-        print(f"{name}: {cfg.path} flies real vehicles ({drones}): pass --yes to arm them, or --dry-run to only "
-              "check them", file=sys.stderr)
-        return False
-    print(f"{name}: about to ARM {len(cfg.drones)} real vehicle(s): {drones}.\n"
-          "Clear the flight area, a safety pilot ready. Type 'yes' to arm: ", end="", file=sys.stderr, flush=True)
-    answer = sys.stdin.readline().strip().lower()
-    if answer != "yes":
-        print(f"{name}: not confirmed: nothing armed", file=sys.stderr)
-        return False
-    return True
-
-
-def check_broker_arg(url: str | None, *, from_argv: bool = True) -> None:
-    """A ``--broker`` argument must parse; one given in argv with a password gets a warning (argv is
-    world-readable).
-
-    Raises
-    ------
-    ConfigError
-        The URL is not ``mqtt://host:port`` / ``mqtts://host:port``.
-    """
-    from swarmctl.bus.peer_bus import parse_broker_url, redact_url
-
-    if url is None:
-        return
-    try:
-        address = parse_broker_url(url)
-    except ValueError as err:
-        raise ConfigError([("--broker", f"expected mqtt://host:port or mqtts://host:port, got {redact_url(url)!r} "
-                                        f"({str(err).rpartition(': ')[2]})")], path="command line") from None
-    if address.password is not None and from_argv:
-        log.warning("a password in --broker is visible to every user of this machine (ps); use security.secrets")
 
 
 def run_and_report(name: str, cfg: SwarmConfig, runs: Path, as_json: bool, flight) -> int:

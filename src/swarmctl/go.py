@@ -139,8 +139,8 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Wait for every agent in standby, then send the go; 0 when sent, 2 otherwise (land sent)."""
+    from swarmctl.cli_checks import check_broker_arg
     from swarmctl.config import load_swarm
-    from swarmctl.fly import check_broker_arg
     from swarmctl.security.join import member_bus
     from swarmctl.security.store import GROUND
 
@@ -178,7 +178,7 @@ def run(args: argparse.Namespace) -> int:
 
 def _confirmation(cfg):
     """``backend: hardware``: the go arms real vehicles, so ``yes`` must be typed first."""
-    from swarmctl.fly import confirm_real_vehicles
+    from swarmctl.cli_checks import confirm_real_vehicles
 
     async def ask() -> bool:
         print(file=sys.stderr)
