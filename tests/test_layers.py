@@ -87,8 +87,9 @@ def test_lower_layers_never_import_upper_ones():
     assert not bad, "\n".join(bad)
 
 
-def test_no_import_cycles():
-    g = graph()
+def cycles_of(g: dict[str, set[str]]) -> list[list[str]]:
+    """The import cycles of ``g``: its strongly connected components of more than one module (a
+    package's ``__init__`` is a module like any: re-exporting ``P.x`` from ``P`` is an edge)."""
     index, low, stack, on, cycles = {}, {}, [], set(), []
 
     def visit(v: str) -> None:  # Tarjan's strongly connected components
@@ -115,10 +116,19 @@ def test_no_import_cycles():
     for v in sorted(g):
         if v not in index:
             visit(v)
-    # a package's __init__ re-exporting its modules, which import each other through it, is not a cycle
-    # of the code: only cycles that do not pass through a package's own __init__ count
-    real = [c for c in cycles if not any(other.startswith(m + ".") for m in c for other in c)]
-    assert not real, real
+    return cycles
+
+
+def test_no_import_cycles():
+    cycles = cycles_of(graph())
+    assert not cycles, cycles
+
+
+def test_a_cycle_is_caught():
+    """The rule above can fail: a controller importing a command that flies it is a cycle."""
+    g = graph()
+    g["swarmctl.control.pid"] = g["swarmctl.control.pid"] | {"swarmctl.fly"}
+    assert any("swarmctl.control.pid" in c and "swarmctl.fly" in c for c in cycles_of(g))
 
 
 def test_an_upward_import_is_caught(tmp_path):
