@@ -2,7 +2,7 @@
 # The project's test command (the README's second command; .ci/run runs the README's two commands).
 # Installs what the suite needs when it is missing: the package with its [test] extra (pytest,
 # hypothesis, ruff...) into the active Python, and Debian's mosquitto for the broker tests; then
-# runs ruff and the whole suite. pytest's exit 5 (no tests collected) is a failure.
+# runs ruff, mypy on the pure layers and the whole suite. pytest's exit 5 (no tests collected) is a failure.
 #
 # The suite runs on 2 pytest-xdist workers: its flights are real time and mostly wait, but four
 # at once saturate 2 cores and their quality checks fail (docs/performance.md). SWARMCTL_TEST_WORKERS
@@ -16,7 +16,7 @@
 set -euo pipefail
 cd "$(dirname "$0")/.."
 if ! python -c "import swarmctl, pytest, pytest_asyncio, pytest_timeout, xdist, pytest_rerunfailures, hypothesis, uvloop" >/dev/null 2>&1 \
-    || ! python -m ruff --version >/dev/null 2>&1; then
+    || ! python -m ruff --version >/dev/null 2>&1 || ! python -m mypy --version >/dev/null 2>&1; then
   echo "scripts/test.sh: installing swarmctl with its test extra (pip install -e '.[test]')" >&2
   python -m pip install --quiet -e '.[test]'
 fi
@@ -31,6 +31,7 @@ if ! command -v mosquitto >/dev/null 2>&1 && [ ! -x /usr/sbin/mosquitto ]; then
   DEBIAN_FRONTEND=noninteractive $SUDO apt-get install -y -qq mosquitto
 fi
 python -m ruff check src tests bench
+python -m mypy  # the pure layers' types: [tool.mypy] in pyproject.toml
 set +e
 workers="${SWARMCTL_TEST_WORKERS:-2}"  # 4 saturate 2 cores: flight checks fail (docs/performance.md)
 if [ "$workers" -gt 0 ]; then

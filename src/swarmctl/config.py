@@ -18,6 +18,7 @@ still raises is reported as a problem of the file rather than a traceback.
 
 from __future__ import annotations
 
+import copy
 import dataclasses
 import difflib
 import functools
@@ -73,10 +74,14 @@ def _f(default=dataclasses.MISSING, unit: str = "", lo: float | None = None, hi:
     """A dataclass field carrying unit, range and doc for the loader."""
     meta = {"unit": unit, "lo": lo, "hi": hi, "lo_open": lo_open, "doc": doc}
     if isinstance(default, (list, dict)):
-        return field(default_factory=lambda d=default: type(d)(d), metadata=meta, **kw)
-    if dataclasses.is_dataclass(default) and not isinstance(default, type):
-        return field(default_factory=lambda d=default: d, metadata=meta, **kw)
+        return field(default_factory=functools.partial(copy.copy, default), metadata=meta, **kw)
+    if dataclasses.is_dataclass(default) and not isinstance(default, type):  # frozen: one instance shared
+        return field(default_factory=functools.partial(_same, default), metadata=meta, **kw)
     return field(default=default, metadata=meta, **kw)
+
+
+def _same(value):
+    return value
 
 
 # --------------------------------------------------------------------------- dataclasses (schema)
@@ -1326,7 +1331,7 @@ def _nesting(text: str) -> int:
     return deepest
 
 
-class _StrictLoader(_YAML_BASE):
+class _StrictLoader(_YAML_BASE):  # type: ignore[misc,valid-type]  # the C loader when PyYAML has it
     """PyYAML's safe loader that refuses a key repeated in one mapping (YAML 1.2 requires unique keys)."""
 
     def construct_mapping(self, node, deep=False):
@@ -1426,7 +1431,7 @@ def _check_start_inside_projection(cfg: SwarmConfig) -> None:
     nominal = nominal_companion_model(*cfg.nominal_model())
     far = {k: make_follower_law(k, unguarded, dm.u_min_n, dm.u_max_n, nominal=nominal,
                                 theta0="zeros").prior_distance() for k in kinds}
-    kind = max(far, key=far.get, default=None)
+    kind = max(far, key=lambda k: far[k], default=None)
     if kind is not None and far[kind] > dm.theta_max:
         raise ConfigError([("control.dmrac.theta_max", (
             f"with theta0: zeros, the {kind} followers start {far[kind]:.4g} from the nominal matching gains in "

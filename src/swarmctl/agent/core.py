@@ -46,7 +46,8 @@ from swarmctl.failsafe import disarmed_reason, land_reason, released_reason, syn
 from swarmctl.graph import SwarmGraph
 from swarmctl.modes import FLYING_MODES, AgentMode, Event, ModeMachine
 
-__all__ = ["AgentCore", "CommandSlot", "FlightPlan", "PeerView", "make_core", "make_policy", "make_reference"]
+__all__ = ["AgentCore", "CommandSlot", "FlightPlan", "PeerView", "Reference", "make_core", "make_policy",
+           "make_reference"]
 
 #: Stopping commands, least to most severe: a pending command is replaced only by one at least as severe.
 _SEVERITY = (CommandAction.HOLD, CommandAction.LAND, CommandAction.ABORT, CommandAction.KILL)
@@ -55,6 +56,14 @@ _SEVERITY = (CommandAction.HOLD, CommandAction.LAND, CommandAction.ABORT, Comman
 SETTLE_Z_M, SETTLE_VZ_MPS = 0.15, 0.15
 #: ... for longer than this [s]: ``ready``.
 SETTLE_S = 1.0
+
+
+class Reference(Protocol):
+    """A v_z reference profile (:mod:`swarmctl.control.reference`)."""
+
+    def value(self, t_s: float) -> float:
+        """The reference [m/s] at ``t_s`` [s] from the profile start."""
+        ...
 
 
 class PeerView(Protocol):
@@ -99,8 +108,8 @@ class FlightPlan:
 
     Attributes
     ----------
-    reference : object with ``value(t_s) -> float``
-        ``v_z`` reference of the profile [m/s], ``t_s`` from the profile start.
+    reference : Reference
+        ``v_z`` reference of the profile [m/s] (``value(t_s)``, ``t_s`` from the profile start).
     duration_s : float
         Profile length [s] (ignored by an endurance flight, which repeats it).
     start_altitude_m : float
@@ -113,7 +122,7 @@ class FlightPlan:
         Repeat the profile until the role ends the flight (an endurance flight).
     """
 
-    reference: object
+    reference: Reference
     duration_s: float
     start_altitude_m: float
     loop_rate_hz: float
@@ -140,6 +149,7 @@ def make_policy(cfg: SwarmConfig, drone_id: str, solo: str | None = None, endura
         raise ValueError("solo='excite' needs an excitation, and only it")
     if solo == "excite":
         return ExcitePolicy(excitation)
+    policy: SoloPolicy | LeaderPolicy
     if solo is not None:
         policy = SoloPolicy(solo)
     elif cfg.drone(drone_id).role == "leader":
@@ -379,6 +389,7 @@ class AgentCore:
     def profile_reference(self, now_s: float, dt_s: float) -> float:
         """The leader's (or a solo drone's) reference at ``now_s`` (ends the profile at its
         duration, unless the flight is endless), with the on-board reference model advanced."""
+        assert self.profile_t0 is not None, "the profile has started"
         t = now_s - self.profile_t0
         if not self.plan.endless and t >= self.plan.duration_s:
             self.machine.fire(Event.DONE, f"profile done after {t:.1f} s")
@@ -429,8 +440,9 @@ class AgentCore:
     def _check_failsafes(self, now_s: float, st, nb_msg) -> None:
         machine = self.machine
         commands = self.commands
-        if commands.action is not None:
-            cmd, why = commands.take()
+        taken = commands.take()
+        if taken is not None:
+            cmd, why = taken
             if cmd is CommandAction.HOLD:
                 if self._held_from is None:  # a failsafe hold only ever interrupts the profile
                     self._held_from = (AgentMode.PROFILE if machine.mode == AgentMode.HOLD else machine.mode, now_s)
@@ -500,6 +512,7 @@ class AgentCore:
             self.ready_since_s = None
             self.machine.fire(Event.RESUME_COMMAND, why, to=AgentMode.CLIMB)
         else:
+            assert self.profile_t0 is not None, "a hold of the profile comes after its start"
             self.profile_t0 += now_s - since
             self.machine.fire(Event.RESUME_COMMAND, why, to=before)
 
@@ -544,5 +557,6 @@ def make_core(cfg: SwarmConfig, drone_id: str, policy, hover_thrust: float, v_re
     pc = cfg.control.position
     hold = PositionHold(pc.kp_1ps2, pc.kd_1ps, pc.ki_1ps3, math.radians(pc.max_tilt_deg)) if pc.enabled else None
     d = cfg.control.dmrac
-    return AgentCore(drone_id, policy, controllers, plan, cfg.failsafe, ReferenceModel(d.a_m, d.b_m), machine,
-                     peers, commands, position_hold=hold)
+    ref_model = ReferenceModel(np.asarray(d.a_m, dtype=float), np.asarray(d.b_m, dtype=float))
+    return AgentCore(drone_id, policy, controllers, plan, cfg.failsafe, ref_model, machine, peers, commands,
+                     position_hold=hold)

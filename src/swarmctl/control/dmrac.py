@@ -674,9 +674,12 @@ class LeaderFollowerLaw(_AdaptiveLaw):
     def reset_bias(self, u0_n: float, x1=None, r: float | None = None) -> None:
         """Set ``k_b`` so the output at state ``x1`` and reference ``r`` equals ``u0_n`` [N]; with
         neither given, at the last accepted sample's regressor (ValueError with one of them)."""
-        if (x1 is None) != (r is None):
+        if x1 is not None and r is not None:
+            super().reset_bias(u0_n, self.regressor(x1, r))
+        elif x1 is None and r is None:
+            super().reset_bias(u0_n)
+        else:
             raise ValueError("reset_bias needs both x1 and r, or neither")
-        super().reset_bias(u0_n, None if x1 is None else self.regressor(x1, r))
 
 
 class FollowerFollowerLaw(_AdaptiveLaw):
@@ -729,7 +732,9 @@ class FollowerFollowerLaw(_AdaptiveLaw):
     def reset_bias(self, u0_n: float, x2=None, x1=None, u1_n: float | None = None) -> None:
         """Set ``k_b`` so the output at ``(x2, x1, u1)`` equals ``u0_n`` [N]; with none of them given,
         at the last accepted sample's regressor (ValueError with some of them)."""
-        missing = (x2 is None, x1 is None, u1_n is None)
-        if any(missing) and not all(missing):
+        if x2 is not None and x1 is not None and u1_n is not None:
+            super().reset_bias(u0_n, self.regressor(x2, x1, u1_n))
+        elif x2 is None and x1 is None and u1_n is None:
+            super().reset_bias(u0_n)
+        else:
             raise ValueError("reset_bias needs all of x2, x1 and u1_n, or none")
-        super().reset_bias(u0_n, None if x2 is None else self.regressor(x2, x1, u1_n))

@@ -110,6 +110,7 @@ def make_follower_law(kind: str, config: AdaptiveConfig, u_min_n: float, u_max_n
         lo_lam, hi_lam = config.effectiveness_range
         est = EffectivenessEstimator(num, den, config.effectiveness_delay_s, dt_s, config.effectiveness_memory_s,
                                      lambda_min=lo_lam, lambda_max=hi_lam)
+    law: FollowerFollowerLaw | LeaderFollowerLaw
     if kind == "eq10":
         th = follower_follower_matching_gains(config, a_nom, b_nom, a_nom, b_nom)
         law = FollowerFollowerLaw(config, theta0=th if theta0 == "nominal" else None, prior=th, effectiveness=est)

@@ -178,6 +178,7 @@ class PID:
                 integral = st.integral
                 u = min(max(proportional + integral + derivative, self.u_min), self.u_max)
         elif self.anti_windup == "back_calculation":
+            assert self.k_aw_per_s is not None  # set by __post_init__
             integral += self.k_aw_per_s * dt_s * (u - u_unsat)
         st.integral = integral
         st.derivative = derivative

@@ -14,7 +14,7 @@ thrust at a given throttle scales with the square of the battery voltage (see th
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 
 __all__ = ["GRAVITY_MPS2", "ThrustMap"]
 
@@ -45,6 +45,8 @@ class ThrustMap:
     thrust_max: float = 0.95
     v_full_v: float | None = None
     v_min_v: float = 1.0
+    _hover_force_n: float = field(init=False, repr=False, compare=False)
+    _max_thrust_n: float = field(init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if not (self.mass_nominal_kg > 0.0 and math.isfinite(self.mass_nominal_kg)):

@@ -154,7 +154,7 @@ def identify(estimation: IdentData, validation: IdentData | None = None, past: i
     """
     say = progress or (lambda _msg: None)
     separate = validation is not None
-    if separate:
+    if validation is not None:
         if abs(validation.dt_s - estimation.dt_s) > 1e-9:
             raise ValueError(f"validation record sampled at {1 / validation.dt_s:g} Hz, estimation at "
                              f"{1 / estimation.dt_s:g} Hz: resample both at one rate")
