@@ -223,6 +223,7 @@ class AgentCore:
         self.hold_ne_m = hold_ne_m
         self.dt_s = 1.0 / plan.loop_rate_hz
         self._data_driven = plan.tick_on == "data"
+        self._age_received = failsafe.neighbour_age == "received"  # else the sender's stamp counts too
         self._grace_ticks = 2 * plan.loop_rate_hz  # 2 s: PX4's first reports may lag the arming
         self.z_hold_m = -abs(plan.start_altitude_m)
         self.ticks = 0
@@ -314,8 +315,7 @@ class AgentCore:
             if latest is not None:
                 nb_msg, rx_age = latest
                 self.nb_rx_age_s = rx_age
-                self.nb_age_s = (rx_age if self.failsafe.neighbour_age == "received"
-                                 else max(rx_age, wall_s - nb_msg.t_s))
+                self.nb_age_s = rx_age if self._age_received else max(rx_age, wall_s - nb_msg.t_s)
                 if nb_msg.mode == AgentMode.READY:
                     self._nb_hover_u_n = nb_msg.u_n
             else:

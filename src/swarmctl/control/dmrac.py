@@ -239,6 +239,10 @@ class ReferenceModel:
         a_rows, b_list = last[1], last[2]
         x = x_m.tolist() if type(x_m) is np.ndarray and x_m.ndim == 1 else np.asarray(x_m, dtype=float).ravel().tolist()
         r = float(r)
+        if len(x) == 2 and len(a_rows) == 2:  # the companion form: the loop below, unrolled
+            (a00, a01), (a10, a11) = a_rows
+            x0, x1 = x
+            return np.array((0.0 + a00 * x0 + a01 * x1 + b_list[0] * r, 0.0 + a10 * x0 + a11 * x1 + b_list[1] * r))
         out = []
         for row, b_i in zip(a_rows, b_list, strict=True):
             acc = 0.0
@@ -487,12 +491,12 @@ class _AdaptiveLaw:
         finiteness checks); the dot products are summed in index order.
         """
         est = self.effectiveness
-        if est is not None:
-            self._schedule(est.value)
+        if est is None:
+            return self._gradient_step(phi, e0, e1, dt_s)
+        self._schedule(est.value)
         u = self._gradient_step(phi, e0, e1, dt_s)
-        if est is not None:
-            self._delta = [t_i - b_i for t_i, b_i in zip(self.theta.tolist()[:-1], self._scheduled, strict=False)]
-            est.update(u, vz_mps)
+        self._delta = [t_i - b_i for t_i, b_i in zip(self.theta.tolist()[:-1], self._scheduled, strict=False)]
+        est.update(u, vz_mps)
         return u
 
     def _schedule(self, lam: float) -> None:

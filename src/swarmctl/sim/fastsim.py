@@ -205,12 +205,21 @@ class _Vehicle:
 
 
 class _Status:
-    """A drone's retained status as the bus would give it: its mode, online."""
+    """A drone's retained status as the bus would give it: its mode now, online."""
 
-    __slots__ = ("mode", "online", "reason")
+    __slots__ = ("_machine",)
+    online = True
 
-    def __init__(self, mode: AgentMode, reason: str) -> None:
-        self.mode, self.reason, self.online = mode, reason, True
+    def __init__(self, machine: ModeMachine) -> None:
+        self._machine = machine
+
+    @property
+    def mode(self) -> AgentMode:
+        return self._machine.mode
+
+    @property
+    def reason(self) -> str:
+        return self._machine.reason
 
 
 class _Peers:
@@ -223,7 +232,7 @@ class _Peers:
         self.dt_s = dt_s
         self.k = 0
         self.queues: dict[str, deque] = {}
-        self.machines: dict[str, ModeMachine] = {}
+        self.statuses: dict[str, _Status] = {}
 
     def publish(self, drone: str, msg) -> None:
         self.queues[drone].append((msg, self.k))
@@ -239,8 +248,7 @@ class _Peers:
         return msg, (due - k) * self.dt_s
 
     def status_of(self, drone: str):
-        m = self.machines.get(drone)
-        return None if m is None else _Status(m.mode, m.reason)
+        return self.statuses.get(drone)
 
 
 def _policy(d: SimDrone, graph: SwarmGraph, followers: list[str], endurance: EnduranceLimits | None,
@@ -352,7 +360,7 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
         sims[d.id] = _Drone(d, _policy(d, graph, followers, endurance, controller.follower_law), controller, plan,
                             failsafe, peers, clock, battery, plant_substep_s, takeoff)
         peers.queues[d.id] = deque()
-        peers.machines[d.id] = sims[d.id].machine
+        peers.statuses[d.id] = _Status(sims[d.id].machine)
     n = round((max_wait_s + duration_s + 2.0) * loop_rate_hz)
     nd = len(ids)
     names = ("z", "vz", "az", "vz_measured", "u", "thrust_norm", "xm_vz", "battery_v", "battery_current_a",
