@@ -101,3 +101,23 @@ def test_the_composite_law_schedules_its_gains_on_the_estimate():
     assert law.theta[-1] == pytest.approx(-0.2)
     gradient = make_follower_law("eq6a", AdaptiveConfig.second_order(10.0, 0.8, gamma=0.0), -4.0, 4.0)
     assert gradient.effectiveness is None and gradient.effectiveness_value == 1.0
+
+
+@pytest.mark.parametrize(("num", "den"), [(PAPER_VZ_NUM, PAPER_VZ_DEN), ([19.7], [1.0, 20.97, 19.4]),
+                                          ([2.0, 3.0], [1.0, 4.0, 5.0]), ([1.0, 2.0, 3.0], [2.0, 4.0, 5.0]),
+                                          ([3.0], [1.0, 2.0])])
+def test_the_prediction_model_is_scipys_zoh_of_the_transfer_function(num, den):
+    from swarmctl.control.effectiveness import _zoh_realization
+
+    want = signal.cont2discrete(signal.tf2ss(num, den), DT, method="zoh")[:4]
+    got = _zoh_realization(num, den, DT)
+    for w, g in zip(want, got, strict=True):
+        np.testing.assert_allclose(np.ravel(g), np.ravel(w), rtol=1e-12, atol=1e-15)
+
+
+def test_an_improper_or_static_model_is_refused():
+    from swarmctl.control.effectiveness import _zoh_realization
+
+    for num, den in (([1.0, 2.0, 3.0], [1.0, 2.0]), ([1.0], [2.0])):
+        with pytest.raises(ValueError, match="proper transfer function"):
+            _zoh_realization(num, den, DT)

@@ -38,7 +38,7 @@ from __future__ import annotations
 import math
 
 import numpy as np
-from scipy import signal
+from scipy import linalg
 
 __all__ = ["EffectivenessEstimator"]
 
@@ -79,11 +79,11 @@ class EffectivenessEstimator:
             raise ValueError("need dt_s, memory_s > 0, delay_s >= 0 and 0 < w_lo < w_hi")
         if not 0 < lambda_min <= 1.0 <= lambda_max:
             raise ValueError(f"need 0 < lambda_min <= 1 <= lambda_max, got {lambda_min}, {lambda_max}")
-        a, b, c, d, _ = signal.cont2discrete(signal.tf2ss(num, den), dt_s, method="zoh")
+        a, b, c, d = _zoh_realization(num, den, dt_s)
         self._a = a.tolist()
-        self._b = b.ravel().tolist()
-        self._c = c.ravel().tolist()
-        self._d = float(np.asarray(d).ravel()[0])
+        self._b = b.tolist()
+        self._c = c.tolist()
+        self._d = d
         self._n = len(self._b)
         self._x = [0.0] * self._n
         self._delay = [0.0] * round(delay_s / dt_s)
@@ -139,3 +139,28 @@ class EffectivenessEstimator:
         if self.energy >= self.min_energy:
             self.value = min(max(math.sqrt(self._num / self.energy), self.lambda_min), self.lambda_max)
         return self.value
+
+
+def _zoh_realization(num, den, dt_s: float) -> tuple[np.ndarray, np.ndarray, np.ndarray, float]:
+    """``(A, B, C, D)`` of the ZOH sample (period ``dt_s`` [s]) of the proper ``num / den``
+    (highest power first) in controllable canonical form: ``A`` shape (n, n), ``B`` and ``C`` (n,).
+
+    SciPy's ``tf2ss`` then ``cont2discrete(method='zoh')``, written out: ``scipy.signal`` costs an
+    agent ~1.3 s of import and ~47 MB for this one call at construction.
+    """
+    den_a = np.trim_zeros(np.atleast_1d(np.asarray(den, dtype=float)), "f")
+    num_a = np.trim_zeros(np.atleast_1d(np.asarray(num, dtype=float)), "f")
+    n = den_a.size - 1
+    if n < 1 or num_a.size > den_a.size:
+        raise ValueError(f"need a proper transfer function of order >= 1, got num {num!r}, den {den!r}")
+    num_a, den_a = num_a / den_a[0], den_a / den_a[0]
+    num_a = np.concatenate([np.zeros(den_a.size - num_a.size), num_a])
+    d = float(num_a[0])
+    a_c = np.zeros((n, n))
+    a_c[0] = -den_a[1:]
+    a_c[1:, :-1] = np.eye(n - 1)
+    big = np.zeros((n + 1, n + 1))
+    big[:n, :n] = a_c * dt_s
+    big[0, n] = dt_s  # B_c = e_1
+    e = linalg.expm(big)
+    return e[:n, :n].copy(), e[:n, n].copy(), num_a[1:] - d * den_a[1:], d
