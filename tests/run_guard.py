@@ -36,7 +36,8 @@ its ``signal`` method raises in the main thread at the bound. What this module a
 6. **The process exits.** A thread left blocked (an executor thread in a MAVSDK call) keeps Python
    from exiting after pytest is done; :data:`EXIT_GRACE_S` after the end, the process exits anyway,
    with pytest's exit status, after naming the threads (not a pytest-xdist worker: the controller
-   ends those that do not exit).
+   ends those that do not exit; not when pytest runs inside another program, as mutmut's
+   ``pytest.main``, which goes on after it).
 """
 
 from __future__ import annotations
@@ -74,7 +75,7 @@ EXIT_WAIT_S = 3.0
 #: Seconds the leftover tasks of an async test get, cancelled again and again, before its loop closes.
 TASK_SWEEP_S = 20.0
 #: Seconds after pytest is done before a process that has not exited is ended.
-EXIT_GRACE_S = 30.0
+EXIT_GRACE_S = float(os.environ.get("SWARMCTL_TEST_EXIT_GRACE_S", "30"))
 
 _INTERACTING = pytest.StashKey[bool]()  # inside pytest_exception_interact
 _OWN_LOG = pytest.StashKey[str]()  # the controller's report file
@@ -418,6 +419,12 @@ def pytest_sessionfinish(session, exitstatus) -> None:
              + "".join(f"    {d}\n" for d in ended))
 
 
+def _pytest_is_the_program() -> bool:
+    """pytest is this process's program (``pytest``, ``python -m pytest``), not called by another's."""
+    prog = Path(sys.argv[0]) if sys.argv and sys.argv[0] else None
+    return prog is not None and (prog.name in ("pytest", "py.test") or prog.parent.name == "pytest")
+
+
 def pytest_terminal_summary(terminalreporter, config) -> None:
     path = config.stash.get(_OWN_LOG, None)
     if path is None or not os.path.exists(path):
@@ -434,6 +441,8 @@ def pytest_unconfigure(config) -> None:
         with contextlib.suppress(OSError):
             os.unlink(path)
     if hasattr(config, "workerinput"):  # a worker lives on until the controller is done (it ends them)
+        return
+    if not _pytest_is_the_program():  # a host (mutmut) calls pytest.main and goes on: its life is its own
         return
     status = config.stash.get(_EXIT, 1)
 

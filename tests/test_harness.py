@@ -121,3 +121,23 @@ def test_a_hang_no_signal_can_end_is_ended_by_the_watchdog(tmp_path, request):
     assert "ended: " in out and "mosquitto" in out and "swarmctl.cli sim" in out, out[-4000:]
     assert wall_s <= 15 + OVER_BOUND_S + 15, wall_s  # + the inner pytest's start and its worker's replacement
     assert_nothing_left(record, out, request.node.nodeid)
+
+
+@pytest.mark.flaky(reruns=0)
+def test_a_program_that_runs_pytest_inside_it_is_not_ended_after(tmp_path):
+    """The exit guard ends a *pytest* process that does not exit; a program calling ``pytest.main``
+    (mutmut runs every mutant's tests so) goes on after it. Before, mutmut's process was ended 30 s
+    after its first test run, 94 of 810 mutants in."""
+    record = tmp_path / "record.json"
+    record.write_text("{}")
+    host = (
+        "import sys, time, pytest\n"
+        f"code = pytest.main(['-q', '-p', 'no:cacheprovider', '-o', 'python_files=case_*.py', {str(CASES)!r},\n"
+        f"                    '-k', 'test_the_suite_goes_on', '--basetemp={tmp_path / 'inner'}'])\n"
+        "time.sleep(3.0)\n"
+        "print('host still running after pytest', int(code))\n")
+    env = {**os.environ, "HARNESS_RECORD": str(record), "SWARMCTL_TEST_EXIT_GRACE_S": "0.5"}
+    proc = subprocess.run([sys.executable, "-c", host], capture_output=True, text=True, env=env, timeout=120,
+                          cwd=Path(__file__).parent.parent)
+    assert "host still running after pytest 0" in proc.stdout, (proc.stdout[-3000:], proc.stderr[-3000:])
+    assert "has not exited" not in proc.stderr
