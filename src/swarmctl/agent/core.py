@@ -41,7 +41,7 @@ from swarmctl.config import FailsafeConfig, SwarmConfig
 from swarmctl.control.dmrac import ReferenceModel
 from swarmctl.control.followers import start_follower_law
 from swarmctl.control.horizontal import PositionHold, tilt_cosine
-from swarmctl.control.reference import PRBS, SquareWave
+from swarmctl.control.reference import PRBS, Repeated, SquareWave
 from swarmctl.failsafe import disarmed_reason, land_reason, released_reason, sync_mean_square
 from swarmctl.graph import SwarmGraph
 from swarmctl.modes import FLYING_MODES, AgentMode, Event, ModeMachine
@@ -134,8 +134,9 @@ def make_reference(cfg: SwarmConfig, endless: bool = False):
     """The v_z reference of the profile (NED; it starts by climbing: negative v_z first)."""
     p = cfg.profile
     duration = math.inf if endless else p.duration_s
-    if p.kind == "prbs":
-        return PRBS(amplitude=p.amplitude_mps, clock_period_s=p.period_s, duration_s=duration)
+    if p.kind == "prbs":  # a finite sequence: an endless flight repeats it
+        prbs = PRBS(amplitude=p.amplitude_mps, clock_period_s=p.period_s, duration_s=p.duration_s)
+        return Repeated(prbs, p.duration_s) if endless else prbs
     if p.kind == "steps":  # one up-step then one down-step of the amplitude
         return SquareWave(amplitude_mps=-p.amplitude_mps, period_s=p.duration_s, duration_s=duration)
     return SquareWave(amplitude_mps=-p.amplitude_mps, period_s=p.period_s, duration_s=duration)

@@ -14,7 +14,7 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-__all__ = ["PRBS", "Constant", "Multisine", "SquareWave", "Steps"]
+__all__ = ["PRBS", "Constant", "Multisine", "Repeated", "SquareWave", "Steps"]
 
 
 def _inside(t_s: float, duration_s: float) -> bool:
@@ -219,3 +219,33 @@ class Multisine:
         if not _inside(t_s, self.duration_s):
             return 0.0
         return self.offset + self.amplitude * float(self._sum(np.array([t_s]))[0]) / self._peak
+
+
+@dataclass(frozen=True)
+class Repeated:
+    """A finite reference repeated every ``period_s`` [s] for ``duration_s`` [s] (an endless flight of
+    a PRBS: the endurance experiment repeats the profile until the battery ends it).
+
+    Attributes
+    ----------
+    inner : object with ``value(t_s) -> float``
+        The reference of one repetition, ``t_s`` from its start.
+    period_s : float
+        Length of one repetition [s].
+    duration_s : float
+        Active time [s] (``inf``: for ever).
+    """
+
+    inner: object
+    period_s: float
+    duration_s: float = math.inf
+
+    def __post_init__(self) -> None:
+        if not (self.period_s > 0.0 and math.isfinite(self.period_s)):
+            raise ValueError(f"Repeated.period_s must be finite and > 0, got {self.period_s!r}")
+
+    def value(self, t_s: float) -> float:
+        """Reference at time ``t_s`` [s]."""
+        if not _inside(t_s, self.duration_s):
+            return 0.0
+        return self.inner.value(math.fmod(t_s, self.period_s))  # type: ignore[attr-defined]
