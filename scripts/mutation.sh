@@ -51,8 +51,8 @@ MODULES=(
   "thrust|src/swarmctl/control/thrust.py|tests/test_thrust.py||"
   "estimator|src/swarmctl/control/estimator.py|tests/test_estimator.py||"
   "failsafe|src/swarmctl/failsafe.py|tests/test_failsafe.py||"
-  "agent_core|src/swarmctl/agent/core.py|tests/test_agent_core.py tests/test_agent_tick.py tests/test_agent_failsafes.py tests/test_fastsim.py||"
-  "agent_policies|src/swarmctl/agent/policies.py|tests/test_agent_core.py tests/test_agent_tick.py tests/test_agent_failsafes.py tests/test_fastsim.py||"
+  "agent_core|src/swarmctl/agent/core.py|tests/test_agent_core.py tests/test_agent_tick.py tests/test_agent_failsafes.py tests/test_fastsim.py tests/test_fastsim_roles.py||"
+  "agent_policies|src/swarmctl/agent/policies.py|tests/test_agent_core.py tests/test_agent_tick.py tests/test_agent_failsafes.py tests/test_fastsim.py tests/test_fastsim_roles.py||"
   "go|src/swarmctl/go.py|tests/test_go.py|swarmctl.go.x_go_when_ready* swarmctl.go.x_modes_of*|"
 )
 
