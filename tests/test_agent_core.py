@@ -241,3 +241,57 @@ def test_a_stop_supersedes_a_resume_sent_before_it():
     slot.resume = "ground"
     slot.stop(CommandAction.HOLD, "ground")
     assert slot.resume is None and slot.action is CommandAction.HOLD
+
+
+# ------------------------------------------------------------------ the leader's start
+
+
+class _Statuses:
+    def __init__(self, modes):
+        self.modes = modes
+
+    def latest(self, drone):
+        return None
+
+    def status_of(self, drone):
+        mode = self.modes.get(drone)
+        return None if mode is None else type("S", (), {"mode": mode, "online": True, "reason": ""})()
+
+
+def _hover_until_profile(core, limit_s=40.0):
+    """Tick ``core`` on a vehicle hovering still at its start altitude until the profile starts; the
+    time it started [s] and why."""
+    from swarmctl.modes import Event
+
+    for event in (Event.START, Event.CONNECTED, Event.ARMING, Event.ARMED):
+        core.machine.fire(event, "test")
+    for k in range(1, round(limit_s / core.dt_s)):
+        now = k * core.dt_s
+        st = VehicleState(pv_time_s=now, z_m=core.z_hold_m, vz_mps=0.0, north_m=0.0, east_m=0.0, vn_mps=0.0,
+                          ve_mps=0.0, flight_mode="OFFBOARD", offboard_seen_s=now, armed=True, armed_seen_s=now,
+                          landed_state="IN_AIR")
+        core.tick(now, now, st, now, core.dt_s)
+        if core.mode == AgentMode.PROFILE:
+            return now, core.reason
+    return None, core.reason
+
+
+def _leader(tmp_path, modes):
+    cfg = chain(tmp_path)
+    return make_core(cfg, "leader", make_policy(cfg, "leader"), 0.5, None, ModeMachine(lambda: 0.0),
+                     _Statuses(modes), CommandSlot())
+
+
+def test_the_leader_starts_as_soon_as_every_follower_is_ready(tmp_path):
+    t, why = _hover_until_profile(_leader(tmp_path, {"f1": AgentMode.READY, "f2": AgentMode.HOLD}))
+    assert why == "all followers ready" and t is not None and t < 3.0  # settled for SETTLE_S, then at once
+
+
+def test_the_leader_waits_for_followers_then_starts_without_them_and_says_so(tmp_path):
+    from swarmctl.agent.policies import LEADER_WAIT_S
+
+    t, why = _hover_until_profile(_leader(tmp_path, {"f1": AgentMode.READY, "f2": AgentMode.CLIMB}))
+    assert why.startswith(f"followers not ready after {LEADER_WAIT_S:g} s: ") and "'f2': <AgentMode.CLIMB" in why, why
+    assert LEADER_WAIT_S < t < LEADER_WAIT_S + 3.0
+    t, why = _hover_until_profile(_leader(tmp_path, {"f1": AgentMode.READY}))  # f2 never heard
+    assert "'f2': 'unknown'" in why and LEADER_WAIT_S < t < LEADER_WAIT_S + 3.0
