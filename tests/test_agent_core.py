@@ -295,3 +295,36 @@ def test_the_leader_waits_for_followers_then_starts_without_them_and_says_so(tmp
     assert LEADER_WAIT_S < t < LEADER_WAIT_S + 3.0
     t, why = _hover_until_profile(_leader(tmp_path, {"f1": AgentMode.READY}))  # f2 never heard
     assert "'f2': 'unknown'" in why and LEADER_WAIT_S < t < LEADER_WAIT_S + 3.0
+
+
+def test_the_identification_flight_adds_its_excitation_to_the_altitude_hold_then_ends(tmp_path):
+    from swarmctl.modes import Event
+
+    cfg = chain(tmp_path)
+    prbs = PRBS(amplitude=0.4, clock_period_s=0.2, duration_s=3.0, seed=5)
+    core = make_core(cfg, "leader", make_policy(cfg, "leader", solo="excite", excitation=prbs), 0.5, None,
+                     ModeMachine(lambda: 0.0), _NoPeers(), CommandSlot())
+    for event in (Event.START, Event.CONNECTED, Event.ARMING, Event.ARMED):
+        core.machine.fire(event, "test")
+    seen, t0, ended = [], None, None
+    for k in range(1, 500):
+        now = k * core.dt_s
+        st = VehicleState(pv_time_s=now, z_m=core.z_hold_m + 0.01, vz_mps=0.0, north_m=0.0, east_m=0.0,
+                          vn_mps=0.0, ve_mps=0.0, flight_mode="OFFBOARD", offboard_seen_s=now, armed=True,
+                          armed_seen_s=now, landed_state="IN_AIR")
+        before = core.mode
+        core.tick(now, now, st, now, core.dt_s)
+        if core.mode == AgentMode.EXCITE and before != AgentMode.EXCITE:
+            t0 = now
+            assert core.reason == "injecting the excitation on F_z for 3 s"
+        elif core.mode == AgentMode.EXCITE:
+            seen.append((core.exc_n, prbs.value(now - t0), core.u_n, core.vz_ref))
+        elif t0 is not None:
+            ended = (now - t0, core.reason)
+            break
+    assert seen and all(exc == want for exc, want, _u, _r in seen)
+    assert {abs(exc) for exc, *_ in seen} == {0.4}
+    # the hold below the excitation: 1 cm low, it asks to climb (NED: u < 0 is more thrust)
+    assert all(math.isfinite(r) and r < 0.0 for *_, r in seen)
+    assert ended is not None and ended[1].startswith("excitation done after 3.0 s"), ended
+    assert ended[0] == pytest.approx(3.0, abs=2 * core.dt_s)
