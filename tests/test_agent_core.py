@@ -328,3 +328,34 @@ def test_the_identification_flight_adds_its_excitation_to_the_altitude_hold_then
     assert all(math.isfinite(r) and r < 0.0 for *_, r in seen)
     assert ended is not None and ended[1].startswith("excitation done after 3.0 s"), ended
     assert ended[0] == pytest.approx(3.0, abs=2 * core.dt_s)
+
+
+def test_the_excitation_is_added_to_the_force_of_the_hold(tmp_path):
+    """Two identification cores on the same telemetry, one with a zero excitation: their forces
+    differ by the excitation, sign included."""
+    from swarmctl.modes import Event
+
+    cfg = chain(tmp_path)
+    cores = []
+    for amplitude in (0.4, 0.0):
+        prbs = PRBS(amplitude=amplitude, clock_period_s=0.2, duration_s=3.0, seed=5)
+        core = make_core(cfg, "leader", make_policy(cfg, "leader", solo="excite", excitation=prbs), 0.5, None,
+                         ModeMachine(lambda: 0.0), _NoPeers(), CommandSlot())
+        for event in (Event.START, Event.CONNECTED, Event.ARMING, Event.ARMED):
+            core.machine.fire(event, "test")
+        cores.append(core)
+    diffs = []
+    for k in range(1, 200):
+        now = k * cores[0].dt_s
+        vz = 0.05 * math.sin(now)
+        st = VehicleState(pv_time_s=now, z_m=cores[0].z_hold_m + 0.01, vz_mps=vz, north_m=0.0, east_m=0.0,
+                          vn_mps=0.0, ve_mps=0.0, flight_mode="OFFBOARD", offboard_seen_s=now, armed=True,
+                          armed_seen_s=now, landed_state="IN_AIR")
+        for core in cores:
+            core.tick(now, now, st, now, core.dt_s)
+        if cores[0].mode == AgentMode.EXCITE:
+            diffs.append((cores[0].u_n - cores[1].u_n, cores[0].exc_n))
+    diffs = diffs[1:]  # the tick that enters the excitation flies the hold alone
+    assert len(diffs) > 50 and {abs(e) for _d, e in diffs} == {0.4}
+    for d, e in diffs:
+        assert d == pytest.approx(e, abs=1e-12)

@@ -58,12 +58,15 @@ def test_an_endurance_flight_ends_at_critical_battery():
     assert when - res.profile_start_s > 8.0  # the profile repeats past its one period of 4 s
 
 
-def test_an_endurance_flight_ends_at_its_cap():
-    res = simulate([SimDrone("S", "leader", solo_law="pid")], CTRL, WAVE, duration_s=9.0,
-                   battery=BatteryParams(), endurance=EnduranceLimits(max_duration_s=9.0))
+@pytest.mark.parametrize("law", ["pid", "mrac"])
+def test_an_endurance_flight_that_tracks_ends_at_its_cap(law):
+    """Half periods of 5 s, longer than the tracking rule's 3 s: a drone that tracks its reference
+    model within 0.3 m/s flies to the cap (an error measured on the wrong terms would end it)."""
+    res = simulate([SimDrone("S", "leader", solo_law=law)], CTRL, SquareWave(0.3, 10.0), duration_s=21.0,
+                   battery=BatteryParams(), endurance=EnduranceLimits(max_duration_s=21.0))
     when, why = res.ended["S"]
-    assert why == "endurance cap of 9 s reached", why
-    assert when == pytest.approx(res.profile_start_s + 9.0, abs=0.05)
+    assert why == "endurance cap of 21 s reached", why
+    assert when == pytest.approx(res.profile_start_s + 21.0, abs=0.05)
 
 
 def test_an_endurance_flight_ends_when_it_stops_tracking_its_reference_model():
