@@ -359,3 +359,75 @@ def test_the_excitation_is_added_to_the_force_of_the_hold(tmp_path):
     assert len(diffs) > 50 and {abs(e) for _d, e in diffs} == {0.4}
     for d, e in diffs:
         assert d == pytest.approx(e, abs=1e-12)
+
+
+# ------------------------------------------------------------------ the tick's setpoint
+
+
+def _armed(core):
+    from swarmctl.modes import Event
+
+    for event in (Event.START, Event.CONNECTED, Event.ARMING, Event.ARMED):
+        core.machine.fire(event, "test")
+    return core
+
+
+def _state(now, core, **kw):
+    base = dict(pv_time_s=now, z_m=core.z_hold_m, vz_mps=0.0, north_m=0.0, east_m=0.0, vn_mps=0.0, ve_mps=0.0,
+                flight_mode="OFFBOARD", offboard_seen_s=now, armed=True, armed_seen_s=now, landed_state="IN_AIR")
+    return VehicleState(**{**base, **kw})
+
+
+def test_the_thrust_is_compensated_for_the_battery_sag_measured_against_the_rest_voltage(tmp_path):
+    cfg = chain(tmp_path)
+    sagging, ideal = _armed(core_of(cfg, "leader", v_ref=12.6)), _armed(core_of(cfg, "leader", v_ref=12.6))
+    for k in range(1, 20):
+        now = k * sagging.dt_s
+        sagging.tick(now, now, _state(now, sagging, battery_v=11.0), now, sagging.dt_s)
+        ideal.tick(now, now, _state(now, ideal), now, ideal.dt_s)  # no voltage reported: no compensation
+        assert sagging.u_n == ideal.u_n
+        assert sagging.thrust == pytest.approx(ideal.thrust * (12.6 / 11.0) ** 2, rel=1e-12)
+    assert sagging.ticks == ideal.ticks == 19
+
+
+def test_a_tilted_setpoint_gets_the_thrust_that_keeps_the_vertical_force(tmp_path):
+    """The position hold tilts the drone back to its take-off point; the thrust is divided by
+    cos(roll) cos(pitch) so that the vertical laws' force is what reaches the vertical."""
+    from swarmctl.control.horizontal import tilt_cosine
+
+    def off(data):
+        data.setdefault("control", {}).setdefault("position", {})["enabled"] = False
+
+    (tmp_path / "off").mkdir()
+    held, level = _armed(core_of(chain(tmp_path), "leader")), _armed(core_of(chain(tmp_path / "off", off), "leader"))
+    held.hold_ne_m = level.hold_ne_m = (0.0, 0.0)
+    tilted = 0
+    for k in range(1, 40):
+        now = k * held.dt_s
+        for core in (held, level):
+            core.tick(now, now, _state(now, core, north_m=0.4, east_m=-0.3), now, core.dt_s)
+        assert level.roll_deg == level.pitch_deg == 0.0 and held.u_n == level.u_n
+        cos = tilt_cosine(math.radians(held.roll_deg), math.radians(held.pitch_deg))
+        assert held.thrust == pytest.approx(min(level.thrust / cos, 0.95), rel=1e-12)
+        tilted += held.roll_deg != 0.0 and held.pitch_deg != 0.0
+    assert tilted > 30
+
+
+def test_a_commanded_hold_of_the_profile_broadcasts_no_reference(tmp_path):
+    """A follower's feed-forward must not track a frozen step: in a hold the state says r = 0."""
+    core = _armed(_leader(tmp_path, {"f1": AgentMode.READY, "f2": AgentMode.READY}))
+    k = 0
+    while core.mode != AgentMode.PROFILE:
+        k += 1
+        now = k * core.dt_s
+        core.tick(now, now, _state(now, core), now, core.dt_s)
+    for _ in range(30):  # into the profile's first (climbing) step
+        k += 1
+        now = k * core.dt_s
+        msg = core.tick(now, now, _state(now, core), now, core.dt_s)
+    assert msg.r_mps != 0.0 and core.vz_ref == msg.r_mps
+    core.commands.stop(CommandAction.HOLD, "test")
+    k += 1
+    now = k * core.dt_s
+    msg = core.tick(now, now, _state(now, core), now, core.dt_s)
+    assert core.mode == AgentMode.HOLD and msg.r_mps == 0.0 and core.vz_ref == 0.0
