@@ -26,7 +26,7 @@ from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction
 from swarmctl.config import load_swarm
 from swarmctl.control.reference import PRBS, Repeated, SquareWave
 from swarmctl.log_schema import log_columns
-from swarmctl.modes import AgentMode, ModeMachine
+from swarmctl.modes import AgentMode, Event, ModeMachine
 from swarmctl.vehicle_state import VehicleState
 
 
@@ -45,6 +45,18 @@ def chain(tmp_path, edit=None):
 def core_of(cfg, drone_id, hover=0.42, v_ref=12.3, **kw):
     return make_core(cfg, drone_id, make_policy(cfg, drone_id, **kw), hover, v_ref, ModeMachine(lambda: 0.0),
                      _NoPeers(), CommandSlot())
+
+
+def _armed(core):
+    for event in (Event.START, Event.CONNECTED, Event.ARMING, Event.ARMED):
+        core.machine.fire(event, "test")
+    return core
+
+
+def _state(now, core, **kw):
+    base = dict(pv_time_s=now, z_m=core.z_hold_m, vz_mps=0.0, north_m=0.0, east_m=0.0, vn_mps=0.0, ve_mps=0.0,
+                flight_mode="OFFBOARD", offboard_seen_s=now, armed=True, armed_seen_s=now, landed_state="IN_AIR")
+    return VehicleState(**{**base, **kw})
 
 
 # ------------------------------------------------------------------ make_reference
@@ -261,16 +273,10 @@ class _Statuses:
 def _hover_until_profile(core, limit_s=40.0):
     """Tick ``core`` on a vehicle hovering still at its start altitude until the profile starts; the
     time it started [s] and why."""
-    from swarmctl.modes import Event
-
-    for event in (Event.START, Event.CONNECTED, Event.ARMING, Event.ARMED):
-        core.machine.fire(event, "test")
+    _armed(core)
     for k in range(1, round(limit_s / core.dt_s)):
         now = k * core.dt_s
-        st = VehicleState(pv_time_s=now, z_m=core.z_hold_m, vz_mps=0.0, north_m=0.0, east_m=0.0, vn_mps=0.0,
-                          ve_mps=0.0, flight_mode="OFFBOARD", offboard_seen_s=now, armed=True, armed_seen_s=now,
-                          landed_state="IN_AIR")
-        core.tick(now, now, st, now, core.dt_s)
+        core.tick(now, now, _state(now, core), now, core.dt_s)
         if core.mode == AgentMode.PROFILE:
             return now, core.reason
     return None, core.reason
@@ -298,20 +304,15 @@ def test_the_leader_waits_for_followers_then_starts_without_them_and_says_so(tmp
 
 
 def test_the_identification_flight_adds_its_excitation_to_the_altitude_hold_then_ends(tmp_path):
-    from swarmctl.modes import Event
-
     cfg = chain(tmp_path)
     prbs = PRBS(amplitude=0.4, clock_period_s=0.2, duration_s=3.0, seed=5)
     core = make_core(cfg, "leader", make_policy(cfg, "leader", solo="excite", excitation=prbs), 0.5, None,
                      ModeMachine(lambda: 0.0), _NoPeers(), CommandSlot())
-    for event in (Event.START, Event.CONNECTED, Event.ARMING, Event.ARMED):
-        core.machine.fire(event, "test")
+    _armed(core)
     seen, t0, ended = [], None, None
     for k in range(1, 500):
         now = k * core.dt_s
-        st = VehicleState(pv_time_s=now, z_m=core.z_hold_m + 0.01, vz_mps=0.0, north_m=0.0, east_m=0.0,
-                          vn_mps=0.0, ve_mps=0.0, flight_mode="OFFBOARD", offboard_seen_s=now, armed=True,
-                          armed_seen_s=now, landed_state="IN_AIR")
+        st = _state(now, core, z_m=core.z_hold_m + 0.01)
         before = core.mode
         core.tick(now, now, st, now, core.dt_s)
         if core.mode == AgentMode.EXCITE and before != AgentMode.EXCITE:
@@ -333,24 +334,17 @@ def test_the_identification_flight_adds_its_excitation_to_the_altitude_hold_then
 def test_the_excitation_is_added_to_the_force_of_the_hold(tmp_path):
     """Two identification cores on the same telemetry, one with a zero excitation: their forces
     differ by the excitation, sign included."""
-    from swarmctl.modes import Event
-
     cfg = chain(tmp_path)
     cores = []
     for amplitude in (0.4, 0.0):
         prbs = PRBS(amplitude=amplitude, clock_period_s=0.2, duration_s=3.0, seed=5)
-        core = make_core(cfg, "leader", make_policy(cfg, "leader", solo="excite", excitation=prbs), 0.5, None,
-                         ModeMachine(lambda: 0.0), _NoPeers(), CommandSlot())
-        for event in (Event.START, Event.CONNECTED, Event.ARMING, Event.ARMED):
-            core.machine.fire(event, "test")
-        cores.append(core)
+        cores.append(_armed(make_core(cfg, "leader", make_policy(cfg, "leader", solo="excite", excitation=prbs),
+                                      0.5, None, ModeMachine(lambda: 0.0), _NoPeers(), CommandSlot())))
     diffs = []
     for k in range(1, 200):
         now = k * cores[0].dt_s
         vz = 0.05 * math.sin(now)
-        st = VehicleState(pv_time_s=now, z_m=cores[0].z_hold_m + 0.01, vz_mps=vz, north_m=0.0, east_m=0.0,
-                          vn_mps=0.0, ve_mps=0.0, flight_mode="OFFBOARD", offboard_seen_s=now, armed=True,
-                          armed_seen_s=now, landed_state="IN_AIR")
+        st = _state(now, cores[0], z_m=cores[0].z_hold_m + 0.01, vz_mps=vz)
         for core in cores:
             core.tick(now, now, st, now, core.dt_s)
         if cores[0].mode == AgentMode.EXCITE:
@@ -362,20 +356,6 @@ def test_the_excitation_is_added_to_the_force_of_the_hold(tmp_path):
 
 
 # ------------------------------------------------------------------ the tick's setpoint
-
-
-def _armed(core):
-    from swarmctl.modes import Event
-
-    for event in (Event.START, Event.CONNECTED, Event.ARMING, Event.ARMED):
-        core.machine.fire(event, "test")
-    return core
-
-
-def _state(now, core, **kw):
-    base = dict(pv_time_s=now, z_m=core.z_hold_m, vz_mps=0.0, north_m=0.0, east_m=0.0, vn_mps=0.0, ve_mps=0.0,
-                flight_mode="OFFBOARD", offboard_seen_s=now, armed=True, armed_seen_s=now, landed_state="IN_AIR")
-    return VehicleState(**{**base, **kw})
 
 
 def test_the_thrust_is_compensated_for_the_battery_sag_measured_against_the_rest_voltage(tmp_path):

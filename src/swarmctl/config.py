@@ -837,7 +837,6 @@ class SwarmConfig:
             The model file is missing or malformed, a coefficient is not a finite number, or the
             model is not of second order (the companion form of ``x = [v_z, a_z]`` needs two poles).
         """
-
         spec = self.control.dmrac.nominal_model
         key = "control.dmrac.nominal_model"
         if not spec:
@@ -1146,7 +1145,6 @@ def _check_swarm(loader: _Loader, raw: dict, cfg_kwargs: dict) -> None:
     broker = cfg_kwargs.get("broker")
     security = cfg_kwargs.get("security", SecurityConfig())
     if isinstance(broker, str) and broker:
-
         try:
             address = parse_broker_url(broker)
         except ValueError as err:
@@ -1196,7 +1194,6 @@ def _check_sitl(loader: _Loader, drones: list[DroneConfig]) -> None:
 def _check_mocap(loader: _Loader, mocap: MocapConfig, drones: list[DroneConfig]) -> None:
     """Cross-field checks of the ``mocap`` section against the drones."""
     import ipaddress
-
 
     if mocap.dropout_warn_s >= mocap.dropout_land_s:
         loader.fail("mocap.dropout_warn_s", f"expected less than mocap.dropout_land_s ({mocap.dropout_land_s:g} s), "
@@ -1407,7 +1404,6 @@ def _validate(raw: Any, p: Path, check_graph: bool) -> SwarmConfig:
     cfg.nominal_model()  # likewise for the followers' nominal model
     _check_start_inside_projection(cfg)
     if check_graph:
-
         problems = SwarmGraph.from_config(cfg).problems()
         if problems:
             raise ConfigError(problems, path=p)
