@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import copy
+import json
 import subprocess
 import sys
 from pathlib import Path
@@ -243,5 +244,19 @@ def test_check_cli_prints_graph(tmp_path):
     assert proc.returncode == 0, proc.stderr
     lines = proc.stdout.splitlines()
     assert "OK" in lines[0]
-    assert [ln.split()[0] for ln in lines[2:]] == ["leader", "f1", "f2"]
+    assert [ln.split()[0] for ln in lines[2:5]] == ["leader", "f1", "f2"]
     assert lines[4].split()[2] == "2"  # f2 is at depth 2
+    assert lines[5:] == ["when an in-neighbour is lost:", "  f1: holds, then lands", "  f2: re-attaches to leader",
+                         "when the leader is lost: nobody takes the lead: its followers hold, then land"]
+
+
+def test_check_cli_shows_the_successor_and_the_fallbacks(tmp_path):
+    from swarm_configs import swarm_config
+
+    path = swarm_config(tmp_path, edit=lambda d: d.update(network={"successor": "f1", "fallbacks": {"f2": ["leader"]}}))
+    proc = run_cli("check", "--graph", str(path), cwd=tmp_path)
+    assert proc.returncode == 0, proc.stderr
+    assert "  f2: re-attaches to leader" in proc.stdout and "when the leader is lost: f1 takes the lead" in proc.stdout
+    proc = run_cli("check", "--graph", str(path), "--json", cwd=tmp_path)
+    data = json.loads(proc.stdout)
+    assert data["successor"] == "f1" and data["drones"]["f2"]["reattaches_to"] == ["leader"]

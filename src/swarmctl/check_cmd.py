@@ -36,13 +36,31 @@ def run(args: argparse.Namespace) -> int:
         print(json.dumps({
             "swarm": cfg.swarm, "path": cfg.path, "backend": cfg.backend, "order": graph.topological_order(),
             "drones": {n: {"role": graph.roles[n], "depth": depth[n], "hears": graph.in_neighbours(n),
-                           "law": graph.law(n)} for n in graph.roles},
+                           "law": graph.law(n), "reattaches_to": list(cfg.candidates(n, graph)[1:])}
+                       for n in graph.roles},
+            "successor": cfg.network.successor or None,
             "warnings": warned,
         }))
         return 0
     print(f"{cfg.path}: swarm {cfg.swarm!r}, backend {cfg.backend}, {len(cfg.drones)} drones, "
           f"{len(cfg.edges)} edges — OK")
     print(graph.describe())
+    print(_network_lines(cfg, graph))
     for w in warned:
         print(f"warning: {w}")
     return 0
+
+
+def _network_lines(cfg, graph: SwarmGraph) -> str:
+    """What each follower does when its in-neighbour is lost, and who leads when the leader is."""
+    net = cfg.network
+    lines = []
+    for n in graph.topological_order():
+        if graph.roles[n] != "follower":
+            continue
+        rest = cfg.candidates(n, graph)[1:]
+        lines.append(f"  {n}: re-attaches to {', '.join(rest)}" if rest else f"  {n}: holds, then lands")
+    lead = (f"{net.successor} takes the lead" if net.successor and net.reattach else
+            "nobody takes the lead: its followers hold, then land")
+    head = "when an in-neighbour is lost" + ("" if net.reattach else " (network.reattach: false)") + ":"
+    return "\n".join([head, *lines, f"when the leader is lost: {lead}"])

@@ -522,6 +522,38 @@ class FailsafeConfig:
 
 
 @dataclass(frozen=True)
+class NetworkConfig:
+    """A graph that changes in flight (docs/architecture.md, "Time-varying networks").
+
+    Attributes
+    ----------
+    reattach : bool
+        A follower whose in-neighbour is lost (stale past ``failsafe.neighbour_stale_s``, its last
+        will, landed or failed before the profile's end) follows the first valid drone of its
+        candidates instead of holding and landing: one that flies the profile, fresh, whose chain
+        reaches the leader without passing through the follower. false: hold, then land, as a
+        fixed graph does.
+    fallbacks : dict of str to list of str
+        Per follower, the drones it may re-attach to, best first (its configured in-neighbour is
+        always the first). A follower not listed: the drones upstream of its in-neighbour, nearest
+        first, then ``successor``.
+    successor : str
+        A follower that hears the leader and takes the lead when the leader is lost: it flies the
+        leader's PID on the reference profile from where the leader's last state said it was.
+        Empty: nobody does, and the leader's followers hold, then land.
+    dwell_s : float
+        After a switch, a follower goes back to a better-ranked candidate only once that one has
+        been valid for this long, and never sooner than this after its last switch [s]: a flapping
+        link cannot make it chatter. (A lost in-neighbour is left at once.)
+    """
+
+    reattach: bool = _f(True)
+    fallbacks: dict = _f({})
+    successor: str = _f("")
+    dwell_s: float = _f(2.0, "s", 0.0, 600.0)
+
+
+@dataclass(frozen=True)
 class MocapEmulatorConfig:
     """The NatNet emulator that stands in for Motive in simulation (``backend: mock`` or ``sitl``):
     ``swarmctl sim`` streams every simulated vehicle's true pose (the mock's plant, SIH's
@@ -738,6 +770,8 @@ class SwarmConfig:
         Reference profile.
     failsafe : FailsafeConfig
         Failsafe thresholds.
+    network : NetworkConfig
+        Re-attachment and leader succession when drones are lost in flight.
     mocap : MocapConfig
         Motion capture (off by default).
     sitl : SitlConfig
@@ -766,6 +800,7 @@ class SwarmConfig:
     control: ControlConfig = _f(ControlConfig())
     profile: ProfileConfig = _f(ProfileConfig())
     failsafe: FailsafeConfig = _f(FailsafeConfig())
+    network: NetworkConfig = _f(NetworkConfig())
     mocap: MocapConfig = _f(MocapConfig())
     sitl: SitlConfig = _f(SitlConfig())
     px4_params: dict = _f({})
@@ -783,6 +818,14 @@ class SwarmConfig:
     def edge_pairs(self) -> list[tuple[str, str]]:
         """Edges as (from, to) pairs."""
         return [parse_edge(e) for e in self.edges]
+
+    def candidates(self, drone_id: str, graph=None) -> tuple[str, ...]:
+        """The in-neighbours ``drone_id`` may follow, best first (its configured one alone when
+        ``network.reattach`` is off; :meth:`swarmctl.graph.SwarmGraph.candidates`)."""
+        graph = graph if graph is not None else SwarmGraph.from_config(self)
+        net = self.network
+        ranked = graph.candidates(drone_id, net.fallbacks.get(drone_id), net.successor)
+        return ranked if net.reattach else ranked[:1]
 
     def drone(self, drone_id: str) -> DroneConfig:
         """The drone with this id (KeyError naming the known ids otherwise)."""
@@ -1404,7 +1447,9 @@ def _validate(raw: Any, p: Path, check_graph: bool) -> SwarmConfig:
     cfg.nominal_model()  # likewise for the followers' nominal model
     _check_start_inside_projection(cfg)
     if check_graph:
-        problems = SwarmGraph.from_config(cfg).problems()
+        graph = SwarmGraph.from_config(cfg)
+        problems = graph.problems()
+        problems = problems or graph.network_problems(cfg.network.fallbacks, cfg.network.successor)
         if problems:
             raise ConfigError(problems, path=p)
     return cfg

@@ -5,6 +5,13 @@ Assumption 1 asks for an unweighted, directed, acyclic graph containing a direct
 tree rooted at the leader. The follower laws (eqs. 6a and 10) each take exactly one
 in-neighbour, so every follower must have in-degree 1 and the leader in-degree 0; the
 graph is then a tree rooted at the leader.
+
+A flight's graph may change (issue 32, the paper's future work): a follower whose in-neighbour is
+lost re-attaches to the first valid drone of its ranked :meth:`SwarmGraph.candidates` (the
+configured fallbacks, else the drones upstream of its in-neighbour, then the leader's successor);
+each drone's state names the chain it follows (``path``), so the new edge is checked against
+Assumption 1 where it is made: the new in-neighbour must reach the leader without passing through
+the follower itself (no cycle), its chain fresh.
 """
 
 from __future__ import annotations
@@ -14,6 +21,9 @@ from dataclasses import dataclass
 
 #: In-degree each follower law supports (eq. 6a: the leader; eq. 10: one follower).
 FOLLOWER_IN_DEGREE = 1
+
+#: Deepest graph a state's ``path`` carries (hops from the leader, the leader included).
+MAX_DEPTH = 16
 
 
 @dataclass(frozen=True)
@@ -159,6 +169,68 @@ class SwarmGraph:
             return "pid"
         (src,) = self.in_neighbours(node)
         return "eq6a" if self.roles[src] == "leader" else "eq10"
+
+    def ancestors(self, node: str) -> list[str]:
+        """The drones upstream of ``node``, nearest first (its in-neighbour, that one's, ... the
+        leader); empty for the leader."""
+        out: list[str] = []
+        while (ins := self.in_neighbours(node)) and ins[0] not in out:
+            node = ins[0]
+            out.append(node)
+        return out
+
+    def descendants(self, node: str) -> set[str]:
+        """Drones with a directed path from ``node`` (``node`` excluded)."""
+        return self.reachable_from(node) - {node}
+
+    def candidates(self, node: str, fallbacks: Iterable[str] | None = None, successor: str = "") -> tuple[str, ...]:
+        """The in-neighbours ``node`` may follow, best first: its configured in-neighbour, then
+        ``fallbacks`` when given, else the drones upstream of its in-neighbour (nearest first) and
+        the leader's ``successor`` (unless it is ``node`` or downstream of it); empty for the leader."""
+        ins = self.in_neighbours(node)
+        if not ins:
+            return ()
+        if fallbacks is not None:
+            rest = list(fallbacks)
+        else:
+            rest = self.ancestors(ins[0])
+            if successor and successor != node and successor not in self.descendants(node):
+                rest.append(successor)
+        return tuple(dict.fromkeys([ins[0], *rest]))
+
+    def network_problems(self, fallbacks: dict, successor: str) -> list[tuple[str, str]]:
+        """What is wrong with a ``network`` section (fallbacks per follower, the leader's
+        successor) for this graph, as (key, reason) pairs."""
+        out: list[tuple[str, str]] = []
+        leaders = self.leaders
+        for node, ranked in fallbacks.items():
+            key = f"network.fallbacks.{node}"
+            if self.roles.get(node) != "follower":
+                out.append((key, f"expected a follower's id, got {node!r}; followers: "
+                            f"{', '.join(n for n, r in self.roles.items() if r == 'follower')}"))
+                continue
+            if not isinstance(ranked, list) or not all(isinstance(n, str) for n in ranked):
+                out.append((key, f"expected a list of drone ids, got {ranked!r}"))
+                continue
+            below = self.descendants(node)
+            for n in ranked:
+                if n not in self.roles:
+                    out.append((key, f"unknown drone {n!r}; known: {', '.join(self.roles)}"))
+                elif n == node:
+                    out.append((key, "a drone cannot listen to itself"))
+                elif n in below:
+                    out.append((key, f"{n!r} is downstream of {node!r}: following it would close a cycle"))
+        if successor:
+            key = "network.successor"
+            if successor not in self.roles:
+                out.append((key, f"unknown drone {successor!r}; known: {', '.join(self.roles)}"))
+            elif self.roles[successor] != "follower" or self.in_neighbours(successor) != leaders[:1]:
+                out.append((key, f"expected a follower that hears the leader ({', '.join(leaders)}): it continues "
+                            f"the profile from the leader's states; got {successor!r}"))
+        if self.roles and leaders and max(self.depth().values()) >= MAX_DEPTH:
+            out.append(("edges", f"the graph is {max(self.depth().values())} hops deep; a state's path carries at "
+                        f"most {MAX_DEPTH - 1}"))
+        return out
 
     def describe(self) -> str:
         """Human-readable listing: topological order, depth, in-neighbour and law of every drone."""

@@ -77,6 +77,8 @@ class Event(enum.StrEnum):
     FAILSAFE = "failsafe"  #: a rule of :mod:`swarmctl.failsafe` or of the role: land now
     NEIGHBOUR_STALE = "neighbour_stale"  #: the in-neighbour's state too old, or its last will
     NEIGHBOUR_FRESH = "neighbour_fresh"  #: fresh in-neighbour states again after a stale hold
+    REATTACHED = "reattached"  #: a lost in-neighbour replaced by another that reaches the leader
+    TAKE_LEAD = "take_lead"  #: the leader lost: its successor flies the profile from where it was
     HOLD_COMMAND = "hold_command"  #: the ground station's hold
     RESUME_COMMAND = "resume_command"  #: the ground station's resume of a commanded hold
     LAND_COMMAND = "land_command"  #: the ground station's land / abort, Ctrl-C
@@ -113,6 +115,9 @@ def _table() -> dict[tuple[AgentMode, Event], frozenset[AgentMode]]:
     add(_AIRBORNE, Event.FAILSAFE, _M.LAND)
     add(_M.PROFILE, Event.NEIGHBOUR_STALE, _M.HOLD)
     add(_M.HOLD, Event.NEIGHBOUR_FRESH, _M.PROFILE)
+    add((_M.PROFILE, _M.HOLD), Event.REATTACHED, _M.PROFILE)
+    add(_M.READY, Event.REATTACHED, _M.READY)
+    add((_M.PROFILE, _M.HOLD), Event.TAKE_LEAD, _M.PROFILE)
     add(_AIRBORNE, Event.HOLD_COMMAND, _M.HOLD)
     add(_M.HOLD, Event.RESUME_COMMAND, _M.CLIMB, _M.PROFILE, _M.EXCITE)  # the mode the hold interrupted
     add(_AIRBORNE, Event.LAND_COMMAND, _M.LAND)

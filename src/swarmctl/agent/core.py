@@ -24,6 +24,7 @@ import math
 from dataclasses import dataclass
 from typing import Protocol
 
+import msgspec
 import numpy as np
 
 from swarmctl.agent.policies import (
@@ -51,6 +52,13 @@ __all__ = ["AgentCore", "CommandSlot", "FlightPlan", "PeerView", "Reference", "m
 
 #: Stopping commands, least to most severe: a pending command is replaced only by one at least as severe.
 _SEVERITY = (CommandAction.HOLD, CommandAction.LAND, CommandAction.ABORT, CommandAction.KILL)
+
+#: Modes in which a drone's state names the chain it follows (``StateMsg.path``).
+_PATH_MODES = (AgentMode.READY, AgentMode.PROFILE)
+
+#: After a re-attachment the law's in-neighbour state moves from the follower's own to the new
+#: in-neighbour's with this time constant [s]: a bumpless reference, not a step of the error.
+BLEND_TAU_S = 0.3
 
 #: Settled at the start altitude: within these of it [m] and of v_z = 0 [m/s] ...
 SETTLE_Z_M, SETTLE_VZ_MPS = 0.15, 0.15
@@ -157,10 +165,12 @@ def make_policy(cfg: SwarmConfig, drone_id: str, solo: str | None = None, endura
         policy = LeaderPolicy([d.id for d in cfg.drones if d.role == "follower"])
     else:
         graph = SwarmGraph.from_config(cfg)
-        neighbour = graph.in_neighbours(drone_id)[0]
+        neighbour, *rest = cfg.candidates(drone_id, graph)
+        net = cfg.network
+        successor = net.reattach and net.successor == drone_id
         if cfg.control.follower_law == "pid":
-            return PidFollowerPolicy(neighbour)
-        return FollowerPolicy(graph.law(drone_id), neighbour)
+            return PidFollowerPolicy(neighbour, rest, successor, net.dwell_s)
+        return FollowerPolicy(graph.law(drone_id), neighbour, rest, successor, net.dwell_s)
     return EndurancePolicy(policy, endurance) if endurance is not None else policy
 
 
@@ -208,7 +218,7 @@ class AgentCore:
                  position_hold: PositionHold | None = None, hold_ne_m: tuple[float, float] | None = None) -> None:
         self.drone_id = drone_id
         self.policy = policy
-        self.neighbour = policy.neighbour
+        self.neighbour = policy.neighbour  # the in-neighbour it follows now (None: it leads)
         self.law_kind = policy.law_kind
         self.thrust_map = controllers.thrust_map
         self.cascade = controllers.cascade
@@ -256,6 +266,10 @@ class AgentCore:
         self._nb_hover_u_n: float | None = None  # in-neighbour's control while it hovered (ready) [N]
         self._last_sample_t = 0.0
         self._land_request: str | None = None
+        self.wall_s = 0.0  # the tick's wall-clock time [s]
+        self.attached_s = -math.inf  # when it last changed its in-neighbour [s]
+        self.path: tuple[str, ...] | None = None  # the chain its last state followed (StateMsg.path)
+        self._blend: tuple[float, ...] | None = None  # after a re-attachment: (t0, dv_z, da_z, du, dr)
 
     # ------------------------------------------------------------------ small reads
 
@@ -303,6 +317,7 @@ class AgentCore:
         """
         self.ticks += 1
         self.vehicle = st
+        self.wall_s = wall_s
         dt_nom = self.dt_s
         if sample_t_s != self._last_sample_t:  # new sample: update the [v_z, a_z] estimate
             dt = sample_t_s - self._last_sample_t if self._last_sample_t else dt_nom
@@ -323,6 +338,7 @@ class AgentCore:
                 self.nb_rx_age_s = self.nb_age_s = math.inf
         self.nb_msg = nb_msg
         self._check_failsafes(now_s, st, nb_msg)
+        nb_msg = self.nb_msg  # another in-neighbour's, if the check re-attached
         dt = dt_nom
         if self._data_driven and tick_dt_s > 0.0:  # the interval the input set, within [0.5, 2] periods
             dt = min(max(tick_dt_s, 0.5 * dt_nom), 2.0 * dt_nom)
@@ -336,7 +352,8 @@ class AgentCore:
             self.u_n = self.cascade.step_velocity(0.0, x[0], dt)
             self.vz_ref = self.r_mps = 0.0  # broadcast r = 0: a follower's feed-forward must not track a frozen step
         elif mode == AgentMode.PROFILE or mode == AgentMode.EXCITE:
-            self.u_n = self.policy.fly(self, now_s, x, nb_msg, dt)
+            self.u_n = self.policy.fly(self, now_s, x, nb_msg if self._blend is None else self._blended(now_s, nb_msg),
+                                       dt)
         if nb_msg is not None:
             self.sync_err_mps = x[0] - nb_msg.x[0]
             if self.machine.mode == AgentMode.PROFILE:  # a follower flying its law (the leader hears nobody)
@@ -348,12 +365,26 @@ class AgentCore:
         thrust = self.thrust_map.to_thrust_norm(self.u_n, v_now, tilt)
         self.thrust = thrust if math.isfinite(thrust) else self.thrust_map.to_thrust_norm(0.0, v_now)
         self.seq += 1
+        mode = self.machine.mode
+        profile_t = None
+        if self.neighbour is None:
+            path: tuple[str, ...] | None = (self.drone_id,) if mode in _PATH_MODES else None
+            if self.profile_t0 is not None:
+                profile_t = now_s - self.profile_t0
+        else:
+            path = None
+            if nb_msg is not None:
+                profile_t = nb_msg.profile_t_s
+                if (mode in _PATH_MODES and nb_msg.path is not None and self.nb_age_s <= self.failsafe.neighbour_stale_s
+                        and self.drone_id not in nb_msg.path):
+                    path = (*nb_msg.path, self.drone_id)
+        self.path = path
         return StateMsg(SCHEMA_VERSION, self.drone_id, self.seq, wall_s, x,
                         float(st.z_m) if math.isfinite(st.z_m) else 0.0, float(self.u_n), float(self.r_mps),
-                        self.machine.mode, battery_v=float(st.battery_v) if math.isfinite(st.battery_v) else None,
+                        mode, battery_v=float(st.battery_v) if math.isfinite(st.battery_v) else None,
                         thrust_norm=float(self.thrust),
                         sync_err=float(self.sync_err_mps) if math.isfinite(self.sync_err_mps) else None,
-                        gain_norm=float(self.gain_norm))
+                        gain_norm=float(self.gain_norm), path=path, profile_t_s=profile_t)
 
     def descent_state(self, wall_s: float, st) -> StateMsg:
         """The state published while PX4 lands or holds the vehicle: its telemetry, no control
@@ -435,6 +466,82 @@ class AgentCore:
         if self.law is not None:
             pid = self.cascade.inner
             pid.reset(pid.state.integral)
+
+    def candidate(self, drone: str):
+        """``(state, age [s])`` of ``drone`` if this follower may follow it now, else None: fresh
+        (the age the failsafes judge), online, flying the profile (or, while this drone waits in
+        ``ready``, waiting too), on a chain from the leader that does not pass through this drone."""
+        latest = self.peers.latest(drone)
+        if latest is None:
+            return None
+        msg, rx_age = latest
+        age = rx_age if self._age_received else max(rx_age, self.wall_s - msg.t_s)
+        if age > self.failsafe.neighbour_stale_s or msg.path is None or self.drone_id in msg.path:
+            return None
+        if msg.mode != AgentMode.PROFILE and not (msg.mode == AgentMode.READY and self.machine.mode == AgentMode.READY):
+            return None
+        status = self.peers.status_of(drone)
+        if status is not None and not status.online:
+            return None
+        return msg, age
+
+    def attach(self, drone: str, msg: StateMsg, age_s: float, now_s: float, why: str) -> None:
+        """Follow ``drone`` from this tick on: its state is the law's input, reached through a
+        blend (:meth:`_blended`) so that neither the law's output nor its adaptation sees a step;
+        the learned parameters are kept; the synchronization is judged from here; a hold on the
+        lost in-neighbour ends."""
+        old, last = self.neighbour, self.nb_msg
+        self.neighbour = drone
+        self.nb_msg, self.nb_rx_age_s, self.nb_age_s = msg, age_s, age_s
+        self.stale_since_s = None
+        self.attached_s = now_s
+        if msg.mode == AgentMode.READY:
+            self._nb_hover_u_n = msg.u_n
+        elif self.machine.mode == AgentMode.READY:
+            self._nb_hover_u_n = None  # eq. 10 then starts on the new in-neighbour's own control
+        mode = self.machine.mode
+        if self._law_started and last is not None:  # the law's inputs move from the last ones to the new
+            own = self.estimator.state
+            self._blend = (now_s, float(own[0]) - msg.x[0], float(own[1]) - msg.x[1], last.u_n - msg.u_n,
+                           last.r_mps - msg.r_mps)
+        self.sync_ms = 0.0
+        self.on_event("attach", previous=old, neighbour=drone, reason=why)
+        if mode == AgentMode.HOLD and self.hold_cause != "neighbour":
+            return  # a commanded hold stays the operator's
+        self.hold_cause = None
+        self.machine.fire(Event.REATTACHED, why, to=AgentMode.READY if mode == AgentMode.READY else AgentMode.PROFILE)
+
+    def _blended(self, now_s: float, nb_msg: StateMsg | None) -> StateMsg | None:
+        """The in-neighbour's state as the law sees it just after a re-attachment: its ``x`` offset
+        by the follower's own state minus the new in-neighbour's at the switch (the error starts
+        at 0), its ``u`` and ``r`` by the last in-neighbour's minus the new one's (the feed-forward
+        starts where it was), the offsets decaying with :data:`BLEND_TAU_S` (ended below 1 %)."""
+        assert self._blend is not None
+        t0, dv, da, du, dr = self._blend
+        w = math.exp(-(now_s - t0) / BLEND_TAU_S)
+        if w < 0.01 or nb_msg is None:
+            self._blend = None
+            return nb_msg
+        return msgspec.structs.replace(nb_msg, x=(nb_msg.x[0] + w * dv, nb_msg.x[1] + w * da),
+                                       u_n=nb_msg.u_n + w * du, r_mps=nb_msg.r_mps + w * dr)
+
+    def take_lead(self, policy, now_s: float, profile_t_s: float, why: str) -> None:
+        """The leader is lost and this drone is its successor: it leads from this tick on with
+        ``policy`` (the leader's PID on the reference profile, continued at ``profile_t_s`` [s]);
+        its followers find it through its state's path."""
+        if self.machine.mode == AgentMode.PROFILE:
+            self.velocity_pid_takes_over()
+        old = self.neighbour
+        self.policy = policy
+        self.neighbour = None
+        self.nb_msg = None
+        self.stale_since_s = None
+        self.hold_cause = None
+        self.attached_s = now_s
+        self.profile_t0 = now_s - profile_t_s
+        self.x_m = self.estimator.state.copy()
+        self.on_event("lead", previous=old, profile_t_s=round(profile_t_s, 3), reason=why)
+        self.machine.fire(Event.TAKE_LEAD, why)
 
     # ------------------------------------------------------------------ decisions
 

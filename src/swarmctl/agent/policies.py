@@ -223,29 +223,55 @@ class ExcitePolicy:
         return None
 
 
+def _profile_over(msg, core) -> bool:
+    """Whether ``msg`` (an in-neighbour's last state) says the profile has ended: its flight ends
+    with the swarm's, it is not lost."""
+    t = msg.profile_t_s
+    return t is not None and t >= core.plan.duration_s - 2.0 * core.dt_s
+
+
 class FollowerPolicy:
     """A follower: its DMRAC law on its in-neighbour's broadcast state.
 
     Eq. 6a (``'eq6a'``) when it hears the leader, eq. 10 (``'eq10'``) when it hears a follower.
-    It starts when its in-neighbour flies the profile (bumpless: docs/control.md); a stale or
+    It starts when its in-neighbour flies the profile (bumpless: docs/control.md). A lost
+    in-neighbour (stale, offline, landed or failed before the profile's end, or following a chain
+    through this drone) is replaced at once by the first valid drone of ``candidates``
+    (:meth:`swarmctl.agent.core.AgentCore.attach`); a successor takes the lead when the leader
+    is lost (:meth:`~swarmctl.agent.core.AgentCore.take_lead`). With none valid: a stale or
     offline in-neighbour holds it (v_z = 0), fresh states resume the law with what it learned, a
-    silence of ``failsafe.neighbour_lost_s`` lands it, as does an in-neighbour that lands, and its
-    own lost synchronization (``failsafe.sync_lost_rms_mps``).
+    silence of ``failsafe.neighbour_lost_s`` lands it, as does an in-neighbour that lands. Its own
+    lost synchronization (``failsafe.sync_lost_rms_mps``) lands it too.
 
     Parameters
     ----------
     law_kind : {'eq6a', 'eq10'}
     neighbour : str
-        The in-neighbour it hears.
+        The in-neighbour it hears first.
+    candidates : sequence of str, optional
+        Every in-neighbour it may follow, best first, ``neighbour`` first
+        (:meth:`swarmctl.config.SwarmConfig.candidates`); ``(neighbour,)`` by default.
+    successor : bool
+        It takes the lead when the leader (its first in-neighbour) is lost.
+    dwell_s : float
+        A better-ranked candidate is taken back once valid this long, at most once per dwell [s].
     """
 
     solo = False
 
-    def __init__(self, law_kind: str, neighbour: str) -> None:
+    def __init__(self, law_kind: str, neighbour: str, candidates=(), successor: bool = False,
+                 dwell_s: float = 2.0) -> None:
         if law_kind not in ("eq6a", "eq10"):
             raise ValueError(f"a follower flies 'eq6a' or 'eq10', got {law_kind!r}")
         self.law_kind = law_kind
+        self._init_links(neighbour, candidates, successor, dwell_s)
+
+    def _init_links(self, neighbour: str, candidates, successor: bool, dwell_s: float) -> None:
         self.neighbour = neighbour
+        self.candidates = tuple(dict.fromkeys((neighbour, *candidates)))
+        self.lead = LeaderPolicy(()) if successor else None  # the policy it switches to at a succession
+        self.dwell_s = dwell_s
+        self._valid_since: dict[str, float] = {}  # better-ranked candidates valid since [s]
 
     def start(self, core, now_s: float) -> None:
         nb = core.nb_msg
@@ -260,35 +286,79 @@ class FollowerPolicy:
 
     def check(self, core, now_s: float, st, nb_msg, nb_age_s: float) -> None:
         """The in-neighbour's failures in every phase that waits on it (ready, profile, hold):
-        landing or gone -> land; stale or offline (its last will counts at once) -> hold v_z = 0
-        (in ``ready`` the altitude hold already holds), land after ``neighbour_lost_s``; fresh
-        again after a stale hold -> the law. A neighbour never heard is stale from the first check
-        on. Then the follower's own synchronization (``sync_lost_rms_mps``)."""
+        lost -> the next valid candidate (or the lead); none: landing or gone -> land; stale or
+        offline (its last will counts at once) -> hold v_z = 0 (in ``ready`` the altitude hold
+        already holds), land after ``neighbour_lost_s``; fresh again after a stale hold -> the
+        law. A neighbour never heard is stale from the first check on. Then the follower's own
+        synchronization (``sync_lost_rms_mps``)."""
         mode = core.machine.mode
         if mode not in _FOLLOWER_READY:
             return
         fs = core.failsafe
-        status = core.peers.status_of(self.neighbour)
+        nb = core.neighbour
+        status = core.peers.status_of(nb)
         offline = status is not None and not status.online
-        if nb_msg is not None and nb_msg.mode in NEIGHBOUR_DOWN_MODES:
-            core.machine.fire(Event.FAILSAFE, f"in-neighbour {self.neighbour} is {nb_msg.mode}")
-        elif offline or nb_age_s > fs.neighbour_stale_s:
+        down = nb_msg is not None and nb_msg.mode in NEIGHBOUR_DOWN_MODES
+        looped = nb_msg is not None and nb_msg.path is not None and core.drone_id in nb_msg.path
+        lost = down or looped or offline or nb_age_s > fs.neighbour_stale_s
+        if lost and not (down and _profile_over(nb_msg, core)):
+            why = (f"is {nb_msg.mode}" if down else "follows a chain through this drone" if looped else
+                   "is offline" if offline else f"is stale ({nb_age_s:.2f} s)")
+            if self._replace(core, now_s, f"in-neighbour {nb} {why}"):
+                return
+        elif len(self.candidates) > 1 and mode == AgentMode.PROFILE:
+            self._prefer(core, now_s)
+        if core.neighbour != nb:
+            return
+        if down:
+            core.machine.fire(Event.FAILSAFE, f"in-neighbour {nb} is {nb_msg.mode}")
+        elif looped or offline or nb_age_s > fs.neighbour_stale_s:
             core.stale_since_s = core.stale_since_s or now_s
             if now_s - core.stale_since_s > fs.neighbour_lost_s:
-                core.machine.fire(Event.FAILSAFE,
-                                  f"in-neighbour {self.neighbour} silent for {now_s - core.stale_since_s:.1f} s")
+                core.machine.fire(Event.FAILSAFE, f"in-neighbour {nb} silent for {now_s - core.stale_since_s:.1f} s")
             elif mode == AgentMode.PROFILE:
                 core.velocity_pid_takes_over()
-                why = (f"offline ({status.reason})" if offline else
+                why = (f"offline ({status.reason})" if offline else "in a loop" if looped else
                        f"stale ({nb_age_s:.2f} s > {fs.neighbour_stale_s:g} s)")
                 core.hold_cause = "neighbour"
-                core.machine.fire(Event.NEIGHBOUR_STALE, f"in-neighbour {self.neighbour} {why}: holding v_z = 0")
+                core.machine.fire(Event.NEIGHBOUR_STALE, f"in-neighbour {nb} {why}: holding v_z = 0")
         else:
             core.stale_since_s = None
             if mode == AgentMode.HOLD and core.hold_cause == "neighbour" and nb_msg.mode == AgentMode.PROFILE:
-                core.enter_law(nb_msg, f"in-neighbour {self.neighbour} fresh again")
-        if core.machine.mode == AgentMode.PROFILE and (lost := sync_lost_reason(core.sync_ms, fs, self.neighbour)):
+                core.enter_law(nb_msg, f"in-neighbour {nb} fresh again")
+        if core.machine.mode == AgentMode.PROFILE and (lost := sync_lost_reason(core.sync_ms, fs, core.neighbour)):
             core.machine.fire(Event.FAILSAFE, lost)
+
+    def _replace(self, core, now_s: float, why: str) -> bool:
+        """The in-neighbour is lost: take the lead (a successor that lost the leader), or attach to
+        the best valid candidate. Whether either happened."""
+        mode = core.machine.mode
+        if self.lead is not None and core.neighbour == self.neighbour and mode != AgentMode.READY:
+            last = core.nb_msg
+            if last is not None and last.profile_t_s is not None:
+                core.take_lead(self.lead, now_s, last.profile_t_s + core.nb_age_s, f"{why}: taking the lead")
+                return True
+        for c in self.candidates:
+            if c != core.neighbour and (got := core.candidate(c)) is not None:
+                core.attach(c, *got, now_s, f"{why}: following {c}")
+                return True
+        return False
+
+    def _prefer(self, core, now_s: float) -> None:
+        """Back to a better-ranked candidate valid for ``dwell_s``, at most once per ``dwell_s``."""
+        since = self._valid_since
+        for c in self.candidates:
+            if c == core.neighbour:
+                return
+            got = core.candidate(c)
+            if got is None:
+                since.pop(c, None)
+                continue
+            t0 = since.setdefault(c, now_s)
+            if now_s - t0 >= self.dwell_s and now_s - core.attached_s >= self.dwell_s:
+                since.clear()
+                core.attach(c, *got, now_s, f"{c} valid for {now_s - t0:.1f} s: following it again")
+                return
 
 
 class PidFollowerPolicy(FollowerPolicy):
@@ -298,14 +368,14 @@ class PidFollowerPolicy(FollowerPolicy):
 
     Parameters
     ----------
-    neighbour : str
-        The in-neighbour it hears.
+    neighbour, candidates, successor, dwell_s
+        As :class:`FollowerPolicy`'s.
     """
 
     law_kind = "pid"
 
-    def __init__(self, neighbour: str) -> None:
-        self.neighbour = neighbour
+    def __init__(self, neighbour: str, candidates=(), successor: bool = False, dwell_s: float = 2.0) -> None:
+        self._init_links(neighbour, candidates, successor, dwell_s)
 
     def fly(self, core, now_s: float, x, nb_msg, dt_s: float) -> float:
         core.r_mps = nb_msg.r_mps

@@ -168,7 +168,7 @@ class Agent:
         self.neighbour = self.policy.neighbour
         self.law_kind = self.policy.law_kind
         self.followers = list(getattr(self.policy, "followers", ()))
-        watch = [self.neighbour] if self.neighbour else []
+        watch = list(getattr(self.policy, "candidates", ()))  # every in-neighbour it may re-attach to
         # keys/TLS of cfg.security; the leader needs its followers' modes only (their status)
         self.bus = bus if bus is not None else member_bus(cfg, broker_url, drone_id, watch, role=self.drone.role,
                                                           status_only=self.followers)
@@ -443,7 +443,7 @@ class Agent:
         data_driven = self.cfg.tick_on == "data"
         if data_driven:  # wake the loop when the tick's input arrives (cfg.tick_on)
             if self.neighbour is not None:
-                self.bus.on_state = lambda drone, _msg: self._input_arrived() if drone == self.neighbour else None
+                self.bus.on_state = lambda drone, _msg: self._input_arrived() if drone == self.core.neighbour else None
             elif self.mocap is not None and self.cfg.mocap.use_for_control:
                 self.mocap.bridge.on_pose = lambda _drone: self._input_arrived()
             else:
@@ -481,8 +481,8 @@ class Agent:
 
     def _input_is_new(self) -> bool:
         """Whether the tick's input changed since the last tick read it."""
-        if self.neighbour is not None:
-            nb = self.bus.latest(self.neighbour)
+        if self.core.neighbour is not None:
+            nb = self.bus.latest(self.core.neighbour)
             return nb is not None and nb[0] is not self.core.nb_msg
         if self.mocap is not None and self.cfg.mocap.use_for_control:
             return self.mocap.bridge.vertical(self.drone.id).received_s != self._last_t

@@ -65,7 +65,7 @@ SWARM_KEY_B: Final[int] = 32
 """Length of the swarm's symmetric key [bytes]."""
 
 MAX_ENVELOPE_B: Final[int] = 1024
-"""Largest sealed payload accepted [bytes] (schema bodies are at most 512)."""
+"""Largest sealed payload accepted [bytes] (schema bodies are at most 768)."""
 
 _DOMAIN: Final[bytes] = b"swarmctl/bus/v1\x00"
 _MAX_U63: Final[int] = 2**63 - 1

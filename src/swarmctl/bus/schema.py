@@ -51,8 +51,12 @@ __all__ = [
 SCHEMA_VERSION: Final[int] = 1
 """Version written into, and required from, every payload."""
 
-MAX_PAYLOAD_B: Final[int] = 512
-"""Largest payload accepted by the decoders [bytes]; a StateMsg is ~80–120 bytes."""
+MAX_PAYLOAD_B: Final[int] = 768
+"""Largest payload accepted by the decoders [bytes]; a StateMsg is ~80–150 bytes (its ``path``
+grows by an id per hop from the leader)."""
+
+MAX_PATH: Final[int] = 15
+"""Most drones a ``StateMsg.path`` names (the leader's chain to the sender)."""
 
 STATUSTEXT_MAX: Final[int] = 100
 """Longest ``StatusMsg.statustext`` [characters] (PX4 sends at most 50 per STATUSTEXT chunk)."""
@@ -78,6 +82,7 @@ Volt_v = Annotated[float, msgspec.Meta(ge=0.0, le=100.0)]
 Pct = Annotated[float, msgspec.Meta(ge=0.0, le=100.0)]
 Unit = Annotated[float, msgspec.Meta(ge=0.0, le=1.0)]
 Diag = Annotated[float, msgspec.Meta(ge=-1.0e9, le=1.0e9)]
+Path = Annotated[tuple[Id, ...], msgspec.Meta(min_length=1, max_length=MAX_PATH)]
 
 
 class DecodeError(ValueError):
@@ -130,6 +135,14 @@ class StateMsg(msgspec.Struct, array_like=True, frozen=True, gc=False):
         Synchronization error used by the follower law [m/s].
     gain_norm : float or None
         Frobenius norm of the adaptive gains [-] (diagnostic for parameter drift).
+    path : tuple of str or None
+        The chain this state follows, from the leader to the sender (the leader: its own id);
+        None when the sender follows no live chain (not flying the profile or waiting for it, or
+        its in-neighbour stale). A follower re-attaches only to a drone whose path does not name
+        it (:mod:`swarmctl.graph`).
+    profile_t_s : float or None
+        Time into the leader's profile [s] the sender flies (the leader's own; a follower relays
+        its in-neighbour's); None before the profile. A successor continues the profile from it.
     """
 
     v: int
@@ -145,6 +158,8 @@ class StateMsg(msgspec.Struct, array_like=True, frozen=True, gc=False):
     thrust_norm: Unit | None = None
     sync_err: Diag | None = None
     gain_norm: Diag | None = None
+    path: Path | None = None
+    profile_t_s: Time_s | None = None
 
 
 class StatusMsg(msgspec.Struct, array_like=True, frozen=True, gc=False):

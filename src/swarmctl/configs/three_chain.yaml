@@ -99,6 +99,12 @@ failsafe:                     # failsafe thresholds
   sync_lost_rms_mps: 0.5      # follower's running RMS v_z error to its in-neighbour above this: sync lost (e.g. delay in the loop): land [m/s]
   sync_window_s: 3.0          # time constant of that running RMS [s]
 
+network:                      # drones lost in flight (docs/architecture.md, "Time-varying networks")
+  reattach: true              # a follower whose in-neighbour is lost follows its next valid candidate
+  fallbacks: {}               # per follower, the drones it may follow, best first; default: upstream, then the successor
+  successor: ""               # a follower that hears the leader and takes the lead when it is lost ("": nobody)
+  dwell_s: 2.0                # back to a better-ranked in-neighbour once valid this long, at most once per dwell [s]
+
 security:                     # who may talk on the bus (docs/security.md)
   message_auth: true          # MAC/signature, epoch, seq, timestamp on every message; forged/replayed/stale dropped [true|false]
   secrets: ""                 # keys folder (swarmctl secure init), relative to this file; "" = ~/.swarmctl/swarms/<swarm>

@@ -44,7 +44,7 @@ from swarmctl.agent.policies import (
     SoloPolicy,
 )
 from swarmctl.agent.stack import ControllerParams, build_controllers
-from swarmctl.config import FailsafeConfig
+from swarmctl.config import FailsafeConfig, NetworkConfig
 from swarmctl.graph import SwarmGraph
 from swarmctl.modes import FLYING_MODES, AgentMode, Event, ModeMachine
 from swarmctl.sim.battery import Battery, BatteryParams
@@ -54,6 +54,7 @@ from swarmctl.sim.truth import Truth, VzSensor
 __all__ = [
     "ControllerParams",
     "EnduranceLimits",
+    "Fault",
     "SimDrone",
     "SimResult",
     "simulate",
@@ -90,6 +91,36 @@ class SimDrone:
     truth: Truth = field(default_factory=Truth)
     seed: int = 0
     solo_law: str | None = None
+
+
+@dataclass(frozen=True)
+class Fault:
+    """A drone lost in simulated time.
+
+    Attributes
+    ----------
+    drone : str
+        Whose.
+    start_s : float
+        From when [s, simulation time].
+    end_s : float
+        Until when [s] (``'link'`` only; inf: for good).
+    kind : {'link', 'agent'}
+        ``'link'``: its states reach nobody and it hears nobody (its last states age), it flies on;
+        ``'agent'``: its agent dies (``kill -9``): no more states, PX4 lands it, it leaves the
+        simulation (:attr:`SimResult.ended` says so).
+    """
+
+    drone: str
+    start_s: float
+    end_s: float = math.inf
+    kind: str = "link"
+
+    def __post_init__(self) -> None:
+        if self.kind not in ("link", "agent"):
+            raise ValueError(f"fault kind must be 'link' or 'agent', got {self.kind!r}")
+        if not self.end_s > self.start_s >= 0.0:
+            raise ValueError(f"a fault needs 0 <= start_s < end_s, got {self.start_s!r}, {self.end_s!r}")
 
 
 @dataclass(frozen=True)
@@ -133,6 +164,12 @@ class SimResult:
         Time the leader (or the first solo drone) started the profile [s]; nan if none did.
     modes : dict of str to list of (float, str, str)
         Every drone's mode changes: time [s], new mode, reason.
+    neighbour_index : ndarray of int, shape (D, N)
+        Row of the drone each drone followed at each tick (-1: none, the leader, or ended): the
+        live graph; ``sync_error_neighbour`` is taken against it.
+    links : dict of str to list of (float, str, str or None, str)
+        Every re-attachment and succession: time [s], ``'attach'`` or ``'lead'``, the new
+        in-neighbour (None: it leads), reason.
     """
 
     ids: tuple[str, ...]
@@ -157,6 +194,8 @@ class SimResult:
     rejected: dict
     profile_start_s: float
     modes: dict = field(default_factory=dict)
+    neighbour_index: np.ndarray | None = None
+    links: dict = field(default_factory=dict)
 
     def index(self, drone_id: str) -> int:
         """Row of ``drone_id`` in the (D, N) arrays."""
@@ -233,9 +272,11 @@ class _Peers:
         self.k = 0
         self.queues: dict[str, deque] = {}
         self.statuses: dict[str, _Status] = {}
+        self.cut: set[str] = set()  # drones whose link is down: what they publish reaches nobody
 
     def publish(self, drone: str, msg) -> None:
-        self.queues[drone].append((msg, self.k))
+        if drone not in self.cut:
+            self.queues[drone].append((msg, self.k))
 
     def latest(self, drone: str):
         q = self.queues[drone]
@@ -251,12 +292,43 @@ class _Peers:
         return self.statuses.get(drone)
 
 
+class _CutView:
+    """One drone's view of :class:`_Peers`: while its own link is down it hears nothing new (the
+    states it had age)."""
+
+    __slots__ = ("_frozen", "_peers", "_reader")
+
+    def __init__(self, peers: _Peers, reader: str) -> None:
+        self._peers = peers
+        self._reader = reader
+        self._frozen: dict[str, tuple] | None = None  # at the cut: drone -> (state, tick received)
+
+    def latest(self, drone: str):
+        peers = self._peers
+        if self._reader not in peers.cut:
+            self._frozen = None
+            return peers.latest(drone)
+        if self._frozen is None:
+            self._frozen = {}
+        if drone not in self._frozen:
+            got = peers.latest(drone)
+            self._frozen[drone] = (got[0], peers.k - round(got[1] / peers.dt_s)) if got is not None else None
+        held = self._frozen[drone]
+        return None if held is None else (held[0], (peers.k - held[1]) * peers.dt_s)
+
+    def status_of(self, drone: str):
+        return self._peers.status_of(drone)
+
+
 def _policy(d: SimDrone, graph: SwarmGraph, followers: list[str], endurance: EnduranceLimits | None,
-            follower_law: str):
+            follower_law: str, network: NetworkConfig):
     if d.role == "follower":
+        neighbour, *rest = graph.candidates(d.id, network.fallbacks.get(d.id), network.successor)
+        rest = rest if network.reattach else []
+        successor = network.reattach and network.successor == d.id
         if follower_law == "pid":
-            return PidFollowerPolicy(d.neighbour_id)
-        return FollowerPolicy(graph.law(d.id), d.neighbour_id)
+            return PidFollowerPolicy(neighbour, rest, successor, network.dwell_s)
+        return FollowerPolicy(graph.law(d.id), neighbour, rest, successor, network.dwell_s)
     policy = LeaderPolicy(followers) if d.solo_law is None else SoloPolicy(d.solo_law)
     return EndurancePolicy(policy, endurance) if endurance is not None and d.solo_law is not None else policy
 
@@ -265,7 +337,7 @@ class _Drone:
     """One simulated drone: its core (and mode machine), its vehicle's sensor and plant."""
 
     def __init__(self, d: SimDrone, policy, ctrl: ControllerParams, plan: FlightPlan, failsafe: FailsafeConfig,
-                 peers: _Peers, clock, battery: BatteryParams | None, substep_s: float, takeoff: bool) -> None:
+                 peers, clock, battery: BatteryParams | None, substep_s: float, takeoff: bool) -> None:
         self.id = d.id
         self.battery = Battery(battery) if battery is not None else None
         params = d.truth.apply(d.plant_params)
@@ -283,7 +355,14 @@ class _Drone:
         controllers = build_controllers(ctrl, policy.law_kind, d.truth.mpc_thr_hover, v0, 1.0 / plan.loop_rate_hz)
         self.core = AgentCore(d.id, policy, controllers, plan, failsafe, ctrl.adaptive.reference_model,
                               self.machine, peers, CommandSlot())
+        self.links: list[tuple[float, str, str | None, str]] = []
+        self.core.on_event = self._event
+        self._clock = clock
         self.vehicle = _Vehicle()
+
+    def _event(self, kind: str, **fields) -> None:
+        if kind in ("attach", "lead"):
+            self.links.append((self._clock(), kind, fields.get("neighbour"), fields.get("reason", "")))
 
 
 def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
@@ -291,7 +370,8 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
              delay_s: float | None = None, altitude_m: float = 5.0,
              battery: BatteryParams | None = None, plant_substep_s: float = 0.01,
              takeoff: bool = False, endurance: EnduranceLimits | None = None,
-             failsafe: FailsafeConfig | None = None, max_wait_s: float = 60.0) -> SimResult:
+             failsafe: FailsafeConfig | None = None, max_wait_s: float = 60.0,
+             network: NetworkConfig | None = None, faults=()) -> SimResult:
     """Simulate the swarm: every drone's agent core, from its climb to the end of its flight.
 
     Parameters
@@ -327,6 +407,11 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
         The agents' failsafe thresholds (the config's defaults when None).
     max_wait_s : float
         Longest time before the profile (climb, ready) that is simulated [s].
+    network : NetworkConfig, optional
+        Re-attachment and succession (the config's defaults when None: re-attachment on, the
+        drones upstream as fallbacks, no successor).
+    faults : sequence of Fault
+        Drones and links lost during the flight.
 
     Returns
     -------
@@ -340,7 +425,13 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
     if delay_ticks < 0:
         raise ValueError("delay must be >= 0")
     failsafe = failsafe if failsafe is not None else FailsafeConfig()
+    network = network if network is not None else NetworkConfig()
     order, graph = _topological(list(drones))
+    problems = graph.network_problems(network.fallbacks, network.successor)
+    faults = tuple(faults)
+    problems += [("faults", f"unknown drone {f.drone!r}") for f in faults if f.drone not in graph.roles]
+    if problems:
+        raise ValueError("; ".join(f"{key}: {why}" for key, why in problems))
     ids = tuple(d.id for d in drones)
     row = {d: i for i, d in enumerate(ids)}
     followers = [d.id for d in order if d.role == "follower"]
@@ -357,8 +448,9 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
     peers = _Peers(delay_ticks, dt)
     sims = {}
     for d in order:
-        sims[d.id] = _Drone(d, _policy(d, graph, followers, endurance, controller.follower_law), controller, plan,
-                            failsafe, peers, clock, battery, plant_substep_s, takeoff)
+        view = _CutView(peers, d.id) if any(f.kind == "link" for f in faults) else peers
+        sims[d.id] = _Drone(d, _policy(d, graph, followers, endurance, controller.follower_law, network), controller,
+                            plan, failsafe, view, clock, battery, plant_substep_s, takeoff)
         peers.queues[d.id] = deque()
         peers.statuses[d.id] = _Status(sims[d.id].machine)
     n = round((max_wait_s + duration_s + 2.0) * loop_rate_hz)
@@ -369,10 +461,13 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
     in_profile = np.zeros((nd, n), dtype=bool)
     gains = {d: np.full((n, len(s.core.law.names)), np.nan) for d, s in sims.items() if s.core.law is not None}
     r_hist = np.zeros(n)
+    nb_index = np.full((nd, n), -1, dtype=np.int32)
     lead = next(d.id for d in order if d.role == "leader")
     # per drone, in topological order: its simulation, its queue, its rows of the outputs (1-D views)
-    lanes = [(sims[d.id], d.id, d.id == lead, in_profile[row[d.id]], gains.get(d.id),
+    lanes = [(sims[d.id], d.id, d.id == lead, in_profile[row[d.id]], gains.get(d.id), nb_index[row[d.id]],
               *(out[k][row[d.id]] for k in names)) for d in order]
+    kills = sorted((f.start_s, f.drone) for f in faults if f.kind == "agent")
+    cuts = [f for f in faults if f.kind == "link"]
     flying = FLYING_MODES
     profile = AgentMode.PROFILE
     ended: dict[str, tuple[float, str]] = {}
@@ -383,7 +478,13 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
         now[0] = tk
         peers.k = k
         alive = 0
-        for (sim, drone_id, is_lead, prof_row, gain_rows, z_row, vz_row, az_row, vzm_row, u_row, thrust_row,
+        while kills and kills[0][0] <= tk:
+            _, killed = kills.pop(0)
+            if killed not in ended:
+                ended[killed] = (tk, "agent killed (fault)")
+        if cuts:
+            peers.cut = {f.drone for f in cuts if f.start_s <= tk < f.end_s}
+        for (sim, drone_id, is_lead, prof_row, gain_rows, nb_row, z_row, vz_row, az_row, vzm_row, u_row, thrust_row,
              xm_row, bv_row, bi_row, br_row) in lanes:
             core = sim.core
             if drone_id in ended:
@@ -419,6 +520,8 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
                 r_hist[k] = core.r_mps
             if gain_rows is not None:
                 gain_rows[k] = core.law.theta
+            if core.neighbour is not None:
+                nb_row[k] = row[core.neighbour]
             if mode not in flying:  # PX4 lands it from here: no longer simulated
                 ended[drone_id] = (tk, core.machine.reason)
                 continue
@@ -430,11 +533,10 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
     for d in order:
         if d.id not in ended:
             ended[d.id] = (k_end * dt, "simulation cut at its time limit")
-    vz = out["vz"]
-    err_n = np.full_like(vz, np.nan)
-    for d in order:
-        if d.neighbour_id is not None:
-            err_n[row[d.id]] = vz[row[d.id]] - vz[row[d.neighbour_id]]
+    vz = out["vz"][:, :k_end]
+    nb_index = nb_index[:, :k_end]
+    cols = np.arange(vz.shape[1])
+    err_n = np.where(nb_index >= 0, vz - vz[np.maximum(nb_index, 0), cols], np.nan)
     err_l = vz - vz[row[lead]]
     gain_norm = np.zeros((nd, n))
     for d_id, g in gains.items():  # the laws' gain_norm at every recorded tick: sqrt of the sum of squares
@@ -450,4 +552,5 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
         sync_error_leader=err_l[:, cut], battery_v=out["battery_v"][:, cut],
         battery_current_a=out["battery_current_a"][:, cut], battery_remaining=out["battery_remaining"][:, cut],
         ended=ended, rejected=rejected, profile_start_s=profile_start,
-        modes={d.id: sims[d.id].modes for d in order})
+        modes={d.id: sims[d.id].modes for d in order}, neighbour_index=nb_index,
+        links={d.id: sims[d.id].links for d in order})
