@@ -42,6 +42,7 @@ FAST = [
     ("bench_fuzz.py", ["--examples", "200"], "inputs in"),
     ("bench_ident.py", [], "errors [%]"),
     ("bench_hetero.py", ["--duration", "8", "--laws", "dmrac,frozen"], "targets"),
+    ("bench_reattach.py", ["--sizes", "5", "--duration", "12"], "F2 follows L"),
 ]
 
 #: Real-time flights on the mock PX4 and real brokers, a few seconds each.
@@ -52,6 +53,7 @@ FLIGHTS = [
     ("bench_mock_fleet.py", ["--sizes", "1", "--duration-s", "1", "--warmup-s", "0.5"], "1"),
     ("bench_broker_backlog.py", ["--duration", "2", "--cases", "embedded:0"], "embedded"),
     ("bench_hetero.py", ["--backend", "mock", "--duration", "4", "--laws", "dmrac"], "RMS v_z error"),
+    ("bench_reattach.py", ["--backend", "mock", "--duration", "12"], "f2: attach leader"),
 ]
 
 

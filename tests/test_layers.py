@@ -27,6 +27,7 @@ RANKS = {
     "swarmctl.config": 1, "swarmctl.modes": 1, "swarmctl.vehicle_state": 1, "swarmctl.log_schema": 1,
     "swarmctl.graph": 1, "swarmctl.failsafe": 1, "swarmctl.outcome": 1, "swarmctl.model_file": 1,
     "swarmctl.broker_url": 1, "swarmctl.dropout_spec": 1, "swarmctl.preflight": 1, "swarmctl.bus.schema": 1,
+    "swarmctl.live_graph": 1,
     "swarmctl.agent.core": 2, "swarmctl.agent.policies": 2, "swarmctl.agent.stack": 2,
     "swarmctl.bus": 3, "swarmctl.link": 3, "swarmctl.mocap": 3, "swarmctl.security": 3, "swarmctl.sim": 3,
     "swarmctl.sitl": 3, "swarmctl.heap": 3, "swarmctl.tick_trigger": 3,

@@ -24,6 +24,7 @@ from pathlib import Path
 import numpy as np
 
 from swarmctl.flight_log import read_log
+from swarmctl.live_graph import read_live_graph
 
 SETTLING_BAND = 0.10
 
@@ -177,6 +178,10 @@ def summarize(run_dir: Path, cfg, results: dict | None = None, formats: tuple[st
                    "kind": cfg.profile.kind, "amplitude_mps": cfg.profile.amplitude_mps,
                    "period_s": cfg.profile.period_s, "duration_s": cfg.profile.duration_s},
                "settling_band": SETTLING_BAND, "drones": drones}
+    lead_start = float(lead_t[0]) if len(lead_t) else math.nan
+    summary["graph_changes"] = sorted(
+        ({"drone": name, **c, "t_profile_s": c["t_s"] - lead_start}
+         for name, cs in read_live_graph(run_dir, cfg).items() for c in cs), key=lambda c: c["t_s"])
     if any((run_dir / "px4" / f"{d.id}.truth.csv").exists() for d in cfg.drones):
         from swarmctl.sitl.assess import assess_run
 
@@ -248,10 +253,18 @@ def markdown(summary: dict) -> str:
             sync = "-" if g.get("true_sync_rms_mps") is None else (
                 f"{f(g['true_sync_rms_mps'], '.3f')} ({f(g.get('true_sync_rms_first_half_mps'), '.3f')}/"
                 f"{f(g.get('true_sync_rms_second_half_mps'), '.3f')})")
+            if g.get("true_sync_rms_before_change_mps") is not None:
+                sync += (f"; before/after its graph changed {f(g['true_sync_rms_before_change_mps'], '.3f')}/"
+                         f"{f(g.get('true_sync_rms_after_change_mps'), '.3f')}")
             landing = f(g.get('horizontal_drift_with_landing_m'), '.3f')
             truth.append(f"| {name} | {f(g.get('max_abs_altitude_drift_m'), '.3f')} | "
                          f"{f(g.get('horizontal_drift_m'), '.3f')} ({landing}) | {sync} |")
-    return "\n".join([*lines, "", "## How each drone ended", *reasons, *truth, ""])
+    changes = [f"- {f(c.get('t_profile_s'), '.2f')} s into the profile: {c['drone']} "
+               + (f"follows {c['neighbour']}" if c["event"] == "attach" else "takes the lead")
+               + f" (was {c.get('previous') or '-'}): {c.get('reason', '')}" for c in summary.get("graph_changes", [])]
+    if changes:
+        changes = ["", "## Graph changes (the live graph: re-attachments, successions)", "", *changes]
+    return "\n".join([*lines, "", "## How each drone ended", *reasons, *changes, *truth, ""])
 
 
 
@@ -260,7 +273,8 @@ def flew_whole_profile(run_dir: Path, cfg) -> dict[str, bool]:
 
     The leader must have been in ``profile`` for ``profile.duration_s`` (less
     :data:`PROFILE_SLACK_S`); a follower must have still been in ``profile`` within
-    :data:`PROFILE_SLACK_S` of the leader's last profile tick.
+    :data:`PROFILE_SLACK_S` of the leader's last profile tick. When a successor took the lead
+    (:mod:`swarmctl.live_graph`), the profile ends with the successor's last profile tick.
     """
     spans: dict[str, tuple[float, float] | None] = {}
     for d in cfg.drones:
@@ -269,6 +283,9 @@ def flew_whole_profile(run_dir: Path, cfg) -> dict[str, bool]:
         t = [float(ts) for ts, m in zip(cols.get("t_s", []), cols.get("mode", []), strict=True) if m == "profile"]
         spans[d.id] = (t[0], t[-1]) if t else None
     lead = spans.get(cfg.leader.id)
+    heirs = [name for name, cs in read_live_graph(run_dir, cfg).items() if any(c["event"] == "lead" for c in cs)]
+    if lead is not None and heirs:  # a successor ended the leader's profile: its end is the profile's
+        lead = (lead[0], max([lead[1], *(span[1] for h in heirs if (span := spans.get(h)))]))
     if lead is None or lead[1] - lead[0] < cfg.profile.duration_s - PROFILE_SLACK_S:
         return dict.fromkeys(spans, False)
     return {name: span is not None and span[1] >= lead[1] - PROFILE_SLACK_S for name, span in spans.items()}

@@ -25,6 +25,7 @@ from pathlib import Path
 
 import numpy as np
 
+from swarmctl.live_graph import neighbour_at, read_live_graph, segments
 from swarmctl.log_schema import GAIN_COLUMN_PREFIX
 
 #: Figures of :func:`plot_run`, in the order a report shows them, with their captions.
@@ -35,6 +36,7 @@ FIGURES = {
     "thrust": "normalized thrust sent to PX4",
     "altitude": "altitude above home",
     "gains": "adaptive parameters of the followers' DMRAC laws (the profile shaded)",
+    "graph": "the live graph: the drone each follower followed, its re-attachments and a successor's lead marked",
 }
 
 #: Formats every figure is written in.
@@ -159,6 +161,7 @@ def plot_run(run_dir: Path, cfg, logs: dict, formats: tuple[str, ...] = FORMATS)
     import matplotlib.pyplot as plt
 
     run = _Run(Path(run_dir).name, cfg, logs)
+    run.live = read_live_graph(Path(run_dir), cfg)
     written = []
     with plt.rc_context({"font.size": 8, "axes.titlesize": 9, "legend.fontsize": 8, "axes.grid": True,
                          "grid.alpha": 0.3, "svg.fonttype": "none", "pdf.fonttype": 42}):
@@ -312,5 +315,32 @@ def _fig_gains(plt, run: _Run):
     return fig
 
 
+def _fig_graph(plt, run: _Run):
+    from swarmctl.graph import SwarmGraph
+
+    graph = SwarmGraph.from_config(run.cfg)
+    ids = [d.id for d in run.cfg.drones]
+    fig, (ax,) = run.figure(plt, 1, 0.9 + 0.35 * len(ids), "the live graph: whom each follower followed")
+    for name, cols in run.logs.items():
+        first = graph.in_neighbours(name)
+        if not first:
+            continue
+        t_abs = _arr(cols, "t_s")
+        who = neighbour_at(segments(first[0], run.live.get(name, [])), t_abs)
+        y = np.array([ids.index(n) if n in ids else np.nan for n in who], dtype=float)
+        ax.step(t_abs - run.t0, y, where="post", label=name, **run.style[name])
+        for c in run.live.get(name, []):
+            at = ids.index(c["neighbour"]) if c["neighbour"] in ids else ids.index(name)
+            ax.plot(c["t_s"] - run.t0, at, marker="o" if c["event"] == "attach" else "*", ms=6,
+                    color=run.style[name]["color"])
+    ax.set_yticks(range(len(ids)), ids)
+    ax.set_ylim(-0.5, len(ids) - 0.5)
+    ax.set_ylabel("in-neighbour")
+    ax.set_xlabel("time [s] (o: re-attached, *: took the lead)")
+    run.shade_phases(ax)
+    _legend(fig, (ax,))
+    return fig
+
+
 _MAKERS = {"vz": _fig_vz, "sync_error": _fig_sync_error, "thrust": _fig_thrust, "altitude": _fig_altitude,
-           "gains": _fig_gains}
+           "gains": _fig_gains, "graph": _fig_graph}

@@ -14,7 +14,10 @@ Measures (NED: altitude = -down):
   flies it (airborne, up to the end of its profile; ``horizontal_drift_with_landing_m`` includes
   PX4's own landing, whose position control is PX4's, not swarmctl's);
 * ``true_sync_rms_mps``: RMS of the true v_z minus the in-neighbour's true v_z over the profile,
-  whole and per half (the agents' own figure includes their measurement noise).
+  whole and per half (the agents' own figure includes their measurement noise); the in-neighbour
+  is the one followed at each moment (:mod:`swarmctl.live_graph`), and a follower whose graph
+  changed also gets the RMS before its first change and from 1 s after its last
+  (``true_sync_rms_before_change_mps``, ``true_sync_rms_after_change_mps``).
 """
 
 from __future__ import annotations
@@ -23,6 +26,8 @@ import math
 from pathlib import Path
 
 import numpy as np
+
+from swarmctl.live_graph import neighbour_at, read_live_graph, segments
 
 __all__ = ["assess_drone", "assess_run"]
 
@@ -116,6 +121,7 @@ def assess_run(run_dir: Path, cfg) -> dict:
         prof = np.asarray(cols["mode"]) == "profile"
         if prof.sum() > 1:
             windows[d.id] = (float(t[prof][0]), float(t[prof][-1]), float(t[0]))
+    live = read_live_graph(run_dir, cfg)
     out = {}
     for d in cfg.drones:
         if d.id not in truths or d.id not in windows:
@@ -123,5 +129,27 @@ def assess_run(run_dir: Path, cfg) -> dict:
         t0, t1, first = windows[d.id]
         nb = graph.in_neighbours(d.id)
         nb_truth = truths.get(nb[0]) if nb else None
+        if d.id in live:  # the in-neighbour it followed at each moment
+            nb_truth = _spliced(truths, truths[d.id]["t_s"], segments(nb[0] if nb else None, live[d.id]))
         out[d.id] = assess_drone(truths[d.id], t0, t1, cfg.profile.period_s, first, nb_truth)
+        if d.id in live and nb_truth is not None:
+            t_first, t_last = live[d.id][0]["t_s"], live[d.id][-1]["t_s"] + 1.0
+            out[d.id]["true_sync_rms_before_change_mps"] = assess_drone(
+                truths[d.id], t0, min(t1, t_first), cfg.profile.period_s, first, nb_truth).get("true_sync_rms_mps")
+            if t_last < t1:
+                out[d.id]["true_sync_rms_after_change_mps"] = assess_drone(
+                    truths[d.id], t_last, t1, cfg.profile.period_s, first, nb_truth).get("true_sync_rms_mps")
     return out
+
+
+def _spliced(truths: dict, t_s, segs) -> dict:
+    """A neighbour "truth" on the times ``t_s``: the true v_z of the drone followed at each time
+    (nan while it led or where that drone has no truth)."""
+    t = np.asarray(t_s, float)
+    who = neighbour_at(segs, t)
+    vd = np.full(len(t), np.nan)
+    for name in {n for n in who if n is not None}:
+        if name in truths:
+            m = who == name
+            vd[m] = _interp(t[m], truths[name]["t_s"], np.asarray(truths[name]["vd_mps"], float))
+    return {"t_s": t, "vd_mps": vd}
