@@ -175,12 +175,15 @@ def flight(backend: str, victim: str, duration_s: float, out: Path) -> None:
     e_after = [float(r["sync_err_mps"]) for r in r2 if float(r["t_s"]) > t_change + 1.0]
     print(f"  f2 sync RMS to its in-neighbour (agents' logs): before {rms(e_before):.4f}, from 1 s after "
           f"{rms(e_after):.4f} m/s")
+    def f(v) -> str:
+        return "-" if v is None else f"{v:.4f}"
+
     for d, g in summary.get("ground_truth", {}).items():
         if "true_sync_rms_mps" in g:
-            print(f"  {d} ground truth: sync RMS {g['true_sync_rms_mps']:.4f}"
-                  + (f", before/after its graph changed {g.get('true_sync_rms_before_change_mps', float('nan')):.4f}/"
-                     f"{g.get('true_sync_rms_after_change_mps', float('nan')):.4f}"
-                     if "true_sync_rms_before_change_mps" in g else "") + " m/s")
+            print(f"  {d} ground truth: sync RMS {f(g['true_sync_rms_mps'])}"
+                  + (f", before/after its graph changed {f(g['true_sync_rms_before_change_mps'])}/"
+                     f"{f(g.get('true_sync_rms_after_change_mps'))}" if "true_sync_rms_before_change_mps" in g else "")
+                  + " m/s")
     print("  summary:", json.dumps({d: v.get("mode") for d, v in json.loads(stdout.strip().splitlines()[-1])
                                     ["drones"].items()}))
 

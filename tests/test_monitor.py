@@ -36,9 +36,9 @@ FLYING = ("climb", "ready", "profile")
 
 
 def state(sender: str, seq: int = 1, vz: float = 0.0, *, z: float = -1.5, mode: str = "profile",
-          sync_err: float | None = None, battery_v: float | None = 12.1) -> StateMsg:
+          sync_err: float | None = None, battery_v: float | None = 12.1, path=None) -> StateMsg:
     return StateMsg(SCHEMA_VERSION, sender, seq, time.time(), (vz, 0.0), z, 0.1, -0.3, mode, battery_v=battery_v,
-                    thrust_norm=0.42, sync_err=sync_err, gain_norm=1.5)
+                    thrust_norm=0.42, sync_err=sync_err, gain_norm=1.5, path=path)
 
 
 def status(sender: str, online: bool = True, *, role: str = "follower", mode: str = "profile", reason: str = "",
@@ -135,6 +135,21 @@ def test_view_graph_from_edges():
     snap = view.snapshot(0.0)
     assert snap.edges == tuple(cfg_edges) and snap.edges_source == "graph"
     assert [r.in_neighbour for r in snap.rows] == [None, "leader", "f1"]
+
+
+def test_view_shows_the_live_graph_from_the_states_paths():
+    """issue 32: f2 re-attached to the leader (its path says so), f1 holds (no path: its configured
+    edge), a successor leads (a path of one)."""
+    cfg_edges = [("leader", "f1"), ("f1", "f2"), ("f1", "f3")]
+    view = SwarmView("s", {"leader": "leader", "f1": "follower", "f2": "follower", "f3": "follower"}, cfg_edges)
+    view.ingest_state(state("leader", 1, 0.1, path=("leader",)), 0.0)
+    view.ingest_state(state("f1", 1, 0.1), 0.0)
+    view.ingest_state(state("f2", 1, 0.1, path=("leader", "f2")), 0.0)
+    view.ingest_state(state("f3", 1, 0.1, path=("f3",)), 0.0)
+    snap = view.snapshot(0.1)
+    assert snap.edges_source == "live"
+    assert set(snap.edges) == {("leader", "f1"), ("leader", "f2")}
+    assert [r.in_neighbour for r in snap.rows] == [None, "leader", "leader", None]
 
 
 def test_view_infers_edges_from_sync_errors():

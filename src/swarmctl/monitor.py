@@ -374,7 +374,8 @@ def graph_text(snap: Snapshot) -> Text:
             "green" if r.online and not r.stale else ("yellow" if r.online else "red"))
         return Text(d, style=f"bold {style}")
 
-    label = {"graph": "from --graph", "inferred": "inferred from sync errors", "none": "unknown yet"}
+    label = {"live": "live, from the states' paths", "graph": "from --graph", "inferred": "inferred from sync errors",
+             "none": "unknown yet"}
     text = Text(f"graph ({label[snap.edges_source]})\n", style="bold")
     for a, b in snap.edges:
         text.append_text(node(a))

@@ -402,7 +402,20 @@ class SwarmView:
     # ------------------------------------------------------------------ queries
 
     def edges(self) -> tuple[tuple[tuple[str, str], ...], str]:
-        """``(edges, source)``: the configured edges, else the inferred ones (see module doc)."""
+        """``(edges, source)``: the live graph once any state names the chain it follows
+        (``StateMsg.path``: its next-to-last drone is the sender's in-neighbour; a path of one, a
+        drone that leads), the configured edge of a drone whose state names none; else the
+        configured edges; else the inferred ones (see module doc)."""
+        live: dict[str, str | None] = {}
+        for drone, track in self._tracks.items():
+            path = track.state.path if track.state is not None else None
+            if path:
+                live[drone] = path[-2] if len(path) > 1 else None
+        if live:
+            configured = {b: a for a, b in self._edges}
+            out = [(nb, d) for d, nb in ((d, live[d] if d in live else configured.get(d)) for d in self._tracks)
+                   if nb is not None]
+            return tuple(out), "live"
         if self._edges:
             return self._edges, "graph"
         inferred = []
