@@ -304,3 +304,22 @@ def test_a_state_carries_its_path_and_profile_time_on_the_wire():
     for bad in [(), tuple(f"d{i}" for i in range(MAX_PATH + 1)), ("a/b",)]:
         with pytest.raises(DecodeError):
             decode_state(encode(state(bad)), "f2")
+
+
+def test_a_drone_that_starts_late_joins_the_flight_in_progress():
+    """F3 (hears F2) starts 10 s into the profile, hovering at the start altitude: it settles, enters
+    its law behind F2 and, from 5 s after entering, synchronizes to F2 within 1.5x F2's sync to F1
+    over the same time (one profile period)."""
+    t0 = simulate(chain(), CTRL, WAVE, duration_s=4.0).profile_start_s
+    drones = [*chain(), SimDrone("F3", "follower", "F2", truth=LAB, seed=4, start_s=t0 + 10.0)]
+    res = simulate(drones, CTRL, WAVE, duration_s=30.0)
+    assert res.profile_start_s == pytest.approx(t0)  # the leader did not wait for it
+    modes = [(t, m) for t, m, _ in res.modes["F3"]]
+    entered = next(t for t, m in modes if m == "profile")
+    assert t0 + 10.0 < entered < t0 + 13.0, modes
+    assert res.ended["F3"][1] == "in-neighbour F2 is land" and holds(res, "F3") == []
+    t = res.t
+    window = (t > entered + 5.0) & (t < entered + 9.0)
+    f3 = rms(res.sync_error_neighbour[res.index("F3")][window])
+    f2 = rms(res.sync_error_neighbour[res.index("F2")][window])
+    assert f3 < 1.5 * f2, (f3, f2)

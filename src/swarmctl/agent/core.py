@@ -60,6 +60,10 @@ _PATH_MODES = (AgentMode.READY, AgentMode.PROFILE)
 #: in-neighbour's with this time constant [s]: a bumpless reference, not a step of the error.
 BLEND_TAU_S = 0.3
 
+#: A follower whose in-neighbour is further into the profile than this when it starts its law
+#: joins a flight in progress [s]: it blends into it from its hover (as at a re-attachment).
+JOIN_LATE_S = 0.5
+
 #: Settled at the start altitude: within these of it [m] and of v_z = 0 [m/s] ...
 SETTLE_Z_M, SETTLE_VZ_MPS = 0.15, 0.15
 #: ... for longer than this [s]: ``ready``.
@@ -266,7 +270,7 @@ class AgentCore:
         self._nb_hover_u_n: float | None = None  # in-neighbour's control while it hovered (ready) [N]
         self._last_sample_t = 0.0
         self._land_request: str | None = None
-        self.wall_s = 0.0  # the tick's wall-clock time [s]
+        self.now_s = self.wall_s = 0.0  # the tick's monotonic and wall-clock time [s]
         self.attached_s = -math.inf  # when it last changed its in-neighbour [s]
         self.path: tuple[str, ...] | None = None  # the chain its last state followed (StateMsg.path)
         self._blend: tuple[float, ...] | None = None  # after a re-attachment: (t0, dv_z, da_z, du, dr)
@@ -317,7 +321,7 @@ class AgentCore:
         """
         self.ticks += 1
         self.vehicle = st
-        self.wall_s = wall_s
+        self.now_s, self.wall_s = now_s, wall_s
         dt_nom = self.dt_s
         if sample_t_s != self._last_sample_t:  # new sample: update the [v_z, a_z] estimate
             dt = sample_t_s - self._last_sample_t if self._last_sample_t else dt_nom
@@ -445,6 +449,11 @@ class AgentCore:
             # eq. 10: the neighbour's control while it hovered, not its first profile sample
             u1 = self._nb_hover_u_n if self._nb_hover_u_n is not None else nb_msg.u_n
             start_follower_law(self.law, self.u_n, self.estimator.state, u1)
+            if nb_msg.profile_t_s is not None and nb_msg.profile_t_s > JOIN_LATE_S:
+                # joining a flight in progress: the inputs move from this hover to the in-neighbour's
+                own = self.estimator.state
+                self._blend = (self.now_s, float(own[0]) - nb_msg.x[0], float(own[1]) - nb_msg.x[1],
+                               u1 - nb_msg.u_n, -nb_msg.r_mps)
         self._law_started = True
         self.sync_ms = 0.0  # judged from the law's (re)start: a hold's v_z = 0 is not the law's error
         self.hold_cause = None

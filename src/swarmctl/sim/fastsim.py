@@ -82,6 +82,10 @@ class SimDrone:
     solo_law : {None, 'pid', 'mrac'}
         For the leader only: ``'mrac'`` flies eq. 6a against an on-board reference model instead of
         the PID (the paper's Experiments 1 and 4); None or ``'pid'``: the PID.
+    start_s : float
+        A follower only: when its agent starts [s] (0: with the others). Later, it joins a flight
+        in progress: the leader does not wait for it, it climbs (or hovers), settles and enters
+        its law behind its in-neighbour.
     """
 
     id: str
@@ -91,6 +95,7 @@ class SimDrone:
     truth: Truth = field(default_factory=Truth)
     seed: int = 0
     solo_law: str | None = None
+    start_s: float = 0.0
 
 
 @dataclass(frozen=True)
@@ -214,6 +219,8 @@ def _topological(drones: list[SimDrone]) -> tuple[list[SimDrone], SwarmGraph]:
             raise ValueError(f"drone {d.id!r}: role must be 'leader' or 'follower'")
         if d.solo_law not in (None, "pid", "mrac") or (d.solo_law and d.role != "leader"):
             raise ValueError(f"drone {d.id!r}: solo_law must be None, 'pid' or 'mrac', and only for the leader")
+        if not (d.start_s >= 0.0 and math.isfinite(d.start_s)) or (d.start_s and d.role != "follower"):
+            raise ValueError(f"drone {d.id!r}: start_s must be finite and >= 0, and only a follower's late")
     graph = SwarmGraph({d.id: d.role for d in drones},
                        tuple((d.neighbour_id, d.id) for d in drones if d.role == "follower"))
     problems = graph.problems()
@@ -434,7 +441,7 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
         raise ValueError("; ".join(f"{key}: {why}" for key, why in problems))
     ids = tuple(d.id for d in drones)
     row = {d: i for i, d in enumerate(ids)}
-    followers = [d.id for d in order if d.role == "follower"]
+    followers = [d.id for d in order if d.role == "follower" and not d.start_s]  # the leader waits for them
     now = [0.0]
 
     def clock() -> float:
@@ -449,10 +456,13 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
     sims = {}
     for d in order:
         view = _CutView(peers, d.id) if any(f.kind == "link" for f in faults) else peers
+        now[0] = d.start_s  # its mode machine starts when its agent does
         sims[d.id] = _Drone(d, _policy(d, graph, followers, endurance, controller.follower_law, network), controller,
                             plan, failsafe, view, clock, battery, plant_substep_s, takeoff)
         peers.queues[d.id] = deque()
         peers.statuses[d.id] = _Status(sims[d.id].machine)
+    now[0] = 0.0
+    late = {d.id: round(d.start_s * loop_rate_hz) for d in order if d.start_s}
     n = round((max_wait_s + duration_s + 2.0) * loop_rate_hz)
     nd = len(ids)
     names = ("z", "vz", "az", "vz_measured", "u", "thrust_norm", "xm_vz", "battery_v", "battery_current_a",
@@ -487,7 +497,7 @@ def simulate(drones: list[SimDrone], controller: ControllerParams, reference,
         for (sim, drone_id, is_lead, prof_row, gain_rows, nb_row, z_row, vz_row, az_row, vzm_row, u_row, thrust_row,
              xm_row, bv_row, bi_row, br_row) in lanes:
             core = sim.core
-            if drone_id in ended:
+            if drone_id in ended or (late and k < late.get(drone_id, 0)):
                 continue
             plant = sim.plant
             veh = sim.vehicle
