@@ -43,6 +43,7 @@ FAST = [
     ("bench_ident.py", [], "errors [%]"),
     ("bench_hetero.py", ["--duration", "8", "--laws", "dmrac,frozen"], "targets"),
     ("bench_reattach.py", ["--sizes", "5", "--duration", "12"], "F2 follows L"),
+    ("bench_join.py", ["--late", "3", "--duration", "12"], "from 5 s after entering: f3 sync RMS to f2"),
 ]
 
 #: Real-time flights on the mock PX4 and real brokers, a few seconds each.
@@ -54,6 +55,7 @@ FLIGHTS = [
     ("bench_broker_backlog.py", ["--duration", "2", "--cases", "embedded:0"], "embedded"),
     ("bench_hetero.py", ["--backend", "mock", "--duration", "4", "--laws", "dmrac"], "RMS v_z error"),
     ("bench_reattach.py", ["--backend", "mock", "--duration", "12"], "f2: attach leader"),
+    ("bench_join.py", ["--backend", "mock", "--late", "2", "--duration", "14"], "f3 entered the profile"),
 ]
 
 

@@ -160,3 +160,31 @@ async def test_the_go_is_repeated_until_no_drone_is_in_standby(monkeypatch):
     assert result.modes == {"leader": "arm", "f1": "arm"}
     await asyncio.sleep(0.5)
     assert bus.sent == [CommandAction.GO] * 3  # none after they left standby
+
+
+class _TargetBus(_Bus):
+    """Records each command's target too."""
+
+    def __init__(self) -> None:
+        super().__init__()
+        self.targets: list = []
+
+    def publish_command(self, cmd) -> None:
+        self.targets.append(cmd.target)
+        super().publish_command(cmd)
+
+
+async def test_a_late_drones_go_and_land_are_for_it_alone():
+    """issue 32: the go of a drone joining a flight in progress names it, and so does the land that
+    follows its failing to start: the drones already flying never receive either."""
+    bus = _TargetBus()
+    bus.set("leader", "profile")
+    bus.set("f3", "standby")
+    result = await go_when_ready(bus, ["f3"], 5.0, target="f3")
+    assert result.sent and bus.sent == [CommandAction.GO] and bus.targets == ["f3"]
+    assert bus.statuses["leader"].mode == "profile"
+    bus = _TargetBus()
+    bus.set("f3", "failed")
+    result = await go_when_ready(bus, ["f3"], 5.0, target="f3")
+    assert not result.sent and "f3 is failed" in result.reason
+    assert bus.sent == [CommandAction.LAND] and bus.targets == ["f3"]

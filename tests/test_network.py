@@ -258,19 +258,25 @@ def test_candidates_default_to_the_chain_upstream_then_the_successor():
     assert g.candidates("F2", ["F3", "L"]) == ("L", "F3")  # the configured list replaces the default
 
 
-@pytest.mark.parametrize("fallbacks, successor, key, words", [
-    ({"F9": ["L"]}, "", "network.fallbacks.F9", "expected a follower's id"),
-    ({"L": ["F1"]}, "", "network.fallbacks.L", "expected a follower's id"),
-    ({"F1": "L"}, "", "network.fallbacks.F1", "expected a list of drone ids"),
-    ({"F1": ["F7"]}, "", "network.fallbacks.F1", "unknown drone 'F7'"),
-    ({"F1": ["F1"]}, "", "network.fallbacks.F1", "cannot listen to itself"),
-    ({"F1": ["F3"]}, "", "network.fallbacks.F1", "downstream of 'F1'"),
-    ({}, "F3", "network.successor", "expected a follower that hears the leader"),
-    ({}, "L", "network.successor", "expected a follower that hears the leader"),
-    ({}, "X", "network.successor", "unknown drone 'X'"),
+@pytest.mark.parametrize("fallbacks, successor, late, key, words", [
+    ({"F9": ["L"]}, "", {}, "network.fallbacks.F9", "expected a follower's id"),
+    ({"L": ["F1"]}, "", {}, "network.fallbacks.L", "expected a follower's id"),
+    ({"F1": "L"}, "", {}, "network.fallbacks.F1", "expected a list of drone ids"),
+    ({"F1": ["F7"]}, "", {}, "network.fallbacks.F1", "unknown drone 'F7'"),
+    ({"F1": ["F1"]}, "", {}, "network.fallbacks.F1", "cannot listen to itself"),
+    ({"F1": ["F3"]}, "", {}, "network.fallbacks.F1", "downstream of 'F1'"),
+    ({}, "F3", {}, "network.successor", "expected a follower that hears the leader"),
+    ({}, "L", {}, "network.successor", "expected a follower that hears the leader"),
+    ({}, "X", {}, "network.successor", "unknown drone 'X'"),
+    ({}, "", {"L": 5.0}, "network.late.L", "expected a follower's id"),
+    ({}, "F2", {"F2": 5.0}, "network.late.F2", "the successor flies from the start"),
+    ({}, "", {"F1": 5.0}, "network.late.F1", "a late drone must be a leaf: F3 hear(s) it"),
+    ({}, "", {"F3": -1}, "network.late.F3", "0 to 3600, got -1"),
+    ({}, "", {"F3": "soon"}, "network.late.F3", "0 to 3600, got 'soon'"),
+    ({}, "", {"F3": True}, "network.late.F3", "0 to 3600, got True"),
 ])
-def test_network_section_errors_name_their_key(fallbacks, successor, key, words):
-    problems = _star_graph().network_problems(fallbacks, successor)
+def test_network_section_errors_name_their_key(fallbacks, successor, late, key, words):
+    problems = _star_graph().network_problems(fallbacks, successor, late)
     assert len(problems) == 1 and problems[0][0] == key and words in problems[0][1], problems
 
 
@@ -284,6 +290,12 @@ def test_a_config_with_a_bad_network_section_is_refused_naming_file_and_key(tmp_
     assert cfg.network.successor == "f1" and cfg.candidates("f2") == ("f1", "leader")
     path = swarm_config(tmp_path, edit=lambda d: d.update(network={"reattach": False}))
     assert load_swarm(path).candidates("f2") == ("f1",)
+    path = swarm_config(tmp_path, edit=lambda d: d.update(network={"late": {"f1": 3.0}}))
+    with pytest.raises(ConfigError) as err:
+        load_swarm(path)
+    assert f"{path}: network.late.f1: a late drone must be a leaf: f2 hear(s) it" in str(err.value)
+    cfg = load_swarm(swarm_config(tmp_path, edit=lambda d: d.update(network={"late": {"f2": 3.0}})))
+    assert cfg.starters == ["leader", "f1"] and make_policy(cfg, "leader").followers == ("f1",)
 
 
 def test_make_policy_gives_the_follower_its_candidates_and_the_successor_its_lead(tmp_path):

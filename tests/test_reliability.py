@@ -21,7 +21,7 @@ import aiomqtt
 import psutil
 import pytest
 
-from swarm_configs import fly_json, swarm_config, swarmctl, wait_for_profile
+from swarm_configs import fly_json, free_udp_ports, swarm_config, swarmctl, wait_for_profile
 from swarmctl.bus.auth import MessageKeys, Sealer
 from swarmctl.bus.broker import MosquittoBroker, free_tcp_port
 from swarmctl.bus.peer_bus import parse_broker_url
@@ -185,6 +185,78 @@ def test_killed_leader_agent_its_successor_leads_to_the_end(tmp_path):
     f1_prof = _rows(run_dir, "f1", "profile")
     assert float(f1_prof[-1]["t_s"]) - lead["t_s"] > 20.0  # it flew the rest of the profile
     assert summary["drones"]["f1"]["mode"] == summary["drones"]["f2"]["mode"] == "landed"
+
+
+def test_a_late_drone_joins_the_flight_in_progress(tmp_path):
+    """issue 32: the mock chain with f3 (hearing f2) in ``network.late``, 8 s after the go: ``fly
+    --distributed`` starts its agent process then, sends it its own go; it climbs, settles, enters
+    its law behind f2 in the profile, and from 5 s after entering synchronizes to f2 within 1.5x
+    f2's sync to f1 over the same ticks (plus a 5 mm/s noise floor); everyone flies to the end."""
+
+    def edit(data):
+        data["profile"]["duration_s"] = 40.0
+        f3 = {**data["drones"][2], "id": "f3", "mocap_body": "f3", "system_id": 4,
+              "url": f"udpin://0.0.0.0:{free_udp_ports(1)[0]}"}
+        f3["sim"] = {**f3["sim"], "seed": 4}
+        data["drones"].append(f3)
+        data["edges"].append("f2 -> f3")
+        data["network"] = {"late": {"f3": 8.0}}
+
+    cfg = swarm_config(tmp_path, edit=edit)
+    proc = swarmctl("fly", "--figures", "none", "--graph", str(cfg), "--runs", str(tmp_path / "runs"),
+                    "--distributed", "--json", "--quiet", timeout=300)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    assert summary["all_flew_profile"] and summary["all_landed"], summary["drones"]
+    run_dir = Path(summary["run_dir"])
+    go = [e for e in read_events(run_dir / "f3.events.jsonl") if e["event"] == "go"]
+    assert [e.get("ignored") for e in go][:1] == [None], go
+    f2, f3 = _rows(run_dir, "f2", "profile"), _rows(run_dir, "f3", "profile")
+    assert float(f3[0]["t_s"]) - float(f2[0]["t_s"]) > 8.0  # it joined late ...
+    assert float(f2[-1]["t_s"]) - float(f3[0]["t_s"]) > 15.0  # ... with a good part of the profile left
+    entered = float(f3[0]["t_s"])
+    window = (entered + 5.0, float(f2[-1]["t_s"]))
+    f3_sync = _sync_rms([r for r in f3 if window[0] < float(r["t_s"]) < window[1]])
+    f2_sync = _sync_rms([r for r in f2 if window[0] < float(r["t_s"]) < window[1]])
+    assert f3_sync < 1.5 * f2_sync + 0.005, (f3_sync, f2_sync)
+    assert [why for m, why in modes_of(run_dir, "f3") if m == "land"] == ["in-neighbour f2 is land"]
+
+
+def test_a_ground_command_removes_a_drone_and_its_follower_reattaches(tmp_path):
+    """issue 32: ``swarmctl command land --drone f1`` mid-profile (a script's signed command, a
+    process of its own): f1 lands ("land command"), the command exits 0 once f1's status shows it,
+    f2 re-attaches to the leader without a hold and flies to the end; a second command to a drone
+    that is not in the config is refused naming the known ones."""
+    with MosquittoBroker() as broker:
+        url = f"mqtt://127.0.0.1:{broker.port}"
+        cfg = swarm_config(tmp_path, edit=lambda d: d["profile"].update(duration_s=30.0))
+        runs = tmp_path / "runs"
+        proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "none", "--graph", str(cfg),
+                                 "--runs", str(runs), "--distributed", "--broker", url, "--json", "--quiet"],
+                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            wait_for_profile(proc, runs, "f2", 120)
+            run_dir = next(runs.iterdir())
+            while len(_rows(run_dir, "f2", "profile")) < 250:  # 5 s of f2's profile at 50 Hz
+                assert proc.poll() is None, proc.communicate()
+                time.sleep(0.2)
+            bad = swarmctl("command", "land", "--drone", "f9", "--graph", str(cfg), "--broker", url)
+            assert bad.returncode == 2 and "known: leader, f1, f2" in bad.stderr, bad.stderr
+            sent = swarmctl("command", "land", "--drone", "f1", "--graph", str(cfg), "--broker", url, "--wait", "10")
+            out, err = proc.communicate(timeout=150)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    assert sent.returncode == 0 and "land: done" in sent.stdout and "f1 land" in sent.stdout, sent.stderr
+    assert proc.returncode == 3, err[-3000:]  # f1 landed early, on purpose: the outcome says so
+    f1 = modes_of(run_dir, "f1")
+    assert next(why for m, why in f1 if m == "land").startswith("land command (from "), f1
+    (attach,) = [e for e in read_events(run_dir / "f2.events.jsonl") if e["event"] == "attach"]
+    assert attach["neighbour"] == "leader" and attach["previous"] == "f1", attach
+    assert "hold" not in [m for m, _ in modes_of(run_dir, "f2")]
+    summary = json.loads(out.strip().splitlines()[-1])
+    assert summary["drones"]["f2"]["flew_profile"] and summary["drones"]["leader"]["flew_profile"], summary["drones"]
+    assert [c["drone"] for c in summary["graph_changes"]] == ["f2"]
 
 
 def test_fly_with_an_unreachable_broker_fails(tmp_path):

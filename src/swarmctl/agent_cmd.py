@@ -63,8 +63,11 @@ def run(args: argparse.Namespace) -> int:
 
     cfg = load_swarm(args.graph)
     ids = args.ids
-    for drone_id in ids:
-        cfg.drone(drone_id)  # KeyError names the known ids
+    unknown = [d for d in ids if d not in {c.id for c in cfg.drones}]
+    if unknown:
+        print(f"swarmctl agent: --id {', '.join(unknown)}: no such drone in {cfg.path}; known: "
+              f"{', '.join(d.id for d in cfg.drones)}", file=sys.stderr)
+        return ExitCode.SETUP
     twice = sorted({d for d in ids if ids.count(d) > 1})
     if twice:
         print(f"swarmctl agent: --id {', '.join(twice)} given more than once", file=sys.stderr)

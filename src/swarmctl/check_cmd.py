@@ -39,6 +39,7 @@ def run(args: argparse.Namespace) -> int:
                            "law": graph.law(n), "reattaches_to": list(cfg.candidates(n, graph)[1:])}
                        for n in graph.roles},
             "successor": cfg.network.successor or None,
+            "late": dict(cfg.network.late),
             "warnings": warned,
         }))
         return 0
@@ -63,4 +64,6 @@ def _network_lines(cfg, graph: SwarmGraph) -> str:
     lead = (f"{net.successor} takes the lead" if net.successor and net.reattach else
             "nobody takes the lead: its followers hold, then land")
     head = "when an in-neighbour is lost" + ("" if net.reattach else " (network.reattach: false)") + ":"
-    return "\n".join([head, *lines, f"when the leader is lost: {lead}"])
+    late = [f"{n} joins late: started {s:g} s after the go, by `swarmctl fly --distributed` (by hand: "
+            f"`swarmctl agent --id {n}`, then `swarmctl go --drone {n}`)" for n, s in net.late.items()]
+    return "\n".join([head, *lines, f"when the leader is lost: {lead}", *late])

@@ -27,6 +27,7 @@ COMMANDS: dict[str, tuple[str, str]] = {
     "fly": ("swarmctl.fly", "fly a swarm: agents, broker and (backend mock or sitl) the simulated vehicles"),
     "agent": ("swarmctl.agent_cmd", "run one drone's agent alone (as on a companion computer)"),
     "go": ("swarmctl.go", "the common start: send the go once every agent is in standby"),
+    "command": ("swarmctl.command_cmd", "send a signed ground command (hold, resume, land, abort, kill) from a script"),
     "monitor": ("swarmctl.monitor", "live ground-station view of a swarm on a broker"),
     "bus": ("swarmctl.bus.dump_cmd", "read the bus: `bus dump` prints every message decoded, as JSON lines"),
     "excite": ("swarmctl.excite", "identification flight: altitude hold + PRBS on the vertical force"),

@@ -545,12 +545,19 @@ class NetworkConfig:
         After a switch, a follower goes back to a better-ranked candidate only once that one has
         been valid for this long, and never sooner than this after its last switch [s]: a flapping
         link cannot make it chatter. (A lost in-neighbour is left at once.)
+    late : dict of str to float
+        Followers that join a flight in progress, each with when ``swarmctl fly`` starts its agent
+        [s after the go]. Neither the common start nor the leader waits for them; once started, a
+        late drone arms on its own go, climbs, settles and enters its law behind its in-neighbour,
+        blending into it. A late drone is a leaf (nobody hears it). On companion computers: start
+        its agent whenever (``swarmctl agent --id ID``), then ``swarmctl go --drone ID``.
     """
 
     reattach: bool = _f(True)
     fallbacks: dict = _f({})
     successor: str = _f("")
     dwell_s: float = _f(2.0, "s", 0.0, 600.0)
+    late: dict = _f({})
 
 
 @dataclass(frozen=True)
@@ -826,6 +833,11 @@ class SwarmConfig:
         net = self.network
         ranked = graph.candidates(drone_id, net.fallbacks.get(drone_id), net.successor)
         return ranked if net.reattach else ranked[:1]
+
+    @property
+    def starters(self) -> list[str]:
+        """The drones of the common start: every drone but the late ones (``network.late``)."""
+        return [d.id for d in self.drones if d.id not in self.network.late]
 
     def drone(self, drone_id: str) -> DroneConfig:
         """The drone with this id (KeyError naming the known ids otherwise)."""
@@ -1449,7 +1461,8 @@ def _validate(raw: Any, p: Path, check_graph: bool) -> SwarmConfig:
     if check_graph:
         graph = SwarmGraph.from_config(cfg)
         problems = graph.problems()
-        problems = problems or graph.network_problems(cfg.network.fallbacks, cfg.network.successor)
+        net = cfg.network
+        problems = problems or graph.network_problems(net.fallbacks, net.successor, net.late)
         if problems:
             raise ConfigError(problems, path=p)
     return cfg

@@ -64,6 +64,10 @@ def run(args: argparse.Namespace) -> int:
     if args.agents_per_process < 1 or (args.agents_per_process > 1 and not args.distributed):
         print("swarmctl fly: --agents-per-process needs --distributed and N >= 1", file=sys.stderr)
         return 2
+    if cfg.network.late and not args.distributed:
+        print(f"swarmctl fly: network.late ({', '.join(cfg.network.late)}) needs --distributed: a late drone's "
+              "agent is a process of its own that starts during the flight", file=sys.stderr)
+        return 2
     if not confirm_real_vehicles("swarmctl fly", cfg, yes=args.yes, dry_run=args.dry_run):
         return 2
     formats = {"all": None, "png": ("png",), "none": ()}[args.figures]
@@ -482,9 +486,11 @@ def process_groups(drone_ids: list[str], agents_per_process: int) -> list[list[s
 
 async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: bool, dry_run: bool = False,
                            agents_per_process: int = 1) -> dict:
-    procs = {}  # log name ("f1", or "f1+f2" for a process of two) -> (its drones, the process)
+    procs: dict = {}  # log name ("f1", or "f1+f2" for a process of two) -> (its drones, the process)
     extra = ["--dry-run"] if dry_run else []  # the agents wait for the go: fly had the confirmation
-    for group in process_groups([d.id for d in cfg.drones], agents_per_process):
+    stopping = asyncio.Event()  # Ctrl-C: no late drone starts any more
+
+    async def spawn(group: list[str]) -> asyncio.subprocess.Process:
         name = "+".join(group)
         ids = [arg for drone_id in group for arg in ("--id", drone_id)]
         # the URL goes through stdin: it may hold a password, and argv is world-readable
@@ -496,10 +502,16 @@ async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: 
         await proc.stdin.drain()
         proc.stdin.close()
         procs[name] = (group, proc)
+        return proc
+
+    for group in process_groups(cfg.starters, agents_per_process):
+        await spawn(group)
+    starters = dict(procs)
     loop = asyncio.get_running_loop()
 
     def on_sigint() -> None:
         print("\nswarmctl fly: Ctrl-C: landing every drone", file=sys.stderr)
+        stopping.set()
         for _group, p in procs.values():
             with contextlib.suppress(ProcessLookupError):
                 p.send_signal(signal.SIGINT)
@@ -509,20 +521,28 @@ async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: 
     watcher = _GroundWatch(cfg, url)  # the ground station: the go, and the progress line
     await watcher.start()
     helpers = [asyncio.create_task(_progress(cfg, watcher.view))] if progress else []
-    if not dry_run:
-        helpers.append(asyncio.create_task(_distributed_go(cfg, watcher, procs)))
+    go = asyncio.create_task(_distributed_go(cfg, watcher, starters)) if not dry_run else None
+    late = {} if dry_run else {d: asyncio.create_task(_join_late(cfg, watcher, go, d, after_s, spawn, stopping))
+                               for d, after_s in cfg.network.late.items()}
     try:
-        outs = await asyncio.gather(*(p.communicate() for _group, p in procs.values()))
+        outs = dict(zip(starters, await asyncio.gather(*(p.communicate() for _group, p in starters.values())),
+                        strict=True))
+        for drone_id, task in late.items():  # a late drone not started by now never starts: its flight is over
+            if drone_id not in procs:
+                task.cancel()
+            with contextlib.suppress(asyncio.CancelledError):
+                if (out := await task) is not None:
+                    outs[drone_id] = out
     finally:
-        for task in helpers:
+        for task in [*helpers, *([go] if go else []), *late.values()]:
             task.cancel()
         await watcher.close()
         with contextlib.suppress(NotImplementedError, RuntimeError):
             loop.remove_signal_handler(signal.SIGINT)
     results = {}
-    for (name, (group, p)), (out, _err) in zip(procs.items(), outs, strict=True):
+    for name, (group, p) in procs.items():
         lines = {}
-        for text in out.decode(errors="replace").splitlines():  # one JSON line per drone
+        for text in outs.get(name, (b"", b""))[0].decode(errors="replace").splitlines():  # one JSON line per drone
             with contextlib.suppress(ValueError, TypeError, KeyError):
                 line = json.loads(text)
                 lines[line["drone_id"]] = line
@@ -530,14 +550,45 @@ async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: 
             results[drone_id] = lines.get(drone_id) or {
                 "mode": "failed", "reason": f"agent process exited {p.returncode}; see "
                 f"{run_dir / (name + '.agent.log')}", "landed": False, "crashed": True}
-    return results
+    for drone_id in cfg.network.late:  # never started: on the ground, disarmed, but not what was asked
+        results.setdefault(drone_id, {"mode": "failed", "landed": False, "reason": "late drone not started: "
+                                      + ("dry run" if dry_run else "no go, or the flight ended first")})
+    return {d.id: results[d.id] for d in cfg.drones}
 
 
-async def _distributed_go(cfg: SwarmConfig, watcher: _GroundWatch, procs: dict) -> None:
-    """The ground station's go (:func:`swarmctl.go.go_when_ready`) to the agent processes; a
-    refusal (land sent, nothing armed) is logged with its reason, and every agent process still
-    running is stopped (SIGINT: in standby it ends without arming). An agent that connected after
-    the land would otherwise wait out its go timeout (600 s), and ``fly`` with it."""
+async def _join_late(cfg: SwarmConfig, watcher: _GroundWatch, go: asyncio.Task, drone_id: str, after_s: float,
+                     spawn, stopping: asyncio.Event) -> tuple[bytes, bytes] | None:
+    """A late drone (``network.late``): ``after_s`` after the common go, start its agent and send it
+    its own go (a land, should it fail, is for it alone: the others fly on). None when it is not
+    started (no go, Ctrl-C); else its process's output."""
+    from swarmctl.go import go_when_ready
+
+    if not await go or stopping.is_set():
+        return None
+    await asyncio.sleep(after_s)
+    if stopping.is_set():
+        return None
+    log.info("%s joins the flight (network.late: %g s after the go)", drone_id, after_s)
+    proc = await spawn([drone_id])
+
+    def gone() -> str | None:
+        return f"{drone_id}: agent process exited {proc.returncode}" if proc.returncode is not None else None
+
+    result = await go_when_ready(watcher.bus, [drone_id], 3 * cfg.failsafe.connect_timeout_s + 30.0, gone=gone,
+                                 target=drone_id)
+    if not result.sent:
+        log.warning("%s: no go: %s; land sent to it, nothing armed", drone_id, result.reason)
+        with contextlib.suppress(ProcessLookupError):
+            proc.send_signal(signal.SIGINT)
+    return await proc.communicate()
+
+
+async def _distributed_go(cfg: SwarmConfig, watcher: _GroundWatch, procs: dict) -> bool:
+    """The ground station's go (:func:`swarmctl.go.go_when_ready`) to the agent processes of the
+    common start; True when sent. A refusal (land sent, nothing armed) is logged with its reason,
+    and every agent process still running is stopped (SIGINT: in standby it ends without arming).
+    An agent that connected after the land would otherwise wait out its go timeout (600 s), and
+    ``fly`` with it."""
     from swarmctl.go import go_when_ready
 
     def gone() -> str | None:
@@ -548,15 +599,15 @@ async def _distributed_go(cfg: SwarmConfig, watcher: _GroundWatch, procs: dict) 
     if not await watcher.bus.wait_connected(cfg.failsafe.connect_timeout_s):
         log.warning("no go: the ground station cannot reach the broker %s", watcher.bus.address)
     else:
-        result = await go_when_ready(watcher.bus, [d.id for d in cfg.drones],
-                                     3 * cfg.failsafe.connect_timeout_s + 30.0, gone=gone)
+        result = await go_when_ready(watcher.bus, cfg.starters, 3 * cfg.failsafe.connect_timeout_s + 30.0, gone=gone)
         if result.sent:
-            return
+            return True
         log.warning("no go: %s; land sent, nothing armed", result.reason)
     for _group, p in procs.values():
         if p.returncode is None:
             with contextlib.suppress(ProcessLookupError):
                 p.send_signal(signal.SIGINT)
+    return False
 
 
 class _GroundWatch:

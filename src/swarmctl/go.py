@@ -66,16 +66,17 @@ def modes_of(bus, drones: list[str], since_s: float = 0.0) -> dict[str, str]:
     return out
 
 
-def command(bus, action: CommandAction) -> CommandMsg:
-    """Publish ``action`` for every drone (signed by the bus's ground-station key)."""
-    cmd = CommandMsg(SCHEMA_VERSION, bus.drone, action, time.time(), random.getrandbits(63))
+def command(bus, action: CommandAction, target: str | None = None) -> CommandMsg:
+    """Publish ``action`` for every drone, or for ``target`` alone (signed by the bus's
+    ground-station key)."""
+    cmd = CommandMsg(SCHEMA_VERSION, bus.drone, action, time.time(), random.getrandbits(63), target)
     bus.publish_command(cmd)
     return cmd
 
 
 async def go_when_ready(bus, drones: list[str], timeout_s: float, gone: Callable[[], str | None] = lambda: None,
                         progress: Callable[[dict], None] | None = None,
-                        confirm: Callable[[], Awaitable[bool]] | None = None) -> GoResult:
+                        confirm: Callable[[], Awaitable[bool]] | None = None, target: str | None = None) -> GoResult:
     """Send ``go`` once every drone is in standby, else ``land`` (the module's rules).
 
     Parameters
@@ -92,6 +93,9 @@ async def go_when_ready(bus, drones: list[str], timeout_s: float, gone: Callable
         Called with the modes about every 0.1 s while waiting.
     confirm : coroutine function, optional
         Asked once every drone is in standby; False sends ``land`` instead of the go.
+    target : str, optional
+        The one drone (of ``drones``) the go or land is for: a late drone joining a flight in
+        progress, whose land must not reach the drones already flying. None: every drone.
     """
     deadline = time.monotonic() + timeout_s
     since_s = time.time() - FRESH_S
@@ -107,16 +111,16 @@ async def go_when_ready(bus, drones: list[str], timeout_s: float, gone: Callable
         why = "; ".join(ended) or gone() or (f"not every drone in standby after {timeout_s:g} s"
                                              if time.monotonic() > deadline else None)
         if why:
-            command(bus, CommandAction.LAND)
+            command(bus, CommandAction.LAND, target)
             return GoResult(False, why, modes)
         if progress:
             progress(modes)
         await asyncio.sleep(0.1)
     if confirm is not None and not await confirm():
-        command(bus, CommandAction.LAND)
+        command(bus, CommandAction.LAND, target)
         return GoResult(False, "not confirmed", modes)
     while "standby" in modes.values():
-        command(bus, CommandAction.GO)
+        command(bus, CommandAction.GO, target)
         repeat_at = time.monotonic() + REPEAT_S
         while time.monotonic() < repeat_at and "standby" in modes.values():
             await asyncio.sleep(0.1)
@@ -134,6 +138,9 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
                         help="MQTT broker mqtt://host:port or mqtts://host:port (default: the config's broker)")
     parser.add_argument("--timeout", type=float, default=300.0, metavar="S",
                         help="longest wait for every drone to be in standby [s] (default 300)")
+    parser.add_argument("--drone", default=None, metavar="ID",
+                        help="the go for this drone alone: a late drone (network.late) joining the flight in progress "
+                        "(default: every drone but the late ones)")
     parser.add_argument("--yes", action="store_true", help="backend hardware: send the go without asking")
 
 
@@ -150,7 +157,11 @@ def run(args: argparse.Namespace) -> int:
     if not url:
         print("swarmctl go: no broker: pass --broker mqtt://host:port or set broker: in the config", file=sys.stderr)
         return 2
-    drones = [d.id for d in cfg.drones]
+    if args.drone is not None and args.drone not in {d.id for d in cfg.drones}:
+        print(f"swarmctl go: --drone {args.drone}: no such drone in {cfg.path}; known: "
+              f"{', '.join(d.id for d in cfg.drones)}", file=sys.stderr)
+        return 2
+    drones = [args.drone] if args.drone else cfg.starters
 
     def show(modes: dict) -> None:
         print("\rswarmctl go: waiting for standby: " + ", ".join(f"{d} {m}" for d, m in modes.items()),
@@ -163,7 +174,7 @@ def run(args: argparse.Namespace) -> int:
             if not await bus.wait_connected(cfg.failsafe.connect_timeout_s):
                 return GoResult(False, f"broker {bus.address} not reachable", {})
             ask = None if args.yes or cfg.backend != "hardware" else _confirmation(cfg)
-            return await go_when_ready(bus, drones, args.timeout, progress=show, confirm=ask)
+            return await go_when_ready(bus, drones, args.timeout, progress=show, confirm=ask, target=args.drone)
         finally:
             await bus.close()  # sends the last command first, and waits until the broker routed it
 

@@ -198,10 +198,22 @@ class SwarmGraph:
                 rest.append(successor)
         return tuple(dict.fromkeys([ins[0], *rest]))
 
-    def network_problems(self, fallbacks: dict, successor: str) -> list[tuple[str, str]]:
+    def network_problems(self, fallbacks: dict, successor: str, late: dict | None = None) -> list[tuple[str, str]]:
         """What is wrong with a ``network`` section (fallbacks per follower, the leader's
-        successor) for this graph, as (key, reason) pairs."""
+        successor, the late drones with their start [s after the go]) for this graph, as (key,
+        reason) pairs."""
         out: list[tuple[str, str]] = []
+        for node, after_s in (late or {}).items():
+            key = f"network.late.{node}"
+            if self.roles.get(node) != "follower":
+                out.append((key, f"expected a follower's id, got {node!r}; followers: "
+                            f"{', '.join(n for n, r in self.roles.items() if r == 'follower')}"))
+            elif node == successor:
+                out.append((key, "the successor flies from the start: it cannot join late"))
+            elif hearers := [n for n in self.roles if node in self.in_neighbours(n)]:
+                out.append((key, f"a late drone must be a leaf: {', '.join(hearers)} hear(s) it"))
+            elif isinstance(after_s, bool) or not isinstance(after_s, (int, float)) or not 0.0 <= after_s <= 3600.0:
+                out.append((key, f"expected its start in seconds after the go, 0 to 3600, got {after_s!r}"))
         leaders = self.leaders
         for node, ranked in fallbacks.items():
             key = f"network.fallbacks.{node}"

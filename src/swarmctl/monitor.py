@@ -46,7 +46,8 @@ from textual.timer import Timer
 from textual.widgets import DataTable, Footer, Label, Static
 
 from swarmctl.bus.peer_bus import BusCounters, PeerBus, redact_url
-from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, CommandMsg, StatusMsg
+from swarmctl.bus.schema import CommandAction, CommandMsg, StatusMsg
+from swarmctl.go import command
 from swarmctl.monitor_discovery import SwarmDirectory, SwarmEntry
 from swarmctl.monitor_view import DONE_MODES, DroneRow, DropCounts, MonitorLimits, Snapshot, SwarmView
 
@@ -209,9 +210,7 @@ class SwarmLink:
 
     def send(self, action: CommandAction, target: str | None = None) -> CommandMsg:
         """Queue ``action`` for drone ``target``, or for every drone of the swarm (QoS 1); returns the command."""
-        cmd = CommandMsg(SCHEMA_VERSION, self.bus.drone, action, time.time(), random.getrandbits(63), target)
-        self.bus.publish_command(cmd)
-        return cmd
+        return command(self.bus, action, target)
 
 
 # ------------------------------------------------------------------------------- presentation

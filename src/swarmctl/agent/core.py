@@ -166,7 +166,7 @@ def make_policy(cfg: SwarmConfig, drone_id: str, solo: str | None = None, endura
     if solo is not None:
         policy = SoloPolicy(solo)
     elif cfg.drone(drone_id).role == "leader":
-        policy = LeaderPolicy([d.id for d in cfg.drones if d.role == "follower"])
+        policy = LeaderPolicy([d for d in cfg.starters if cfg.drone(d).role == "follower"])  # not the late ones
     else:
         graph = SwarmGraph.from_config(cfg)
         neighbour, *rest = cfg.candidates(drone_id, graph)

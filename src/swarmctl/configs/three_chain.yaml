@@ -104,6 +104,7 @@ network:                      # drones lost in flight (docs/architecture.md, "Ti
   fallbacks: {}               # per follower, the drones it may follow, best first; default: upstream, then the successor
   successor: ""               # a follower that hears the leader and takes the lead when it is lost ("": nobody)
   dwell_s: 2.0                # back to a better-ranked in-neighbour once valid this long, at most once per dwell [s]
+  late: {}                    # followers (leaves) that join in flight: {id: s after the go fly --distributed starts it}
 
 security:                     # who may talk on the bus (docs/security.md)
   message_auth: true          # MAC/signature, epoch, seq, timestamp on every message; forged/replayed/stale dropped [true|false]
