@@ -248,11 +248,11 @@ def test_a_pending_stop_is_replaced_only_by_one_at_least_as_severe():
     assert slot.take() == (CommandAction.KILL, "z")
 
 
-def test_a_stop_supersedes_a_resume_sent_before_it():
+def test_a_stop_supersedes_a_resume_or_attach_sent_before_it():
     slot = CommandSlot()
-    slot.resume = "ground"
+    slot.resume, slot.attach = "ground", ("leader", "ground")
     slot.stop(CommandAction.HOLD, "ground")
-    assert slot.resume is None and slot.action is CommandAction.HOLD
+    assert slot.resume is None and slot.attach is None and slot.action is CommandAction.HOLD
 
 
 # ------------------------------------------------------------------ the leader's start

@@ -70,7 +70,7 @@ status_msgs = st.builds(
 command_msgs = st.builds(
     CommandMsg,
     v=st.just(SCHEMA_VERSION), sender=ids, action=st.sampled_from(list(CommandAction)),
-    t_s=fl(0, 1e11), nonce=st.integers(0, 2**63 - 1), target=opt(ids),
+    t_s=fl(0, 1e11), nonce=st.integers(0, 2**63 - 1), target=opt(ids), neighbour=opt(ids),
 )
 
 
@@ -202,6 +202,11 @@ def test_command_validation():
     assert _kind(decode_command, msgspec.msgpack.encode(raw)) == "malformed"
     raw[2] = "land"
     raw[5] = "no/slash"
+    assert _kind(decode_command, msgspec.msgpack.encode(raw)) == "malformed"
+    attach = CommandMsg(1, "gs", CommandAction.ATTACH, T0, 43, "f2", "leader")
+    assert decode_command(encode(attach)) == attach
+    raw = list(msgspec.msgpack.decode(encode(attach)))
+    raw[6] = "no/slash"  # the new in-neighbour is an id too
     assert _kind(decode_command, msgspec.msgpack.encode(raw)) == "malformed"
 
 

@@ -24,6 +24,13 @@ def test_what_shows_a_command_took_effect(action, mode, expected):
     assert obeyed(action, mode) is expected
 
 
+def test_an_attach_took_effect_when_the_drones_states_name_its_new_in_neighbour():
+    assert obeyed(CommandAction.ATTACH, "profile", "leader", "leader")
+    assert not obeyed(CommandAction.ATTACH, "profile", "f1", "leader")
+    assert not obeyed(CommandAction.ATTACH, "profile", None, "leader")
+    assert obeyed(CommandAction.ATTACH, "landed", None, "leader")  # ended: nothing left to obey
+
+
 def test_command_refusals_say_what_is_wrong(tmp_path):
     cfg = swarm_config(tmp_path)
     url = f"mqtt://127.0.0.1:{free_tcp_port()}"
@@ -35,6 +42,11 @@ def test_command_refusals_say_what_is_wrong(tmp_path):
     assert p.returncode == 2 and "no broker" in p.stderr
     p = swarmctl("command", "go", "--graph", str(cfg), "--broker", url)
     assert p.returncode == 2 and "invalid choice: 'go'" in p.stderr
+    for argv in (["attach", "--drone", "f2"], ["attach", "--to", "leader"], ["land", "--to", "leader"]):
+        p = swarmctl("command", *argv, "--graph", str(cfg), "--broker", url)
+        assert p.returncode == 2 and "attach needs --drone ID and --to ID" in p.stderr, argv
+    p = swarmctl("command", "attach", "--drone", "f2", "--to", "f7", "--graph", str(cfg), "--broker", url)
+    assert p.returncode == 2 and "--to f7: no such drone" in p.stderr
     hw = swarm_config(tmp_path, edit=lambda d: d.update(backend="hardware"), name="three_chain.yaml")
     p = swarmctl("command", "kill", "--graph", str(hw), "--broker", url)
     assert p.returncode == 2 and "pass --yes to stop the motors of EVERY drone" in p.stderr, p.stderr

@@ -222,11 +222,14 @@ def test_a_late_drone_joins_the_flight_in_progress(tmp_path):
     assert [why for m, why in modes_of(run_dir, "f3") if m == "land"] == ["in-neighbour f2 is land"]
 
 
-def test_a_ground_command_removes_a_drone_and_its_follower_reattaches(tmp_path):
-    """issue 32: ``swarmctl command land --drone f1`` mid-profile (a script's signed command, a
-    process of its own): f1 lands ("land command"), the command exits 0 once f1's status shows it,
-    f2 re-attaches to the leader without a hold and flies to the end; a second command to a drone
-    that is not in the config is refused naming the known ones."""
+def test_ground_commands_change_an_edge_and_remove_a_drone(tmp_path):
+    """issue 32, signed ground commands from a script (``swarmctl command``, a process of its own)
+    mid-profile: ``attach --drone f2 --to leader`` (f2 follows the leader: exit 0 once its states
+    say so), ``attach --drone f2 --to f1`` (back), ``attach --drone f1 --to f2`` refused (f2 is not
+    among f1's candidates: exit 2, f1's event says why), then ``land --drone f1``: f1 lands ("land
+    command"), the command exits 0 once f1's status shows it, f2 re-attaches to the leader without
+    a hold and flies to the end. A command to a drone not in the config is refused naming the
+    known ones."""
     with MosquittoBroker() as broker:
         url = f"mqtt://127.0.0.1:{broker.port}"
         cfg = swarm_config(tmp_path, edit=lambda d: d["profile"].update(duration_s=30.0))
@@ -242,21 +245,31 @@ def test_a_ground_command_removes_a_drone_and_its_follower_reattaches(tmp_path):
                 time.sleep(0.2)
             bad = swarmctl("command", "land", "--drone", "f9", "--graph", str(cfg), "--broker", url)
             assert bad.returncode == 2 and "known: leader, f1, f2" in bad.stderr, bad.stderr
+            edges = [swarmctl("command", "attach", "--drone", drone, "--to", to, "--graph", str(cfg), "--broker", url,
+                              "--wait", wait) for drone, to, wait in [("f2", "leader", "10"), ("f2", "f1", "10"),
+                                                                      ("f1", "f2", "1")]]
             sent = swarmctl("command", "land", "--drone", "f1", "--graph", str(cfg), "--broker", url, "--wait", "10")
             out, err = proc.communicate(timeout=150)
         finally:
             if proc.poll() is None:
                 proc.kill()
+    assert [p.returncode for p in edges] == [0, 0, 2], [p.stderr for p in edges]
+    assert "f2 profile, following leader" in edges[0].stdout and "f2 profile, following f1" in edges[1].stdout
+    assert "not every drone obeyed within 1 s" in edges[2].stderr, edges[2].stderr
+    (refused,) = [e for e in read_events(run_dir / "f1.events.jsonl") if e["event"] == "refused"]
+    assert refused["reason"] == "f2 is not among its candidates (leader): add it to network.fallbacks", refused
     assert sent.returncode == 0 and "land: done" in sent.stdout and "f1 land" in sent.stdout, sent.stderr
     assert proc.returncode == 3, err[-3000:]  # f1 landed early, on purpose: the outcome says so
     f1 = modes_of(run_dir, "f1")
     assert next(why for m, why in f1 if m == "land").startswith("land command (from "), f1
-    (attach,) = [e for e in read_events(run_dir / "f2.events.jsonl") if e["event"] == "attach"]
-    assert attach["neighbour"] == "leader" and attach["previous"] == "f1", attach
+    attaches = [(e["previous"], e["neighbour"], e["reason"].split(" (")[0].split(":")[0])
+                for e in read_events(run_dir / "f2.events.jsonl") if e["event"] == "attach"]
+    assert attaches == [("f1", "leader", "attach command"), ("leader", "f1", "attach command"),
+                        ("f1", "leader", "in-neighbour f1 is land")], attaches
     assert "hold" not in [m for m, _ in modes_of(run_dir, "f2")]
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["drones"]["f2"]["flew_profile"] and summary["drones"]["leader"]["flew_profile"], summary["drones"]
-    assert [c["drone"] for c in summary["graph_changes"]] == ["f2"]
+    assert [c["drone"] for c in summary["graph_changes"]] == ["f2"] * 3
 
 
 def test_fly_with_an_unreachable_broker_fails(tmp_path):

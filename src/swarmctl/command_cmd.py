@@ -1,12 +1,15 @@
-"""``swarmctl command hold|resume|land|abort|kill [--drone ID] --graph FILE``: a ground command from a script.
+"""``swarmctl command hold|resume|land|abort|kill|attach [--drone ID] --graph FILE``: a ground command from a script.
 
 The same signed command as the monitor's keys (the ground station's key; the agents drop an
 unsigned or forged one), for every drone of the swarm or for ``--drone`` alone, then the drones'
 retained statuses watched for ``--wait`` seconds until each shows the command took effect: hold ->
 ``hold``; resume -> out of ``hold``; land and abort -> ``land``/``landed``; kill ->
-``kill``/``killed``. A drone that has already ended (landed, failed, ...) has nothing to obey and
-counts as done. Removing a drone from a flight is ``land --drone ID``: it lands, and its followers
-re-attach to another drone that reaches the leader (``network``, docs/architecture.md).
+``kill``/``killed``; attach -> its states name the new in-neighbour. A drone that has already
+ended (landed, failed, ...) has nothing to obey and counts as done. Removing a drone from a flight
+is ``land --drone ID``: it lands, and its followers re-attach to another drone that reaches the
+leader (``network``, docs/architecture.md). ``attach --drone f2 --to leader`` changes an edge:
+f2 follows the leader from now on (one of its candidates, valid now; else it refuses, and says
+why in its events log), and goes back to the others only if the leader is lost.
 
 Exit status: 0 every target showed the effect, 2 not (unreachable broker, no status, a drone that
 did not obey within ``--wait``), with each drone's last mode printed.
@@ -26,22 +29,35 @@ from swarmctl.modes import ENDED_MODES
 EFFECT = {CommandAction.HOLD: {"hold"}, CommandAction.LAND: {"land", "landed"},
           CommandAction.ABORT: {"land", "landed"}, CommandAction.KILL: {"kill", "killed"}}
 
-ACTIONS = ("hold", "resume", "land", "abort", "kill")
+ACTIONS = ("hold", "resume", "land", "abort", "kill", "attach")
 
 
-def obeyed(action: CommandAction, mode: str) -> bool:
-    """Does a drone in ``mode`` show that ``action`` took effect (or has it nothing left to obey)?"""
+def obeyed(action: CommandAction, mode: str, follows: str | None = None, neighbour: str | None = None) -> bool:
+    """Does a drone in ``mode`` (following ``follows``: the in-neighbour its last state names)
+    show that ``action`` took effect (or has it nothing left to obey)? ``neighbour``: an
+    attach's."""
     if mode in ENDED_MODES:
         return True
+    if action is CommandAction.ATTACH:
+        return follows is not None and follows == neighbour
     return mode not in ("hold", "-", "offline") if action is CommandAction.RESUME else mode in EFFECT[action]
+
+
+def follows(bus, drone: str) -> str | None:
+    """The in-neighbour ``drone``'s last state names (its path's next-to-last), else None."""
+    latest = bus.latest(drone)
+    path = latest[0].path if latest else None
+    return path[-2] if path and len(path) > 1 else None
 
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``swarmctl command``."""
     parser.add_argument("action", choices=ACTIONS, help="what the drones do: hold (v_z = 0 in place), resume (end a "
-                        "commanded hold), land, abort (land now), kill (motors off: the drone falls)")
+                        "commanded hold), land, abort (land now), kill (motors off: the drone falls), attach "
+                        "(--drone follows --to from now on)")
     parser.add_argument("--graph", required=True, metavar="FILE", help="swarm config YAML")
     parser.add_argument("--drone", default=None, metavar="ID", help="this drone only (default: every drone)")
+    parser.add_argument("--to", default=None, metavar="ID", help="attach: the drone's new in-neighbour")
     parser.add_argument("--broker", default=None, metavar="URL",
                         help="MQTT broker mqtt://host:port or mqtts://host:port (default: the config's broker)")
     parser.add_argument("--wait", type=float, default=5.0, metavar="S",
@@ -64,6 +80,13 @@ def run(args: argparse.Namespace) -> int:
         print(f"swarmctl command: --drone {args.drone}: no such drone in {cfg.path}; known: {', '.join(ids)}",
               file=sys.stderr)
         return 2
+    if (args.action == "attach") != (args.to is not None) or (args.action == "attach" and args.drone is None):
+        print("swarmctl command: attach needs --drone ID and --to ID (and only attach takes --to)", file=sys.stderr)
+        return 2
+    if args.to is not None and args.to not in ids:
+        print(f"swarmctl command: --to {args.to}: no such drone in {cfg.path}; known: {', '.join(ids)}",
+              file=sys.stderr)
+        return 2
     if not args.wait >= 0.0:
         print(f"swarmctl command: --wait must be >= 0 s, got {args.wait:g}", file=sys.stderr)
         return 2
@@ -83,15 +106,19 @@ def run(args: argparse.Namespace) -> int:
         try:
             if not await bus.wait_connected(cfg.failsafe.connect_timeout_s):
                 return f"broker {bus.address} not reachable", {}
-            command(bus, action, args.drone)
+            command(bus, action, args.drone, args.to)
             print(f"swarmctl command: {action.value} sent to {args.drone or 'every drone'}", file=sys.stderr)
             deadline = time.monotonic() + args.wait
             while True:
                 modes = modes_of(bus, targets)
-                if all(obeyed(action, m) for m in modes.values()):
-                    return None, modes
+                heads = {d: follows(bus, d) for d in targets}
+                shown = {d: m + (f", following {heads[d] or '-'}" if action is CommandAction.ATTACH else "")
+                         for d, m in modes.items()}
+                if all(obeyed(action, m, heads[d], args.to) for d, m in modes.items()):
+                    return None, shown
                 if time.monotonic() > deadline:
-                    return f"not every drone obeyed within {args.wait:g} s", modes
+                    why = f"not every drone obeyed within {args.wait:g} s"
+                    return why + (" (a refusal says why in the drone's events log)" if args.to else ""), shown
                 await asyncio.sleep(0.1)
         finally:
             await bus.close()  # waits until the broker routed the command

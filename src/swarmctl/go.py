@@ -66,10 +66,10 @@ def modes_of(bus, drones: list[str], since_s: float = 0.0) -> dict[str, str]:
     return out
 
 
-def command(bus, action: CommandAction, target: str | None = None) -> CommandMsg:
+def command(bus, action: CommandAction, target: str | None = None, neighbour: str | None = None) -> CommandMsg:
     """Publish ``action`` for every drone, or for ``target`` alone (signed by the bus's
-    ground-station key)."""
-    cmd = CommandMsg(SCHEMA_VERSION, bus.drone, action, time.time(), random.getrandbits(63), target)
+    ground-station key); ``neighbour``: an attach's new in-neighbour."""
+    cmd = CommandMsg(SCHEMA_VERSION, bus.drone, action, time.time(), random.getrandbits(63), target, neighbour)
     bus.publish_command(cmd)
     return cmd
 

@@ -91,20 +91,21 @@ class PeerView(Protocol):
 class CommandSlot:
     """The ground station's (or Ctrl-C's) latest command to one agent, until a tick or a
     supervisor takes it: a stop (hold, land, abort, kill; a pending one is replaced only by one at
-    least as severe) and a resume (superseded by any later stop)."""
+    least as severe), a resume and an attach (each superseded by any later stop)."""
 
-    __slots__ = ("action", "resume", "why")
+    __slots__ = ("action", "attach", "resume", "why")
 
     def __init__(self) -> None:
         self.action: CommandAction | None = None
         self.why = ""
         self.resume: str | None = None  # a resume waiting for the next tick: who sent it
+        self.attach: tuple[str, str] | None = None  # an attach waiting for the next tick: (neighbour, who)
 
     def stop(self, action: CommandAction, why: str) -> None:
         """A stop: pending unless a more severe one is."""
         if self.action is None or _SEVERITY.index(action) >= _SEVERITY.index(self.action):
             self.action, self.why = action, why
-        self.resume = None  # a resume sent before this stop is superseded by it
+        self.resume = self.attach = None  # a resume or attach sent before this stop is superseded by it
 
     def take(self) -> tuple[CommandAction, str] | None:
         """The pending stop, now handled (None if there is none)."""
@@ -575,6 +576,9 @@ class AgentCore:
         if commands.resume is not None:
             why, commands.resume = commands.resume, None
             self._resume(now_s, f"resume command ({why})")
+        if commands.attach is not None:
+            (drone, why), commands.attach = commands.attach, None
+            self._attach_command(drone, now_s, f"attach command ({why})")
         if machine.mode not in FLYING_MODES:
             return
         if self._land_request is not None:
@@ -632,6 +636,30 @@ class AgentCore:
             assert self.profile_t0 is not None, "a hold of the profile comes after its start"
             self.profile_t0 += now_s - since
             self.machine.fire(Event.RESUME_COMMAND, why, to=before)
+
+    def _attach_command(self, drone: str, now_s: float, why: str) -> None:
+        """An ``attach`` command: follow ``drone`` from now on, first among the candidates, if it
+        is one of them and valid now (:meth:`candidate`); else refused (event ``refused``)."""
+        ranked = getattr(self.policy, "candidates", ())
+        mode = self.machine.mode
+        got = None
+        if not ranked:
+            refusal: str | None = "not a follower"
+        elif drone not in ranked:
+            refusal = f"{drone} is not among its candidates ({', '.join(ranked)}): add it to network.fallbacks"
+        elif mode not in (AgentMode.READY, AgentMode.PROFILE, AgentMode.HOLD):
+            refusal = f"in mode {mode}"
+        elif drone != self.neighbour and (got := self.candidate(drone)) is None:
+            refusal = f"{drone} is not valid now (stale, offline, not in the profile, or its chain passes through here)"
+        else:
+            refusal = None
+        if refusal is not None:
+            self.on_event("refused", action="attach", neighbour=drone, reason=refusal)
+            return
+        self.policy.prefer(drone)
+        if got is not None:
+            msg, age_s = got
+            self.attach(drone, msg, age_s, now_s, f"{why}: following {drone}")
 
     def _hold_position(self, st, dt_s: float) -> None:
         """Roll and pitch [deg] of the horizontal position hold (level when it is off or before

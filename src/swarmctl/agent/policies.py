@@ -344,6 +344,11 @@ class FollowerPolicy:
                 return True
         return False
 
+    def prefer(self, drone: str) -> None:
+        """``drone`` (one of the candidates) ranks first from now on: a ground ``attach``."""
+        self.candidates = (drone, *(c for c in self.candidates if c != drone))
+        self._valid_since.clear()
+
     def _prefer(self, core, now_s: float) -> None:
         """Back to a better-ranked candidate valid for ``dwell_s``, at most once per ``dwell_s``."""
         since = self._valid_since

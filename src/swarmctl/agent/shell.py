@@ -282,6 +282,11 @@ class Agent:
             self.go(f"from {cmd.sender}")
         elif cmd.action is CommandAction.RESUME:
             self.commands.resume = f"from {cmd.sender}"
+        elif cmd.action is CommandAction.ATTACH:
+            if cmd.target is None or cmd.neighbour is None:  # an edge is one drone's: never a broadcast
+                self.flog.event("refused", action="attach", reason="an attach names its drone and its in-neighbour")
+            else:
+                self.commands.attach = (cmd.neighbour, f"from {cmd.sender}")
         else:
             self.request_stop(cmd.action, f"from {cmd.sender}")
 

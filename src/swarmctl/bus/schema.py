@@ -215,10 +215,12 @@ class CommandAction(enum.StrEnum):
     """Ground-station commands: ``go`` (the common start: agents waiting healthy and disarmed in
     ``standby`` arm and fly), ``resume`` (ends a commanded hold), then the stops, most to least
     benign: hold < land < abort < kill. A decoder of an older schema drops ``go`` and ``resume`` as
-    malformed (the drone stays in standby or in its hold: fail safe)."""
+    malformed (the drone stays in standby or in its hold: fail safe). ``attach`` (for one drone,
+    naming its new in-neighbour in ``neighbour``) changes an edge of the graph in flight."""
 
     GO = "go"
     RESUME = "resume"
+    ATTACH = "attach"
     HOLD = "hold"
     LAND = "land"
     ABORT = "abort"
@@ -242,6 +244,8 @@ class CommandMsg(msgspec.Struct, array_like=True, frozen=True, gc=False):
         Random integer in 0 .. 2**63-1 chosen by the issuer; receivers drop repeats (QoS 1 may deliver twice).
     target : str or None
         Drone id the command is for; ``None`` means every drone of the swarm.
+    neighbour : str or None
+        ``attach`` only: the drone the target follows from now on (one of its candidates).
     """
 
     v: int
@@ -250,6 +254,7 @@ class CommandMsg(msgspec.Struct, array_like=True, frozen=True, gc=False):
     t_s: Time_s
     nonce: Seq
     target: Id | None = None
+    neighbour: Id | None = None
 
 
 _encoder = msgspec.msgpack.Encoder()
