@@ -1,7 +1,7 @@
 """swarmctl.agent in-process against real mock PX4s (real MAVSDK over UDP) and a real mosquitto.
 
 The failure injected here is the in-neighbour going silent on the bus while it keeps flying:
-the follower must hold v_z = 0, say so (event log and retained bus status), resume its law when
+the follower must hold (its altitude), say so (event log and retained bus status), resume its law when
 fresh data returns, and land normally at the end.
 """
 
@@ -126,10 +126,15 @@ async def test_follower_holds_while_neighbour_is_silent_then_resumes(tmp_path, m
     cols = read_log(run_dir / "f1.csv")
     hold_rows = [k for k, m in enumerate(cols["mode"]) if m == "hold"]
     assert len(hold_rows) >= 25  # >= 0.5 s at 50 Hz
-    # while holding, the v_z reference is 0 and the drone stops: 0.5 s after the hold began its
-    # |v_z| stays under 0.1 m/s (measured 0.020-0.025, from 0.16-0.18 m/s at the start; the old
-    # bumpless start drifted 0.19-0.25 m/s there and failed this by the hold's phase in the wave)
-    assert all(cols["vz_ref_mps"][k] == 0.0 for k in hold_rows)
+    # while holding, the v_z reference is the altitude loop's back to where the hold began and the
+    # drone stops: 0.5 s after the hold began its |v_z| stays under 0.1 m/s (measured 0.020-0.025,
+    # from 0.16-0.18 m/s at the start; the old bumpless start drifted 0.19-0.25 m/s there and failed
+    # this by the hold's phase in the wave)
+    kz = cfg.control.leader.altitude_kp_1ps
+    z0 = cols["z_m"][hold_rows[0]]
+    bad = [(k, cols["vz_ref_mps"][k], kz * (z0 - cols["z_m"][k])) for k in hold_rows  # z_m logged to 0.1 mm
+           if cols["vz_ref_mps"][k] != pytest.approx(kz * (z0 - cols["z_m"][k]), abs=kz * 1e-4)]
+    assert not bad, bad
     t_hold_s = cols["t_s"][hold_rows[0]]
     settled = [abs(cols["vz_mps"][k]) for k in hold_rows if cols["t_s"][k] >= t_hold_s + 0.5]
     assert len(settled) >= 10 and max(settled) < 0.1, settled

@@ -31,6 +31,8 @@ from swarmctl.vehicle_state import VehicleState
 
 
 class _NoPeers:
+    connected = True
+
     def latest(self, drone):
         return None
 
@@ -259,6 +261,8 @@ def test_a_stop_supersedes_a_resume_or_attach_sent_before_it():
 
 
 class _Statuses:
+    connected = True
+
     def __init__(self, modes):
         self.modes = modes
 

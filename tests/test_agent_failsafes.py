@@ -1,4 +1,4 @@
-"""swarmctl.agent: the in-neighbour failsafes (stale -> hold v_z = 0, lost -> land) at their limits.
+"""swarmctl.agent: the in-neighbour failsafes (stale -> hold, lost -> land) at their limits.
 
 The decision (:meth:`swarmctl.agent.policies.FollowerPolicy.check`) is driven here tick by tick on
 a simulated clock on the agent's own core, with the in-neighbour's latest message and its age
@@ -33,6 +33,8 @@ _PATH = {
 
 class Peers:
     """The in-neighbour's retained status (the tick's ``latest`` is given to the check directly)."""
+
+    connected = True  # its own bus connection
 
     def __init__(self) -> None:
         self.statuses: dict[str, StatusMsg] = {}
@@ -87,7 +89,7 @@ def test_a_message_exactly_stale_s_old_is_fresh_a_hair_older_holds(follower):
     to_mode(follower, "profile")
     assert check(follower, T0, nb(), STALE_S) == "profile" and follower.stale_since_s is None
     assert check(follower, T0, nb(), math.nextafter(STALE_S, 1.0)) == "hold"
-    assert follower.reason == "in-neighbour leader stale (0.25 s > 0.25 s): holding v_z = 0"
+    assert follower.reason == "in-neighbour leader stale (0.25 s > 0.25 s): holding its altitude"
     assert follower.resets == [(0.42,)]  # the v_z PID takes over from its hover integrator (a step to 0)
 
 

@@ -137,6 +137,7 @@ class FakeBus:
         self.published: list[StateMsg] = []
         self.status: dict = {}
         self.address = "fake"
+        self.connected = True  # its own bus connection (a test may drop it)
 
     async def start(self) -> None:
         return None
@@ -413,10 +414,13 @@ def test_a_follower_that_cannot_follow_its_neighbour_lands_on_sync_lost(tmp_path
 
 
 @pytest.mark.parametrize("cause", ["stale neighbour", "hold command"])
-def test_a_hold_stops_the_follower_within_half_a_second(tmp_path, cause):
-    """A hold that interrupts the law while the follower descends at 0.3 m/s brings v_z to 0 as the
-    v_z PID answers a step (under 0.05 m/s 0.5 s later; measured 0.017). The bumpless start it
-    replaced left the "hold" drifting: 0.25 m/s after 0.5 s, 0.19 after 1 s, 0.07 after 3 s."""
+def test_a_hold_stops_the_follower_and_holds_its_altitude(tmp_path, cause):
+    """A hold that interrupts the law while the follower descends at 0.3 m/s stops it as the v_z PID
+    answers a step, then the altitude loop brings it back to where the hold began (issue 33: a hold
+    of v_z = 0 alone let the altitude wander): under 0.1 m/s 0.5 s later (measured 0.085: the
+    return from the stop's ~6 cm overshoot), within 2 cm of the hold's start altitude 3 s later
+    (measured 1.2 cm), never faster than when it began. The bumpless start of before issue 20 left the "hold"
+    drifting: 0.25 m/s after 0.5 s, 0.19 after 1 s, 0.07 after 3 s."""
     def edit(data):
         data["failsafe"]["neighbour_stale_s"] = 0.5
 
@@ -426,7 +430,7 @@ def test_a_hold_stops_the_follower_within_half_a_second(tmp_path, cause):
 
     def leader(t_s):
         if agent.mode == AgentMode.HOLD:
-            vz_in_hold.append((t_s, link.state.vz_mps))
+            vz_in_hold.append((t_s, link.state.vz_mps, link.state.z_m))
         if cause == "hold command" and t_s >= 11.98 and not sent:  # the hold at ~12 s, as a stale one
             sent.append(agent.request_stop(CommandAction.HOLD, "test"))
         if cause == "stale neighbour" and t_s >= 11.5:
@@ -437,11 +441,12 @@ def test_a_hold_stops_the_follower_within_half_a_second(tmp_path, cause):
 
     changes = fly(agent, link, clock, 15.0, leader)
     assert [m for _, m in changes] == ["ready", "profile", "hold"], changes
-    t0, vz0 = vz_in_hold[0]
+    t0, vz0, z0 = vz_in_hold[0]
     assert t0 == pytest.approx(12.0, abs=2.5 * agent.dt_s) and vz0 > 0.25, vz_in_hold[:3]  # descending (NED)
-    after = [abs(v) for t, v in vz_in_hold if t >= t0 + 0.5]
-    assert len(after) > 100 and max(after) < 0.05, max(after)
-    assert max(abs(v) for _, v in vz_in_hold) <= abs(vz0) + 1e-3  # and it never sped up on the way
+    after = [abs(v) for t, v, _ in vz_in_hold if t >= t0 + 0.5]
+    assert len(after) > 100 and max(after) < 0.1, max(after)
+    assert vz_in_hold[-1][0] > t0 + 2.9 and abs(vz_in_hold[-1][2] - z0) < 0.02, (vz_in_hold[-1], z0)
+    assert max(abs(v) for _, v, _ in vz_in_hold) <= abs(vz0) + 1e-3  # and it never sped up on the way
 
 
 def _told_to_land(agent: Agent, link: FakeLink, clock: Clock) -> None:

@@ -56,6 +56,7 @@ FLIGHTS = [
     ("bench_hetero.py", ["--backend", "mock", "--duration", "4", "--laws", "dmrac"], "RMS v_z error"),
     ("bench_reattach.py", ["--backend", "mock", "--duration", "12"], "f2: attach leader"),
     ("bench_join.py", ["--backend", "mock", "--late", "2", "--duration", "14"], "f3 entered the profile"),
+    ("bench_hold.py", ["--after", "2", "--hold", "2", "--duration", "10"], "f2 altitude during the hold"),
 ]
 
 

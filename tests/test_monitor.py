@@ -115,7 +115,8 @@ def test_view_offline_through_last_will():
 def test_view_warnings_battery_and_failsafe_modes():
     view = SwarmView("s", limits=MonitorLimits(low_battery_pct=20.0, low_battery_v=11.0))
     view.ingest_status(status("a", battery_pct=12.0), 0.0)
-    view.ingest_status(status("b", mode="hold", reason="in-neighbour a stale (0.61 s > 0.5 s): holding v_z = 0"), 0.0)
+    view.ingest_status(status("b", mode="hold", reason="in-neighbour a stale (0.61 s > 0.5 s): holding its altitude"),
+                       0.0)
     view.ingest_status(status("c", mode="failed", reason="link lost"), 0.0)
     view.ingest_state(state("d", battery_v=10.5), 0.0)
     for d in "abc":

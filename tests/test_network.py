@@ -72,6 +72,22 @@ def test_a_follower_whose_in_neighbour_dies_follows_the_leader_to_the_end():
     assert after < 1.5 * before, (before, after)
 
 
+def test_a_drone_that_loses_the_bus_lands_the_leader_included():
+    """issue 33: the leader's link down for good 10 s into the profile: it no longer flies on blind
+    (a ground land or kill could not reach it) but lands ``failsafe.bus_lost_s`` later (5 s) with
+    the reason; its followers held on its stale states meanwhile. A link down for 3 s changes
+    nothing but holds."""
+    t0 = simulate(chain(), CTRL, WAVE, duration_s=4.0).profile_start_s
+    res = simulate(chain(), CTRL, WAVE, duration_s=30.0, faults=[Fault("L", t0 + 10.0)])
+    why = res.ended["L"][1]
+    assert why.startswith("bus connection lost for 5.0") and "a ground land or kill cannot reach it" in why, why
+    landing = next(t for t, m, _ in res.modes["L"] if m == "land")
+    assert 5.0 < landing - (t0 + 10.0) <= 5.0 + 2 * 0.02, landing - t0
+    assert holds(res, "F1") and holds(res, "F1")[0][0] - (t0 + 10.0) < 1.0
+    short = simulate(chain(), CTRL, WAVE, duration_s=30.0, faults=[Fault("L", t0 + 10.0, t0 + 13.0)])
+    assert short.ended["L"][1].startswith("profile done"), short.ended["L"]
+
+
 def test_without_reattachment_the_follower_holds_then_lands_as_a_fixed_graph_does():
     t0 = simulate(chain(), CTRL, WAVE, duration_s=4.0).profile_start_s
     fs = dataclasses.replace(FailsafeConfig(), neighbour_lost_s=2.0)

@@ -89,7 +89,7 @@ def test_killed_leader_agent_its_follower_acts_on_the_last_will(tmp_path):
     run_dir = next(runs.iterdir())
     f1 = modes_of(run_dir, "f1")
     i_hold = [m for m, _ in f1].index("hold")
-    assert f1[i_hold][1] == "in-neighbour leader offline (connection lost): holding v_z = 0", f1
+    assert f1[i_hold][1] == "in-neighbour leader offline (connection lost): holding its altitude", f1
     assert f1[i_hold + 1][0] == "land" and "silent for" in f1[i_hold + 1][1], f1
     assert f1[-1][0] == "landed"
     f2 = modes_of(run_dir, "f2")
@@ -270,6 +270,47 @@ def test_ground_commands_change_an_edge_and_remove_a_drone(tmp_path):
     summary = json.loads(out.strip().splitlines()[-1])
     assert summary["drones"]["f2"]["flew_profile"] and summary["drones"]["leader"]["flew_profile"], summary["drones"]
     assert [c["drone"] for c in summary["graph_changes"]] == ["f2"] * 3
+
+
+def test_the_broker_lost_mid_profile_lands_every_drone_the_leader_included(tmp_path):
+    """issue 33: the broker of ``fly --distributed`` stopped 4 s into the profile: the followers hold
+    on their stale in-neighbours at once, and every drone -- the leader too, which flew on blind
+    before -- lands ``failsafe.bus_lost_s`` (here 3 s) after losing its connection, saying why.
+    Exit 3: landed early."""
+    broker = MosquittoBroker()
+    broker.start()
+    try:
+        def edit(data):
+            data["profile"]["duration_s"] = 30.0
+            data["failsafe"]["bus_lost_s"] = 3.0
+
+        cfg = swarm_config(tmp_path, edit=edit)
+        runs = tmp_path / "runs"
+        proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "none", "--graph", str(cfg),
+                                 "--runs", str(runs), "--distributed", "--broker", f"mqtt://127.0.0.1:{broker.port}",
+                                 "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        try:
+            wait_for_profile(proc, runs, "f2", 120)
+            run_dir = next(runs.iterdir())
+            while len(_rows(run_dir, "leader", "profile")) < 200:  # 4 s of the leader's profile at 50 Hz
+                assert proc.poll() is None, proc.communicate()
+                time.sleep(0.2)
+            broker.stop()
+            _out, err = proc.communicate(timeout=150)
+        finally:
+            if proc.poll() is None:
+                proc.kill()
+    finally:
+        broker.stop()
+    assert proc.returncode == 3, err[-3000:]
+    for d in ("leader", "f1", "f2"):
+        modes = modes_of(run_dir, d)
+        why = next(why for m, why in modes if m == "land")
+        assert why.startswith("bus connection lost for 3.") and "cannot reach it" in why, (d, modes)
+        assert modes[-1][0] == "landed", (d, modes)
+    assert "hold" in [m for m, _ in modes_of(run_dir, "f2")]
+    leader_profile = _rows(run_dir, "leader", "profile")
+    assert float(leader_profile[-1]["t_s"]) - float(leader_profile[0]["t_s"]) < 10.0  # not the whole 30 s blind
 
 
 def test_fly_with_an_unreachable_broker_fails(tmp_path):

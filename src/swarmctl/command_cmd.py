@@ -52,8 +52,8 @@ def follows(bus, drone: str) -> str | None:
 
 def add_arguments(parser: argparse.ArgumentParser) -> None:
     """Arguments of ``swarmctl command``."""
-    parser.add_argument("action", choices=ACTIONS, help="what the drones do: hold (v_z = 0 in place), resume (end a "
-                        "commanded hold), land, abort (land now), kill (motors off: the drone falls), attach "
+    parser.add_argument("action", choices=ACTIONS, help="what the drones do: hold (stop, hold the altitude), resume "
+                        "(end a commanded hold), land, abort (land now), kill (motors off: the drone falls), attach "
                         "(--drone follows --to from now on)")
     parser.add_argument("--graph", required=True, metavar="FILE", help="swarm config YAML")
     parser.add_argument("--drone", default=None, metavar="ID", help="this drone only (default: every drone)")

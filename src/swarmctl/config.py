@@ -475,7 +475,7 @@ class FailsafeConfig:
     Attributes
     ----------
     neighbour_stale_s : float
-        A follower whose in-neighbour's latest message is older holds v_z = 0 [s].
+        A follower whose in-neighbour's latest message is older holds its altitude [s].
     neighbour_age : {'sent', 'received'}
         What that age is counted from. 'sent' (default): the larger of the time since the state
         was received and the time since its sender stamped it, so that a relay that lags (a broker
@@ -505,6 +505,10 @@ class FailsafeConfig:
         delay in the loop) and lands [m/s] (:func:`swarmctl.failsafe.sync_lost_reason`).
     sync_window_s : float
         Time constant of that running RMS [s].
+    bus_lost_s : float
+        A flying drone whose own connection to the broker has been down this long lands [s]: the
+        leader included, which would otherwise fly on blind, out of reach of a ground land or kill
+        (its followers hold on its stale states meanwhile).
     """
 
     neighbour_stale_s: float = _f(0.5, "s", 0.0, 60.0, lo_open=True)
@@ -519,6 +523,7 @@ class FailsafeConfig:
     climb_timeout_s: float = _f(30.0, "s", 0.0, 600.0, lo_open=True)
     sync_lost_rms_mps: float = _f(0.5, "m/s", 0.0, 10.0, lo_open=True)
     sync_window_s: float = _f(3.0, "s", 0.0, 60.0, lo_open=True)
+    bus_lost_s: float = _f(5.0, "s", 0.0, 600.0, lo_open=True)
 
 
 @dataclass(frozen=True)

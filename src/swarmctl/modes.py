@@ -24,7 +24,7 @@ class AgentMode(enum.StrEnum):
     * ``arm``, ``climb``, ``ready`` -- offboard, armed, climbing to and holding the start altitude;
     * ``profile`` -- the leader flies the reference, a follower its DMRAC law;
     * ``excite`` -- the identification flight (altitude hold plus the excitation);
-    * ``hold`` -- v_z = 0 (a stale in-neighbour, a hold command);
+    * ``hold`` -- holds the altitude where it began (a stale in-neighbour, a hold command);
     * ``land`` -- PX4 lands the vehicle; ``landed`` -- on the ground and disarmed;
     * ``released`` -- PX4 or the pilot took the vehicle out of offboard: the agent commands nothing;
     * ``kill`` -- motors cut on a kill command; ``killed`` -- the end after it;

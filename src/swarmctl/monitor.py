@@ -482,7 +482,7 @@ class DroneActions(ModalScreen[str | None]):
 
     def compose(self) -> ComposeResult:
         yield Label(f"{self.drone} (swarm {self.swarm}):\n\n"
-                    "  l = land   h = hold v_z = 0   r = resume   k = kill…   Esc = cancel", id="actions")
+                    "  l = land   h = hold altitude   r = resume   k = kill…   Esc = cancel", id="actions")
 
     def action_pick(self, action: str | None) -> None:
         """Close the modal with the chosen action (``None``: cancelled)."""

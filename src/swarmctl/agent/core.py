@@ -87,6 +87,10 @@ class PeerView(Protocol):
     def status_of(self, drone: str):
         """``drone``'s retained status (``mode``, ``online``, ``reason``), or None."""
 
+    @property
+    def connected(self) -> bool:
+        """This drone's own connection to the bus is up."""
+
 
 class CommandSlot:
     """The ground station's (or Ctrl-C's) latest command to one agent, until a tick or a
@@ -266,6 +270,8 @@ class AgentCore:
         self.ready_since_s: float | None = None
         self.stale_since_s: float | None = None
         self.hold_cause: str | None = None  # 'neighbour' (a stale in-neighbour) or 'command'
+        self.hold_z_m: float | None = None  # the altitude a hold holds: where it began [m, NED]
+        self.bus_lost_since_s: float | None = None  # since when its own bus connection is down [s]
         self._held_from: tuple[AgentMode, float] | None = None  # a commanded hold: (mode it interrupted, start)
         self._law_started = False
         self._nb_hover_u_n: float | None = None  # in-neighbour's control while it hovered (ready) [N]
@@ -349,13 +355,19 @@ class AgentCore:
             dt = min(max(tick_dt_s, 0.5 * dt_nom), 2.0 * dt_nom)
         self.vz_ref = math.nan
         mode = self.machine.mode
+        if mode != AgentMode.HOLD:
+            self.hold_z_m = None
         if mode == AgentMode.CLIMB or mode == AgentMode.READY:
             self.u_n = self.cascade.step_altitude(self.z_hold_m, st.z_m, x[0], dt)
             self.vz_ref = self.cascade.last_vz_ref_mps
             self._maybe_ready(now_s, st)
-        elif mode == AgentMode.HOLD:
-            self.u_n = self.cascade.step_velocity(0.0, x[0], dt)
-            self.vz_ref = self.r_mps = 0.0  # broadcast r = 0: a follower's feed-forward must not track a frozen step
+        elif mode == AgentMode.HOLD:  # the altitude where the hold began (its stop overshoots, then returns)
+            if self.hold_z_m is None or not math.isfinite(self.hold_z_m):  # its first tick (or no altitude yet)
+                self.hold_z_m = float(st.z_m)
+                self.cascade.last_vz_ref_mps = 0.0  # what a non-finite altitude holds: v_z = 0
+            self.u_n = self.cascade.step_altitude(self.hold_z_m, st.z_m, x[0], dt)
+            self.vz_ref = self.cascade.last_vz_ref_mps
+            self.r_mps = 0.0  # broadcast r = 0: a follower's feed-forward must not track a frozen step
         elif mode == AgentMode.PROFILE or mode == AgentMode.EXCITE:
             self.u_n = self.policy.fly(self, now_s, x, nb_msg if self._blend is None else self._blended(now_s, nb_msg),
                                        dt)
@@ -580,6 +592,14 @@ class AgentCore:
             (drone, why), commands.attach = commands.attach, None
             self._attach_command(drone, now_s, f"attach command ({why})")
         if machine.mode not in FLYING_MODES:
+            return
+        if self.peers.connected:
+            self.bus_lost_since_s = None
+        elif self.bus_lost_since_s is None:
+            self.bus_lost_since_s = now_s
+        elif now_s - self.bus_lost_since_s > self.failsafe.bus_lost_s:
+            machine.fire(Event.FAILSAFE, f"bus connection lost for {now_s - self.bus_lost_since_s:.1f} s (failsafe."
+                         f"bus_lost_s = {self.failsafe.bus_lost_s:g} s): a ground land or kill cannot reach it")
             return
         if self._land_request is not None:
             machine.fire(Event.FAILSAFE, self._land_request)

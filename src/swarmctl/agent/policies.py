@@ -239,7 +239,7 @@ class FollowerPolicy:
     through this drone) is replaced at once by the first valid drone of ``candidates``
     (:meth:`swarmctl.agent.core.AgentCore.attach`); a successor takes the lead when the leader
     is lost (:meth:`~swarmctl.agent.core.AgentCore.take_lead`). With none valid: a stale or
-    offline in-neighbour holds it (v_z = 0), fresh states resume the law with what it learned, a
+    offline in-neighbour holds it (at its altitude), fresh states resume the law with what it learned, a
     silence of ``failsafe.neighbour_lost_s`` lands it, as does an in-neighbour that lands. Its own
     lost synchronization (``failsafe.sync_lost_rms_mps``) lands it too.
 
@@ -287,7 +287,7 @@ class FollowerPolicy:
     def check(self, core, now_s: float, st, nb_msg, nb_age_s: float) -> None:
         """The in-neighbour's failures in every phase that waits on it (ready, profile, hold):
         lost -> the next valid candidate (or the lead); none: landing or gone -> land; stale or
-        offline (its last will counts at once) -> hold v_z = 0 (in ``ready`` the altitude hold
+        offline (its last will counts at once) -> hold its altitude (in ``ready`` the altitude hold
         already holds), land after ``neighbour_lost_s``; fresh again after a stale hold -> the
         law. A neighbour never heard is stale from the first check on. Then the follower's own
         synchronization (``sync_lost_rms_mps``)."""
@@ -321,7 +321,7 @@ class FollowerPolicy:
                 why = (f"offline ({status.reason})" if offline else "in a loop" if looped else
                        f"stale ({nb_age_s:.2f} s > {fs.neighbour_stale_s:g} s)")
                 core.hold_cause = "neighbour"
-                core.machine.fire(Event.NEIGHBOUR_STALE, f"in-neighbour {nb} {why}: holding v_z = 0")
+                core.machine.fire(Event.NEIGHBOUR_STALE, f"in-neighbour {nb} {why}: holding its altitude")
         else:
             core.stale_since_s = None
             if mode == AgentMode.HOLD and core.hold_cause == "neighbour" and nb_msg.mode == AgentMode.PROFILE:

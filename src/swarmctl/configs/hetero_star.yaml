@@ -128,7 +128,7 @@ profile:                      # reference profile on v_z
   start_altitude_m: 1.5       # altitude above home where the profile starts [m]
 
 failsafe:                     # failsafe thresholds
-  neighbour_stale_s: 0.5      # in-neighbour message older than this: follower holds v_z = 0 [s]
+  neighbour_stale_s: 0.5      # in-neighbour message older than this: follower holds its altitude [s]
   neighbour_age: sent         # that age: "sent" = since its sender stamped it, or received if later (clocks must agree); "received"
   neighbour_lost_s: 10.0      # stale this long: the follower lands [s]
   telemetry_timeout_s: 1.0    # own telemetry older than this: land [s]

@@ -86,7 +86,7 @@ profile:                      # reference profile on v_z
   start_altitude_m: 1.5       # altitude above home where the profile starts [m]
 
 failsafe:                     # failsafe thresholds
-  neighbour_stale_s: 0.5      # in-neighbour message older than this: follower holds v_z = 0 [s]
+  neighbour_stale_s: 0.5      # in-neighbour message older than this: follower holds its altitude [s]
   neighbour_age: sent         # that age: "sent" = since its sender stamped it, or received if later (clocks must agree); "received"
   neighbour_lost_s: 10.0      # stale this long: the follower lands [s]
   telemetry_timeout_s: 1.0    # own telemetry older than this: land [s]
@@ -98,6 +98,7 @@ failsafe:                     # failsafe thresholds
   climb_timeout_s: 30.0       # still climbing this long after takeoff (not settled at the start altitude): land [s]
   sync_lost_rms_mps: 0.5      # follower's running RMS v_z error to its in-neighbour above this: sync lost (e.g. delay in the loop): land [m/s]
   sync_window_s: 3.0          # time constant of that running RMS [s]
+  bus_lost_s: 5.0             # own broker connection down this long: land, the leader too (no ground command reaches it) [s]
 
 network:                      # drones lost in flight (docs/architecture.md, "Time-varying networks")
   reattach: true              # a follower whose in-neighbour is lost follows its next valid candidate

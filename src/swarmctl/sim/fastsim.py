@@ -280,6 +280,7 @@ class _Peers:
         self.queues: dict[str, deque] = {}
         self.statuses: dict[str, _Status] = {}
         self.cut: set[str] = set()  # drones whose link is down: what they publish reaches nobody
+        self.connected = True  # the view of a drone without link faults
 
     def publish(self, drone: str, msg) -> None:
         if drone not in self.cut:
@@ -325,6 +326,11 @@ class _CutView:
 
     def status_of(self, drone: str):
         return self._peers.status_of(drone)
+
+    @property
+    def connected(self) -> bool:
+        """Its link is up (a ``'link'`` fault: the broker out of its reach)."""
+        return self._reader not in self._peers.cut
 
 
 def _policy(d: SimDrone, graph: SwarmGraph, followers: list[str], endurance: EnduranceLimits | None,
