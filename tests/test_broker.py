@@ -67,6 +67,19 @@ def test_mosquitto_missing_binary_says_how_to_install(tmp_path):
         broker.start()
 
 
+def test_secure_broker_without_mosquitto_says_so_in_one_line(tmp_path):
+    """issue 33: ``swarmctl secure broker`` without mosquitto ended in a traceback (exit 1: "a bug")."""
+    from swarm_configs import swarm_config, swarmctl
+
+    cfg = swarm_config(tmp_path, edit=lambda d: d.update(security={"secrets": str(tmp_path / "secrets")}))
+    missing = str(tmp_path / "no-such-mosquitto")
+    p = swarmctl("secure", "broker", "--graph", str(cfg), "--port", str(free_tcp_port()),
+                 env={"SWARMCTL_MOSQUITTO": missing})
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert p.stderr.strip() == (f"swarmctl secure broker: mosquitto binary not found at {missing!r} "
+                                "($SWARMCTL_MOSQUITTO); install it with: apt-get install -y mosquitto")
+
+
 def test_mosquitto_port_in_use_fails_with_log():
     with socket.socket() as holder:
         holder.bind(("127.0.0.1", 0))

@@ -58,3 +58,13 @@ def test_a_command_to_an_unreachable_broker_fails_in_its_connect_timeout(tmp_pat
     assert swarmctl("secure", "init", "--graph", str(cfg)).returncode == 0  # the ground station's keys
     p = swarmctl("command", "land", "--graph", str(cfg), "--broker", f"mqtt://127.0.0.1:{free_tcp_port()}")
     assert p.returncode == 2 and "not reachable" in p.stderr and "Traceback" not in p.stderr, p.stderr
+
+
+def test_go_to_an_unreachable_broker_honours_its_timeout_and_says_nothing_was_sent(tmp_path):
+    """issue 33: ``go --timeout 2`` waited the config's 30-s connect timeout, then said "land sent"
+    though it had reached nobody."""
+    cfg = swarm_config(tmp_path)
+    assert swarmctl("secure", "init", "--graph", str(cfg)).returncode == 0
+    p = swarmctl("go", "--graph", str(cfg), "--broker", f"mqtt://127.0.0.1:{free_tcp_port()}", "--timeout", "2")
+    assert p.returncode == 2 and "Traceback" not in p.stderr, p.stderr
+    assert "not reachable within 2 s; nothing sent" in p.stderr and "land sent" not in p.stderr, p.stderr

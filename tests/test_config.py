@@ -246,8 +246,42 @@ def test_check_cli_prints_graph(tmp_path):
     assert "OK" in lines[0]
     assert [ln.split()[0] for ln in lines[2:5]] == ["leader", "f1", "f2"]
     assert lines[4].split()[2] == "2"  # f2 is at depth 2
-    assert lines[5:] == ["when an in-neighbour is lost:", "  f1: holds, then lands", "  f2: re-attaches to leader",
+    assert lines[5] == f"control.leader.gains: {SHIPPED_CONFIGS / 'models' / 'paper_vz_gains.yaml'}"
+    assert lines[6] == "control.dmrac.nominal_model: the paper's G_vz (built in)"
+    assert lines[7] == ("envelope: a drone lands past 1 m horizontally from its hold point, above 10 m (below 0.3 m "
+                        "in the profile), past |v_z| 3 m/s, or 5 s off the bus")
+    assert lines[8:] == ["when an in-neighbour is lost:", "  f1: holds, then lands", "  f2: re-attaches to leader",
                          "when the leader is lost: nobody takes the lead: its followers hold, then land"]
+
+
+def test_check_warns_on_what_the_backend_ignores_or_cannot_use(tmp_path):
+    """issue 33: a leftover ``sitl:`` section on the mock, the embedded broker on real vehicles."""
+    from swarm_configs import swarm_config
+
+    path = swarm_config(tmp_path, edit=lambda d: d.update(sitl={"px4_dir": "/opt/px4"}))
+    data = json.loads(run_cli("check", "--graph", str(path), "--json", cwd=tmp_path).stdout)
+    assert data["warnings"] == ["sitl: is set but backend is mock: it is ignored"]
+    path = swarm_config(tmp_path, edit=lambda d: d.update(backend="hardware"))
+    data = json.loads(run_cli("check", "--graph", str(path), "--json", cwd=tmp_path).stdout)
+    assert data["warnings"][0].startswith("backend hardware with the embedded broker"), data["warnings"]
+    shipped = str(SHIPPED_CONFIGS / "three_chain.yaml")
+    assert json.loads(run_cli("check", "--graph", shipped, "--json", cwd=tmp_path).stdout)["warnings"] == []
+
+
+def test_check_warns_when_a_copied_configs_gains_are_the_shipped_ones(tmp_path):
+    """issue 33: a copied config whose gains file was deleted silently flew the shipped airframe's
+    gains; ``check`` now says which files it resolved and warns on the fallback."""
+    dest = tmp_path / "lab"
+    assert run_cli("init", str(dest), "--from", "three_chain_sitl.yaml", cwd=tmp_path).returncode == 0
+    proc = run_cli("check", "--graph", str(dest / "three_chain_sitl.yaml"), cwd=tmp_path)
+    assert f"control.leader.gains: {dest / 'models' / 'sih_vz_gains.yaml'}" in proc.stdout
+    assert "warning" not in proc.stdout.replace("px4_params does not set", "")
+    (dest / "models" / "sih_vz_gains.yaml").unlink()
+    proc = run_cli("check", "--graph", str(dest / "three_chain_sitl.yaml"), "--json", cwd=tmp_path)
+    data = json.loads(proc.stdout)
+    assert data["files"]["control.leader.gains"] == str(SHIPPED_CONFIGS / "models" / "sih_vz_gains.yaml")
+    assert [w for w in data["warnings"] if w.startswith("control.leader.gains: models/sih_vz_gains.yaml is not next "
+                                                        "to the config")], data["warnings"]
 
 
 def test_check_cli_shows_the_successor_and_the_fallbacks(tmp_path):

@@ -150,10 +150,21 @@ def test_sitl_backend_requires_each_drone_on_its_instance_port(tmp_path):
                                           "expected udpin://0.0.0.0:14542, got 'udpin://0.0.0.0:14545'")]
 
 
+def test_the_mock_backend_refuses_a_link_its_vehicles_cannot_speak(tmp_path):
+    """issue 33: a serial URL on the mock backend passed ``check`` and failed only when ``fly``
+    started the mock fleet; it is a configuration error now, and loads on ``backend: hardware``."""
+    problems = _problems_with(tmp_path, {("drones", 2, "url"): "serial:///dev/ttyACM0:57600"})
+    assert problems == [("drones[2].url", "backend mock: the mock vehicle needs a udpin:// or udpout:// URL, "
+                                          "got 'serial:///dev/ttyACM0:57600' (a serial or TCP link is for backend: "
+                                          "hardware)")]
+    cfg = _load_changed(tmp_path, {("backend",): "hardware", ("drones", 2, "url"): "serial:///dev/ttyACM0:57600",
+                                   ("broker",): "mqtt://192.168.1.10:1883"})
+    assert cfg.drones[2].url == "serial:///dev/ttyACM0:57600"
+
+
 ACCEPTED = [
     (("drones", 2, "url"), "udpin://0.0.0.0:65535"),
     (("drones", 2, "url"), "udpin://0.0.0.0:1"),
-    (("drones", 2, "url"), "serial:///dev/ttyACM0:57600"),
     (("failsafe", "neighbour_stale_s"), 9.999),
     (("control", "thrust", "thrust_min"), 0.8999),
     (("profile", "start_altitude_m"), 0.30001),

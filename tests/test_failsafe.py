@@ -249,3 +249,18 @@ def test_sync_lost_exactly_past_the_limit_not_at_it():
 ])
 def test_a_refused_landing_is_asked_again_only_where_no_one_else_chose_how_the_vehicle_flies(mode, wanted):
     assert land_retry_wanted(replace(HEALTHY, flight_mode=mode)) is wanted
+
+
+def test_a_drone_past_its_geofence_lands_saying_how_far():
+    """issue 33: farther than ``max_offset_m`` horizontally from its hold point (where it took off),
+    a drone lands; at the limit it does not; a horizontal position PX4 does not have is not judged."""
+    limits = FailsafeConfig(max_offset_m=0.5)
+    base = dict(pv_time_s=10.0, z_m=-1.5, vz_mps=0.0, battery_remaining=0.9)
+    at = VehicleState(**base, north_m=1.3, east_m=2.0)
+    assert land_reason(at, 10.0, limits, in_profile=True, hold_ne_m=(1.0, 1.6)) is None  # 0.5 m: on the limit
+    out = VehicleState(**base, north_m=1.0, east_m=2.11)
+    assert land_reason(out, 10.0, limits, in_profile=False, hold_ne_m=(1.0, 1.6)) == (
+        "0.51 m from its hold point (north +1.00, east +1.60 m): past failsafe.max_offset_m (0.5 m)")
+    assert land_reason(out, 10.0, limits, in_profile=True) is None  # no hold point: not judged
+    blind = VehicleState(**base, north_m=math.nan, east_m=math.nan)
+    assert land_reason(blind, 10.0, limits, in_profile=True, hold_ne_m=(0.0, 0.0)) is None

@@ -187,22 +187,34 @@ def test_killed_leader_agent_its_successor_leads_to_the_end(tmp_path):
     assert summary["drones"]["f1"]["mode"] == summary["drones"]["f2"]["mode"] == "landed"
 
 
+def _late_chain(data, late_s: float = 8.0) -> None:
+    """three_chain.yaml plus f3 (a copy of f2 on a free port) hearing f2, in ``network.late``."""
+    data["profile"]["duration_s"] = 40.0
+    f3 = {**data["drones"][2], "id": "f3", "mocap_body": "f3", "system_id": 4,
+          "url": f"udpin://0.0.0.0:{free_udp_ports(1)[0]}"}
+    f3["sim"] = {**f3["sim"], "seed": 4}
+    data["drones"].append(f3)
+    data["edges"].append("f2 -> f3")
+    data["network"] = {"late": {"f3": late_s}}
+
+
+def test_a_dry_run_checks_the_late_drones_too(tmp_path):
+    cfg = swarm_config(tmp_path, edit=_late_chain)
+    proc = swarmctl("fly", "--figures", "none", "--graph", str(cfg), "--runs", str(tmp_path / "runs"),
+                    "--distributed", "--dry-run", "--json", "--quiet", timeout=180)
+    assert proc.returncode == 0, proc.stderr[-3000:]
+    summary = json.loads(proc.stdout.strip().splitlines()[-1])
+    modes = {d: e["mode"] for d, e in summary["drones"].items()}
+    assert modes == dict.fromkeys(("leader", "f1", "f2", "f3"), "checked"), summary["drones"]
+
+
 def test_a_late_drone_joins_the_flight_in_progress(tmp_path):
     """issue 32: the mock chain with f3 (hearing f2) in ``network.late``, 8 s after the go: ``fly
     --distributed`` starts its agent process then, sends it its own go; it climbs, settles, enters
     its law behind f2 in the profile, and from 5 s after entering synchronizes to f2 within 1.5x
     f2's sync to f1 over the same ticks (plus a 5 mm/s noise floor); everyone flies to the end."""
 
-    def edit(data):
-        data["profile"]["duration_s"] = 40.0
-        f3 = {**data["drones"][2], "id": "f3", "mocap_body": "f3", "system_id": 4,
-              "url": f"udpin://0.0.0.0:{free_udp_ports(1)[0]}"}
-        f3["sim"] = {**f3["sim"], "seed": 4}
-        data["drones"].append(f3)
-        data["edges"].append("f2 -> f3")
-        data["network"] = {"late": {"f3": 8.0}}
-
-    cfg = swarm_config(tmp_path, edit=edit)
+    cfg = swarm_config(tmp_path, edit=_late_chain)
     proc = swarmctl("fly", "--figures", "none", "--graph", str(cfg), "--runs", str(tmp_path / "runs"),
                     "--distributed", "--json", "--quiet", timeout=300)
     assert proc.returncode == 0, proc.stderr[-3000:]

@@ -99,11 +99,15 @@ def test_init_writes_a_self_contained_config_and_refuses_to_overwrite(tmp_path):
     dest = tmp_path / "lab"
     p = swarmctl("init", str(dest), "--from", "three_chain_sitl.yaml", cwd=tmp_path)
     assert p.returncode == 0, p.stderr
+    # issue 33: the re-tune hint names the SIH model its gains came from, not the paper's airframe
+    assert f"swarmctl tune --model {dest / 'models' / 'sih_vz.yaml'} --config" in p.stdout, p.stdout
     assert (dest / "three_chain_sitl.yaml").is_file() and (dest / "models" / "sih_vz_gains.yaml").is_file()
     cfg = load_swarm(dest / "three_chain_sitl.yaml")
     assert cfg.find_file("models/sih_vz_gains.yaml", "k") == dest / "models" / "sih_vz_gains.yaml"
     p = swarmctl("init", str(dest), "--from", "three_chain_sitl.yaml", cwd=tmp_path)
     assert p.returncode == 2 and "already exist" in p.stderr and "Traceback" not in p.stderr
+    p = swarmctl("init", str(tmp_path / "mock"), cwd=tmp_path)
+    assert f"swarmctl tune --model {tmp_path / 'mock' / 'models' / 'paper_vz.yaml'} --config" in p.stdout
 
 
 def test_docs_link_no_file_outside_the_project():

@@ -58,15 +58,13 @@ def run(args: argparse.Namespace) -> int:
     flew its whole profile and landed)."""
     from swarmctl.agent import Agent
     from swarmctl.bus.schema import CommandAction
-    from swarmctl.cli_checks import check_broker_arg, confirm_real_vehicles
+    from swarmctl.cli_checks import check_broker_arg, confirm_real_vehicles, unknown_drones
     from swarmctl.fly import FlightSetupError, check_ports_free
 
     cfg = load_swarm(args.graph)
     ids = args.ids
-    unknown = [d for d in ids if d not in {c.id for c in cfg.drones}]
-    if unknown:
-        print(f"swarmctl agent: --id {', '.join(unknown)}: no such drone in {cfg.path}; known: "
-              f"{', '.join(d.id for d in cfg.drones)}", file=sys.stderr)
+    if (unknown := unknown_drones(cfg, "--id", ids)) is not None:
+        print(f"swarmctl agent: {unknown}", file=sys.stderr)
         return ExitCode.SETUP
     twice = sorted({d for d in ids if ids.count(d) > 1})
     if twice:

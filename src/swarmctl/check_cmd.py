@@ -4,8 +4,9 @@ from __future__ import annotations
 
 import argparse
 import json
+from pathlib import Path
 
-from swarmctl.config import SwarmConfig, load_swarm
+from swarmctl.config import SHIPPED_CONFIGS, SitlConfig, SwarmConfig, load_swarm
 from swarmctl.graph import SwarmGraph
 from swarmctl.preflight import FAILSAFE_PARAMS, unlisted_failsafe_params
 
@@ -17,13 +18,50 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the graph as one JSON object")
 
 
-def warnings(cfg: SwarmConfig) -> list[str]:
-    """What a valid config leaves to chance on real firmware: failsafe-relevant PX4 parameters it
-    does not require (the mock has its own defaults, so only for ``sitl`` and ``hardware``)."""
-    if cfg.backend == "mock":
+def model_files(cfg: SwarmConfig) -> dict[str, str]:
+    """The file each model key resolved to (``control.leader.gains``, ``control.dmrac.nominal_model``),
+    or what it is when it names no file."""
+    out = {}
+    for key, spec in (("control.leader.gains", cfg.control.leader.gains),
+                      ("control.dmrac.nominal_model", cfg.control.dmrac.nominal_model)):
+        if isinstance(spec, str) and spec:
+            out[key] = str(cfg.find_file(spec, key))
+        else:
+            out[key] = "inline" if spec else "the paper's G_vz (built in)"
+    return out
+
+
+def fallback_warnings(cfg: SwarmConfig) -> list[str]:
+    """A relative model or gains file missing next to a config that is not shipped, found among the
+    shipped models instead (a copied config whose file was deleted or never copied): it flies the
+    shipped airframe's numbers, which may not be the lab's."""
+    base = Path(cfg.path).resolve().parent if cfg.path else None
+    if base is None or base == SHIPPED_CONFIGS.resolve():
         return []
-    return [f"px4_params does not set {name} ({FAILSAFE_PARAMS[name]}): the vehicle keeps whatever it has"
-            for name in unlisted_failsafe_params(cfg.px4_params)]
+    out = []
+    for key, resolved in model_files(cfg).items():
+        name = cfg.control.leader.gains if key == "control.leader.gains" else cfg.control.dmrac.nominal_model
+        p = Path(resolved)
+        if p.is_file() and not Path(name).is_absolute() and not p.resolve().is_relative_to(base):
+            out.append(f"{key}: {name} is not next to the config ({base / name}): the shipped copy {p} is used")
+    return out
+
+
+def warnings(cfg: SwarmConfig) -> list[str]:
+    """What a valid config leaves to chance: a model or gains file taken from the shipped ones
+    (:func:`fallback_warnings`), and on real firmware the failsafe-relevant PX4 parameters it does
+    not require (the mock has its own defaults, so only for ``sitl`` and ``hardware``)."""
+    fallbacks = fallback_warnings(cfg)
+    if cfg.backend != "sitl" and cfg.sitl != SitlConfig():
+        fallbacks.append(f"sitl: is set but backend is {cfg.backend}: it is ignored")
+    if cfg.backend == "hardware" and not cfg.broker:
+        fallbacks.append("backend hardware with the embedded broker (broker: \"\"): only `swarmctl fly` on this "
+                         "machine, every vehicle's link reaching it, can use it; agents on companion computers need "
+                         "broker: mqtt://<lab host>:1883 (docs/real-drones.md)")
+    if cfg.backend == "mock":
+        return fallbacks
+    return fallbacks + [f"px4_params does not set {name} ({FAILSAFE_PARAMS[name]}): the vehicle keeps whatever it has"
+                        for name in unlisted_failsafe_params(cfg.px4_params)]
 
 
 def run(args: argparse.Namespace) -> int:
@@ -40,12 +78,19 @@ def run(args: argparse.Namespace) -> int:
                        for n in graph.roles},
             "successor": cfg.network.successor or None,
             "late": dict(cfg.network.late),
+            "files": model_files(cfg),
             "warnings": warned,
         }))
         return 0
     print(f"{cfg.path}: swarm {cfg.swarm!r}, backend {cfg.backend}, {len(cfg.drones)} drones, "
           f"{len(cfg.edges)} edges — OK")
     print(graph.describe())
+    for key, resolved in model_files(cfg).items():
+        print(f"{key}: {resolved}")
+    fs = cfg.failsafe
+    print(f"envelope: a drone lands past {fs.max_offset_m:g} m horizontally from its hold point, above "
+          f"{fs.max_altitude_m:g} m (below {fs.min_altitude_m:g} m in the profile), past |v_z| "
+          f"{fs.max_abs_vz_mps:g} m/s, or {fs.bus_lost_s:g} s off the bus")
     print(_network_lines(cfg, graph))
     for w in warned:
         print(f"warning: {w}")

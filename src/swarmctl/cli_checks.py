@@ -52,3 +52,13 @@ def check_broker_arg(url: str | None, *, from_argv: bool = True) -> None:
                                         f"({str(err).rpartition(': ')[2]})")], path="command line") from None
     if address.password is not None and from_argv:
         log.warning("a password in --broker is visible to every user of this machine (ps); use security.secrets")
+
+
+def unknown_drones(cfg: SwarmConfig, flag: str, ids: list[str | None]) -> str | None:
+    """``flag ID: no such drone in FILE; known: ...`` when one of ``ids`` (None: not given) is not a
+    drone of ``cfg``, else None."""
+    known = [d.id for d in cfg.drones]
+    unknown = [i for i in ids if i is not None and i not in known]
+    if not unknown:
+        return None
+    return f"{flag} {', '.join(unknown)}: no such drone in {cfg.path}; known: {', '.join(known)}"

@@ -67,7 +67,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Send the command, watch for its effect; 0 when every target obeyed, 2 otherwise."""
-    from swarmctl.cli_checks import check_broker_arg
+    from swarmctl.cli_checks import check_broker_arg, unknown_drones
     from swarmctl.config import load_swarm
     from swarmctl.go import command, modes_of
     from swarmctl.security.join import member_bus
@@ -76,17 +76,13 @@ def run(args: argparse.Namespace) -> int:
     cfg = load_swarm(args.graph)
     check_broker_arg(args.broker)
     ids = [d.id for d in cfg.drones]
-    if args.drone is not None and args.drone not in ids:
-        print(f"swarmctl command: --drone {args.drone}: no such drone in {cfg.path}; known: {', '.join(ids)}",
-              file=sys.stderr)
-        return 2
     if (args.action == "attach") != (args.to is not None) or (args.action == "attach" and args.drone is None):
         print("swarmctl command: attach needs --drone ID and --to ID (and only attach takes --to)", file=sys.stderr)
         return 2
-    if args.to is not None and args.to not in ids:
-        print(f"swarmctl command: --to {args.to}: no such drone in {cfg.path}; known: {', '.join(ids)}",
-              file=sys.stderr)
-        return 2
+    for flag, drone in (("--drone", args.drone), ("--to", args.to)):
+        if (unknown := unknown_drones(cfg, flag, [drone])) is not None:
+            print(f"swarmctl command: {unknown}", file=sys.stderr)
+            return 2
     if not args.wait >= 0.0:
         print(f"swarmctl command: --wait must be >= 0 s, got {args.wait:g}", file=sys.stderr)
         return 2

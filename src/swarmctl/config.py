@@ -46,6 +46,7 @@ SHIPPED_MODELS = SHIPPED_CONFIGS / "models"
 
 _ID_RE = re.compile(r"^[A-Za-z0-9_-]{1,32}$")
 _CONTROL_RE = re.compile(r"[\x00-\x1f\x7f]")
+_MAVSDK_URL_RE = re.compile(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$")
 _PORT_URL_RE = re.compile(r"^(?:udpin|udpout|udp|tcpin|tcpout|tcp)://[^:/]*:(\d+)$")
 
 #: Largest number of YAML values (mappings, lists and scalars, aliases expanded) a config may hold.
@@ -509,6 +510,10 @@ class FailsafeConfig:
         A flying drone whose own connection to the broker has been down this long lands [s]: the
         leader included, which would otherwise fly on blind, out of reach of a ground land or kill
         (its followers hold on its stale states meanwhile).
+    max_offset_m : float
+        A flying drone farther than this horizontally from its hold point (where it took off, or
+        its ``hold_ned_m``) lands [m]: its geofence, in its own position frame (mocap or PX4's
+        estimate). Set it below half the spacing between drones.
     """
 
     neighbour_stale_s: float = _f(0.5, "s", 0.0, 60.0, lo_open=True)
@@ -524,6 +529,7 @@ class FailsafeConfig:
     sync_lost_rms_mps: float = _f(0.5, "m/s", 0.0, 10.0, lo_open=True)
     sync_window_s: float = _f(3.0, "s", 0.0, 60.0, lo_open=True)
     bus_lost_s: float = _f(5.0, "s", 0.0, 600.0, lo_open=True)
+    max_offset_m: float = _f(1.0, "m", 0.0, 1000.0, lo_open=True)
 
 
 @dataclass(frozen=True)
@@ -1158,7 +1164,7 @@ def _check_swarm(loader: _Loader, raw: dict, cfg_kwargs: dict) -> None:
     for i, d in enumerate(drones):
         if not _ID_RE.match(d.id):
             loader.fail(f"drones[{i}].id", f"expected 1-32 characters of [A-Za-z0-9_-], got {d.id!r}")
-        if not re.match(r"^(udpin|udpout|udp|tcpin|tcpout|tcp|serial)://\S+$", d.url):
+        if not _MAVSDK_URL_RE.match(d.url):
             loader.fail(f"drones[{i}].url", f"expected a MAVSDK URL such as udpin://0.0.0.0:14541, got {d.url!r}")
         elif d.url.startswith("udpin://:"):
             loader.fail(f"drones[{i}].url", f"MAVSDK 4 rejects {d.url!r}: write udpin://0.0.0.0:PORT")
@@ -1229,6 +1235,11 @@ def _check_swarm(loader: _Loader, raw: dict, cfg_kwargs: dict) -> None:
             loader.fail(f"drones[{i}].hold_ned_m", f"expected [north, east] in metres or null, got {d.hold_ned_m!r}")
     if cfg_kwargs.get("backend") == "sitl":
         _check_sitl(loader, drones)
+    if cfg_kwargs.get("backend", "mock") == "mock":  # the mock vehicle speaks MAVLink over UDP only
+        for i, d in enumerate(drones):
+            if _MAVSDK_URL_RE.match(d.url) and not d.url.startswith(("udpin://", "udpout://")):
+                loader.fail(f"drones[{i}].url", f"backend mock: the mock vehicle needs a udpin:// or udpout:// URL, "
+                            f"got {d.url!r} (a serial or TCP link is for backend: hardware)")
     params = [("px4_params", cfg_kwargs.get("px4_params") or {})]
     params += [(f"drones[{i}].px4_params", d.px4_params or {}) for i, d in enumerate(drones)]
     for key, table in params:

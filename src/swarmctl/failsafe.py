@@ -119,7 +119,7 @@ def disarmed_reason(state: VehicleState, now_s: float, confirm_s: float = RELEAS
 
 
 def land_reason(state: VehicleState, now_s: float, limits: FailsafeConfig, *, in_profile: bool,
-                check_battery: bool = True) -> str | None:
+                check_battery: bool = True, hold_ne_m: tuple[float, float] | None = None) -> str | None:
     """The reason a flying drone must land now, or None.
 
     Parameters
@@ -134,6 +134,10 @@ def land_reason(state: VehicleState, now_s: float, limits: FailsafeConfig, *, in
         The profile is running (the lower altitude bound only applies then).
     check_battery : bool
         Apply ``battery_land_remaining`` (the endurance mode has its own battery limit).
+    hold_ne_m : (float, float), optional
+        The drone's hold point [m, north and east, its position frame]: where it took off, or its
+        configured ``hold_ned_m``. Farther than ``max_offset_m`` from it horizontally, it lands
+        (its geofence). None, or a non-finite horizontal position: not checked.
     """
     age_s = now_s - state.pv_time_s
     if not age_s <= limits.telemetry_timeout_s:  # also catches NaN
@@ -147,6 +151,11 @@ def land_reason(state: VehicleState, now_s: float, limits: FailsafeConfig, *, in
         return f"altitude {altitude_m:.2f} m below failsafe.min_altitude_m ({limits.min_altitude_m:g} m)"
     if abs(state.vz_mps) > limits.max_abs_vz_mps:
         return f"|v_z| {abs(state.vz_mps):.2f} m/s above failsafe.max_abs_vz_mps ({limits.max_abs_vz_mps:g} m/s)"
+    if hold_ne_m is not None and math.isfinite(state.north_m) and math.isfinite(state.east_m):
+        off_m = math.hypot(state.north_m - hold_ne_m[0], state.east_m - hold_ne_m[1])
+        if off_m > limits.max_offset_m:
+            return (f"{off_m:.2f} m from its hold point (north {hold_ne_m[0]:+.2f}, east {hold_ne_m[1]:+.2f} m): "
+                    f"past failsafe.max_offset_m ({limits.max_offset_m:g} m)")
     if (check_battery and math.isfinite(state.battery_remaining)
             and state.battery_remaining < limits.battery_land_remaining):
         return (f"battery {state.battery_remaining:.0%} below failsafe.battery_land_remaining "

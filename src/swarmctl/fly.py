@@ -504,8 +504,8 @@ async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: 
         procs[name] = (group, proc)
         return proc
 
-    for group in process_groups(cfg.starters, agents_per_process):
-        await spawn(group)
+    for group in process_groups([d.id for d in cfg.drones] if dry_run else cfg.starters, agents_per_process):
+        await spawn(group)  # a dry run checks the late drones too, at once
     starters = dict(procs)
     loop = asyncio.get_running_loop()
 
@@ -551,8 +551,8 @@ async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: 
                 "mode": "failed", "reason": f"agent process exited {p.returncode}; see "
                 f"{run_dir / (name + '.agent.log')}", "landed": False, "crashed": True}
     for drone_id in cfg.network.late:  # never started: on the ground, disarmed, but not what was asked
-        results.setdefault(drone_id, {"mode": "failed", "landed": False, "reason": "late drone not started: "
-                                      + ("dry run" if dry_run else "no go, or the flight ended first")})
+        results.setdefault(drone_id, {"mode": "failed", "landed": False,
+                                      "reason": "late drone not started: no go, or the flight ended first"})
     return {d.id: results[d.id] for d in cfg.drones}
 
 

@@ -146,7 +146,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Wait for every agent in standby, then send the go; 0 when sent, 2 otherwise (land sent)."""
-    from swarmctl.cli_checks import check_broker_arg
+    from swarmctl.cli_checks import check_broker_arg, unknown_drones
     from swarmctl.config import load_swarm
     from swarmctl.security.join import member_bus
     from swarmctl.security.store import GROUND
@@ -157,9 +157,8 @@ def run(args: argparse.Namespace) -> int:
     if not url:
         print("swarmctl go: no broker: pass --broker mqtt://host:port or set broker: in the config", file=sys.stderr)
         return 2
-    if args.drone is not None and args.drone not in {d.id for d in cfg.drones}:
-        print(f"swarmctl go: --drone {args.drone}: no such drone in {cfg.path}; known: "
-              f"{', '.join(d.id for d in cfg.drones)}", file=sys.stderr)
+    if (unknown := unknown_drones(cfg, "--drone", [args.drone])) is not None:
+        print(f"swarmctl go: {unknown}", file=sys.stderr)
         return 2
     drones = [args.drone] if args.drone else cfg.starters
 
@@ -167,12 +166,16 @@ def run(args: argparse.Namespace) -> int:
         print("\rswarmctl go: waiting for standby: " + ", ".join(f"{d} {m}" for d, m in modes.items()),
               end="   ", file=sys.stderr, flush=True)
 
+    reached = [False]
+
     async def main() -> GoResult:
         bus = member_bus(cfg, url, "go", drones, member=GROUND, role="ground")
         await bus.start()
         try:
-            if not await bus.wait_connected(cfg.failsafe.connect_timeout_s):
-                return GoResult(False, f"broker {bus.address} not reachable", {})
+            wait_s = min(args.timeout, cfg.failsafe.connect_timeout_s)  # --timeout bounds the whole wait
+            if not await bus.wait_connected(wait_s):
+                return GoResult(False, f"broker {bus.address} not reachable within {wait_s:g} s", {})
+            reached[0] = True
             ask = None if args.yes or cfg.backend != "hardware" else _confirmation(cfg)
             return await go_when_ready(bus, drones, args.timeout, progress=show, confirm=ask, target=args.drone)
         finally:
@@ -183,7 +186,8 @@ def run(args: argparse.Namespace) -> int:
     if result.sent:
         print(f"swarmctl go: go sent ({', '.join(f'{d} {m}' for d, m in result.modes.items())})")
         return 0
-    print(f"swarmctl go: no go: {result.reason}; land sent, nothing armed", file=sys.stderr)
+    told = "land sent, nothing armed" if reached[0] else "nothing sent: an agent waiting in standby arms only on a go"
+    print(f"swarmctl go: no go: {result.reason}; {told}", file=sys.stderr)
     return 2
 
 

@@ -608,7 +608,7 @@ class AgentCore:
         grace_over = self.ticks > self._grace_ticks
         released = released_reason(st, now_s) if grace_over else None
         reason = land_reason(st, now_s, fs, in_profile=machine.mode in (AgentMode.PROFILE, AgentMode.EXCITE),
-                             check_battery=self._check_battery)
+                             check_battery=self._check_battery, hold_ne_m=self.hold_ne_m)
         if reason is None and grace_over:
             reason = disarmed_reason(st, now_s)
         if released is not None:

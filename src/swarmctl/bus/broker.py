@@ -53,6 +53,9 @@ __all__ = ["AmqttProcess", "BrokerError", "EmbeddedBroker", "MosquittoBroker", "
 _log = logging.getLogger(__name__)
 
 MOSQUITTO_INSTALL_HINT = "install it with: apt-get install -y mosquitto"
+#: Environment variable naming the mosquitto executable (default: ``mosquitto`` on PATH, else
+#: ``/usr/sbin/mosquitto``).
+MOSQUITTO_ENV = "SWARMCTL_MOSQUITTO"
 
 
 class BrokerError(RuntimeError):
@@ -329,8 +332,8 @@ class MosquittoBroker(_ChildProcess):
     port : int or None
         TCP port; ``None`` picks a free one. The same port is reused by :meth:`restart`.
     binary : str or None
-        Path of the mosquitto executable; default: ``mosquitto`` on PATH, else
-        ``/usr/sbin/mosquitto``.
+        Path of the mosquitto executable; default: ``$SWARMCTL_MOSQUITTO``, else ``mosquitto`` on
+        PATH, else ``/usr/sbin/mosquitto``.
     extra_config : str
         Lines appended verbatim to the generated config (e.g. ``password_file ...``).
     start_timeout_s : float
@@ -369,7 +372,7 @@ class MosquittoBroker(_ChildProcess):
         self.host = host
         self.secure = secure
         self.port = port if port is not None else free_tcp_port(self.host)
-        self.binary = binary or shutil.which("mosquitto") or "/usr/sbin/mosquitto"
+        self.binary = binary or os.environ.get(MOSQUITTO_ENV) or shutil.which("mosquitto") or "/usr/sbin/mosquitto"
         self.extra_config = extra_config
         self.start_timeout_s = start_timeout_s
         self.tcp_nodelay = tcp_nodelay
@@ -454,8 +457,8 @@ class MosquittoBroker(_ChildProcess):
     def _spawn(self) -> int:
         """Start the subprocess; return the log offset where this run's output begins."""
         if not (os.path.isfile(self.binary) and os.access(self.binary, os.X_OK)):
-            raise BrokerError(f"mosquitto binary not found at {self.binary!r}; "
-                              f"{MOSQUITTO_INSTALL_HINT}")
+            named = f" (${MOSQUITTO_ENV})" if os.environ.get(MOSQUITTO_ENV) == self.binary else ""
+            raise BrokerError(f"mosquitto binary not found at {self.binary!r}{named}; {MOSQUITTO_INSTALL_HINT}")
         if self.workdir is None:
             self.workdir = Path(tempfile.mkdtemp(prefix="swarmctl-mosquitto-"))
         conf = self._write_config()

@@ -99,6 +99,7 @@ failsafe:                     # failsafe thresholds
   sync_lost_rms_mps: 0.5      # follower's running RMS v_z error to its in-neighbour above this: sync lost (e.g. delay in the loop): land [m/s]
   sync_window_s: 3.0          # time constant of that running RMS [s]
   bus_lost_s: 5.0             # own broker connection down this long: land, the leader too (no ground command reaches it) [s]
+  max_offset_m: 1.0           # farther than this horizontally from where it took off (or hold_ned_m): land [m]
 
 network:                      # drones lost in flight (docs/architecture.md, "Time-varying networks")
   reattach: true              # a follower whose in-neighbour is lost follows its next valid candidate

@@ -34,6 +34,7 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
 
 def run(args: argparse.Namespace) -> int:
     """Make the secrets; with ``broker`` run the secure mosquitto until Ctrl-C. Exit 0, or 2 on bad input."""
+    from swarmctl.bus.broker import BrokerError
     from swarmctl.bus.peer_bus import parse_broker_url
     from swarmctl.security.join import prepare, secrets_root, secure_broker
 
@@ -72,5 +73,9 @@ def run(args: argparse.Namespace) -> int:
         finally:
             await broker.astop()
 
-    asyncio.run(serve())
+    try:
+        asyncio.run(serve())
+    except BrokerError as err:  # no mosquitto, a port taken, a broker that did not come up: one line
+        print(f"swarmctl secure broker: {err}", file=sys.stderr)
+        return 2
     return 0
