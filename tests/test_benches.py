@@ -57,6 +57,8 @@ FLIGHTS = [
     ("bench_reattach.py", ["--backend", "mock", "--duration", "12"], "f2: attach leader"),
     ("bench_join.py", ["--backend", "mock", "--late", "2", "--duration", "14"], "f3 entered the profile"),
     ("bench_hold.py", ["--after", "2", "--hold", "2", "--duration", "10"], "f2 altitude during the hold"),
+    ("bench_envelope.py", ["--breach", "bus", "--after", "2", "--bus-lost", "1", "--duration", "10"],
+     "bus connection lost for 1."),
 ]
 
 
