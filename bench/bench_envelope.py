@@ -19,28 +19,16 @@ tick timing::
 from __future__ import annotations
 
 import argparse
-import csv
 import itertools
 import json
 import math
-import os
-import platform
 import subprocess
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-
-def machine() -> str:
-    load = os.getloadavg()
-    return (f"{platform.node()} {platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}, "
-            f"load {load[0]:.2f}/{load[1]:.2f}/{load[2]:.2f}")
-
-
-def rows(run_dir: Path, drone: str) -> list[dict]:
-    with open(run_dir / f"{drone}.csv", newline="") as f:
-        return list(csv.DictReader(f))
+from chain_flight import chain_data, machine, rows
 
 
 def offset_at(t, north, east, t_s: float) -> float:
@@ -62,16 +50,11 @@ def main() -> None:
     import yaml
 
     from swarmctl.bus.broker import MosquittoBroker
-    from swarmctl.config import load_swarm, resolve_config_path
+    from swarmctl.config import load_swarm
     from swarmctl.flight_log import read_events, read_log
     from swarmctl.report import summarize
 
-    src = resolve_config_path("three_chain_sitl.yaml" if args.backend == "sitl" else "three_chain.yaml")
-    data = yaml.safe_load(src.read_text())
-    gains = data.get("control", {}).get("leader", {}).get("gains")
-    if isinstance(gains, str):
-        data["control"]["leader"]["gains"] = str((src.parent / gains).resolve())
-    data["profile"]["duration_s"] = args.duration
+    data = chain_data(args.backend, args.duration)
     data.setdefault("failsafe", {})
     if args.breach == "bus":
         data["failsafe"]["bus_lost_s"] = args.bus_lost

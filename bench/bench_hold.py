@@ -13,10 +13,7 @@ and each drone's tick timing::
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -25,16 +22,7 @@ from pathlib import Path
 
 import numpy as np
 
-
-def machine() -> str:
-    load = os.getloadavg()
-    return (f"{platform.node()} {platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}, "
-            f"load {load[0]:.2f}/{load[1]:.2f}/{load[2]:.2f}")
-
-
-def rows(run_dir: Path, drone: str) -> list[dict]:
-    with open(run_dir / f"{drone}.csv", newline="") as f:
-        return list(csv.DictReader(f))
+from chain_flight import chain_data, machine, rows
 
 
 def excursion(t, z, t0: float, t1: float) -> tuple[float, float]:
@@ -56,16 +44,11 @@ def main() -> None:
     import yaml
 
     from swarmctl.bus.broker import MosquittoBroker
-    from swarmctl.config import load_swarm, resolve_config_path
+    from swarmctl.config import load_swarm
     from swarmctl.flight_log import read_events, read_log
     from swarmctl.report import summarize
 
-    src = resolve_config_path("three_chain_sitl.yaml" if args.backend == "sitl" else "three_chain.yaml")
-    data = yaml.safe_load(src.read_text())
-    gains = data.get("control", {}).get("leader", {}).get("gains")
-    if isinstance(gains, str):
-        data["control"]["leader"]["gains"] = str((src.parent / gains).resolve())
-    data["profile"]["duration_s"] = args.duration
+    data = chain_data(args.backend, args.duration)
     with tempfile.TemporaryDirectory(prefix="swarmctl-hold-") as tmp, MosquittoBroker() as broker:
         out = Path(tmp)
         cfg_path = out / "config.yaml"

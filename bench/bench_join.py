@@ -17,10 +17,7 @@ Flights also print each drone's tick timing (a starved flight is not a result).
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import os
-import platform
 import subprocess
 import sys
 import tempfile
@@ -28,30 +25,12 @@ from pathlib import Path
 
 import numpy as np
 
-
-def machine() -> str:
-    load = os.getloadavg()
-    return (f"{platform.node()} {platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}, "
-            f"load {load[0]:.2f}/{load[1]:.2f}/{load[2]:.2f}")
-
-
-def rms(x) -> float:
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    return float(np.sqrt(np.mean(x * x))) if len(x) else float("nan")
+from chain_flight import chain_data, machine, rms, rows
 
 
 def four_chain(backend: str, late_s: float, duration_s: float) -> dict:
     """three_chain(_sitl).yaml with f3 (a copy of f2, the next port and system id) hearing f2, late."""
-    import yaml
-
-    from swarmctl.config import resolve_config_path
-
-    src = resolve_config_path("three_chain_sitl.yaml" if backend == "sitl" else "three_chain.yaml")
-    data = yaml.safe_load(src.read_text())
-    gains = data.get("control", {}).get("leader", {}).get("gains")
-    if isinstance(gains, str):
-        data["control"]["leader"]["gains"] = str((src.parent / gains).resolve())
+    data = chain_data(backend, duration_s)
     f2 = data["drones"][2]
     port = int(f2["url"].rsplit(":", 1)[1]) + 1
     f3 = {**f2, "id": "f3", "mocap_body": "f3", "system_id": f2["system_id"] + 1,
@@ -60,7 +39,6 @@ def four_chain(backend: str, late_s: float, duration_s: float) -> dict:
         f3["sim"] = {**f3["sim"], "seed": 4}
     data["drones"].append(f3)
     data["edges"].append("f2 -> f3")
-    data["profile"]["duration_s"] = duration_s
     data["network"] = {**data.get("network", {}), "late": {"f3": late_s}}
     return data
 
@@ -115,11 +93,6 @@ def fast(late_s: float, duration_s: float, window_s: float | None) -> None:
     report(res.t[on2], e2[on2], res.t[on3], e3[on3], window_s or wave.period_s, "fast")
 
 
-def rows(run_dir: Path, drone: str, mode: str = "profile") -> list[dict]:
-    with open(run_dir / f"{drone}.csv", newline="") as f:
-        return [r for r in csv.DictReader(f) if r["mode"] == mode]
-
-
 def flight(backend: str, late_s: float, duration_s: float, window_s: float | None, out: Path) -> None:
     import yaml
 
@@ -144,7 +117,7 @@ def flight(backend: str, late_s: float, duration_s: float, window_s: float | Non
         p99, late = s.get("tick_p99_ms", float("nan")), s.get("ticks_late", 0)
         print(f"  {d.id}: {end.get('mode')} ({end.get('reason', '')}), flew the profile {end.get('flew_profile')}, "
               f"tick p99 {p99:.1f} ms, {late} late")
-    r2, r3 = rows(run_dir, "f2"), rows(run_dir, "f3")
+    r2, r3 = rows(run_dir, "f2", "profile"), rows(run_dir, "f3", "profile")
     if not r3:
         sys.exit("f3 never entered the profile")
 

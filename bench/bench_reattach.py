@@ -23,10 +23,7 @@ on SITL, SIH's ground truth too) and the tick timing.
 from __future__ import annotations
 
 import argparse
-import csv
 import json
-import os
-import platform
 import random
 import signal
 import subprocess
@@ -35,19 +32,7 @@ import tempfile
 import time
 from pathlib import Path
 
-import numpy as np
-
-
-def machine() -> str:
-    load = os.getloadavg()
-    return (f"{platform.node()} {platform.machine()} {os.cpu_count()} cores, Python {platform.python_version()}, "
-            f"load {load[0]:.2f}/{load[1]:.2f}/{load[2]:.2f}")
-
-
-def rms(x) -> float:
-    x = np.asarray(x, float)
-    x = x[np.isfinite(x)]
-    return float(np.sqrt(np.mean(x * x))) if len(x) else float("nan")
+from chain_flight import chain_data, machine, rms, rows
 
 
 def fast(sizes: list[int], duration_s: float, seed: int) -> None:
@@ -107,25 +92,15 @@ def fast(sizes: list[int], duration_s: float, seed: int) -> None:
           f"{rms(e[(t > when + 1.0) & res.in_profile[i]]):.4f} m/s")
 
 
-def rows(run_dir: Path, drone: str) -> list[dict]:
-    with open(run_dir / f"{drone}.csv", newline="") as f:
-        return list(csv.DictReader(f))
-
-
 def flight(backend: str, victim: str, duration_s: float, out: Path) -> None:
     import psutil
     import yaml
 
-    from swarmctl.config import load_swarm, resolve_config_path
+    from swarmctl.config import load_swarm
     from swarmctl.flight_log import read_events
     from swarmctl.report import summarize
 
-    src = resolve_config_path("three_chain_sitl.yaml" if backend == "sitl" else "three_chain.yaml")
-    data = yaml.safe_load(src.read_text())
-    gains = data.get("control", {}).get("leader", {}).get("gains")
-    if isinstance(gains, str):
-        data["control"]["leader"]["gains"] = str((src.parent / gains).resolve())
-    data["profile"]["duration_s"] = duration_s
+    data = chain_data(backend, duration_s)
     if victim == "leader":
         data["network"] = {**data.get("network", {}), "successor": "f1"}
     cfg_path = out / "config.yaml"

@@ -96,6 +96,24 @@ def test_killed_leader_agent_its_follower_acts_on_the_last_will(tmp_path):
     assert ("land", "in-neighbour f1 is land") in f2 and f2[-1][0] == "landed", f2
 
 
+def _fly_until_profile(cfg: Path, runs: Path, drone: str, ticks: int, *extra: str):
+    """``fly --distributed`` (``extra`` flags added) until ``drone`` has flown ``ticks`` ticks of its
+    profile: the process and its run folder."""
+    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "none", "--graph", str(cfg),
+                             "--runs", str(runs), "--distributed", "--json", "--quiet", *extra],
+                            stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+    try:
+        wait_for_profile(proc, runs, drone, 120)
+        run_dir = next(runs.iterdir())
+        while len(_rows(run_dir, drone, "profile")) < ticks:
+            assert proc.poll() is None, proc.communicate()
+            time.sleep(0.2)
+    except BaseException:
+        proc.kill()
+        raise
+    return proc, run_dir
+
+
 def _kill_agent_mid_profile(tmp_path, victim: str, network: dict | None = None):
     """``fly --distributed`` on the mock chain (a 40-s profile), ``kill -9`` of ``victim``'s agent
     once f2 has flown 6 s of its profile; the run folder, exit code and summary."""
@@ -105,18 +123,8 @@ def _kill_agent_mid_profile(tmp_path, victim: str, network: dict | None = None):
         if network is not None:
             data["network"] = network
 
-    cfg = swarm_config(tmp_path, edit=edit)
-    runs = tmp_path / "runs"
-    proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "none",
-                             "--graph", str(cfg), "--runs", str(runs),
-                             "--distributed", "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            text=True)
+    proc, run_dir = _fly_until_profile(swarm_config(tmp_path, edit=edit), tmp_path / "runs", "f2", 300)  # 6 s
     try:
-        wait_for_profile(proc, runs, "f2", 120)
-        run_dir = next(runs.iterdir())
-        while len(_rows(run_dir, "f2", "profile")) < 300:  # 6 s of f2's profile at 50 Hz
-            assert proc.poll() is None, proc.communicate()
-            time.sleep(0.2)
         agent = [p for p in psutil.Process(proc.pid).children(recursive=True)
                  if "agent" in p.cmdline() and victim in p.cmdline()]
         assert len(agent) == 1
@@ -245,16 +253,8 @@ def test_ground_commands_change_an_edge_and_remove_a_drone(tmp_path):
     with MosquittoBroker() as broker:
         url = f"mqtt://127.0.0.1:{broker.port}"
         cfg = swarm_config(tmp_path, edit=lambda d: d["profile"].update(duration_s=30.0))
-        runs = tmp_path / "runs"
-        proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "none", "--graph", str(cfg),
-                                 "--runs", str(runs), "--distributed", "--broker", url, "--json", "--quiet"],
-                                stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc, run_dir = _fly_until_profile(cfg, tmp_path / "runs", "f2", 250, "--broker", url)  # 5 s of its profile
         try:
-            wait_for_profile(proc, runs, "f2", 120)
-            run_dir = next(runs.iterdir())
-            while len(_rows(run_dir, "f2", "profile")) < 250:  # 5 s of f2's profile at 50 Hz
-                assert proc.poll() is None, proc.communicate()
-                time.sleep(0.2)
             bad = swarmctl("command", "land", "--drone", "f9", "--graph", str(cfg), "--broker", url)
             assert bad.returncode == 2 and "known: leader, f1, f2" in bad.stderr, bad.stderr
             edges = [swarmctl("command", "attach", "--drone", drone, "--to", to, "--graph", str(cfg), "--broker", url,
@@ -296,17 +296,9 @@ def test_the_broker_lost_mid_profile_lands_every_drone_the_leader_included(tmp_p
             data["profile"]["duration_s"] = 30.0
             data["failsafe"]["bus_lost_s"] = 3.0
 
-        cfg = swarm_config(tmp_path, edit=edit)
-        runs = tmp_path / "runs"
-        proc = subprocess.Popen([sys.executable, "-m", "swarmctl.cli", "fly", "--figures", "none", "--graph", str(cfg),
-                                 "--runs", str(runs), "--distributed", "--broker", f"mqtt://127.0.0.1:{broker.port}",
-                                 "--json", "--quiet"], stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
+        proc, run_dir = _fly_until_profile(swarm_config(tmp_path, edit=edit), tmp_path / "runs", "leader", 200,
+                                           "--broker", f"mqtt://127.0.0.1:{broker.port}")  # 4 s of its profile
         try:
-            wait_for_profile(proc, runs, "f2", 120)
-            run_dir = next(runs.iterdir())
-            while len(_rows(run_dir, "leader", "profile")) < 200:  # 4 s of the leader's profile at 50 Hz
-                assert proc.poll() is None, proc.communicate()
-                time.sleep(0.2)
             broker.stop()
             _out, err = proc.communicate(timeout=150)
         finally:
