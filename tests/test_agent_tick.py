@@ -166,10 +166,11 @@ class FakeBus:
         return BusCounters(sent=len(self.published))
 
     def receive(self, sender: str, mode: str, vz_mps: float = 0.0, r_mps: float = 0.0, u_n: float = 0.0,
-                sent_ago_s: float = 0.0) -> None:
-        """A state arrives now; its sender stamped it ``sent_ago_s`` earlier (a relay that lags)."""
+                sent_ago_s: float = 0.0, **fields) -> None:
+        """A state arrives now; its sender stamped it ``sent_ago_s`` earlier (a relay that lags);
+        ``fields``: the state's optional fields (``path``, ``profile_t_s``, ...)."""
         msg = StateMsg(SCHEMA_VERSION, sender, len(self.published) + 1, self.clock() - sent_ago_s, (vz_mps, 0.0),
-                       -1.5, u_n, r_mps, mode)
+                       -1.5, u_n, r_mps, mode, **fields)
         self.states[sender] = (msg, self.clock())
 
 
@@ -725,3 +726,23 @@ def test_an_error_in_the_agents_code_is_logged_then_the_vehicle_lands(tmp_path):
     modes = _modes(tmp_path)
     assert ("failed", "agent error: ZeroDivisionError('bug in the tick')") in modes, modes
     assert [m for m, _ in modes][-2:] == ["land", "landed"], modes
+
+
+def test_a_successor_that_takes_the_lead_says_so_in_its_status(tmp_path):
+    """issue 32: f1 (``network.successor``) loses the leader mid-profile and takes the lead: its
+    retained status's role becomes ``leader``, so the monitor shows who leads now."""
+    def edit(data):
+        data["network"] = {"successor": "f1"}
+
+    agent, link, bus, clock = make_agent(tmp_path, "f1", edit)
+
+    def leader(t_s):
+        if t_s >= 12.0:
+            return  # the leader falls silent mid-profile
+        mode = "ready" if t_s < 8.0 else "profile"
+        r = 0.0 if t_s < 8.0 else (-0.3 if (t_s - 8.0) % 4.0 < 2.0 else 0.3)
+        bus.receive("leader", mode, vz_mps=r, r_mps=r, path=("leader",), profile_t_s=None if t_s < 8.0 else t_s - 8.0)
+
+    fly(agent, link, clock, 14.0, leader)
+    assert bus.status.get("role") == "leader", bus.status
+    assert agent.mode == AgentMode.PROFILE

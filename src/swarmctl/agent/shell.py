@@ -276,6 +276,13 @@ class Agent:
         self.flog.event("go", note=why)
         self._go.set()
 
+    def _core_event(self, kind: str, **fields) -> None:
+        """An event of the core: into the events log; a succession also changes the retained
+        status's role (the monitor, and whoever waits on roles, see the new leader)."""
+        self.flog.event(kind, **fields)
+        if kind == "lead":
+            self.bus.update_status(role="leader")
+
     def _on_command(self, cmd) -> None:
         self.flog.event("command", action=str(cmd.action), sender=cmd.sender, target=cmd.target)
         if cmd.action is CommandAction.GO:
@@ -338,7 +345,7 @@ class Agent:
             self.flog.event("param", name="MPC_THR_HOVER", value=hover)
         self.core = make_core(self.cfg, self.drone.id, self.policy, hover, self.link.state.battery_v, self.machine,
                               self.bus, self.commands, endless=self.endurance is not None)
-        self.core.on_event = self.flog.event
+        self.core.on_event = self._core_event
         st = self.link.state
         if math.isfinite(st.battery_remaining) and st.battery_remaining < self.cfg.failsafe.battery_land_remaining:
             raise LinkError(f"{self.drone.id}: battery at {st.battery_remaining:.0%}, below "
