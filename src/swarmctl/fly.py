@@ -522,7 +522,8 @@ async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: 
     await watcher.start()
     helpers = [asyncio.create_task(_progress(cfg, watcher.view))] if progress else []
     go = asyncio.create_task(_distributed_go(cfg, watcher, starters)) if not dry_run else None
-    late = {} if dry_run else {d: asyncio.create_task(_join_late(cfg, watcher, go, d, after_s, spawn, stopping))
+    late = {} if dry_run else {d: asyncio.create_task(_join_late(cfg, watcher, go, d, after_s, spawn, stopping,
+                                                                 starters))
                                for d, after_s in cfg.network.late.items()}
     try:
         outs = dict(zip(starters, await asyncio.gather(*(p.communicate() for _group, p in starters.values())),
@@ -557,9 +558,10 @@ async def _fly_distributed(cfg: SwarmConfig, url: str, run_dir: Path, progress: 
 
 
 async def _join_late(cfg: SwarmConfig, watcher: _GroundWatch, go: asyncio.Task, drone_id: str, after_s: float,
-                     spawn, stopping: asyncio.Event) -> tuple[bytes, bytes] | None:
+                     spawn, stopping: asyncio.Event, starters: dict) -> tuple[bytes, bytes] | None:
     """A late drone (``network.late``): ``after_s`` after the common go, start its agent and send it
-    its own go (a land, should it fail, is for it alone: the others fly on). None when it is not
+    its own go (a land, should it fail, is for it alone: the others fly on); a flight that ended
+    while it was getting ready gets it a land instead (nothing left to join). None when it is not
     started (no go, Ctrl-C); else its process's output."""
     from swarmctl.go import go_when_ready
 
@@ -572,7 +574,11 @@ async def _join_late(cfg: SwarmConfig, watcher: _GroundWatch, go: asyncio.Task, 
     proc = await spawn([drone_id])
 
     def gone() -> str | None:
-        return f"{drone_id}: agent process exited {proc.returncode}" if proc.returncode is not None else None
+        if proc.returncode is not None:
+            return f"{drone_id}: agent process exited {proc.returncode}"
+        if all(p.returncode is not None for _group, p in starters.values()):
+            return "the flight it was to join has ended"
+        return None
 
     result = await go_when_ready(watcher.bus, [drone_id], 3 * cfg.failsafe.connect_timeout_s + 30.0, gone=gone,
                                  target=drone_id)
