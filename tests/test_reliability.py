@@ -75,10 +75,7 @@ def test_killed_leader_agent_its_follower_acts_on_the_last_will(tmp_path):
                             text=True)
     try:
         wait_for_profile(proc, runs, "f2", 120)
-        leader = [p for p in psutil.Process(proc.pid).children(recursive=True)
-                  if "agent" in p.cmdline() and "leader" in p.cmdline()]
-        assert len(leader) == 1
-        leader[0].send_signal(signal.SIGKILL)
+        _kill_agent(proc, "leader")
         out, err = proc.communicate(timeout=120)
     finally:
         if proc.poll() is None:
@@ -94,6 +91,14 @@ def test_killed_leader_agent_its_follower_acts_on_the_last_will(tmp_path):
     assert f1[-1][0] == "landed"
     f2 = modes_of(run_dir, "f2")
     assert ("land", "in-neighbour f1 is land") in f2 and f2[-1][0] == "landed", f2
+
+
+def _kill_agent(proc: subprocess.Popen, drone: str) -> None:
+    """``kill -9`` of ``drone``'s agent process among the flight ``proc``'s children."""
+    agent = [p for p in psutil.Process(proc.pid).children(recursive=True)
+             if "agent" in p.cmdline() and drone in p.cmdline()]
+    assert len(agent) == 1, [p.cmdline() for p in agent]
+    agent[0].send_signal(signal.SIGKILL)
 
 
 def _fly_until_profile(cfg: Path, runs: Path, drone: str, ticks: int, *extra: str):
@@ -125,10 +130,7 @@ def _kill_agent_mid_profile(tmp_path, victim: str, network: dict | None = None):
 
     proc, run_dir = _fly_until_profile(swarm_config(tmp_path, edit=edit), tmp_path / "runs", "f2", 300)  # 6 s
     try:
-        agent = [p for p in psutil.Process(proc.pid).children(recursive=True)
-                 if "agent" in p.cmdline() and victim in p.cmdline()]
-        assert len(agent) == 1
-        agent[0].send_signal(signal.SIGKILL)
+        _kill_agent(proc, victim)
         out, err = proc.communicate(timeout=150)
     finally:
         if proc.poll() is None:

@@ -18,17 +18,17 @@ def add_arguments(parser: argparse.ArgumentParser) -> None:
     parser.add_argument("--json", action="store_true", help="print the graph as one JSON object")
 
 
+def _model_specs(cfg: SwarmConfig) -> list[tuple[str, object]]:
+    """The config's model keys and what each names."""
+    return [("control.leader.gains", cfg.control.leader.gains),
+            ("control.dmrac.nominal_model", cfg.control.dmrac.nominal_model)]
+
+
 def model_files(cfg: SwarmConfig) -> dict[str, str]:
     """The file each model key resolved to (``control.leader.gains``, ``control.dmrac.nominal_model``),
     or what it is when it names no file."""
-    out = {}
-    for key, spec in (("control.leader.gains", cfg.control.leader.gains),
-                      ("control.dmrac.nominal_model", cfg.control.dmrac.nominal_model)):
-        if isinstance(spec, str) and spec:
-            out[key] = str(cfg.find_file(spec, key))
-        else:
-            out[key] = "inline" if spec else "the paper's G_vz (built in)"
-    return out
+    return {key: str(cfg.find_file(spec, key)) if isinstance(spec, str) and spec else
+            "inline" if spec else "the paper's G_vz (built in)" for key, spec in _model_specs(cfg)}
 
 
 def fallback_warnings(cfg: SwarmConfig) -> list[str]:
@@ -39,11 +39,12 @@ def fallback_warnings(cfg: SwarmConfig) -> list[str]:
     if base is None or base == SHIPPED_CONFIGS.resolve():
         return []
     out = []
-    for key, resolved in model_files(cfg).items():
-        name = cfg.control.leader.gains if key == "control.leader.gains" else cfg.control.dmrac.nominal_model
-        p = Path(resolved)
-        if p.is_file() and not Path(name).is_absolute() and not p.resolve().is_relative_to(base):
-            out.append(f"{key}: {name} is not next to the config ({base / name}): the shipped copy {p} is used")
+    for key, spec in _model_specs(cfg):
+        if not isinstance(spec, str) or not spec or Path(spec).is_absolute():
+            continue
+        p = cfg.find_file(spec, key)
+        if not p.resolve().is_relative_to(base):
+            out.append(f"{key}: {spec} is not next to the config ({base / spec}): the shipped copy {p} is used")
     return out
 
 

@@ -570,6 +570,13 @@ class NetworkConfig:
     dwell_s: float = _f(2.0, "s", 0.0, 600.0)
     late: dict = _f({})
 
+    def candidates(self, graph: SwarmGraph, drone_id: str) -> tuple[str, ...]:
+        """The in-neighbours ``drone_id`` of ``graph`` may follow, best first
+        (:meth:`swarmctl.graph.SwarmGraph.candidates`); its configured one alone when ``reattach``
+        is off."""
+        ranked = graph.candidates(drone_id, self.fallbacks.get(drone_id), self.successor)
+        return ranked if self.reattach else ranked[:1]
+
 
 @dataclass(frozen=True)
 class MocapEmulatorConfig:
@@ -840,10 +847,7 @@ class SwarmConfig:
     def candidates(self, drone_id: str, graph=None) -> tuple[str, ...]:
         """The in-neighbours ``drone_id`` may follow, best first (its configured one alone when
         ``network.reattach`` is off; :meth:`swarmctl.graph.SwarmGraph.candidates`)."""
-        graph = graph if graph is not None else SwarmGraph.from_config(self)
-        net = self.network
-        ranked = graph.candidates(drone_id, net.fallbacks.get(drone_id), net.successor)
-        return ranked if net.reattach else ranked[:1]
+        return self.network.candidates(graph if graph is not None else SwarmGraph.from_config(self), drone_id)
 
     @property
     def starters(self) -> list[str]:

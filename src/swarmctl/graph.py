@@ -203,11 +203,11 @@ class SwarmGraph:
         successor, the late drones with their start [s after the go]) for this graph, as (key,
         reason) pairs."""
         out: list[tuple[str, str]] = []
+        followers = ", ".join(n for n, r in self.roles.items() if r == "follower")
         for node, after_s in (late or {}).items():
             key = f"network.late.{node}"
             if self.roles.get(node) != "follower":
-                out.append((key, f"expected a follower's id, got {node!r}; followers: "
-                            f"{', '.join(n for n, r in self.roles.items() if r == 'follower')}"))
+                out.append((key, f"expected a follower's id, got {node!r}; followers: {followers}"))
             elif node == successor:
                 out.append((key, "the successor flies from the start: it cannot join late"))
             elif hearers := [n for n in self.roles if node in self.in_neighbours(n)]:
@@ -218,8 +218,7 @@ class SwarmGraph:
         for node, ranked in fallbacks.items():
             key = f"network.fallbacks.{node}"
             if self.roles.get(node) != "follower":
-                out.append((key, f"expected a follower's id, got {node!r}; followers: "
-                            f"{', '.join(n for n, r in self.roles.items() if r == 'follower')}"))
+                out.append((key, f"expected a follower's id, got {node!r}; followers: {followers}"))
                 continue
             if not isinstance(ranked, list) or not all(isinstance(n, str) for n in ranked):
                 out.append((key, f"expected a list of drone ids, got {ranked!r}"))

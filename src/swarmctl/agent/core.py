@@ -38,7 +38,7 @@ from swarmctl.agent.policies import (
 )
 from swarmctl.agent.stack import ControllerParams, Controllers, build_controllers
 from swarmctl.bus.schema import SCHEMA_VERSION, CommandAction, StateMsg
-from swarmctl.config import FailsafeConfig, SwarmConfig
+from swarmctl.config import FailsafeConfig, NetworkConfig, SwarmConfig
 from swarmctl.control.dmrac import ReferenceModel
 from swarmctl.control.followers import start_follower_law
 from swarmctl.control.horizontal import PositionHold, tilt_cosine
@@ -47,8 +47,8 @@ from swarmctl.failsafe import disarmed_reason, land_reason, released_reason, syn
 from swarmctl.graph import SwarmGraph
 from swarmctl.modes import FLYING_MODES, AgentMode, Event, ModeMachine
 
-__all__ = ["AgentCore", "CommandSlot", "FlightPlan", "PeerView", "Reference", "make_core", "make_policy",
-           "make_reference"]
+__all__ = ["AgentCore", "CommandSlot", "FlightPlan", "PeerView", "Reference", "follower_policy", "make_core",
+           "make_policy", "make_reference"]
 
 #: Stopping commands, least to most severe: a pending command is replaced only by one at least as severe.
 _SEVERITY = (CommandAction.HOLD, CommandAction.LAND, CommandAction.ABORT, CommandAction.KILL)
@@ -173,14 +173,20 @@ def make_policy(cfg: SwarmConfig, drone_id: str, solo: str | None = None, endura
     elif cfg.drone(drone_id).role == "leader":
         policy = LeaderPolicy([d for d in cfg.starters if cfg.drone(d).role == "follower"])  # not the late ones
     else:
-        graph = SwarmGraph.from_config(cfg)
-        neighbour, *rest = cfg.candidates(drone_id, graph)
-        net = cfg.network
-        successor = net.reattach and net.successor == drone_id
-        if cfg.control.follower_law == "pid":
-            return PidFollowerPolicy(neighbour, rest, successor, net.dwell_s)
-        return FollowerPolicy(graph.law(drone_id), neighbour, rest, successor, net.dwell_s)
+        return follower_policy(SwarmGraph.from_config(cfg), drone_id, cfg.network, cfg.control.follower_law)
     return EndurancePolicy(policy, endurance) if endurance is not None else policy
+
+
+def follower_policy(graph: SwarmGraph, drone_id: str, network: NetworkConfig, follower_law: str):
+    """The policy of follower ``drone_id`` of ``graph``: its law (``follower_law`` ``'pid'``: the
+    PID follower), its ranked candidates (only its configured in-neighbour when
+    ``network.reattach`` is off) and whether it is the leader's successor. The agent and the fast
+    simulator both build their followers with it."""
+    neighbour, *rest = network.candidates(graph, drone_id)
+    successor = network.reattach and network.successor == drone_id
+    if follower_law == "pid":
+        return PidFollowerPolicy(neighbour, rest, successor, network.dwell_s)
+    return FollowerPolicy(graph.law(drone_id), neighbour, rest, successor, network.dwell_s)
 
 
 def _no_event(kind: str, **fields) -> None:
@@ -463,10 +469,7 @@ class AgentCore:
             u1 = self._nb_hover_u_n if self._nb_hover_u_n is not None else nb_msg.u_n
             start_follower_law(self.law, self.u_n, self.estimator.state, u1)
             if nb_msg.profile_t_s is not None and nb_msg.profile_t_s > JOIN_LATE_S:
-                # joining a flight in progress: the inputs move from this hover to the in-neighbour's
-                own = self.estimator.state
-                self._blend = (self.now_s, float(own[0]) - nb_msg.x[0], float(own[1]) - nb_msg.x[1],
-                               u1 - nb_msg.u_n, -nb_msg.r_mps)
+                self._start_blend(self.now_s, nb_msg, u1, 0.0)  # joining a flight in progress: from its hover
         self._law_started = True
         self.sync_ms = 0.0  # judged from the law's (re)start: a hold's v_z = 0 is not the law's error
         self.hold_cause = None
@@ -523,15 +526,20 @@ class AgentCore:
             self._nb_hover_u_n = None  # eq. 10 then starts on the new in-neighbour's own control
         mode = self.machine.mode
         if self._law_started and last is not None:  # the law's inputs move from the last ones to the new
-            own = self.estimator.state
-            self._blend = (now_s, float(own[0]) - msg.x[0], float(own[1]) - msg.x[1], last.u_n - msg.u_n,
-                           last.r_mps - msg.r_mps)
+            self._start_blend(now_s, msg, last.u_n, last.r_mps)
         self.sync_ms = 0.0
         self.on_event("attach", previous=old, neighbour=drone, reason=why)
         if mode == AgentMode.HOLD and self.hold_cause != "neighbour":
             return  # a commanded hold stays the operator's
         self.hold_cause = None
         self.machine.fire(Event.REATTACHED, why, to=AgentMode.READY if mode == AgentMode.READY else AgentMode.PROFILE)
+
+    def _start_blend(self, now_s: float, msg: StateMsg, u_from_n: float, r_from_mps: float) -> None:
+        """From ``now_s`` the law sees ``msg``'s sender through :meth:`_blended`: its state offset
+        to this drone's own, its ``u`` and ``r`` to ``u_from_n`` and ``r_from_mps``."""
+        own = self.estimator.state
+        self._blend = (now_s, float(own[0]) - msg.x[0], float(own[1]) - msg.x[1], u_from_n - msg.u_n,
+                       r_from_mps - msg.r_mps)
 
     def _blended(self, now_s: float, nb_msg: StateMsg | None) -> StateMsg | None:
         """The in-neighbour's state as the law sees it just after a re-attachment: its ``x`` offset

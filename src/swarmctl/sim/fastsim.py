@@ -34,13 +34,11 @@ from dataclasses import dataclass, field
 
 import numpy as np
 
-from swarmctl.agent.core import AgentCore, CommandSlot, FlightPlan
+from swarmctl.agent.core import AgentCore, CommandSlot, FlightPlan, follower_policy
 from swarmctl.agent.policies import (
     EnduranceLimits,
     EndurancePolicy,
-    FollowerPolicy,
     LeaderPolicy,
-    PidFollowerPolicy,
     SoloPolicy,
 )
 from swarmctl.agent.stack import ControllerParams, build_controllers
@@ -336,12 +334,7 @@ class _CutView:
 def _policy(d: SimDrone, graph: SwarmGraph, followers: list[str], endurance: EnduranceLimits | None,
             follower_law: str, network: NetworkConfig):
     if d.role == "follower":
-        neighbour, *rest = graph.candidates(d.id, network.fallbacks.get(d.id), network.successor)
-        rest = rest if network.reattach else []
-        successor = network.reattach and network.successor == d.id
-        if follower_law == "pid":
-            return PidFollowerPolicy(neighbour, rest, successor, network.dwell_s)
-        return FollowerPolicy(graph.law(d.id), neighbour, rest, successor, network.dwell_s)
+        return follower_policy(graph, d.id, network, follower_law)
     policy = LeaderPolicy(followers) if d.solo_law is None else SoloPolicy(d.solo_law)
     return EndurancePolicy(policy, endurance) if endurance is not None and d.solo_law is not None else policy
 
